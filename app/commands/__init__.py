@@ -1,0 +1,1 @@
+"""One module per ``kinemesh`` subcommand; each exposes ``register(subparsers)``."""
