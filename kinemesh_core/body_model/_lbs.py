@@ -1,0 +1,270 @@
+"""Shape, linear blend skinning and normals (DESIGN 4.1), as pure functions of the model arrays."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from kinemesh_core.transforms import rotvec_to_matrix
+
+from ._model import BodyModel
+
+__all__ = [
+    "PosedBody",
+    "forward",
+    "forward_batch",
+    "global_transforms",
+    "rest_joints",
+    "shaped_vertices",
+    "vertex_normals",
+]
+
+FloatArray = NDArray[np.float64]
+
+
+def _betas(model: BodyModel, betas: ArrayLike | None) -> FloatArray:
+    if betas is None:
+        return np.zeros(model.n_betas)
+    b = np.asarray(betas, dtype=np.float64)
+    if b.ndim != 1 or b.shape[0] > model.n_betas:
+        raise ValueError(f"betas must have shape (B,) with B <= {model.n_betas}, got {b.shape}")
+    if b.shape[0] < model.n_betas:  # fewer betas than the model has: the rest are zero (as SMPL tools do)
+        b = np.concatenate([b, np.zeros(model.n_betas - b.shape[0])])
+    if not np.all(np.isfinite(b)):
+        raise ValueError("betas contain NaN or inf")
+    return b
+
+
+def _pose(model: BodyModel, pose: ArrayLike | None, batch: bool = False) -> FloatArray:
+    J = model.n_joints
+    if pose is None:
+        return np.zeros((J, 3))
+    p = np.asarray(pose, dtype=np.float64)
+    want = (J, 3)
+    if batch:
+        if p.ndim != 3 or p.shape[1:] != want:
+            raise ValueError(f"poses must have shape (T, J={J}, 3) (local rotation vectors), got {p.shape}")
+    elif p.shape != want:
+        if p.shape == (3 * J,):
+            p = p.reshape(J, 3)
+        else:
+            raise ValueError(f"pose must have shape (J={J}, 3) (local rotation vectors), got {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError("pose contains NaN or inf")
+    return p
+
+
+def _transl(t: ArrayLike | None, shape: tuple[int, ...]) -> FloatArray:
+    if t is None:
+        return np.zeros(shape)
+    a = np.asarray(t, dtype=np.float64)
+    if a.shape != shape:
+        raise ValueError(f"transl must have shape {shape}, got {a.shape}")
+    return a
+
+
+def shaped_vertices(model: BodyModel, betas: ArrayLike | None) -> FloatArray:
+    """Rest mesh of a shape, ``v_template + shapedirs @ betas``.
+
+    betas : (B,) (fewer than the model's B are zero-padded) -> (V, 3) float64
+    """
+    b = _betas(model, betas)
+    return model.v_template + (model._derived("shapedirs_flat") @ b).reshape(-1, 3)
+
+
+def rest_joints(model: BodyModel, betas: ArrayLike | None) -> FloatArray:
+    """Rest joints of a shape: ``J_template + J_shapedirs @ betas`` when present, else the regressor
+    on the shaped rest mesh (both linear in the betas, so computed the same way). -> (J, 3)"""
+    b = _betas(model, betas)
+    return model._derived("J_rest_mean") + model._derived("J_shape_basis") @ b
+
+
+def global_transforms(parents: NDArray[np.int64], R_local: FloatArray, joints_rest: FloatArray) -> FloatArray:
+    """Forward kinematics ``G_k = G_parent(k) · [R_k | J_k − J_parent(k)]``, ``G_0 = [R_0 | J_0]``.
+
+    R_local : (..., J, 3, 3), joints_rest : (J, 3) -> G : (..., J, 4, 4) (no root translation)
+    """
+    batch = R_local.shape[:-3]
+    J = R_local.shape[-3]
+    G = np.zeros((*batch, J, 4, 4))
+    G[..., 3, 3] = 1.0
+    G[..., 0, :3, :3] = R_local[..., 0, :, :]
+    G[..., 0, :3, 3] = joints_rest[0]
+    for k in range(1, J):
+        p = int(parents[k])
+        Rp = G[..., p, :3, :3]
+        G[..., k, :3, :3] = Rp @ R_local[..., k, :, :]
+        G[..., k, :3, 3] = G[..., p, :3, 3] + Rp @ (joints_rest[k] - joints_rest[p])
+    return G
+
+
+def _incidence_normals(incidence: object, vertices: FloatArray, faces: NDArray[np.int64]) -> FloatArray:
+    v0 = vertices[..., faces[:, 0], :]
+    fn = np.cross(vertices[..., faces[:, 1], :] - v0, vertices[..., faces[:, 2], :] - v0)  # 2 × area-weighted
+    if vertices.ndim == 2:
+        n = incidence @ fn  # type: ignore[operator]
+    else:
+        lead = vertices.shape[:-2]
+        F = faces.shape[0]
+        flat = np.moveaxis(fn.reshape(-1, F, 3), 0, 1).reshape(F, -1)
+        n = np.moveaxis((incidence @ flat).reshape(-1, int(np.prod(lead)), 3), 1, 0).reshape(*lead, -1, 3)  # type: ignore[operator]
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    # Vertices that belong to no face (or only degenerate ones) get a zero normal, not NaN.
+    return np.asarray(np.divide(n, norm, out=np.zeros_like(n), where=norm > 0))
+
+
+def vertex_normals(vertices: ArrayLike, faces: ArrayLike) -> FloatArray:
+    """Unit vertex normals from area-weighted face normals.
+
+    vertices : (..., V, 3), faces : (F, 3) int (counter-clockwise seen from outside) -> (..., V, 3);
+    vertices in no face get a zero vector.
+    """
+    import scipy.sparse
+
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    if v.ndim < 2 or v.shape[-1] != 3:
+        raise ValueError(f"vertices must have shape (..., V, 3), got {v.shape}")
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise ValueError(f"faces must have shape (F, 3), got {f.shape}")
+    V = v.shape[-2]
+    if f.size and (f.min() < 0 or f.max() >= V):
+        raise ValueError(f"faces index vertices outside [0, {V})")
+    F = f.shape[0]
+    inc = scipy.sparse.csr_matrix((np.ones(3 * F), (f.ravel(), np.repeat(np.arange(F), 3))), shape=(V, F))
+    return _incidence_normals(inc, v, f)
+
+
+@dataclass(frozen=True, eq=False)
+class PosedBody:
+    """The result of :func:`forward`.
+
+    Attributes
+    ----------
+    vertices : (V, 3) posed vertices (model frame rotated by the root, plus ``transl``: the world).
+    normals : (V, 3) unit area-weighted vertex normals of ``vertices``.
+    joints : (J, 3) posed joint positions.
+    T_world_joint : (J, 4, 4) global rotation of each joint, translation = its posed position.
+    skinning : (J, 4, 4) LBS matrices ``A_k = G_k · [I | −J_k]`` including the root translation,
+        so that ``vertices[i] = Σ_k weights[i, k] · A_k · [rest_vertices[i]; 1]``.
+    rotations_local : (J, 3, 3) local rotation matrices of ``pose``.
+    rest_vertices : (V, 3) shaped rest mesh plus pose blendshapes.
+    rest_joints : (J, 3) rest joints of ``betas``.
+    betas : (B,), pose : (J, 3), transl : (3,) the parameters.
+    """
+
+    vertices: FloatArray
+    normals: FloatArray
+    joints: FloatArray
+    T_world_joint: FloatArray
+    skinning: FloatArray
+    rotations_local: FloatArray
+    rest_vertices: FloatArray
+    rest_joints: FloatArray
+    betas: FloatArray
+    pose: FloatArray
+    transl: FloatArray
+
+
+def _pose_feature(R_local: FloatArray) -> FloatArray:
+    """SMPL's pose-corrective input ``(R_k − I)`` for the non-root joints, flattened. (..., J, 3, 3) -> (..., 9(J−1))"""
+    d = R_local[..., 1:, :, :] - np.eye(3)
+    return d.reshape(*R_local.shape[:-3], -1)
+
+
+def forward(
+    model: BodyModel,
+    betas: ArrayLike | None = None,
+    pose: ArrayLike | None = None,
+    transl: ArrayLike | None = None,
+    *,
+    compute_normals: bool = True,
+) -> PosedBody:
+    """Pose and shape the model (SMPL: blendshapes, then linear blend skinning).
+
+    Parameters
+    ----------
+    betas : (B,) shape coefficients (``None``: mean shape).
+    pose : (J, 3) local rotation vectors; ``pose[0]`` is the root's global orientation, which also
+        carries the model-to-world axis change (see ``Y_UP_TO_Z_UP_ROTVEC``). ``None``: rest pose.
+    transl : (3,) root translation added to everything (``None``: zero).
+    compute_normals : skip the normals (zeros) when the caller does not need them.
+
+    Returns
+    -------
+    PosedBody
+    """
+    b = _betas(model, betas)
+    p = _pose(model, pose)
+    t = _transl(transl, (3,))
+    R = rotvec_to_matrix(p)
+    v_rest = shaped_vertices(model, b)
+    pdf = model._derived("posedirs_flat")
+    if pdf is not None:
+        v_rest = v_rest + (pdf @ _pose_feature(R)).reshape(-1, 3)
+    j_rest = rest_joints(model, b)
+    G = global_transforms(model.parents, R, j_rest)
+    G[:, :3, 3] += t
+    A = G.copy()
+    A[:, :3, 3] -= np.einsum("kab,kb->ka", G[:, :3, :3], j_rest)
+    # Blend the 3×4 matrices per vertex, then apply: (V, J) @ (J, 12) is one BLAS call.
+    M = (model.weights @ A[:, :3, :].reshape(-1, 12)).reshape(-1, 3, 4)
+    verts = np.einsum("vab,vb->va", M[:, :, :3], v_rest) + M[:, :, 3]
+    if compute_normals:
+        normals = _incidence_normals(model._derived("vertex_face_incidence"), verts, model.faces)
+    else:
+        normals = np.zeros_like(verts)
+    return PosedBody(
+        vertices=verts,
+        normals=normals,
+        joints=G[:, :3, 3].copy(),
+        T_world_joint=G,
+        skinning=A,
+        rotations_local=R,
+        rest_vertices=v_rest,
+        rest_joints=j_rest,
+        betas=b,
+        pose=p,
+        transl=t,
+    )
+
+
+def forward_batch(
+    model: BodyModel,
+    betas: ArrayLike | None,
+    poses: ArrayLike,
+    transl: ArrayLike | None = None,
+) -> tuple[FloatArray, FloatArray]:
+    """Vectorised :func:`forward` over T frames of one subject (no normals).
+
+    betas : (B,) one shape for all frames, or (T, B); poses : (T, J, 3); transl : (T, 3)
+    -> vertices (T, V, 3), joints (T, J, 3)
+    """
+    P = _pose(model, poses, batch=True)
+    T = P.shape[0]
+    t = _transl(transl, (T, 3))
+    b_arr = None if betas is None else np.asarray(betas, dtype=np.float64)
+    R = rotvec_to_matrix(P)  # (T, J, 3, 3)
+    if b_arr is not None and b_arr.ndim == 2:
+        if b_arr.shape[0] != T:
+            raise ValueError(f"betas must be (B,) or (T={T}, B), got {b_arr.shape}")
+        bb = np.stack([_betas(model, x) for x in b_arr])
+        v_rest = model.v_template + (bb @ model._derived("shapedirs_flat").T).reshape(T, -1, 3)
+        j_rest_t = model._derived("J_rest_mean") + np.einsum("jcb,tb->tjc", model._derived("J_shape_basis"), bb)
+        G = np.stack([global_transforms(model.parents, R[i], j_rest_t[i]) for i in range(T)])
+    else:
+        b = _betas(model, b_arr)
+        v_rest = np.broadcast_to(shaped_vertices(model, b), (T, model.n_vertices, 3))
+        j_rest_t = np.broadcast_to(rest_joints(model, b), (T, model.n_joints, 3))
+        G = global_transforms(model.parents, R, j_rest_t[0])
+    pdf = model._derived("posedirs_flat")
+    if pdf is not None:
+        v_rest = v_rest + (_pose_feature(R) @ pdf.T).reshape(T, -1, 3)
+    G[..., :3, 3] += t[:, None, :]
+    A = G[..., :3, :].copy()
+    A[..., :3, 3] -= np.einsum("tkab,tkb->tka", G[..., :3, :3], j_rest_t)
+    M = np.einsum("vk,tkc->tvc", model.weights, A.reshape(T, -1, 12)).reshape(T, -1, 3, 4)
+    verts = np.einsum("tvab,tvb->tva", M[..., :3], v_rest) + M[..., 3]
+    return verts, G[..., :3, 3].copy()
