@@ -1,0 +1,336 @@
+"""Clock models: map a sensor's free-running clock to the master clock (DESIGN 4.7).
+
+The master synchronises each sensor daemon with PTP-like exchanges: the master sends SYNC at ``t1`` (master
+clock), the daemon receives it at ``t2`` (its clock), answers with DELAY_REQ at ``t3`` (its clock), and the
+master receives that at ``t4`` (master clock). From one exchange
+
+    offset = ((t2 - t1) - (t4 - t3)) / 2        (sensor clock minus master clock)
+    delay  = ((t2 - t1) + (t4 - t3)) / 2        (one-way network delay)
+
+under the assumption that the path is symmetric. Network jitter is one-sided (queues only add delay) and
+usually asymmetric, so an exchange with a large delay also has a biased offset; the fit keeps the
+lowest-delay exchanges of each time window and fits offset and drift through them by robust least squares.
+
+Sign convention, written once: ``t_sensor = t_master + offset(t_sensor)`` with
+``offset(t_sensor) = offset_ns + drift * (t_sensor - t_ref_sensor_ns)``. ``drift`` is dimensionless
+(``50e-6`` = the sensor clock runs 50 ppm fast relative to the master).
+
+Precision: epoch timestamps are ~1.8e18 ns, beyond float64's 2**53 exact integers. Every computation subtracts
+an int64 reference first and only then converts the (small) difference to float.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any, overload
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+IntArray = NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class ClockExchange:
+    """One PTP-like exchange: ``t1``/``t4`` on the master clock, ``t2``/``t3`` on the sensor clock (int64 ns)."""
+
+    t1_master_ns: int
+    t2_sensor_ns: int
+    t3_sensor_ns: int
+    t4_master_ns: int
+
+    def __post_init__(self) -> None:
+        for name in ("t1_master_ns", "t2_sensor_ns", "t3_sensor_ns", "t4_master_ns"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | np.integer):
+                raise ValueError(f"ClockExchange.{name} must be an integer number of ns, got {v!r}")
+            object.__setattr__(self, name, int(v))
+        if self.t4_master_ns < self.t1_master_ns:
+            raise ValueError(
+                f"ClockExchange: t4_master_ns ({self.t4_master_ns}) is before t1_master_ns ({self.t1_master_ns})"
+            )
+        if self.t3_sensor_ns < self.t2_sensor_ns:
+            raise ValueError(
+                f"ClockExchange: t3_sensor_ns ({self.t3_sensor_ns}) is before t2_sensor_ns ({self.t2_sensor_ns})"
+            )
+
+    def to_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ClockExchange:
+        try:
+            return cls(int(d["t1_master_ns"]), int(d["t2_sensor_ns"]), int(d["t3_sensor_ns"]), int(d["t4_master_ns"]))
+        except KeyError as exc:
+            raise ValueError(f"clock exchange is missing the field {exc.args[0]!r}") from None
+
+
+def offset_and_delay(ex: ClockExchange) -> tuple[float, float]:
+    """Offset (sensor minus master) and one-way delay of one exchange, in ns (DESIGN 4.7)."""
+    forward = ex.t2_sensor_ns - ex.t1_master_ns  # python ints: exact
+    backward = ex.t4_master_ns - ex.t3_sensor_ns
+    return (forward - backward) / 2.0, (forward + backward) / 2.0
+
+
+def exchanges_to_array(exchanges: Sequence[ClockExchange] | ArrayLike) -> IntArray:
+    """Exchanges as an (n, 4) int64 array of (t1, t2, t3, t4); accepts such an array too."""
+    if isinstance(exchanges, np.ndarray):
+        arr = exchanges
+    else:
+        seq: list[Any] = list(exchanges)  # type: ignore[arg-type]
+        if seq and isinstance(seq[0], ClockExchange):
+            arr = np.array([[e.t1_master_ns, e.t2_sensor_ns, e.t3_sensor_ns, e.t4_master_ns] for e in seq], np.int64)
+        else:
+            arr = np.asarray(seq)
+    if arr.size == 0:
+        return np.zeros((0, 4), np.int64)
+    if arr.ndim != 2 or arr.shape[1] != 4:
+        raise ValueError(f"clock exchanges must be (n, 4) (t1, t2, t3, t4), got shape {arr.shape}")
+    if not np.issubdtype(arr.dtype, np.integer):
+        raise ValueError(f"clock exchanges must be integer ns, got dtype {arr.dtype}")
+    return arr.astype(np.int64, copy=False)
+
+
+@dataclass(frozen=True)
+class ClockFitOptions:
+    """How :func:`fit_clock_model` filters and fits exchanges.
+
+    window_s : exchanges are grouped in windows of this length (sensor time); in each window only the
+        ``keep_fraction`` with the lowest delay are kept (at least one per window).
+    keep_fraction : fraction kept per window.
+    huber_k : Huber threshold in robust standard deviations for the IRLS line fit.
+    min_span_s : below this time span of kept exchanges, drift is not observable: it is fixed to 0.
+    """
+
+    window_s: float = 2.0
+    keep_fraction: float = 0.25
+    huber_k: float = 1.5
+    min_span_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not self.window_s > 0:
+            raise ValueError(f"ClockFitOptions.window_s must be > 0, got {self.window_s}")
+        if not 0 < self.keep_fraction <= 1:
+            raise ValueError(f"ClockFitOptions.keep_fraction must be in (0, 1], got {self.keep_fraction}")
+        if not self.huber_k > 0:
+            raise ValueError(f"ClockFitOptions.huber_k must be > 0, got {self.huber_k}")
+        if not self.min_span_s >= 0:
+            raise ValueError(f"ClockFitOptions.min_span_s must be >= 0, got {self.min_span_s}")
+
+
+@dataclass(frozen=True)
+class ClockModel:
+    """Affine map between a sensor clock and the master clock.
+
+    ``t_sensor = t_master + offset_ns + drift * (t_sensor - t_ref_sensor_ns)``.
+
+    Attributes
+    ----------
+    offset_ns : sensor minus master clock at ``t_ref_sensor_ns`` (float ns; may be ~1e9 or more).
+    drift : d(offset)/d(t_sensor), dimensionless (1e-6 = 1 ppm).
+    t_ref_sensor_ns : reference time on the sensor clock (int ns).
+    n_used, n_total : exchanges used by the fit / given to it.
+    residual_rms_ns : RMS of the used exchanges' offsets about the fitted line.
+    jitter_ns : robust std (1.4826 * MAD) of *all* exchanges' offsets about the line: the noise of one exchange.
+    delay_min_ns, delay_median_ns : one-way delay over all exchanges.
+    span_s : sensor-time span of the used exchanges.
+    drift_fitted : False when the span was too short and drift was fixed to 0.
+    """
+
+    offset_ns: float
+    drift: float
+    t_ref_sensor_ns: int
+    n_used: int = 0
+    n_total: int = 0
+    residual_rms_ns: float = 0.0
+    jitter_ns: float = 0.0
+    delay_min_ns: float = 0.0
+    delay_median_ns: float = 0.0
+    span_s: float = 0.0
+    drift_fitted: bool = True
+
+    def __post_init__(self) -> None:
+        if not np.isfinite(self.offset_ns):
+            raise ValueError(f"ClockModel.offset_ns must be finite, got {self.offset_ns}")
+        if not (np.isfinite(self.drift) and abs(self.drift) < 0.01):
+            raise ValueError(f"ClockModel.drift must be finite and below 1 % (10000 ppm), got {self.drift}")
+        object.__setattr__(self, "t_ref_sensor_ns", int(self.t_ref_sensor_ns))
+
+    @classmethod
+    def identity(cls, t_ref_sensor_ns: int = 0) -> ClockModel:
+        """The sensor clock *is* the master clock (e.g. playback already in master time)."""
+        return cls(0.0, 0.0, t_ref_sensor_ns, drift_fitted=False)
+
+    @property
+    def drift_ppm(self) -> float:
+        return self.drift * 1e6
+
+    def offset_at(self, t_sensor_ns: int) -> float:
+        """Sensor minus master clock (ns) at a sensor time."""
+        return self.offset_ns + self.drift * float(int(t_sensor_ns) - self.t_ref_sensor_ns)
+
+    @overload
+    def to_master(self, t_sensor_ns: int) -> int: ...
+    @overload
+    def to_master(self, t_sensor_ns: ArrayLike) -> IntArray: ...
+    def to_master(self, t_sensor_ns: int | ArrayLike) -> int | IntArray:
+        """Master time (int64 ns, rounded) of sensor time(s); an int gives an int, an array an int64 array."""
+        if isinstance(t_sensor_ns, int | np.integer):
+            u = int(t_sensor_ns) - self.t_ref_sensor_ns
+            return self.t_ref_sensor_ns + u + round(-(self.offset_ns + self.drift * u))
+        t = _as_int64(t_sensor_ns, "t_sensor_ns")
+        ua = t - np.int64(self.t_ref_sensor_ns)
+        corr = np.rint(-(self.offset_ns + self.drift * ua.astype(np.float64))).astype(np.int64)
+        return t + corr
+
+    @overload
+    def to_sensor(self, t_master_ns: int) -> int: ...
+    @overload
+    def to_sensor(self, t_master_ns: ArrayLike) -> IntArray: ...
+    def to_sensor(self, t_master_ns: int | ArrayLike) -> int | IntArray:
+        """Sensor time (int64 ns, rounded) of master time(s); the exact inverse of :meth:`to_master` up to 1 ns."""
+        # t_m = t_ref - offset + u (1 - drift)  =>  u = (t_m - t_ref + offset) / (1 - drift)
+        # Split offset into integer + fraction so the float part stays small.
+        off_int = round(self.offset_ns)
+        off_frac = self.offset_ns - off_int
+        if isinstance(t_master_ns, int | np.integer):
+            v = int(t_master_ns) - self.t_ref_sensor_ns + off_int  # ~ u, exact int
+            u_corr = (float(v) * self.drift + off_frac) / (1.0 - self.drift)  # u - v, small
+            return self.t_ref_sensor_ns + v + round(u_corr)
+        t = _as_int64(t_master_ns, "t_master_ns")
+        va = t - np.int64(self.t_ref_sensor_ns) + np.int64(off_int)
+        vf = va.astype(np.float64)
+        u_corr_a = (vf * self.drift + off_frac) / (1.0 - self.drift)
+        return np.int64(self.t_ref_sensor_ns) + va + np.rint(u_corr_a).astype(np.int64)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ClockModel:
+        known = set(cls.__dataclass_fields__)
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"clock model has unknown fields {sorted(unknown)}; known: {sorted(known)}")
+        for req in ("offset_ns", "drift", "t_ref_sensor_ns"):
+            if req not in d:
+                raise ValueError(f"clock model is missing the field {req!r}")
+        return cls(**d)
+
+
+def _as_int64(t: ArrayLike, name: str) -> IntArray:
+    a = np.asarray(t)
+    if not np.issubdtype(a.dtype, np.integer):
+        raise ValueError(
+            f"{name} must be integer ns (int64), got dtype {a.dtype}; float64 cannot hold epoch ns exactly"
+        )
+    return a.astype(np.int64, copy=False)
+
+
+def _robust_std(r: NDArray[np.float64]) -> float:
+    med = float(np.median(r))
+    return 1.4826 * float(np.median(np.abs(r - med)))
+
+
+def fit_clock_model(
+    exchanges: Sequence[ClockExchange] | ArrayLike,
+    options: ClockFitOptions | None = None,
+) -> ClockModel:
+    """Fit offset and drift to PTP-like exchanges, robust to one-sided network jitter.
+
+    Parameters
+    ----------
+    exchanges : sequence of :class:`ClockExchange`, or an (n, 4) int64 array of (t1, t2, t3, t4).
+    options : filtering and fitting options (:class:`ClockFitOptions`).
+
+    Returns
+    -------
+    ClockModel with ``t_ref_sensor_ns`` at the median sensor time of the used exchanges (where the offset is
+    best determined).
+
+    Raises
+    ------
+    ValueError
+        With fewer than 2 usable exchanges (negative round trips are unusable), or a malformed array.
+    """
+    opts = options or ClockFitOptions()
+    ex = exchanges_to_array(exchanges)
+    n_total = int(ex.shape[0])
+    t1, t2, t3, t4 = ex[:, 0], ex[:, 1], ex[:, 2], ex[:, 3]
+    # Exact integer arithmetic for the differences (each well within int64), floats only afterwards.
+    fwd = t2 - t1
+    bwd = t4 - t3
+    offset = (fwd - bwd).astype(np.float64) / 2.0
+    delay = (fwd + bwd).astype(np.float64) / 2.0
+    round_trip_ok = ((t4 - t1) >= (t3 - t2)) & (t3 >= t2) & (t4 >= t1)
+    usable = np.flatnonzero(round_trip_ok)
+    if usable.size < 2:
+        raise ValueError(
+            f"fit_clock_model needs at least 2 usable clock exchanges, got {usable.size} of {n_total} "
+            "(an exchange is unusable when its sensor turnaround t3-t2 exceeds the master round trip t4-t1); "
+            "record clock-sync exchanges during the capture"
+        )
+    t_mid = t2 + (t3 - t2) // 2  # sensor time of the measurement
+    t0 = int(np.min(t_mid[usable]))
+    x_all = (t_mid - np.int64(t0)).astype(np.float64)  # ns since first usable exchange
+
+    # Keep the lowest-delay fraction of each window.
+    window_ns = opts.window_s * 1e9
+    win = np.floor(x_all[usable] / window_ns).astype(np.int64)
+    keep: list[int] = []
+    for w in np.unique(win):
+        idx = usable[win == w]
+        k = max(1, round(opts.keep_fraction * idx.size))
+        order = np.argsort(delay[idx], kind="stable")
+        keep.extend(idx[order[:k]].tolist())
+    kept = np.array(sorted(keep), dtype=np.int64)
+    if kept.size < 2:
+        # One window only and keep_fraction leaves a single exchange: take the two best overall.
+        kept = usable[np.argsort(delay[usable], kind="stable")[:2]]
+
+    x = x_all[kept]
+    y = offset[kept]
+    span_s = float((x.max() - x.min()) / 1e9)
+    fit_drift = span_s >= opts.min_span_s
+
+    # IRLS with Huber weights; centre x for conditioning.
+    xc = float(np.median(x))
+    xs = x - xc
+    y0 = float(np.median(y))
+    ys = y - y0
+    w = np.ones_like(xs)
+    a, b = 0.0, 0.0
+    for _ in range(20):
+        if fit_drift:
+            A = np.stack([np.ones_like(xs), xs], axis=1)
+            sw = np.sqrt(w)
+            sol, *_ = np.linalg.lstsq(A * sw[:, None], ys * sw, rcond=None)
+            a_new, b_new = float(sol[0]), float(sol[1])
+        else:
+            a_new, b_new = float(np.sum(w * ys) / np.sum(w)), 0.0
+        r = ys - (a_new + b_new * xs)
+        s = max(_robust_std(r), 1.0)  # 1 ns floor: exact synthetic data would give 0
+        c = opts.huber_k * s
+        w_new = np.where(np.abs(r) <= c, 1.0, c / np.maximum(np.abs(r), 1e-12))
+        converged = abs(a_new - a) < 1e-3 and abs(b_new - b) < 1e-15
+        a, b, w = a_new, b_new, w_new
+        if converged:
+            break
+
+    r_used = ys - (a + b * xs)
+    r_all = (offset[usable] - y0) - (a + b * (x_all[usable] - xc))
+    t_ref = t0 + round(xc)
+    return ClockModel(
+        offset_ns=y0 + a + b * (t_ref - t0 - xc),
+        drift=b,
+        t_ref_sensor_ns=t_ref,
+        n_used=int(kept.size),
+        n_total=n_total,
+        residual_rms_ns=float(np.sqrt(np.mean(r_used**2))),
+        jitter_ns=_robust_std(r_all),
+        delay_min_ns=float(np.min(delay[usable])),
+        delay_median_ns=float(np.median(delay[usable])),
+        span_s=span_s,
+        drift_fitted=fit_drift,
+    )

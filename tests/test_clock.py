@@ -1,0 +1,144 @@
+"""Clock model: PTP formulas, int64 precision, robust fit under asymmetric jitter."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from kinemesh_core.clock import (
+    ClockExchange,
+    ClockFitOptions,
+    ClockModel,
+    exchanges_to_array,
+    fit_clock_model,
+    offset_and_delay,
+)
+from tests._recording_fixtures import synthetic_exchanges
+
+EPOCH = 1_765_000_000_000_000_000  # ~2025 in ns: beyond float64's exact integers
+
+
+def test_offset_and_delay_formulas():
+    # master -> sensor 1.0 ms, sensor clock 5 s ahead, sensor -> master 3.0 ms
+    ex = ClockExchange(
+        t1_master_ns=1_000,
+        t2_sensor_ns=1_000 + 5_000_000_000 + 1_000_000,
+        t3_sensor_ns=1_000 + 5_000_000_000 + 1_100_000,
+        t4_master_ns=1_000 + 100_000 + 4_000_000,
+    )
+    off, delay = offset_and_delay(ex)
+    # ((t2-t1) - (t4-t3))/2 = ((5e9+1e6) - (4.1e6 - 5e9 - 1.1e6))/2 = 5e9 - 1e6
+    assert off == pytest.approx(5e9 - 1e6)
+    assert delay == pytest.approx(2e6)
+
+
+def test_exchange_validation():
+    with pytest.raises(ValueError, match="t4_master_ns"):
+        ClockExchange(10, 0, 0, 5)
+    with pytest.raises(ValueError, match="t3_sensor_ns"):
+        ClockExchange(0, 10, 5, 20)
+    with pytest.raises(ValueError, match="integer"):
+        ClockExchange(0.5, 1, 2, 3)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"\(n, 4\)"):
+        exchanges_to_array(np.zeros((3, 3), np.int64))
+
+
+@given(
+    offset_s=st.floats(-50, 50),
+    drift_ppm=st.floats(-200, 200),
+    t=st.integers(0, 2**62),
+)
+def test_to_master_to_sensor_round_trip(offset_s: float, drift_ppm: float, t: int):
+    m = ClockModel(offset_ns=offset_s * 1e9, drift=drift_ppm * 1e-6, t_ref_sensor_ns=EPOCH)
+    tm = m.to_master(t)
+    assert isinstance(tm, int)
+    assert abs(m.to_sensor(tm) - t) <= 1
+    arr = np.array([t, t // 2], dtype=np.int64)
+    back = m.to_sensor(m.to_master(arr))
+    assert back.dtype == np.int64
+    assert np.max(np.abs(back - arr)) <= 1
+
+
+def test_to_master_is_exact_near_epoch():
+    """At epoch-scale timestamps the mapping must not lose the ns digits (float64 would lose ~256 ns)."""
+    m = ClockModel(offset_ns=2_500_000_123.25, drift=0.0, t_ref_sensor_ns=EPOCH)
+    ts = np.array([EPOCH + 1, EPOCH + 2, EPOCH + 3], dtype=np.int64)
+    tm = m.to_master(ts)
+    assert np.array_equal(np.diff(tm), [1, 1]), tm
+    assert int(tm[0]) == EPOCH + 1 - 2_500_000_123
+    with pytest.raises(ValueError, match="integer ns"):
+        m.to_master(np.array([1.0e18]))
+
+
+@pytest.mark.parametrize(("offset_s", "drift_ppm"), [(3.7, 100.0), (-12.25, -100.0), (0.0, 37.0), (1500.0, 0.0)])
+def test_fit_recovers_offset_and_drift_under_asymmetric_jitter(offset_s: float, drift_ppm: float):
+    rng = np.random.default_rng(int(abs(offset_s) * 100 + abs(drift_ppm)))
+    truth = ClockModel(offset_ns=offset_s * 1e9, drift=drift_ppm * 1e-6, t_ref_sensor_ns=EPOCH + 10**9)
+    # 60 s take, 10 exchanges/s, forward jitter mean 0.4 ms, backward 1.2 ms (asymmetric, one-sided)
+    ex = synthetic_exchanges(truth, EPOCH, 60.0, 10.0, rng)
+    model = fit_clock_model(ex)
+    t_master = EPOCH + np.arange(0, 60_000_000_000, 50_000_000, dtype=np.int64)
+    t_sensor = truth.to_sensor(t_master)
+    err_ms = np.abs(model.to_master(t_sensor) - t_master).max() / 1e6
+    assert err_ms <= 0.1, f"max master-time error {err_ms:.4f} ms over a 60 s take (bar 0.5 ms, aim 0.1 ms)"
+    assert abs(model.drift_ppm - drift_ppm) < 3.0, f"drift {model.drift_ppm:.2f} ppm vs {drift_ppm} ppm"
+    assert model.n_total == 600 and 100 <= model.n_used <= 200, model
+    # jitter: per-exchange offset noise is of the order of the jitter means
+    assert 50_000 < model.jitter_ns < 2_000_000, model.jitter_ns
+    assert model.delay_min_ns >= 150_000 - 1
+
+
+def test_naive_mean_would_be_biased():
+    """Sanity check that the test is meaningful: averaging all exchanges is off by ~0.4 ms here."""
+    rng = np.random.default_rng(5)
+    truth = ClockModel(offset_ns=2e9, drift=0.0, t_ref_sensor_ns=EPOCH)
+    ex = exchanges_to_array(synthetic_exchanges(truth, EPOCH, 60.0, 10.0, rng))
+    naive = np.mean(((ex[:, 1] - ex[:, 0]) - (ex[:, 3] - ex[:, 2])) / 2.0)
+    assert abs(naive - 2e9) > 300_000, naive - 2e9
+    assert abs(fit_clock_model(ex).offset_ns - 2e9) < 100_000
+
+
+def test_fit_short_span_fixes_drift_and_too_few_exchanges_raise():
+    truth = ClockModel(offset_ns=1e9, drift=50e-6, t_ref_sensor_ns=EPOCH)
+    rng = np.random.default_rng(1)
+    ex = synthetic_exchanges(truth, EPOCH, 0.3, 20.0, rng)
+    m = fit_clock_model(ex)
+    assert not m.drift_fitted and m.drift == 0.0
+    assert abs(m.offset_ns - 1e9) < 1e6
+    with pytest.raises(ValueError, match="at least 2 usable"):
+        fit_clock_model(ex[:1])
+    with pytest.raises(ValueError, match="at least 2 usable"):
+        fit_clock_model([])
+    bad = ClockExchange(0, 100, 10_000_000, 5_000_000)  # sensor turnaround longer than the round trip
+    with pytest.raises(ValueError, match="got 1 of 2"):
+        fit_clock_model([bad, ex[0]])
+
+
+def test_fit_is_robust_to_outliers():
+    truth = ClockModel(offset_ns=-4e9, drift=-20e-6, t_ref_sensor_ns=EPOCH)
+    rng = np.random.default_rng(9)
+    ex = synthetic_exchanges(truth, EPOCH, 30.0, 10.0, rng)
+    arr = exchanges_to_array(ex).copy()
+    # 5 % wild exchanges: sensor timestamps off by +-50 ms (a stalled daemon thread)
+    idx = rng.choice(len(arr), 15, replace=False)
+    arr[idx, 1] += rng.choice([-50_000_000, 50_000_000], 15)
+    arr[idx, 2] = np.maximum(arr[idx, 2], arr[idx, 1])
+    model = fit_clock_model(arr)
+    t_sensor = truth.to_sensor(EPOCH + np.arange(0, 30_000_000_000, 10**9, dtype=np.int64))
+    err = np.abs(model.to_master(t_sensor) - truth.to_master(t_sensor)).max()
+    assert err < 200_000, f"{err / 1e6:.3f} ms with 5 % outliers"
+
+
+def test_clock_model_dict_round_trip_and_validation():
+    m = ClockModel(1.5e9, 12e-6, EPOCH, n_used=3, n_total=9, jitter_ns=10.0)
+    assert ClockModel.from_dict(m.to_dict()) == m
+    with pytest.raises(ValueError, match="unknown fields"):
+        ClockModel.from_dict(m.to_dict() | {"bogus": 1})
+    with pytest.raises(ValueError, match="drift"):
+        ClockModel(0.0, 0.5, 0)
+    with pytest.raises(ValueError, match="window_s"):
+        ClockFitOptions(window_s=0)
+    ident = ClockModel.identity()
+    assert ident.to_master(EPOCH) == EPOCH
