@@ -1,0 +1,650 @@
+"""Fitting the body model to depth observations: ICP with Gauss-Newton (DESIGN 4.2).
+
+The energy, for parameters θ = (t, δ_0..δ_{J-1}[, β]):
+
+``E = Σ_i ψ_c(n_iᵀ(v_i − p_i)) / σ_d²
+      + ‖β‖² / σ_β²                                  (shape prior, only when fitting shape)
+      + ‖t − t̂‖² / σ_t²                               (translation change, toward the prediction t̂)
+      + Σ_k ‖log(R̂_kᵀ R_k)‖² / σ_q²                   (joint rotation change, toward the predicted R̂_k)
+      + Σ_k Σ_a hinge(θ_ka − [lo_ka, hi_ka])² / σ_lim²  (joint limits on the local rotation vectors)``
+
+* **Data term.** Point-to-plane on the *model* normal ``n_i``; pairs (v_i, p_i) are the visible model vertices
+  (facing the sensor and passing a z-buffer self-occlusion test from that sensor's viewpoint) with their nearest
+  measured point (pykdtree), kept when closer than the pruning distance of the schedule and when the measured
+  normal agrees with the model normal. ψ_c is Tukey's biweight solved by IRLS, weight ``(1 − (r/c)²)²`` inside
+  ``c``; ``c`` and the pruning distance shrink along :attr:`FitOptions.tukey_schedule` /
+  :attr:`FitOptions.prune_schedule` over the ICP iterations (coarse-to-fine: a far start can still lock on).
+* **Temporal priors.** The paper regularises toward the previous frame's parameters; we regularise toward the
+  *predicted* pose (constant angular / linear velocity, :mod:`kinemesh_core.tracking`), which is the previous
+  pose when no velocity is known. Limbs no sensor sees in a frame then keep moving as predicted instead of
+  freezing or drifting. Rotations use the geodesic distance (the quaternion angle), linearised with the inverse
+  right Jacobian of SO(3).
+* **Joint limits** (:class:`JointLimits`): a box on each joint's local rotation vector in the model frame,
+  enforced softly in the normal equations (stiff ``σ_lim``) and hard by clamping after every step, so impossible
+  poses (knees or elbows bending backwards, heads turned 180°) are never reached. The default table,
+  :func:`default_joint_limits`, is written for SMPL's y-up frame (x to the subject's left, z forward): knee flexion
+  is +x, left elbow flexion −y, right elbow +y.
+* **Parametrisation.** Translation additively; each joint's local rotation by a right-multiplied increment
+  ``R_k ← R_k · exp([δ_k]×)``; betas additively. The analytic Jacobian is the body model's
+  (:func:`kinemesh_core.body_model.point_to_plane_jacobian`, DESIGN 4.2's formula).
+
+All of it is NumPy on float64; one ICP iteration on ~2k correspondences costs ~2-3 ms (see ``benchmarks/``).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from kinemesh_core.body_model import BodyModel, PosedBody, forward, point_to_plane_jacobian, shape_jacobian
+from kinemesh_core.observations import Observation
+from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix, skew
+
+Array = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+__all__ = [
+    "BodyState",
+    "FitOptions",
+    "FitResult",
+    "JointLimits",
+    "PreparedObservation",
+    "clamp_to_limits",
+    "data_energy",
+    "default_joint_limits",
+    "fit",
+    "gauss_newton_step",
+    "prepare_observations",
+    "visible_vertices",
+]
+
+
+@dataclass(frozen=True)
+class BodyState:
+    """Body parameters: pose (J, 3) local rotation vectors, transl (3,), betas (B,)."""
+
+    pose: Array
+    transl: Array
+    betas: Array
+
+    def __post_init__(self) -> None:
+        for name, arr, nd in (("pose", self.pose, 2), ("transl", self.transl, 1), ("betas", self.betas, 1)):
+            a = np.asarray(arr, dtype=np.float64)
+            if a.ndim != nd or not np.all(np.isfinite(a)):
+                raise ValueError(f"BodyState.{name} must be a finite {nd}-d array, got shape {a.shape}")
+            object.__setattr__(self, name, a)
+        if self.pose.shape[1] != 3 or self.transl.shape != (3,):
+            raise ValueError(f"BodyState needs pose (J, 3) and transl (3,), got {self.pose.shape}, {self.transl.shape}")
+
+    def with_(self, **kw: ArrayLike) -> BodyState:
+        d = {"pose": self.pose, "transl": self.transl, "betas": self.betas}
+        d.update({k: np.asarray(v, dtype=np.float64) for k, v in kw.items()})
+        return BodyState(**d)
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Box limits on the local rotation vector of each joint (model frame), radians: lo, hi : (J, 3)."""
+
+    lo: Array
+    hi: Array
+
+    def __post_init__(self) -> None:
+        if self.lo.shape != self.hi.shape or self.lo.ndim != 2 or self.lo.shape[1] != 3:
+            raise ValueError(f"JointLimits lo/hi must both be (J, 3), got {self.lo.shape}, {self.hi.shape}")
+        if np.any(self.lo > self.hi):
+            raise ValueError("JointLimits needs lo <= hi everywhere")
+
+
+def default_joint_limits(model: BodyModel) -> JointLimits:
+    """Anatomical box limits for SMPL-named joints in SMPL's y-up frame (x left, z forward).
+
+    Generous ranges (they exist to forbid the impossible, not to bias the fit); the root and unknown joints are
+    free. Knees flex about +x only (hyper-extension 0.1 rad allowed), elbows about −y (left) / +y (right).
+    """
+    J = model.n_joints
+    lo = np.full((J, 3), -np.pi)
+    hi = np.full((J, 3), np.pi)
+    table: dict[str, tuple[tuple[float, float], tuple[float, float], tuple[float, float]]] = {
+        "left_hip": ((-2.6, 1.0), (-1.2, 1.2), (-0.9, 1.6)),
+        "right_hip": ((-2.6, 1.0), (-1.2, 1.2), (-1.6, 0.9)),
+        "left_knee": ((-0.1, 2.7), (-0.35, 0.35), (-0.25, 0.25)),
+        "right_knee": ((-0.1, 2.7), (-0.35, 0.35), (-0.25, 0.25)),
+        "left_ankle": ((-0.9, 0.9), (-0.6, 0.6), (-0.6, 0.6)),
+        "right_ankle": ((-0.9, 0.9), (-0.6, 0.6), (-0.6, 0.6)),
+        "left_foot": ((-0.5, 0.5), (-0.3, 0.3), (-0.3, 0.3)),
+        "right_foot": ((-0.5, 0.5), (-0.3, 0.3), (-0.3, 0.3)),
+        "spine1": ((-0.8, 1.0), (-0.7, 0.7), (-0.6, 0.6)),
+        "spine2": ((-0.5, 0.6), (-0.5, 0.5), (-0.4, 0.4)),
+        "spine3": ((-0.5, 0.6), (-0.5, 0.5), (-0.4, 0.4)),
+        "neck": ((-0.8, 0.9), (-0.9, 0.9), (-0.6, 0.6)),
+        "head": ((-0.7, 0.7), (-0.9, 0.9), (-0.5, 0.5)),
+        "left_collar": ((-0.5, 0.5), (-0.6, 0.6), (-0.6, 0.6)),
+        "right_collar": ((-0.5, 0.5), (-0.6, 0.6), (-0.6, 0.6)),
+        "left_elbow": ((-1.8, 1.8), (-2.8, 0.15), (-0.5, 0.5)),
+        "right_elbow": ((-1.8, 1.8), (-0.15, 2.8), (-0.5, 0.5)),
+        "left_wrist": ((-1.5, 1.5), (-1.0, 1.0), (-1.2, 1.2)),
+        "right_wrist": ((-1.5, 1.5), (-1.0, 1.0), (-1.2, 1.2)),
+        "left_hand": ((-0.5, 0.5), (-0.5, 0.5), (-0.5, 0.5)),
+        "right_hand": ((-0.5, 0.5), (-0.5, 0.5), (-0.5, 0.5)),
+    }
+    for k, name in enumerate(model.joint_names):
+        if name in table:
+            for a in range(3):
+                lo[k, a], hi[k, a] = table[name][a]
+    return JointLimits(lo=lo, hi=hi)
+
+
+def clamp_to_limits(pose: ArrayLike, limits: JointLimits | None) -> Array:
+    """Clamp local rotation vectors (J, 3) into the box of ``limits`` (no-op for ``None``)."""
+    p = np.asarray(pose, dtype=np.float64)
+    if limits is None:
+        return p.copy()
+    if p.shape != limits.lo.shape:
+        raise ValueError(f"pose must be {limits.lo.shape} to match the limits, got {p.shape}")
+    return np.clip(p, limits.lo, limits.hi)
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """Options of :func:`fit`. Distances in metres, angles in radians.
+
+    The schedules are indexed by ICP iteration (the last value repeats). ``sigma_*`` are the standard deviations
+    that weigh each term against the data term (``sigma_data``); ``None`` switches a prior off.
+    """
+
+    max_iterations: int = 8
+    tukey_schedule: tuple[float, ...] = (0.08, 0.05, 0.035, 0.025)
+    prune_schedule: tuple[float, ...] = (0.15, 0.10, 0.07, 0.05)
+    normal_agreement: float = 0.3
+    sigma_data: float = 0.01
+    sigma_translation: float | None = 0.05
+    sigma_rotation: float | None = 0.35
+    sigma_shape: float = 1.5
+    sigma_limits: float = 0.01
+    fit_shape: bool = False
+    n_shape: int = 10
+    max_step_rad: float = 0.4
+    max_step_m: float = 0.15
+    damping: float = 1e-6
+    converge_step: float = 5e-4
+    min_correspondences: int = 40
+    occlusion_cell_rad: float = 0.012
+    occlusion_depth_tol_m: float = 0.05
+    min_view_cos: float = 0.3
+
+    def __post_init__(self) -> None:
+        if self.max_iterations < 1:
+            raise ValueError(f"max_iterations must be >= 1, got {self.max_iterations}")
+        if not self.tukey_schedule or not self.prune_schedule:
+            raise ValueError("tukey_schedule and prune_schedule need at least one value")
+        if min(self.tukey_schedule) <= 0 or min(self.prune_schedule) <= 0:
+            raise ValueError("schedule values must be positive")
+        if self.sigma_data <= 0 or self.sigma_shape <= 0 or self.sigma_limits <= 0:
+            raise ValueError("sigma_data, sigma_shape and sigma_limits must be positive")
+
+    def tukey_c(self, it: int) -> float:
+        return self.tukey_schedule[min(it, len(self.tukey_schedule) - 1)]
+
+    def prune(self, it: int) -> float:
+        return self.prune_schedule[min(it, len(self.prune_schedule) - 1)]
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """Outcome of :func:`fit`.
+
+    ``converged`` is False with a ``reason`` when the fit had too few correspondences or the normal matrix was
+    singular; the parameters are then the best ones reached (possibly the start). Residual statistics are over the
+    final correspondences: ``rms_residual_m`` (point-to-plane, unweighted), ``inlier_fraction`` (share of the
+    visible vertices that found a point within the final pruning distance and Tukey's c).
+    """
+
+    converged: bool
+    reason: str
+    state: BodyState
+    iterations: int
+    n_correspondences: int
+    n_visible: int
+    rms_residual_m: float
+    median_abs_residual_m: float
+    inlier_fraction: float
+    energy: float
+
+    @property
+    def pose(self) -> Array:
+        return self.state.pose
+
+    @property
+    def transl(self) -> Array:
+        return self.state.transl
+
+    @property
+    def betas(self) -> Array:
+        return self.state.betas
+
+    def __bool__(self) -> bool:
+        return self.converged
+
+
+@dataclass(frozen=True, eq=False)
+class PreparedObservation:
+    """An :class:`Observation` with its k-d tree built (build once per frame, reuse across ICP iterations)."""
+
+    observation: Observation
+    tree: object = field(repr=False)
+    forward_world: Array = field(repr=False)
+
+
+def _kdtree(points: Array) -> object:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")  # pykdtree's OpenMP threads fight over 2 cores otherwise
+    from pykdtree.kdtree import KDTree
+
+    return KDTree(np.ascontiguousarray(points, dtype=np.float64), leafsize=16)
+
+
+def prepare_observations(observations: Sequence[Observation]) -> list[PreparedObservation]:
+    """Build the k-d trees of observations (those with no point are skipped)."""
+    out = []
+    for o in observations:
+        if o.n_points == 0:
+            continue
+        out.append(PreparedObservation(o, _kdtree(o.points_world), o.T_world_camera[:3, 2].copy()))
+    return out
+
+
+def visible_vertices(
+    vertices: Array,
+    normals: Array,
+    viewpoint: Array,
+    optical_axis: Array | None = None,
+    *,
+    cell_rad: float = 0.012,
+    depth_tol_m: float = 0.05,
+    candidates: IntArray | None = None,
+    min_view_cos: float = 0.0,
+) -> IntArray:
+    """Indices of vertices facing ``viewpoint`` and not hidden behind other vertices.
+
+    Facing means ``cos(angle between the normal and the direction to the viewpoint) > min_view_cos``: vertices
+    seen at grazing angles are dropped (the sensor samples them sparsely and badly, and their nearest measured
+    point lies off their tangent plane).
+
+    Self-occlusion by a z-buffer over angular cells of ``cell_rad`` radians seen from the viewpoint: a vertex is
+    visible when its range is within ``depth_tol_m`` of the nearest range in its cell (the whole mesh occludes).
+    vertices, normals : (V, 3); viewpoint : (3,); optical_axis : (3,) the camera's z axis (or toward the centroid).
+    """
+    ids = np.arange(vertices.shape[0]) if candidates is None else candidates
+    d = vertices - viewpoint
+    rng = np.linalg.norm(d, axis=1)
+    axis = optical_axis if optical_axis is not None else (vertices.mean(axis=0) - viewpoint)
+    z = axis / np.linalg.norm(axis)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    if np.linalg.norm(x) < 1e-6:
+        x = np.cross(z, [1.0, 0.0, 0.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    dz = d @ z
+    ok = dz > 1e-6
+    u = np.where(ok, (d @ x) / np.where(ok, dz, 1.0), 0.0)
+    v = np.where(ok, (d @ y) / np.where(ok, dz, 1.0), 0.0)
+    ok &= (np.abs(u) < 3.0) & (np.abs(v) < 3.0)  # within ±72° of the axis: bounds the z-buffer's size
+    u = np.where(ok, u, 0.0)
+    v = np.where(ok, v, 0.0)
+    iu = np.floor(u / cell_rad).astype(np.int64)
+    iv = np.floor(v / cell_rad).astype(np.int64)
+    iu -= iu.min()
+    iv -= iv.min()
+    w = int(iu.max()) + 1
+    cell = iv * w + iu
+    zbuf = np.full(int(cell.max()) + 1, np.inf)
+    np.minimum.at(zbuf, cell[ok], rng[ok])
+    facing = np.einsum("ij,ij->i", normals[ids], -d[ids]) > min_view_cos * rng[ids]
+    unoccluded = rng[ids] <= zbuf[cell[ids]] + depth_tol_m
+    return ids[facing & unoccluded & ok[ids]]
+
+
+def _inv_right_jacobian(phi: Array) -> Array:
+    """Inverse right Jacobian of SO(3) at rotation vectors phi (..., 3): d log(R exp(δ)) = Jr⁻¹ δ."""
+    th = np.linalg.norm(phi, axis=-1)[..., None, None]
+    K = skew(phi)
+    small = th < 1e-6
+    ths = np.where(small, 1.0, th)
+    coef = np.where(small, 1.0 / 12.0, 1.0 / ths**2 - (1.0 + np.cos(ths)) / (2.0 * ths * np.sin(ths)))
+    return np.eye(3) + 0.5 * K + coef * (K @ K)
+
+
+@dataclass
+class _Assoc:
+    ids: IntArray
+    points: Array
+    normals: Array
+    n_visible: int
+
+
+def _associate(
+    posed: PosedBody,
+    prepared: Sequence[PreparedObservation],
+    prune: float,
+    options: FitOptions,
+    candidates: IntArray | None,
+) -> _Assoc:
+    ids_all: list[IntArray] = []
+    pts_all: list[Array] = []
+    nrm_all: list[Array] = []
+    n_vis = 0
+    for po in prepared:
+        o = po.observation
+        vis = visible_vertices(
+            posed.vertices,
+            posed.normals,
+            o.viewpoint_world,
+            po.forward_world,
+            cell_rad=options.occlusion_cell_rad,
+            depth_tol_m=options.occlusion_depth_tol_m,
+            candidates=candidates,
+            min_view_cos=options.min_view_cos,
+        )
+        n_vis += vis.shape[0]
+        if vis.shape[0] == 0:
+            continue
+        dist, idx = po.tree.query(posed.vertices[vis], k=1, distance_upper_bound=prune)  # type: ignore[attr-defined]
+        ok = np.isfinite(dist) & (idx < o.n_points)
+        if options.normal_agreement > -1.0 and ok.any():
+            mn = o.normals_world[np.where(ok, idx, 0)]
+            agree = np.einsum("ij,ij->i", mn, posed.normals[vis])
+            known = np.einsum("ij,ij->i", mn, mn) > 0.5
+            ok &= ~known | (agree > options.normal_agreement)
+        ids_all.append(vis[ok])
+        pts_all.append(o.points_world[idx[ok]])
+        nrm_all.append(posed.normals[vis[ok]])
+    if ids_all:
+        return _Assoc(np.concatenate(ids_all), np.concatenate(pts_all), np.concatenate(nrm_all), n_vis)
+    return _Assoc(np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros((0, 3)), n_vis)
+
+
+def _tukey_weights(r: Array, c: float) -> Array:
+    x = r / c
+    return np.where(np.abs(x) < 1.0, (1.0 - x * x) ** 2, 0.0)
+
+
+def _tukey_rho(r: Array, c: float) -> Array:
+    x = np.minimum((r / c) ** 2, 1.0)
+    return (c * c / 6.0) * (1.0 - (1.0 - x) ** 3)
+
+
+def _normal_equations(
+    model: BodyModel,
+    posed: PosedBody,
+    ids: IntArray,
+    points: Array,
+    normals: Array,
+    c: float,
+    R_cur: Array,
+    betas: Array,
+    prior_state: BodyState,
+    R_prior: Array,
+    lim: JointLimits,
+    opt: FitOptions,
+    B: int,
+) -> tuple[Array, Array, float, Array, Array]:
+    """Gauss-Newton normal equations (H, g), energy, residuals r and IRLS weights w at ``posed``."""
+    J = model.n_joints
+    P = 3 + 3 * J + B
+    pose = posed.pose
+    transl = posed.transl
+    inv_sd2 = 1.0 / opt.sigma_data**2
+    r = np.einsum("ij,ij->i", normals, posed.vertices[ids] - points)
+    w = _tukey_weights(r, c)
+    Jd = point_to_plane_jacobian(model, posed, ids, normals)
+    if B:
+        Js = shape_jacobian(model, posed, ids)[:, :, :B]
+        Jd = np.concatenate([Jd, np.einsum("nab,na->nb", Js, normals)], axis=1)
+    Jw = Jd * (w * inv_sd2)[:, None]
+    H = Jw.T @ Jd
+    g = Jw.T @ r
+    energy = float(inv_sd2 * _tukey_rho(r, c).sum())
+    # Temporal priors toward the prediction.
+    if opt.sigma_translation is not None:
+        wt = 1.0 / opt.sigma_translation**2
+        e = transl - prior_state.transl
+        H[:3, :3] += wt * np.eye(3)
+        g[:3] += wt * e
+        energy += wt * float(e @ e)
+    if opt.sigma_rotation is not None:
+        wq = 1.0 / opt.sigma_rotation**2
+        e_rot = matrix_to_rotvec(np.swapaxes(R_prior, -1, -2) @ R_cur)  # (J, 3)
+        Jr = _inv_right_jacobian(e_rot)  # (J, 3, 3)
+        wk = np.full(J, wq)
+        wk[0] = 0.25 * wq  # whole-body turns are well observed: a weaker pull on the root
+        JtJ = np.einsum("kab,kac->kbc", Jr, Jr) * wk[:, None, None]
+        Jte = np.einsum("kab,ka->kb", Jr, e_rot) * wk[:, None]
+        for k in range(J):
+            sl = slice(3 + 3 * k, 6 + 3 * k)
+            H[sl, sl] += JtJ[k]
+            g[sl] += Jte[k]
+        energy += float(np.sum(wk * np.sum(e_rot**2, axis=1)))
+    # Joint limits (soft, in the normal equations), with the Jacobian of the rotation vector itself.
+    wl = 1.0 / opt.sigma_limits**2
+    viol_lo = pose < lim.lo
+    viol_hi = pose > lim.hi
+    if np.any(viol_lo | viol_hi):
+        Jrp = _inv_right_jacobian(pose)
+        ev = np.where(viol_lo, pose - lim.lo, np.where(viol_hi, pose - lim.hi, 0.0))
+        for kk in np.nonzero(np.any(viol_lo | viol_hi, axis=1))[0]:
+            k = int(kk)
+            rows = np.nonzero(viol_lo[k] | viol_hi[k])[0]
+            Jk = Jrp[k][rows]
+            sl = slice(3 + 3 * k, 6 + 3 * k)
+            H[sl, sl] += wl * Jk.T @ Jk
+            g[sl] += wl * Jk.T @ ev[k, rows]
+            energy += wl * float(ev[k, rows] @ ev[k, rows])
+    if B:
+        ws = 1.0 / opt.sigma_shape**2
+        sb = slice(3 + 3 * J, P)
+        H[sb, sb] += ws * np.eye(B)
+        g[sb] += ws * betas[:B]
+        energy += ws * float(betas[:B] @ betas[:B])
+    return H, g, energy, r, w
+
+
+def gauss_newton_step(
+    model: BodyModel,
+    state: BodyState,
+    vertex_ids: IntArray,
+    points: Array,
+    *,
+    prior: BodyState | None = None,
+    limits: JointLimits | None = None,
+    options: FitOptions | None = None,
+    iteration: int = 0,
+) -> Array:
+    """One undamped Gauss-Newton step for fixed correspondences (``vertex_ids[i]`` ↔ ``points[i]``).
+
+    The model normals at ``state`` are the residual planes. Returns the step (3 + 3J [+ n_shape],) in the layout
+    of :func:`kinemesh_core.body_model.point_to_plane_jacobian` (shape last when ``options.fit_shape``); apply
+    it as ``transl += step[:3]``, ``R_k ← R_k exp([step_k]×)``, ``betas[:n] += step[3+3J:]``.
+    """
+    opt = options or FitOptions()
+    lim = (
+        limits
+        if limits is not None
+        else JointLimits(np.full(state.pose.shape, -np.inf), np.full(state.pose.shape, np.inf))
+    )
+    posed = forward(model, state.betas, state.pose, state.transl)
+    B = min(opt.n_shape, model.n_betas) if opt.fit_shape else 0
+    ids = np.asarray(vertex_ids, dtype=np.int64)
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.shape != (ids.shape[0], 3):
+        raise ValueError(f"points must be ({ids.shape[0]}, 3), got {pts.shape}")
+    pr = prior if prior is not None else state
+    H, g, _, _, _ = _normal_equations(
+        model,
+        posed,
+        ids,
+        pts,
+        posed.normals[ids],
+        opt.tukey_c(iteration),
+        rotvec_to_matrix(state.pose),
+        posed.betas,
+        pr,
+        rotvec_to_matrix(pr.pose),
+        lim,
+        opt,
+        B,
+    )
+    return np.asarray(-np.linalg.solve(H, g))
+
+
+def data_energy(
+    model: BodyModel,
+    prepared: Sequence[PreparedObservation],
+    state: BodyState,
+    *,
+    options: FitOptions | None = None,
+    candidates: IntArray | None = None,
+) -> tuple[float, int]:
+    """Robust data energy (mean Tukey loss over visible vertices, unmatched counted at the cap) and matches.
+
+    Used to score initialization hypotheses: lower is better.
+    """
+    opt = options or FitOptions()
+    posed = forward(model, state.betas, state.pose, state.transl)
+    c = opt.tukey_c(len(opt.tukey_schedule) - 1)
+    prune = opt.prune(0)
+    asc = _associate(posed, prepared, prune, opt, candidates)
+    cap = c * c / 6.0
+    if asc.n_visible == 0:
+        return float("inf"), 0
+    r = np.einsum("ij,ij->i", asc.normals, posed.vertices[asc.ids] - asc.points)
+    rho = _tukey_rho(r, c)
+    total = float(rho.sum() + cap * (asc.n_visible - asc.ids.shape[0]))
+    return total / asc.n_visible, int(asc.ids.shape[0])
+
+
+def fit(
+    model: BodyModel,
+    observations: Sequence[Observation] | Sequence[PreparedObservation],
+    start: BodyState,
+    *,
+    prior: BodyState | None = None,
+    limits: JointLimits | None = None,
+    options: FitOptions | None = None,
+    candidates: IntArray | None = None,
+    free_joints: NDArray[np.bool_] | None = None,
+) -> FitResult:
+    """Fit pose (and shape when ``options.fit_shape``) to one or several observations by ICP + Gauss-Newton.
+
+    Parameters
+    ----------
+    model : the body model.
+    observations : one per sensor (or per sensor and frame, all assumed simultaneous); pass
+        :func:`prepare_observations` output to reuse k-d trees.
+    start : the starting parameters (e.g. the predicted pose).
+    prior : the parameters the temporal priors pull toward (default: ``start``).
+    limits : joint limits (default :func:`default_joint_limits`); pass ``JointLimits`` with ±inf to disable.
+    options : :class:`FitOptions`.
+    candidates : (m,) vertex ids taking part in the data term (default: all). A subsample speeds up tracking.
+    free_joints : (J,) bool, joints whose rotation is optimised (default: all).
+
+    Returns
+    -------
+    FitResult
+    """
+    opt = options or FitOptions()
+    if start.pose.shape != (model.n_joints, 3):
+        raise ValueError(f"start.pose must be ({model.n_joints}, 3), got {start.pose.shape}")
+    lim = limits if limits is not None else default_joint_limits(model)
+    if any(isinstance(o, Observation) for o in observations):
+        prepared = prepare_observations([o for o in observations if isinstance(o, Observation)])
+    else:
+        prepared = [o for o in observations if isinstance(o, PreparedObservation)]
+    prior_state = prior if prior is not None else start
+    J = model.n_joints
+    B = min(opt.n_shape, model.n_betas) if opt.fit_shape else 0
+    P = 3 + 3 * J + B
+    free = np.ones(J, dtype=bool) if free_joints is None else np.asarray(free_joints, dtype=bool)
+    pose = clamp_to_limits(start.pose, lim)
+    transl = start.transl.copy()
+    betas = np.zeros(model.n_betas)
+    betas[: start.betas.shape[0]] = start.betas[: model.n_betas]
+    R_prior = rotvec_to_matrix(prior_state.pose)
+
+    mask = np.ones(P, dtype=bool)
+    mask[3 : 3 + 3 * J][~np.repeat(free, 3)] = False
+
+    reason = "max_iterations"
+    converged = False
+    it = 0
+    last_r = np.zeros(0)
+    last_w = np.zeros(0)
+    n_vis = 0
+    n_corr = 0
+    energy = float("nan")
+    for it in range(1, opt.max_iterations + 1):
+        posed = forward(model, betas, pose, transl)
+        asc = _associate(posed, prepared, opt.prune(it - 1), opt, candidates)
+        n_vis = asc.n_visible
+        n_corr = int(asc.ids.shape[0])
+        if n_corr < opt.min_correspondences:
+            reason = f"too few correspondences ({n_corr} < {opt.min_correspondences})"
+            converged = False
+            break
+        c = opt.tukey_c(it - 1)
+        R_cur = rotvec_to_matrix(pose)
+        H, g, energy, r, w = _normal_equations(
+            model, posed, asc.ids, asc.points, asc.normals, c, R_cur, betas, prior_state, R_prior, lim, opt, B
+        )
+        last_r, last_w = r, w
+        Hm = H[np.ix_(mask, mask)]
+        gm = g[mask]
+        Hm[np.diag_indices_from(Hm)] += opt.damping * (1.0 + np.diag(Hm))
+        try:
+            step_m = -np.linalg.solve(Hm, gm)
+        except np.linalg.LinAlgError:
+            reason = "singular normal equations"
+            converged = False
+            break
+        if not np.all(np.isfinite(step_m)):
+            reason = "non-finite step"
+            break
+        step = np.zeros(P)
+        step[mask] = step_m
+        # Trust region: limit the largest joint rotation and the translation of one step.
+        dq = step[3 : 3 + 3 * J].reshape(J, 3)
+        ang = np.linalg.norm(dq, axis=1)
+        scale = min(1.0, opt.max_step_rad / max(float(ang.max()), 1e-12))
+        tnorm = float(np.linalg.norm(step[:3]))
+        scale = min(scale, opt.max_step_m / max(tnorm, 1e-12))
+        step *= scale
+        transl = transl + step[:3]
+        R_new = R_cur @ rotvec_to_matrix(step[3 : 3 + 3 * J].reshape(J, 3))
+        pose = clamp_to_limits(matrix_to_rotvec(R_new), lim)
+        if B:
+            betas[:B] += step[3 + 3 * J :]
+        size = max(float(np.abs(step[:3]).max()), float(ang.max() * scale) * 0.1)
+        if size < opt.converge_step and it >= min(len(opt.tukey_schedule), opt.max_iterations):
+            converged = True
+            reason = "converged"
+            break
+    else:
+        converged = True
+        reason = "max_iterations"
+    state = BodyState(pose=pose, transl=transl, betas=betas)
+    inl = float(np.count_nonzero(last_w > 0) / max(n_vis, 1))
+    return FitResult(
+        converged=converged,
+        reason=reason,
+        state=state,
+        iterations=it,
+        n_correspondences=n_corr,
+        n_visible=n_vis,
+        rms_residual_m=float(np.sqrt(np.mean(last_r**2))) if last_r.size else float("nan"),
+        median_abs_residual_m=float(np.median(np.abs(last_r))) if last_r.size else float("nan"),
+        inlier_fraction=inl,
+        energy=energy,
+    )

@@ -1,0 +1,206 @@
+"""Depth frames to world-frame observations for the body fit.
+
+One depth map (uint16 millimetres of z-depth, 0 = invalid) from one calibrated sensor becomes an
+:class:`Observation`: world points, their normals estimated on the depth grid, the sensor's centre in the world
+(kept for visibility tests of the model) and the frame's master time.
+
+The steps, all vectorised over the pixel grid:
+
+1. **Downsample** by a pixel stride (``stride=2`` keeps one pixel in four: ~5k body points a frame for a
+   Kinect v2 at 2-3 m, plenty for a 7k-vertex model, and a 4x cheaper nearest-neighbour search).
+2. **Range gate** to the sensor's valid range.
+3. **Flying pixels**: a pixel whose depth differs from any of its four grid neighbours by more than
+   ``edge_jump_m + edge_jump_rel * z`` is dropped. Time-of-flight sensors mix foreground and background at
+   depth edges, producing points floating between the two surfaces; dropping the one-pixel rim of every depth
+   edge removes them together with a few genuine edge points (edge points are also the noisiest ones).
+4. **World frame** with ``T_world_camera``; **crop** to the capture volume (an axis-aligned box) and remove the
+   **floor** (points below ``floor_margin_m``, and points whose normal is near-vertical close to the floor).
+5. **Normals** from the cross product of the grid neighbours' differences, oriented toward the sensor.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from kinemesh_core.camera import CameraIntrinsics
+
+Array = NDArray[np.float64]
+
+__all__ = [
+    "DepthProjector",
+    "Observation",
+    "ObservationOptions",
+    "crop_to_box",
+    "merge_observations",
+]
+
+
+@dataclass(frozen=True)
+class ObservationOptions:
+    """How depth frames become observations. Distances in metres.
+
+    ``volume_min``/``volume_max`` bound the capture volume in the world frame (z up, floor at 0).
+    """
+
+    stride: int = 2
+    edge_jump_m: float = 0.03
+    edge_jump_rel: float = 0.02
+    floor_margin_m: float = 0.02
+    volume_min: tuple[float, float, float] = (-np.inf, -np.inf, -np.inf)
+    volume_max: tuple[float, float, float] = (np.inf, np.inf, 2.6)
+    compute_normals: bool = True
+
+    def __post_init__(self) -> None:
+        if self.stride < 1:
+            raise ValueError(f"stride must be >= 1, got {self.stride}")
+        if self.edge_jump_m <= 0 or self.edge_jump_rel < 0:
+            raise ValueError(
+                f"edge_jump_m must be > 0 and edge_jump_rel >= 0, got {self.edge_jump_m}, {self.edge_jump_rel}"
+            )
+        if len(self.volume_min) != 3 or len(self.volume_max) != 3:
+            raise ValueError("volume_min and volume_max must have 3 coordinates")
+
+
+@dataclass(frozen=True)
+class Observation:
+    """Measured points of one depth frame in the world frame.
+
+    points_world : (n, 3) float64; normals_world : (n, 3) float64 unit normals oriented toward the sensor
+    (zeros where unknown); viewpoint_world : (3,) the sensor's optical centre.
+    """
+
+    points_world: Array
+    normals_world: Array
+    viewpoint_world: Array
+    t_master_ns: int = 0
+    sensor_id: str = ""
+    T_world_camera: Array = field(default_factory=lambda: np.eye(4))
+
+    @property
+    def n_points(self) -> int:
+        return int(self.points_world.shape[0])
+
+
+class DepthProjector:
+    """Per-sensor precomputed rays: ``projector(depth_mm, t_master_ns)`` -> :class:`Observation`.
+
+    Parameters
+    ----------
+    intrinsics : the depth camera's intrinsics (its valid range gates the depth).
+    T_world_camera : (4, 4) the depth camera's pose from the calibration.
+    options : :class:`ObservationOptions`.
+    sensor_id : a name carried into each observation.
+    """
+
+    def __init__(
+        self,
+        intrinsics: CameraIntrinsics,
+        T_world_camera: ArrayLike,
+        options: ObservationOptions | None = None,
+        sensor_id: str = "",
+    ) -> None:
+        T = np.asarray(T_world_camera, dtype=np.float64)
+        if T.shape != (4, 4):
+            raise ValueError(f"T_world_camera must be (4, 4), got {T.shape}")
+        self.intrinsics = intrinsics
+        self.T_world_camera = T
+        self.options = options or ObservationOptions()
+        self.sensor_id = sensor_id
+        s = self.options.stride
+        rays = intrinsics.pixel_grid_rays()[::s, ::s]
+        self._rays = np.ascontiguousarray(rays)
+        self._shape = rays.shape[:2]
+
+    @property
+    def viewpoint_world(self) -> Array:
+        return self.T_world_camera[:3, 3].copy()
+
+    def __call__(self, depth_mm: ArrayLike, t_master_ns: int = 0) -> Observation:
+        """Turn one depth frame (H, W) uint16 mm (or float mm) into an :class:`Observation`."""
+        d = np.asarray(depth_mm)
+        K = self.intrinsics
+        if d.shape != (K.height, K.width):
+            raise ValueError(f"depth frame must be {K.height}x{K.width}, got {d.shape}")
+        o = self.options
+        s = o.stride
+        z = d[::s, ::s].astype(np.float64) * 1e-3
+        valid = (z > max(K.min_depth_m, 1e-6)) & (z < K.max_depth_m) & np.isfinite(z)
+        zf = np.where(valid, z, np.nan)
+        # Flying pixels and depth edges: compare with the four grid neighbours (NaN neighbours count as edges).
+        thr = o.edge_jump_m + o.edge_jump_rel * np.nan_to_num(zf, nan=0.0)
+        bad = np.zeros(zf.shape, dtype=bool)
+        with np.errstate(invalid="ignore"):
+            dv = np.abs(np.diff(zf, axis=0))
+            dh = np.abs(np.diff(zf, axis=1))
+            jv = ~(dv <= thr[1:, :])
+            jh = ~(dh <= thr[:, 1:])
+        bad[1:, :] |= jv
+        bad[:-1, :] |= jv
+        bad[:, 1:] |= jh
+        bad[:, :-1] |= jh
+        keep = valid & ~bad
+        pts_cam = self._rays * zf[..., None]
+        normals_cam = None
+        if o.compute_normals:
+            # Central differences on the grid; border pixels use zeros (they are few and get dropped below).
+            gx = np.zeros_like(pts_cam)
+            gy = np.zeros_like(pts_cam)
+            gx[:, 1:-1] = pts_cam[:, 2:] - pts_cam[:, :-2]
+            gy[1:-1, :] = pts_cam[2:, :] - pts_cam[:-2, :]
+            n = np.cross(gx, gy)
+            norm = np.linalg.norm(n, axis=-1)
+            okn = np.isfinite(norm) & (norm > 1e-12)
+            keep &= okn
+            normals_cam = n[keep] / norm[keep][:, None]
+        p = pts_cam[keep]
+        R = self.T_world_camera[:3, :3]
+        t = self.T_world_camera[:3, 3]
+        pw = p @ R.T + t
+        if normals_cam is not None:
+            nw = normals_cam @ R.T
+            # Orient toward the sensor.
+            flip = np.einsum("ij,ij->i", nw, t - pw) < 0
+            nw[flip] *= -1.0
+        else:
+            nw = np.zeros_like(pw)
+        m = _box_mask(pw, o.volume_min, o.volume_max) & (pw[:, 2] > o.floor_margin_m)
+        return Observation(
+            points_world=np.ascontiguousarray(pw[m]),
+            normals_world=np.ascontiguousarray(nw[m]),
+            viewpoint_world=t.copy(),
+            t_master_ns=int(t_master_ns),
+            sensor_id=self.sensor_id,
+            T_world_camera=self.T_world_camera,
+        )
+
+
+def _box_mask(points: Array, lo: ArrayLike, hi: ArrayLike) -> NDArray[np.bool_]:
+    lo_a = np.asarray(lo, dtype=np.float64)
+    hi_a = np.asarray(hi, dtype=np.float64)
+    return np.all((points >= lo_a) & (points <= hi_a), axis=1)
+
+
+def crop_to_box(obs: Observation, lo: ArrayLike, hi: ArrayLike) -> Observation:
+    """Keep the points of ``obs`` inside the axis-aligned box [lo, hi] (world frame)."""
+    m = _box_mask(obs.points_world, lo, hi)
+    return Observation(
+        points_world=obs.points_world[m],
+        normals_world=obs.normals_world[m],
+        viewpoint_world=obs.viewpoint_world,
+        t_master_ns=obs.t_master_ns,
+        sensor_id=obs.sensor_id,
+        T_world_camera=obs.T_world_camera,
+    )
+
+
+def merge_observations(observations: list[Observation]) -> tuple[Array, Array]:
+    """Concatenate points and normals of several observations: (n, 3), (n, 3)."""
+    if not observations:
+        raise ValueError("merge_observations needs at least one observation")
+    return (
+        np.concatenate([o.points_world for o in observations]),
+        np.concatenate([o.normals_world for o in observations]),
+    )

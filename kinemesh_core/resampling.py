@@ -1,0 +1,104 @@
+"""Resampling the asynchronous fitted poses at a regular rate (DESIGN 4.5).
+
+The tracker produces one pose per depth frame, at each frame's own master time (about 120 irregular samples a
+second with four 30 Hz sensors). The output is a regular sequence: every joint's local rotation interpolated by
+SLERP between the two fitted frames around each output time, the root translation linearly. Output times lie in
+``[t_first, t_last]`` on the grid ``t_first + k / rate`` (no extrapolation). Beside each output frame the result
+keeps the gap to the nearest fitted frame and that frame's index, so consumers can grey out poorly supported
+stretches (e.g. a lost track).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from kinemesh_core.transforms import quat_slerp, quat_wxyz_to_rotvec, rotvec_to_quat_wxyz
+
+Array = NDArray[np.float64]
+
+__all__ = ["ResampledSequence", "resample_poses"]
+
+
+@dataclass(frozen=True)
+class ResampledSequence:
+    """A pose sequence on a regular time grid.
+
+    t_master_ns : (T,) int64; poses : (T, J, 3) local rotation vectors; transl : (T, 3);
+    nearest_fit : (T,) int64 index of the nearest fitted frame; gap_s : (T,) seconds to it; rate_hz.
+    """
+
+    t_master_ns: NDArray[np.int64]
+    poses: Array
+    transl: Array
+    nearest_fit: NDArray[np.int64]
+    gap_s: Array
+    rate_hz: float
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.t_master_ns.shape[0])
+
+
+def resample_poses(
+    t_master_ns: ArrayLike,
+    poses: ArrayLike,
+    transl: ArrayLike,
+    *,
+    rate_hz: float = 60.0,
+    t_start_ns: int | None = None,
+) -> ResampledSequence:
+    """SLERP per joint and linear translation onto a regular grid.
+
+    Parameters
+    ----------
+    t_master_ns : (K,) int64 fitted frames' times (strictly increasing after sorting; duplicates are dropped).
+    poses : (K, J, 3) local rotation vectors; transl : (K, 3).
+    rate_hz : output rate in (0, 1000].
+    t_start_ns : first output time (default: the first fitted time).
+    """
+    t = np.asarray(t_master_ns, dtype=np.int64)
+    P = np.asarray(poses, dtype=np.float64)
+    tr = np.asarray(transl, dtype=np.float64)
+    if t.ndim != 1 or t.shape[0] < 1:
+        raise ValueError(f"t_master_ns must be a non-empty (K,) array, got shape {t.shape}")
+    if P.ndim != 3 or P.shape[0] != t.shape[0] or P.shape[2] != 3:
+        raise ValueError(f"poses must be (K={t.shape[0]}, J, 3), got {P.shape}")
+    if tr.shape != (t.shape[0], 3):
+        raise ValueError(f"transl must be (K={t.shape[0]}, 3), got {tr.shape}")
+    if not 0 < rate_hz <= 1000:
+        raise ValueError(f"rate_hz must be in (0, 1000], got {rate_hz}")
+    order = np.argsort(t, kind="stable")
+    t, P, tr = t[order], P[order], tr[order]
+    keep = np.concatenate([[True], np.diff(t) > 0])
+    t, P, tr = t[keep], P[keep], tr[keep]
+    t0 = int(t[0]) if t_start_ns is None else int(t_start_ns)
+    step_ns = 1e9 / rate_hz
+    n = int(np.floor((int(t[-1]) - t0) / step_ns + 1e-9)) + 1 if t[-1] >= t0 else 0
+    out_t = (t0 + np.round(np.arange(max(n, 0)) * step_ns)).astype(np.int64)
+    if out_t.shape[0] == 0:
+        raise ValueError("no output time lies within the fitted frames' span")
+    if t.shape[0] == 1:
+        J = P.shape[1]
+        return ResampledSequence(
+            out_t,
+            np.broadcast_to(P[0], (out_t.shape[0], J, 3)).copy(),
+            np.broadcast_to(tr[0], (out_t.shape[0], 3)).copy(),
+            np.zeros(out_t.shape[0], dtype=np.int64),
+            np.abs(out_t - t[0]) * 1e-9,
+            float(rate_hz),
+        )
+    hi = np.clip(np.searchsorted(t, out_t, side="right"), 1, t.shape[0] - 1)
+    lo = hi - 1
+    # Relative times in float seconds from t0 (int64 differences first: exact).
+    dt = (t[hi] - t[lo]).astype(np.float64)
+    u = np.clip((out_t - t[lo]).astype(np.float64) / dt, 0.0, 1.0)
+    q = rotvec_to_quat_wxyz(P)  # (K, J, 4)
+    qi = quat_slerp(q[lo], q[hi], u[:, None])
+    poses_out = quat_wxyz_to_rotvec(qi)
+    transl_out = tr[lo] + u[:, None] * (tr[hi] - tr[lo])
+    near = np.where(u < 0.5, lo, hi)
+    gap = np.abs(out_t - t[near]).astype(np.float64) * 1e-9
+    return ResampledSequence(out_t, poses_out, transl_out, order[keep][near].astype(np.int64), gap, float(rate_hz))

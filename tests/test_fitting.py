@@ -1,0 +1,162 @@
+"""Fitting: GN step against finite differences, recovery from noiseless depth maps, joint limits, failures."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from _fitting_fixtures import (
+    camera_ring,
+    exterior_vertices,
+    kinect,
+    render_depth_mm,
+    standing_root,
+    standing_transl,
+    subdivided,
+)
+
+from kinemesh_core.body_model import forward, synthetic_smpl_like
+from kinemesh_core.fitting import (
+    BodyState,
+    FitOptions,
+    clamp_to_limits,
+    default_joint_limits,
+    fit,
+    gauss_newton_step,
+    prepare_observations,
+)
+from kinemesh_core.observations import DepthProjector, Observation
+from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
+
+
+@pytest.fixture(scope="module")
+def fine_model():  # type: ignore[no-untyped-def]
+    return subdivided(synthetic_smpl_like(), 2)
+
+
+def _truth_pose(model, seed: int = 0):  # type: ignore[no-untyped-def]
+    rng = np.random.default_rng(seed)
+    pose = 0.15 * rng.standard_normal((model.n_joints, 3))
+    pose[0] = standing_root(0.4)
+    return clamp_to_limits(pose, default_joint_limits(model)), standing_transl(model, 0.1, -0.05)
+
+
+def test_gauss_newton_step_matches_finite_difference_step() -> None:
+    m = synthetic_smpl_like()
+    rng = np.random.default_rng(1)
+    pose, tr = _truth_pose(m)
+    truth = forward(m, None, pose, tr)
+    st = BodyState(
+        pose + 0.03 * rng.standard_normal(pose.shape), tr + np.array([0.01, -0.01, 0.0]), np.zeros(m.n_betas)
+    )
+    ids = np.arange(0, m.n_vertices, 2)
+    pts = truth.vertices[ids] + 0.002 * rng.standard_normal((ids.size, 3))
+    opt = FitOptions(sigma_rotation=None, sigma_translation=None, tukey_schedule=(10.0,))
+    step = gauss_newton_step(m, st, ids, pts, options=opt)
+    n0 = forward(m, None, st.pose, st.transl).normals[ids]
+
+    def resid(x: np.ndarray) -> np.ndarray:
+        R = rotvec_to_matrix(st.pose) @ rotvec_to_matrix(x[3:].reshape(-1, 3))
+        p = forward(m, None, matrix_to_rotvec(R), st.transl + x[:3])
+        return np.einsum("ij,ij->i", n0, p.vertices[ids] - pts)
+
+    P = 3 + 3 * m.n_joints
+    Jn = np.zeros((ids.size, P))
+    h = 1e-6
+    for i in range(P):
+        e = np.zeros(P)
+        e[i] = h
+        Jn[:, i] = (resid(e) - resid(-e)) / (2 * h)
+    # Tukey weights with a huge c are ~1 but not exactly: use the same weights in the reference solve.
+    r0 = resid(np.zeros(P))
+    w = (1 - (r0 / 10.0) ** 2) ** 2
+    ref = -np.linalg.solve((Jn * w[:, None]).T @ Jn, (Jn * w[:, None]).T @ r0)
+    err = float(np.abs(step - ref).max())
+    assert err < 1e-4 * max(1.0, float(np.abs(ref).max())), f"GN step differs from the FD step by {err:.2e}"
+
+
+def test_recovers_known_pose_from_noiseless_depth_maps(fine_model) -> None:  # type: ignore[no-untyped-def]
+    m = fine_model
+    pose, tr = _truth_pose(m)
+    truth = forward(m, None, pose, tr)
+    K = kinect()
+    obs = [DepthProjector(K, T)(render_depth_mm(truth.vertices, m.faces, K, T)) for T in camera_ring(4)]
+    rng = np.random.default_rng(5)
+    start = BodyState(
+        pose + 0.05 * rng.standard_normal(pose.shape), tr + np.array([0.025, 0.015, -0.01]), np.zeros(m.n_betas)
+    )
+    res = fit(
+        m,
+        prepare_observations(obs),
+        start,
+        candidates=exterior_vertices(m),
+        options=FitOptions(max_iterations=15, sigma_rotation=None, sigma_translation=None),
+    )
+    got = forward(m, None, res.pose, res.transl)
+    start_err = 1000 * np.linalg.norm(forward(m, None, start.pose, start.transl).joints - truth.joints, axis=1).mean()
+    err = 1000 * np.linalg.norm(got.joints - truth.joints, axis=1).mean()
+    assert res.converged, res.reason
+    assert err < 5.0, f"MPJPE after the fit {err:.2f} mm (start {start_err:.1f} mm), bar 5 mm"
+    assert res.rms_residual_m < 0.008, f"rms point-to-plane residual {res.rms_residual_m * 1000:.1f} mm"
+
+
+def test_knee_limits_follow_the_model_frame_and_forbid_hyperextension() -> None:
+    m = synthetic_smpl_like()
+    lim = default_joint_limits(m)
+    k = m.joint_names.index("left_knee")
+    a = m.joint_names.index("left_ankle")
+    # Allowed flexion (+x in the y-up frame, z forward) moves the ankle backward (-z).
+    p = np.zeros((m.n_joints, 3))
+    p[k] = [1.0, 0.0, 0.0]
+    rest = forward(m).joints[a]
+    bent = forward(m, None, clamp_to_limits(p, lim)).joints[a]
+    assert bent[2] < rest[2] - 0.1, f"flexion moved the ankle by {bent - rest} (expected backward, -z)"
+    # Backward bending is clamped to the 0.1 rad allowance.
+    p[k] = [-1.0, 0.0, 0.0]
+    assert clamp_to_limits(p, lim)[k, 0] == pytest.approx(-0.1)
+
+
+def test_fit_never_leaves_the_joint_limits() -> None:
+    m = synthetic_smpl_like()
+    lim = default_joint_limits(m)
+    k = m.joint_names.index("right_knee")
+    pose, tr = _truth_pose(m, seed=3)
+    bad = pose.copy()
+    bad[k] = [-0.9, 0.0, 0.0]  # a knee bent backwards
+    truth = forward(m, None, bad, tr)
+    K = kinect()
+    obs = [DepthProjector(K, T)(render_depth_mm(truth.vertices, m.faces, K, T)) for T in camera_ring(3)]
+    res = fit(m, obs, BodyState(pose, tr, np.zeros(m.n_betas)), options=FitOptions(max_iterations=6))
+    assert np.all(res.pose >= lim.lo - 1e-9) and np.all(res.pose <= lim.hi + 1e-9), "fit left the joint limits"
+    assert res.pose[k, 0] >= -0.1 - 1e-9, f"knee hyper-extended to {res.pose[k, 0]:.2f} rad"
+
+
+def test_too_few_correspondences_is_a_typed_failure() -> None:
+    m = synthetic_smpl_like()
+    pose, tr = _truth_pose(m)
+    far = Observation(np.array([[10.0, 10.0, 1.0], [10.0, 10.1, 1.0]]), np.zeros((2, 3)), np.array([12.0, 10.0, 1.5]))
+    res = fit(m, [far], BodyState(pose, tr, np.zeros(m.n_betas)))
+    assert not res.converged and "too few correspondences" in res.reason, res.reason
+    assert not bool(res)
+
+
+def test_shape_is_recovered_with_several_views(fine_model) -> None:  # type: ignore[no-untyped-def]
+    m = fine_model
+    pose, tr = _truth_pose(m, seed=2)
+    betas = np.zeros(m.n_betas)
+    betas[:2] = [1.0, -0.8]
+    truth = forward(m, betas, pose, tr)
+    K = kinect()
+    obs = [DepthProjector(K, T)(render_depth_mm(truth.vertices, m.faces, K, T)) for T in camera_ring(4)]
+    res = fit(
+        m,
+        obs,
+        BodyState(pose, tr, np.zeros(m.n_betas)),
+        candidates=exterior_vertices(m),
+        options=FitOptions(fit_shape=True, n_shape=4, max_iterations=10, sigma_rotation=None, sigma_translation=None),
+    )
+    got = forward(m, res.betas, res.pose, res.transl)
+    v_err = 1000 * np.linalg.norm(got.vertices - truth.vertices, axis=1).mean()
+    v_start = 1000 * np.linalg.norm(forward(m, None, pose, tr).vertices - truth.vertices, axis=1).mean()
+    assert v_err < 0.4 * v_start and v_err < 8.0, (
+        f"vertex error {v_err:.1f} mm after the shape fit (start {v_start:.1f})"
+    )

@@ -1,0 +1,63 @@
+"""Depth frames to world points: geometry, floor removal, flying pixels, crop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from _fitting_fixtures import look_at
+
+from kinemesh_core.camera import kinect_v2_depth
+from kinemesh_core.observations import DepthProjector, ObservationOptions, crop_to_box
+
+
+def _scene_depth() -> tuple[np.ndarray, np.ndarray]:
+    K = kinect_v2_depth()
+    T = look_at(np.array([2.5, 0.0, 1.5]), np.array([0.0, 0.0, 0.8]))
+    # A floor (z = 0) and a box-shaped wall patch 0.6 m wide at x = 0 (a plane facing +x), rendered analytically.
+    rays = K.pixel_grid_rays() @ T[:3, :3].T  # world directions per pixel (z-camera = 1)
+    o = T[:3, 3]
+    t_floor = np.where(rays[..., 2] < 0, -o[2] / np.where(rays[..., 2] < 0, rays[..., 2], -1), np.inf)
+    t_wall = np.where(rays[..., 0] < 0, -o[0] / np.where(rays[..., 0] < 0, rays[..., 0], -1), np.inf)
+    hit_wall = o + t_wall[..., None] * rays
+    on_wall = (np.abs(hit_wall[..., 1]) < 0.3) & (hit_wall[..., 2] > 0.2) & (hit_wall[..., 2] < 1.8)
+    t = np.where(on_wall & (t_wall < t_floor), t_wall, t_floor)
+    depth = np.where(np.isfinite(t), np.round(t * 1000), 0).astype(np.uint16)  # t is z-depth (z-camera = 1)
+    return depth, T
+
+
+def test_points_land_on_the_scene_and_the_floor_is_removed() -> None:
+    depth, T = _scene_depth()
+    proj = DepthProjector(kinect_v2_depth(), T, ObservationOptions(stride=2), sensor_id="s0")
+    obs = proj(depth, t_master_ns=123)
+    assert obs.n_points > 500 and obs.t_master_ns == 123 and obs.sensor_id == "s0"
+    assert obs.points_world[:, 2].min() > 0.02, "floor points left"
+    assert np.abs(obs.points_world[:, 0]).max() < 0.01, (
+        f"wall points off the plane by {np.abs(obs.points_world[:, 0]).max():.3f} m"
+    )
+    # Normals face the sensor (+x for this wall).
+    assert np.median(obs.normals_world[:, 0]) > 0.95
+    assert np.allclose(obs.viewpoint_world, T[:3, 3])
+
+
+def test_flying_pixels_between_surfaces_are_dropped() -> None:
+    depth, T = _scene_depth()
+    d = depth.astype(np.float64)
+    # Mixed pixels: one column of each wall edge averaged with the background behind it.
+    wall = (d > 0) & (d < 2400)
+    edge = wall & ~np.roll(wall, 1, axis=1)
+    d[np.roll(edge, -1, axis=1)] = (d[edge] + 3000.0) / 2.0 if edge.any() else d[np.roll(edge, -1, axis=1)]
+    obs = DepthProjector(kinect_v2_depth(), T, ObservationOptions(stride=1))(d.astype(np.uint16))
+    off = np.abs(obs.points_world[:, 0])
+    floating = (off > 0.03) & (obs.points_world[:, 2] > 0.2)
+    assert floating.sum() < 5, f"{floating.sum()} flying points kept"
+
+
+def test_crop_and_validation() -> None:
+    depth, T = _scene_depth()
+    obs = DepthProjector(kinect_v2_depth(), T)(depth)
+    c = crop_to_box(obs, (-1, -0.1, 0), (1, 0.1, 3))
+    assert c.n_points < obs.n_points and np.abs(c.points_world[:, 1]).max() <= 0.1
+    with pytest.raises(ValueError, match="depth frame"):
+        DepthProjector(kinect_v2_depth(), T)(np.zeros((10, 10), np.uint16))
+    with pytest.raises(ValueError, match="stride"):
+        ObservationOptions(stride=0)
