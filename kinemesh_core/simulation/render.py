@@ -54,7 +54,7 @@ __all__ = [
 F32 = NDArray[np.float32]
 F64 = NDArray[np.float64]
 
-_DEFAULT_BODY_RGB = (0.78, 0.58, 0.47)
+_DEFAULT_BODY_RGB = (0.78, 0.58, 0.47)  # RGB; reversed to BGR where pixels are written
 _BACKGROUND_RGB = (0.22, 0.23, 0.25)
 
 
@@ -257,18 +257,24 @@ class FrameRenderer:
         self.T_world_color = T @ sensor.T_depth_color
         self.T_color_world = invert_transform(self.T_world_color)
         cam = sensor.depth
+        noise = sensor.noise
         self._rays = np.ascontiguousarray(cam.pixel_grid_rays())  # (H, W, 3) float64, z = 1
-        self._ray_norm = np.linalg.norm(self._rays, axis=-1)
+        self._rays32 = self._rays.astype(np.float32)
+        self._ray_norm = np.linalg.norm(self._rays, axis=-1).astype(np.float32)
+        self._jitter_scale = (noise.lateral_sigma_px / np.array([cam.fx, cam.fy])).astype(np.float32)
         st = self._cast_static(cam, self._rays, self.T_world_camera)
-        self._static_z = st["z"]
-        self._static_cos = st["cos"]
-        self._static_albedo = st["albedo"]
+        self._static_z = st["z"].astype(np.float32)
+        self._static_cos = st["cos"].astype(np.float32)
+        self._static_albedo = st["albedo"].astype(np.float32)
         self._static_ir = self._ir_amplitude(self._static_z, self._static_cos, self._static_albedo, self._ray_norm)
+        theta = np.arccos(np.clip(st["cos"], 0.0, 1.0))
+        self._static_sigma = axial_sigma_m(noise, st["z"], theta).astype(np.float32)
         self._coverage = self._marker_coverage(cam, st["geom"])
-        self._marker_ir = self._marker_radiance()
-        self._cos_max = float(np.cos(np.radians(sensor.noise.max_incidence_deg)))
+        self._marker_ir = self._marker_radiance().astype(np.float32)
+        self._marker_idx = np.flatnonzero(self._coverage > 0.3)
+        self._cos_max = np.float32(np.cos(np.radians(noise.max_incidence_deg)))
         self._color_cam = _scaled(sensor.color, self.options.color_scale)
-        self._color_static: dict[str, Any] | None = None  # built on first colour frame
+        self._color_static: dict[str, Any] | None = None  # built on the first colour frame
 
     # ------------------------------------------------------------------ static part
     def _static_geometry_camera(self, T_camera_world: F64) -> list[tuple[F32, NDArray[np.uint32], float]]:
@@ -307,12 +313,12 @@ class FrameRenderer:
         p_world = p_cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
         return {"z": z, "cos": cos, "albedo": albedos[gid], "geom": gid, "n_cam": n_facing, "p_world": p_world}
 
-    def _ir_amplitude(self, z: F64, cos: F64, albedo: F64, ray_norm: F64) -> F64:
+    def _ir_amplitude(self, z: F32, cos: F32, albedo: F32, ray_norm: F32) -> F32:
         """Active illumination: gain * albedo * cos / range^2, with a cos^2 (1/|ray|^2) illuminator fall-off."""
-        rng2 = (z * ray_norm) ** 2
+        r2 = (z * ray_norm) ** 2 * ray_norm**2
         with np.errstate(divide="ignore", invalid="ignore"):
-            a = self.sensor.noise.ir_gain * albedo * cos / np.where(rng2 > 0, rng2, np.inf) / ray_norm**2
-        return np.asarray(np.where(z > 0, a, 0.0), dtype=np.float64)
+            a = np.float32(self.sensor.noise.ir_gain) * albedo * cos / r2
+        return np.where(z > 0, a, np.float32(0.0)).astype(np.float32)
 
     def _marker_coverage(self, cam: CameraIntrinsics, geom: NDArray[np.int64]) -> F64:
         """Fraction (H, W) of each pixel's area covered by a marker disc, by N x N supersampling per pixel."""
@@ -362,7 +368,7 @@ class FrameRenderer:
         cov = self._coverage
         if not np.any(cov > 0):
             return np.zeros_like(cov)
-        rng2 = (self._static_z * self._ray_norm) ** 2
+        rng2 = (self._static_z.astype(np.float64) * self._ray_norm) ** 2
         with np.errstate(divide="ignore", invalid="ignore"):
             # Retro-reflective sheeting returns light toward the source almost regardless of incidence
             # (mild sqrt(cos) fall-off), hence far brighter than the diffuse floor.
@@ -376,6 +382,7 @@ class FrameRenderer:
         return rad.astype(np.float64)
 
     def _build_color_static(self) -> dict[str, Any]:
+        """Static colour image (uint8, with a fixed sensor-noise pattern) and the colour rays in the depth frame."""
         from scipy.spatial import cKDTree
 
         cam = self._color_cam
@@ -391,14 +398,25 @@ class FrameRenderer:
         if markers.shape[0]:
             dist, _ = cKDTree(markers[:, :2]).query(st["p_world"][floor][:, :2])
             tex[dist < 0.5 * self.scene.marker_diameter_m] = 0.82
-        light_cam = self.T_color_world[:3, :3] @ np.asarray(self.options.light_dir_world, dtype=np.float64)
-        light_cam /= np.linalg.norm(light_cam)
-        shade = self.options.ambient + (1 - self.options.ambient) * np.clip(st["n_cam"] @ light_cam, 0.0, 1.0)
+        light_world = np.asarray(self.options.light_dir_world, dtype=np.float64)
+        light_world /= np.linalg.norm(light_world)
+        light_color = self.T_color_world[:3, :3] @ light_world
+        shade = self.options.ambient + (1 - self.options.ambient) * np.clip(st["n_cam"] @ light_color, 0.0, 1.0)
         rgb[floor] = tex * shade[floor][:, None].astype(np.float32)
         for i, b in enumerate(self.scene.boxes):
             sel = geom == i + 1
             rgb[sel] = (np.asarray(b.color_rgb)[None] * shade[sel][:, None]).astype(np.float32)
-        return {"rgb": rgb, "z": st["z"], "rays": rays, "light_cam": light_cam}
+        img = rgb[..., ::-1] * 255.0  # BGR, as OpenCV encodes
+        sigma = self.sensor.noise.color_noise_sigma
+        if sigma > 0:  # a fixed noise pattern on the static background; the body gets fresh noise per frame
+            img = img + sigma * np.random.default_rng(0xC010).standard_normal(img.shape).astype(np.float32)
+        R_dc = self.sensor.T_depth_color[:3, :3]
+        return {
+            "rgb8": np.clip(np.rint(img), 0, 255).astype(np.uint8),
+            "z": st["z"].astype(np.float32),
+            "dirs_depth": np.ascontiguousarray(rays @ R_dc.T, dtype=np.float32),
+            "light_depth": (self.T_camera_world[:3, :3] @ light_world).astype(np.float32),
+        }
 
     # ------------------------------------------------------------------ per frame
     @staticmethod
@@ -428,31 +446,51 @@ class FrameRenderer:
         return (v0, v1, u0, u1)
 
     @staticmethod
-    def _cast_body(
-        verts_cam: F32, faces: NDArray[np.uint32], rays: F64, jitter: F64 | None
-    ) -> tuple[F64, F64, F64, F64]:
-        """Raycast one body pose: z-depth (inf = miss), |cos incidence|, facing normals (h, w, 3), barycentrics."""
+    def _front_faces(verts: F32, faces: NDArray[np.uint32], eyes: Sequence[F64]) -> NDArray[np.intp]:
+        """Indices of the triangles facing at least one of ``eyes`` (back-face culling, halves the BVH).
+
+        The first surface a ray meets on a closed mesh faces it, so culling the others changes no hit. The
+        winding's orientation is read from the mesh's signed volume, so inward-wound meshes work too.
+        """
+        v0 = verts[faces[:, 0]]
+        n = np.cross(verts[faces[:, 1]] - v0, verts[faces[:, 2]] - v0)
+        sign = 1.0 if float(np.einsum("ij,ij->", v0, n, dtype=np.float64)) >= 0 else -1.0
+        keep = np.zeros(faces.shape[0], dtype=bool)
+        for eye in eyes:
+            keep |= sign * np.einsum("ij,ij->i", n, v0 - eye.astype(np.float32)) < 0
+        return np.flatnonzero(keep)
+
+    @staticmethod
+    def _body_scene(verts: F32, faces: NDArray[np.uint32]) -> Any:
         import open3d as o3d
 
-        h, w = rays.shape[:2]
-        r6 = np.zeros((h, w, 6), dtype=np.float32)
-        r6[..., 3:] = rays
-        if jitter is not None:
-            r6[..., 3:5] += jitter
         rs = o3d.t.geometry.RaycastingScene()
-        rs.add_triangles(o3d.core.Tensor.from_numpy(verts_cam), o3d.core.Tensor.from_numpy(faces))
+        rs.add_triangles(o3d.core.Tensor.from_numpy(verts), o3d.core.Tensor.from_numpy(np.ascontiguousarray(faces)))
+        return rs
+
+    @staticmethod
+    def _cast(rs: Any, origin: F64, dirs: F32) -> dict[str, Any]:
+        """Cast rays (h, w) from ``origin`` along ``dirs`` (h, w, 3) (z = 1 in the camera that owns them).
+
+        Returns ``t`` (h, w) float32 (inf = miss; = that camera's z-depth), ``cos`` |cos incidence|, ``n``
+        normals turned toward the ray (h, w, 3), ``prim`` triangle ids (h, w) and ``uv`` barycentrics (h, w, 2).
+        """
+        import open3d as o3d
+
+        h, w = dirs.shape[:2]
+        r6 = np.empty((h, w, 6), dtype=np.float32)
+        r6[..., :3] = origin.astype(np.float32)
+        r6[..., 3:] = dirs
         ans = rs.cast_rays(o3d.core.Tensor.from_numpy(r6))
-        t = ans["t_hit"].numpy().astype(np.float64)
-        n = ans["primitive_normals"].numpy().astype(np.float64)
-        d = r6[..., 3:].astype(np.float64)
-        d /= np.linalg.norm(d, axis=-1, keepdims=True)
-        ndotd = np.sum(n * d, axis=-1)
-        cos = np.abs(ndotd)
-        n_facing = n * np.where(ndotd > 0, -1.0, 1.0)[..., None]
-        prim = ans["primitive_ids"].numpy().astype(np.int64)
-        uvb = ans["primitive_uvs"].numpy().astype(np.float64)
-        bary = np.concatenate([prim[..., None].astype(np.float64), uvb], axis=-1)
-        return t, cos, n_facing, bary
+        n = ans["primitive_normals"].numpy()
+        ndotd = np.einsum("hwi,hwi->hw", n, dirs) / np.linalg.norm(dirs, axis=-1)
+        return {
+            "t": ans["t_hit"].numpy(),
+            "cos": np.abs(ndotd),
+            "n": n * np.where(ndotd > 0, np.float32(-1.0), np.float32(1.0))[..., None],
+            "prim": ans["primitive_ids"].numpy(),
+            "uv": ans["primitive_uvs"].numpy(),
+        }
 
     def render(
         self,
@@ -468,27 +506,26 @@ class FrameRenderer:
         Parameters
         ----------
         body_vertices_world : (S, V, 3) vertex sets of the S sub-exposures (in time order), or (V, 3) for one;
-            None (or ``faces`` None) renders the static scene only. The ideal sensor uses only the central set.
-        faces : (F, 3) triangle indices into the vertices.
+            None (or ``faces`` None) renders the static scene only. The ideal sensor uses only the central set
+            (no motion blur); the colour frame always shows the central set.
+        faces : (F, 3) triangle indices into the vertices (a closed, consistently wound surface).
         rng : the only source of randomness (same state -> same frame).
         with_color : also render and JPEG-encode the colour frame.
         vertex_colors : (V, 3) body colours in [0, 1] for the colour frame (default: one skin tone).
         """
-        sensor, noise = self.sensor, self.sensor.noise
-        cam = sensor.depth
+        noise = self.sensor.noise
+        cam = self.sensor.depth
         H, W = cam.height, cam.width
         verts_cam, faces_u32 = self._body_in_camera(body_vertices_world, faces, self.T_camera_world)
+        vcol = None
         if vertex_colors is not None and verts_cam is not None:
-            vcol = np.asarray(vertex_colors, dtype=np.float64)
+            vcol = np.asarray(vertex_colors, dtype=np.float32)
             if vcol.shape != (verts_cam.shape[1], 3):
                 raise ValueError(f"vertex_colors must be ({verts_cam.shape[1]}, 3), got {vcol.shape}")
-        else:
-            vcol = None
         n_sub = 0 if verts_cam is None else verts_cam.shape[0]
         central = n_sub // 2
         used = [] if verts_cam is None else ([central] if noise.is_ideal else list(range(n_sub)))
 
-        # Noise-free composite of the static scene and the body, per sub-exposure, inside the body's window.
         z_true = self._static_z.copy()
         z = self._static_z.copy()
         cos = self._static_cos.copy()
@@ -496,47 +533,62 @@ class FrameRenderer:
         body_mask = np.zeros((H, W), dtype=bool)
         blur_invalid = np.zeros((H, W), dtype=bool)
         box = None if verts_cam is None else self._bbox(cam, verts_cam[used].astype(np.float64))
-        if box is not None and verts_cam is not None and faces_u32 is not None:
-            v0, v1, u0, u1 = box
-            rays = self._rays[v0:v1, u0:u1]
-            rnorm = self._ray_norm[v0:v1, u0:u1]
-            sz, scos = self._static_z[v0:v1, u0:u1], self._static_cos[v0:v1, u0:u1]
-            salb = self._static_albedo[v0:v1, u0:u1]
+        central_scene: tuple[Any, NDArray[np.intp]] | None = None
+        eye_depth, eye_color = np.zeros(3), self.sensor.T_depth_color[:3, 3]
+        if verts_cam is not None and faces_u32 is not None and (box is not None or with_color):
             zs, coss, irs, masks = [], [], [], []
-            for s in used:
-                jitter = None
+            for s in used if box is not None else [central]:
+                eyes = [eye_depth, eye_color] if (with_color and s == central) else [eye_depth]
+                keep = self._front_faces(verts_cam[s], faces_u32, eyes)
+                rs = self._body_scene(verts_cam[s], faces_u32[keep])
+                if s == central:
+                    central_scene = (rs, keep)
+                if box is None:
+                    continue
+                v0, v1, u0, u1 = box
+                dirs = self._rays32[v0:v1, u0:u1]
                 if noise.lateral_sigma_px > 0:
-                    jitter = rng.normal(0.0, noise.lateral_sigma_px, (v1 - v0, u1 - u0, 2)) / np.array([cam.fx, cam.fy])
-                t, c, _, _ = self._cast_body(verts_cam[s], faces_u32, rays, jitter)
-                m = np.isfinite(t) & ((sz <= 0) | (t < sz))
-                zc = np.where(m, t, sz)
-                cc = np.where(m, c, scos)
+                    jit = rng.standard_normal((v1 - v0, u1 - u0, 2), dtype=np.float32) * self._jitter_scale
+                    dirs = dirs.copy()
+                    dirs[..., :2] += jit
+                hit = self._cast(rs, eye_depth, dirs)
+                sz = self._static_z[v0:v1, u0:u1]
+                m = np.isfinite(hit["t"]) & ((sz <= 0) | (hit["t"] < sz))
+                zc = np.where(m, hit["t"], sz)
+                cc = np.where(m, hit["cos"], self._static_cos[v0:v1, u0:u1])
+                alb = np.where(m, np.float32(self.options.body_ir_albedo), self._static_albedo[v0:v1, u0:u1])
                 zs.append(zc)
                 coss.append(cc)
-                irs.append(self._ir_amplitude(zc, cc, np.where(m, self.options.body_ir_albedo, salb), rnorm))
+                irs.append(self._ir_amplitude(zc, cc, alb, self._ray_norm[v0:v1, u0:u1]))
                 masks.append(m)
-            zstack = np.stack(zs)
-            ci = used.index(central) if central in used else len(used) // 2
-            z_true[v0:v1, u0:u1] = zs[ci]
-            body_mask[v0:v1, u0:u1] = masks[ci]
-            cos[v0:v1, u0:u1] = coss[ci]
-            ir[v0:v1, u0:u1] = np.mean(irs, axis=0)
-            if len(used) > 1:
-                all_hit = np.all(zstack > 0, axis=0)
-                spread = zstack.max(axis=0) - zstack.min(axis=0)
-                smeared = all_hit & (spread > noise.blur_disagree_m)
-                z[v0:v1, u0:u1] = np.where(all_hit, zstack.mean(axis=0), 0.0)
-                blur_invalid[v0:v1, u0:u1] = (~all_hit & np.any(zstack > 0, axis=0)) | (
-                    smeared & (rng.random(smeared.shape) < noise.blur_invalid_prob)
-                )
-            else:
-                z[v0:v1, u0:u1] = zs[0]
+            if box is not None:
+                v0, v1, u0, u1 = box
+                ci = used.index(central)
+                z_true[v0:v1, u0:u1] = zs[ci]
+                body_mask[v0:v1, u0:u1] = masks[ci]
+                cos[v0:v1, u0:u1] = coss[ci]
+                ir[v0:v1, u0:u1] = irs[0] if len(irs) == 1 else np.mean(irs, axis=0)
+                if len(zs) > 1:
+                    zstack = np.stack(zs)
+                    all_hit = np.all(zstack > 0, axis=0)
+                    spread = zstack.max(axis=0) - zstack.min(axis=0)
+                    smeared = all_hit & (spread > noise.blur_disagree_m)
+                    # Phase mixing: the frame reports the mean of its sub-exposures (an intermediate depth on a
+                    # moving edge); where they disagree a lot, unwrapping fails for some pixels.
+                    z[v0:v1, u0:u1] = np.where(all_hit, zstack.mean(axis=0), 0.0)
+                    bad = ~all_hit & np.any(zstack > 0, axis=0)
+                    idx = np.flatnonzero(smeared)
+                    bad.flat[idx[rng.random(idx.size) < noise.blur_invalid_prob]] = True
+                    blur_invalid[v0:v1, u0:u1] = bad
+                else:
+                    z[v0:v1, u0:u1] = zs[0]
 
-        depth_mm, ir_u16 = self._corrupt(z, cos, ir, body_mask, blur_invalid, rng)
+        depth_mm, ir_u16 = self._corrupt(z, cos, ir, body_mask, blur_invalid, box, rng)
         jpeg = None
         if with_color:
-            jpeg = self._render_color(verts_cam, faces_u32, body_vertices_world, vcol, central, rng)
-        return RenderedFrame(depth_mm, ir_u16, jpeg, z_true.astype(np.float32), body_mask)
+            vc_central = None if verts_cam is None else verts_cam[central]
+            jpeg = self._render_color(vc_central, faces_u32, central_scene, vcol, rng)
+        return RenderedFrame(depth_mm, ir_u16, jpeg, z_true, body_mask)
 
     @staticmethod
     def _body_in_camera(
@@ -550,8 +602,8 @@ class FrameRenderer:
         if v.ndim != 3 or v.shape[-1] != 3 or v.shape[0] < 1 or v.shape[1] < 3:
             raise ValueError(f"body_vertices_world must be (V, 3) or (S, V, 3), got {np.shape(body_vertices_world)}")
         f = np.asarray(faces)
-        if f.ndim != 2 or f.shape[1] != 3 or f.shape[0] < 1:
-            raise ValueError(f"faces must be (F, 3), got {f.shape}")
+        if f.ndim != 2 or f.shape[1] != 3 or f.shape[0] < 1 or not np.issubdtype(f.dtype, np.integer):
+            raise ValueError(f"faces must be integer (F, 3), got {f.dtype} {f.shape}")
         if f.min() < 0 or f.max() >= v.shape[1]:
             raise ValueError(f"faces index vertices 0..{v.shape[1] - 1}, got indices {f.min()}..{f.max()}")
         if not np.all(np.isfinite(v)):
@@ -562,114 +614,114 @@ class FrameRenderer:
 
     def _corrupt(
         self,
-        z: F64,
-        cos: F64,
-        ir: F64,
+        z: F32,
+        cos: F32,
+        ir: F32,
         body_mask: NDArray[np.bool_],
         blur_invalid: NDArray[np.bool_],
+        box: tuple[int, int, int, int] | None,
         rng: np.random.Generator,
     ) -> tuple[NDArray[np.uint16], NDArray[np.uint16]]:
-        """Noise-free depth/IR -> what the sensor reports (uint16 mm, uint16 IR)."""
+        """Noise-free depth/IR (float32) -> what the sensor reports (uint16 mm, uint16 IR)."""
         noise, cam = self.sensor.noise, self.sensor.depth
         H, W = z.shape
-        markers = np.where(body_mask, 0.0, self._marker_ir)
-        ir_clean = ir + markers
-        ir_out = ir_clean
+        ir_clean = ir + (np.where(body_mask, np.float32(0.0), self._marker_ir) if box is not None else self._marker_ir)
         if noise.ir_shot_noise > 0 or noise.ir_read_noise > 0:
-            sd = np.sqrt(noise.ir_shot_noise * ir_clean + noise.ir_read_noise**2)
-            ir_out = ir_clean + sd * rng.standard_normal((H, W))
+            sd = np.sqrt(np.float32(noise.ir_shot_noise) * ir_clean + np.float32(noise.ir_read_noise**2))
+            ir_out = ir_clean + sd * rng.standard_normal((H, W), dtype=np.float32)
+        else:
+            ir_out = ir_clean
         ir_u16 = np.clip(np.rint(ir_out), 0, noise.ir_saturation).astype(np.uint16)
 
         hit = z > 0
-        valid = hit & (cos >= self._cos_max) & (cos > 0)
+        valid = hit & (cos >= self._cos_max) & (cos > 0) & ~blur_invalid
         if noise.min_ir_amplitude > 0:
             valid &= ir >= noise.min_ir_amplitude
-        valid &= ~blur_invalid
         zn = z
         if not noise.is_ideal:
-            theta = np.arccos(np.clip(cos, 0.0, 1.0))
-            sigma = axial_sigma_m(noise, z, theta)
-            zn = z + sigma * rng.standard_normal((H, W)) + 1e-3 * self.sensor.bias_mm
+            sigma = self._static_sigma.copy()
+            if box is not None:
+                v0, v1, u0, u1 = box
+                zw, cw = z[v0:v1, u0:u1], cos[v0:v1, u0:u1]
+                sigma[v0:v1, u0:u1] = axial_sigma_m(noise, zw, np.arccos(np.clip(cw, 0.0, 1.0)))
+            zn = z + sigma * rng.standard_normal((H, W), dtype=np.float32) + np.float32(1e-3 * self.sensor.bias_mm)
             if noise.flying_pixel_prob > 0:
-                zn = self._flying_pixels(z, zn, hit, rng)
-            on_marker = (self._coverage > 0.3) & ~body_mask & valid
-            if np.any(on_marker):
-                u = rng.random((H, W))
+                self._flying_pixels(z, zn, hit, rng)
+            idx = self._marker_idx
+            if idx.size:
+                idx = idx[valid.flat[idx] & ~body_mask.flat[idx]]
                 lo, hi = noise.marker_bias_mm
-                bias = 1e-3 * (lo + (hi - lo) * rng.random((H, W)))
-                zn = np.where(on_marker, zn + bias, zn)
-                valid &= ~(on_marker & (u < noise.marker_invalid_prob))
+                u = rng.random(idx.size)
+                zn.flat[idx] += (1e-3 * (lo + (hi - lo) * rng.random(idx.size))).astype(np.float32)
+                valid.flat[idx[u < noise.marker_invalid_prob]] = False
         valid &= (zn >= cam.min_depth_m) & (zn <= cam.max_depth_m)
-        mm = np.where(valid, np.rint(zn * 1000.0), 0.0)
+        mm = np.where(valid, np.rint(zn * np.float32(1000.0)), np.float32(0.0))
         return np.clip(mm, 0, 65535).astype(np.uint16), ir_u16
 
-    def _flying_pixels(self, z: F64, zn: F64, hit: NDArray[np.bool_], rng: np.random.Generator) -> F64:
-        """Pixels next to a depth jump take a depth between the local foreground and background."""
+    def _flying_pixels(self, z: F32, zn: F32, hit: NDArray[np.bool_], rng: np.random.Generator) -> None:
+        """In place: pixels next to a depth jump take a depth between the local foreground and background."""
         import cv2
 
         noise = self.sensor.noise
         k = 2 * noise.flying_pixel_width_px + 1
         kernel = np.ones((k, k), np.uint8)
-        z32 = z.astype(np.float32)
-        zmax = cv2.dilate(z32, kernel).astype(np.float64)
-        zmin = cv2.erode(np.where(hit, z32, np.float32(1e3)), kernel).astype(np.float64)
+        zmax = cv2.dilate(z, kernel)
+        zmin = cv2.erode(np.where(hit, z, np.float32(1e3)), kernel)
         edge = hit & (zmax - zmin > noise.edge_threshold_m) & (zmin < 1e3)
-        if not np.any(edge):
-            return zn
-        pick = edge & (rng.random(z.shape) < noise.flying_pixel_prob)
-        a = rng.random(z.shape)
-        return np.where(pick, zmin + a * (zmax - zmin), zn)
+        idx = np.flatnonzero(edge)
+        if idx.size == 0:
+            return
+        idx = idx[rng.random(idx.size) < noise.flying_pixel_prob]
+        a = rng.random(idx.size).astype(np.float32)
+        lo, hi = zmin.flat[idx], zmax.flat[idx]
+        zn.flat[idx] = lo + a * (hi - lo)
 
     def _render_color(
         self,
         verts_depth_cam: F32 | None,
         faces_u32: NDArray[np.uint32] | None,
-        body_vertices_world: ArrayLike | None,
-        vcol: F64 | None,
-        central: int,
+        central_scene: tuple[Any, NDArray[np.intp]] | None,
+        vcol: F32 | None,
         rng: np.random.Generator,
     ) -> bytes:
+        """Colour frame of the central sub-exposure, raycast in the depth camera's frame from the colour centre."""
         import cv2
 
         if self._color_static is None:
             self._color_static = self._build_color_static()
         cs = self._color_static
         cam = self._color_cam
-        rgb = cs["rgb"].copy()
-        if verts_depth_cam is not None and faces_u32 is not None and body_vertices_world is not None:
-            v = np.asarray(body_vertices_world, dtype=np.float64)
-            v = v if v.ndim == 2 else v[central]
-            R, t = self.T_color_world[:3, :3], self.T_color_world[:3, 3]
-            vc = np.ascontiguousarray(v @ R.T + t, dtype=np.float32)
-            box = self._bbox(cam, vc.astype(np.float64))
+        img8 = cs["rgb8"].copy()
+        if verts_depth_cam is not None and faces_u32 is not None and central_scene is not None:
+            R_dc, t_dc = self.sensor.T_depth_color[:3, :3], self.sensor.T_depth_color[:3, 3]
+            v_color = (verts_depth_cam.astype(np.float64) - t_dc) @ R_dc  # colour-camera frame
+            box = self._bbox(cam, v_color)
             if box is not None:
                 v0, v1, u0, u1 = box
-                rays = cs["rays"][v0:v1, u0:u1]
-                tb, _, n, bary = self._cast_body(vc, faces_u32, rays, None)
+                rs, keep = central_scene
+                hit = self._cast(rs, t_dc, cs["dirs_depth"][v0:v1, u0:u1])
                 sz = cs["z"][v0:v1, u0:u1]
-                m = np.isfinite(tb) & ((sz <= 0) | (tb < sz))
+                m = np.isfinite(hit["t"]) & ((sz <= 0) | (hit["t"] < sz))
                 if np.any(m):
-                    shade = self.options.ambient + (1 - self.options.ambient) * np.clip(
-                        n[m] @ cs["light_cam"], 0.0, 1.0
-                    )
+                    amb = np.float32(self.options.ambient)
+                    shade = amb + (1 - amb) * np.clip(hit["n"][m] @ cs["light_depth"], 0.0, 1.0)
                     if vcol is None:
-                        base = np.broadcast_to(np.asarray(_DEFAULT_BODY_RGB), (int(m.sum()), 3))
+                        base = np.broadcast_to(np.asarray(_DEFAULT_BODY_RGB, dtype=np.float32), (int(m.sum()), 3))
                     else:
-                        b = bary[m]
-                        tri = faces_u32[b[:, 0].astype(np.int64)]
-                        w1, w2 = b[:, 1:2], b[:, 2:3]
+                        tri = faces_u32[keep[hit["prim"][m].astype(np.intp)]]
+                        w = hit["uv"][m]
+                        w1, w2 = w[:, :1], w[:, 1:2]
                         base = (1 - w1 - w2) * vcol[tri[:, 0]] + w1 * vcol[tri[:, 1]] + w2 * vcol[tri[:, 2]]
-                    win = rgb[v0:v1, u0:u1]
-                    win[m] = (base * shade[:, None]).astype(np.float32)
-        img = rgb * 255.0
-        sigma = self.sensor.noise.color_noise_sigma
-        if sigma > 0:
-            img = img + sigma * rng.standard_normal(img.shape).astype(np.float32)
-        img8 = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+                    px = base[:, ::-1] * (255.0 * shade)[:, None]  # RGB -> BGR
+                    sigma = self.sensor.noise.color_noise_sigma
+                    if sigma > 0:
+                        px = px + np.float32(sigma) * rng.standard_normal(px.shape, dtype=np.float32)
+                    win = img8[v0:v1, u0:u1]
+                    win[m] = np.clip(np.rint(px), 0, 255).astype(np.uint8)
         full = self.sensor.color
         if (cam.width, cam.height) != (full.width, full.height):
             img8 = cv2.resize(img8, (full.width, full.height), interpolation=cv2.INTER_LINEAR)
-        ok, buf = cv2.imencode(".jpg", img8[..., ::-1], [int(cv2.IMWRITE_JPEG_QUALITY), self.options.jpeg_quality])
+        ok, buf = cv2.imencode(".jpg", img8, [int(cv2.IMWRITE_JPEG_QUALITY), self.options.jpeg_quality])
         if not ok:
             raise RuntimeError("cv2.imencode failed to encode the colour frame as JPEG")
         return bytes(buf.tobytes())
