@@ -1,0 +1,79 @@
+"""The studio's SQLite store (a real file) and the account primitives."""
+
+from __future__ import annotations
+
+import sqlite3
+from pathlib import Path
+
+import pytest
+
+from app.studio.auth import (
+    PasswordPolicyError,
+    check_password_policy,
+    hash_password,
+    role_allows,
+    token_hash,
+    verify_password,
+)
+from app.studio.store import MIGRATIONS, Store, StoreError
+
+
+def test_password_hash_is_salted_scrypt_and_verifies() -> None:
+    h1, h2 = hash_password("correct horse battery"), hash_password("correct horse battery")
+    assert h1.startswith("scrypt$") and h1 != h2, "each hash has its own salt"
+    assert verify_password("correct horse battery", h1)
+    assert not verify_password("correct horse batterz", h1)
+    assert not verify_password("x", "not-a-hash")
+    with pytest.raises(PasswordPolicyError, match="at least"):
+        check_password_policy("short", "coach")
+    with pytest.raises(PasswordPolicyError, match="differ"):
+        check_password_policy("coachcoach", "CoachCoach")
+    assert (
+        role_allows("admin", "viewer") and role_allows("operator", "operator") and not role_allows("viewer", "operator")
+    )
+
+
+def test_store_migrates_once_and_keeps_data(tmp_path: Path) -> None:
+    db = tmp_path / "studio.sqlite3"
+    s = Store(db)
+    assert s.schema_version == len(MIGRATIONS)
+    user = s.add_user("coach", hash_password("a-long-password"), "admin")
+    with pytest.raises(StoreError, match="already exists"):
+        s.add_user("coach", "x", "viewer")
+    s.add_login(token_hash("tok"), user.id, "csrf", ttl_s=60)
+    again = Store(db)  # reopening runs no migration twice and loses nothing
+    assert again.user_count() == 1
+    found = again.get_login(token_hash("tok"))
+    assert found is not None and found[0].username == "coach" and found[1] == "csrf"
+    again.add_login(token_hash("old"), user.id, "c2", ttl_s=-1)
+    assert again.get_login(token_hash("old")) is None, "expired sessions are refused"
+
+
+def test_newer_schema_is_refused_with_advice(tmp_path: Path) -> None:
+    db = tmp_path / "studio.sqlite3"
+    Store(db)
+    with sqlite3.connect(db) as c:
+        c.execute("UPDATE schema_version SET version = 99")
+    with pytest.raises(StoreError, match="newer Kinemesh"):
+        Store(db)
+
+
+def test_athletes_sessions_captures_jobs(tmp_path: Path) -> None:
+    s = Store(tmp_path / "db.sqlite3")
+    a = s.add_athlete("Ana", "sprinter")
+    s.set_athlete_shape(a["id"], [0.1, -0.2])
+    assert s.get_athlete(a["id"])["betas"] == [0.1, -0.2]
+    with pytest.raises(StoreError, match="no athlete"):
+        s.add_session("x", str(tmp_path / "x"), 999)
+    sess = s.add_session("Monday", str(tmp_path / "s1"), a["id"])
+    with pytest.raises(StoreError, match="already belongs"):
+        s.add_session("again", str(tmp_path / "s1"), None)
+    s.upsert_capture(sess["id"], "take-001", "take", "recording", {})
+    s.upsert_capture(sess["id"], "take-001", "take", "transferred", {"frames": 90})
+    caps = s.list_captures(sess["id"])
+    assert len(caps) == 1 and caps[0]["state"] == "transferred" and caps[0]["detail"] == {"frames": 90}
+    job = s.add_job(sess["id"], "process", "take-001")
+    s.update_job(job, state="running", progress=0.5)
+    assert s.get_job(job)["progress"] == 0.5
+    assert s.fail_interrupted_jobs() == 1
+    assert "interrupted" in s.get_job(job)["message"] and s.get_job(job)["state"] == "failed"
