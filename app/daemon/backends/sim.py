@@ -1,0 +1,155 @@
+"""The ``sim`` backend: a simulated sensor that free-runs on the daemon's (offset, drifting) clock.
+
+Frame ``k`` is exposed at ``t_sensor = t0 + k · period + jitter`` on the daemon clock — the sensor's crystal sets
+the period, so a drifting clock gives a drifting frame rate seen from the master, like a real Kinect. ``read``
+sleeps until the host reaches that instant, renders the scene at the host (= true) time of that instant and stamps
+the frame with ``t_sensor``. When rendering cannot keep up, the late slots are skipped (the sequence number jumps,
+counted as dropped) and the achieved rate is what ``status.fps`` reports: timestamps are never invented.
+
+Scenes: ``synthetic`` (:mod:`.synthetic`, NumPy only, always available) or a scenario file rendered with
+:mod:`kinemesh_core.simulation` (imported lazily, only when a scenario is given). Scene time is
+``(t_host − epoch) mod loop``, so every daemon of one host sees the same scene at the same instant.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.daemon.backends.base import BackendUnavailable, RawFrame, SensorBackend
+from app.daemon.backends.synthetic import SyntheticScene, ring_camera_pose, scaled_kinect_v2_depth
+from app.daemon.clock import DaemonClock
+from app.protocol import SensorDescription
+
+log = logging.getLogger(__name__)
+
+
+class SimBackend(SensorBackend):
+    """Simulated sensor ``index`` of ``count``.
+
+    Parameters
+    ----------
+    clock : DaemonClock
+        The daemon clock frames are stamped on.
+    index, count : int
+        Place on the camera ring (synthetic scene) or which scenario sensor to render.
+    scenario : Path or None
+        A scenario file for :mod:`kinemesh_core.simulation`; ``None`` uses the synthetic scene.
+    fps : float
+        Nominal frame rate (on the sensor clock).
+    resolution_scale : float
+        Fraction of the full depth resolution to render (to keep up on a small CPU).
+    frame_jitter_ns : float
+        σ of the exposure-time jitter (DESIGN 5: ≈0.4 ms).
+    epoch_host_ns : int
+        Host time of scene time 0.
+    """
+
+    name = "sim"
+
+    def __init__(
+        self,
+        clock: DaemonClock,
+        *,
+        index: int = 0,
+        count: int = 4,
+        scenario: Path | None = None,
+        fps: float = 30.0,
+        resolution_scale: float = 1.0,
+        frame_jitter_ns: float = 400_000.0,
+        epoch_host_ns: int = 0,
+        seed: int = 0,
+    ) -> None:
+        if not 0 <= index < count:
+            raise ValueError(f"sim sensor index must be in [0, {count}), got {index}")
+        self.clock = clock
+        self.index, self.count = index, count
+        self.scenario = scenario
+        self.fps = float(fps)
+        self.scale = float(resolution_scale)
+        self.jitter_ns = float(frame_jitter_ns)
+        self.epoch_host_ns = int(epoch_host_ns)
+        self._rng = np.random.default_rng(seed + 7919 * index)
+        self._seed = seed
+        self._scene: Any = None
+        self._t0_sensor_ns = 0
+        self._k = 0
+        self._loop_s = 3600.0
+
+    def _build(self) -> SensorDescription:
+        if self.scenario is not None:
+            return self._build_scenario()
+        intr = scaled_kinect_v2_depth(self.scale)
+        self._scene = SyntheticScene(intr, ring_camera_pose(self.index, self.count), seed=self._seed + self.index)
+        self._loop_s = 3600.0
+        return SensorDescription(
+            model="synthetic-kinect_v2",
+            depth_width=intr.width,
+            depth_height=intr.height,
+            fps=self.fps,
+            has_ir=True,
+            has_color=False,
+            depth_intrinsics=intr.to_dict(),
+        )
+
+    def _build_scenario(self) -> SensorDescription:
+        try:
+            from kinemesh_core import simulation  # lazy: pulls the renderer (open3d) only for scenario scenes
+        except ImportError as exc:
+            raise BackendUnavailable(f"the simulator cannot be imported ({exc}); run without --scenario") from exc
+        loader = getattr(simulation, "load_scenario", None)
+        live = getattr(simulation, "LiveSensorRenderer", None)
+        if loader is None or live is None:
+            raise BackendUnavailable(
+                "this kinemesh_core.simulation has no live (frame-by-frame) renderer yet; "
+                "run the sim backend without --scenario (synthetic scene)"
+            )
+        self._scene = live(loader(self.scenario), self.index, resolution_scale=self.scale)
+        self._loop_s = float(getattr(self._scene, "duration_s", 3600.0))
+        d: SensorDescription = self._scene.description()
+        return d
+
+    def open(self) -> SensorDescription:
+        desc = self._build()
+        period = round(1e9 / self.fps)
+        self._t0_sensor_ns = self.clock.now_ns() + period
+        self._k = 0
+        return desc
+
+    def configure(self, *, fps: float | None, resolution_scale: float | None, color: bool | None) -> None:
+        if color:
+            raise ValueError("the sim backend renders no colour stream")
+        if fps is not None:
+            self.fps = float(fps)
+        if resolution_scale is not None:
+            self.scale = float(resolution_scale)
+
+    def read(self, timeout_s: float) -> RawFrame | None:
+        period = 1e9 / self.fps
+        deadline = time.monotonic() + timeout_s
+        now_sensor = self.clock.now_ns()
+        # Skip slots we are already too late for (more than half a period): honest drops, not re-stamped frames.
+        k = self._k
+        # Integer ns throughout: epoch times (~1.8e18) are beyond float64's exact integers.
+        late = now_sensor - self._t0_sensor_ns
+        if late > (k + 0.5) * period:
+            k = int(late / period - 0.5) + 1
+        t_sensor = self._t0_sensor_ns + round(k * period + self.jitter_ns * float(self._rng.standard_normal()))
+        wait_s = (t_sensor - now_sensor) / 1e9 / (1.0 + self.clock.drift_ppm * 1e-6)
+        if wait_s > timeout_s:
+            time.sleep(max(0.0, deadline - time.monotonic()))
+            return None
+        if wait_s > 0:
+            time.sleep(wait_s)
+        self._k = k + 1
+        t_host = self.clock.sensor_to_host(t_sensor)
+        t_scene = ((t_host - self.epoch_host_ns) / 1e9) % self._loop_s
+        if self.scenario is None:
+            depth, ir = self._scene.render(t_scene)
+            return RawFrame(t_sensor_ns=t_sensor, depth_mm=depth, ir=ir, sequence=k)
+        depth, ir, color = self._scene.render(t_scene)
+        return RawFrame(t_sensor_ns=t_sensor, depth_mm=depth, ir=ir, color_jpeg=color, sequence=k)

@@ -1,0 +1,175 @@
+"""Assemble and run one daemon process: backend + engine + UDP responder + HTTP server."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from types import FrameType
+
+import uvicorn
+
+from app.daemon.backends.base import SensorBackend
+from app.daemon.clock import DaemonClock
+from app.daemon.core import Daemon, DaemonConfig, DiskFree, disk_free_bytes
+from app.daemon.server import create_daemon_app
+from app.daemon.settings import DaemonSettings
+from app.daemon.sync_server import NetworkFaults, SyncResponder
+
+log = logging.getLogger(__name__)
+
+
+def make_clock(settings: DaemonSettings) -> DaemonClock:
+    if settings.backend == "sim":
+        return DaemonClock(
+            offset_ns=round(settings.clock_offset_s * 1e9),
+            drift_ppm=settings.clock_drift_ppm,
+            t_ref_host_ns=settings.clock_ref_host_ns or time.time_ns(),
+        )
+    return DaemonClock()
+
+
+def make_backend(settings: DaemonSettings, clock: DaemonClock) -> SensorBackend:
+    """The backend the settings name; driver imports happen in ``open()``, so this never fails on a missing one."""
+    if settings.backend == "sim":
+        from app.daemon.backends.sim import SimBackend
+
+        return SimBackend(
+            clock,
+            index=settings.sim_index,
+            count=settings.sim_count,
+            scenario=settings.scenario,
+            fps=settings.fps,
+            resolution_scale=settings.resolution_scale,
+            frame_jitter_ns=settings.frame_jitter_ms * 1e6,
+            epoch_host_ns=settings.epoch_host_ns,
+            seed=settings.seed,
+        )
+    if settings.backend == "playback":
+        from app.daemon.backends.playback import PlaybackBackend
+
+        assert settings.playback_session is not None
+        return PlaybackBackend(
+            clock,
+            settings.playback_session,
+            capture=settings.playback_capture,
+            sensor_id=settings.playback_sensor or settings.sensor_id,
+            loop=settings.playback_loop,
+        )
+    if settings.backend == "realsense":
+        from app.daemon.backends.realsense import RealSenseBackend
+
+        return RealSenseBackend(clock, fps=settings.fps)
+    from app.daemon.backends.k4a import K4ABackend
+
+    return K4ABackend(clock, fps=settings.fps)
+
+
+@dataclass
+class RunningDaemon:
+    """A daemon running in this process (its HTTP server on a thread): what tests and ``kinemesh studio`` use."""
+
+    daemon: Daemon
+    sync: SyncResponder
+    server: uvicorn.Server
+    thread: threading.Thread
+
+    @property
+    def port(self) -> int:
+        return int(self.server.servers[0].sockets[0].getsockname()[1])
+
+    @property
+    def udp_port(self) -> int:
+        return self.sync.port
+
+    def stop(self) -> None:
+        self.server.should_exit = True
+        self.thread.join(timeout=10.0)
+        self.sync.close()
+        self.daemon.close()
+
+
+def build(
+    settings: DaemonSettings, *, disk_free: DiskFree = disk_free_bytes, backend: SensorBackend | None = None
+) -> tuple[Daemon, SyncResponder, uvicorn.Server]:
+    clock = backend.clock if backend is not None and hasattr(backend, "clock") else make_clock(settings)
+    be = backend or make_backend(settings, clock)
+    daemon = Daemon(
+        DaemonConfig(
+            sensor_id=settings.sensor_id,
+            data_dir=settings.data_dir,
+            backend_name=settings.backend,
+            min_free_bytes_start=settings.min_free_bytes_start,
+            min_free_bytes_run=settings.min_free_bytes_run,
+        ),
+        be,
+        clock,
+        disk_free=disk_free,
+    )
+    udp_port = settings.udp_port or settings.port
+    sync = SyncResponder(
+        clock,
+        settings.host,
+        udp_port,
+        faults=NetworkFaults(
+            settings.sync_inbound_jitter_ms, settings.sync_outbound_jitter_ms, seed=settings.seed + settings.sim_index
+        ),
+        on_exchange=daemon.on_clock_exchange,
+    )
+    app = create_daemon_app(daemon, token=settings.token)
+    config = uvicorn.Config(
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_level="warning",
+        access_log=False,
+        ws_max_size=1 << 16,
+        limit_concurrency=64,
+        timeout_keep_alive=30,
+    )
+    return daemon, sync, uvicorn.Server(config)
+
+
+def start_in_thread(
+    settings: DaemonSettings, *, disk_free: DiskFree = disk_free_bytes, backend: SensorBackend | None = None
+) -> RunningDaemon:
+    """Start a daemon in this process and return once its HTTP server listens."""
+    daemon, sync, server = build(settings, disk_free=disk_free, backend=backend)
+    daemon.start()
+    sync.start()
+    t = threading.Thread(target=server.run, name=f"daemon-{settings.sensor_id}", daemon=True)
+    t.start()
+    deadline = time.monotonic() + 10.0
+    while not server.started:
+        if not t.is_alive() or time.monotonic() > deadline:
+            raise RuntimeError(f"daemon {settings.sensor_id} did not start its HTTP server")
+        time.sleep(0.01)
+    return RunningDaemon(daemon, sync, server, t)
+
+
+def run_forever(settings: DaemonSettings) -> None:
+    """Run a daemon in the foreground until SIGINT/SIGTERM (``kinemesh daemon``)."""
+    daemon, sync, server = build(settings)
+    daemon.start()
+    sync.start()
+    log.info(
+        "daemon %s (%s) on http://%s:%d, sync udp %d, data in %s",
+        settings.sensor_id,
+        settings.backend,
+        settings.host,
+        settings.port,
+        sync.port,
+        settings.data_dir,
+    )
+
+    def _term(signum: int, frame: FrameType | None) -> None:
+        server.should_exit = True
+
+    signal.signal(signal.SIGTERM, _term)
+    try:
+        server.run()
+    finally:
+        sync.close()
+        daemon.close()

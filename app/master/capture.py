@@ -1,0 +1,247 @@
+"""Capture control across all daemons, and assembling the session folder the pipeline reads.
+
+Start: the master picks ``t_start_master = now + lead`` and sends every daemon, in parallel, its own
+``start_at_sensor_ns`` (the master instant mapped through that daemon's clock model), so all sensors start on the
+same master-time instant even though their clocks differ by seconds. Stop works the same way. A daemon that fails
+(unreachable, refused, never answers within the timeout) is reported; the others go on.
+
+Assembly: each daemon's file is pulled into ``SESSION/captures/<capture>/<sensor_id>.mcap`` (verified), and
+``session.json`` gets the rig's sensors and the capture (merged with what the folder already holds). The clock
+exchanges travel inside each recording; the master's last fit is stored there as a fallback model.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.master.client import DaemonCallError
+from app.master.sensors import SensorLink, SensorManager
+from app.master.transfer import TransferManager, TransferResult
+from app.protocol import CaptureFile, CaptureStartRequest, CaptureStopRequest, valid_capture_name
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SensorOutcome:
+    sensor_id: str
+    ok: bool
+    message: str = ""
+    file: CaptureFile | None = None
+
+
+@dataclass(frozen=True)
+class CaptureOutcome:
+    capture: str
+    t_master_ns: int
+    sensors: tuple[SensorOutcome, ...]
+
+    @property
+    def ok(self) -> bool:
+        return all(s.ok for s in self.sensors)
+
+    @property
+    def failed(self) -> tuple[str, ...]:
+        return tuple(s.sensor_id for s in self.sensors if not s.ok)
+
+
+@dataclass(frozen=True)
+class AssembledCapture:
+    session_dir: Path
+    capture: str
+    transfers: tuple[TransferResult, ...]
+    missing: tuple[str, ...] = ()  # sensors whose file could not be listed
+    frames: dict[str, int] = field(default_factory=dict)  # per sensor, as the daemon listed it
+
+    @property
+    def ok(self) -> bool:
+        return not self.missing and all(t.ok for t in self.transfers)
+
+
+class CaptureController:
+    """Start/stop captures on every usable daemon of a :class:`SensorManager` and pull them."""
+
+    def __init__(self, manager: SensorManager, *, lead_s: float = 0.3, transfers: TransferManager | None = None):
+        self.manager = manager
+        self.lead_s = lead_s
+        self.transfers = transfers or TransferManager()
+
+    def _usable(self, sensors: list[str] | None) -> list[SensorLink]:
+        ids = sensors or list(self.manager.links)
+        return [self.manager.links[i] for i in ids]
+
+    async def start(self, capture: str, sensors: list[str] | None = None) -> CaptureOutcome:
+        if not valid_capture_name(capture):
+            raise ValueError(f"invalid capture name {capture!r}")
+        t_start = time.time_ns() + int(self.lead_s * 1e9)
+
+        async def one(link: SensorLink) -> SensorOutcome:
+            if link.state not in ("online",):
+                return SensorOutcome(link.sensor_id, False, f"not started: the sensor is {link.state} {link.message}")
+            model = link.estimator.model
+            req = CaptureStartRequest(
+                capture=capture,
+                t_master_ns=t_start,
+                start_at_sensor_ns=None if model is None else int(model.to_sensor(t_start)),
+                clock_offset_ns=None if model is None else round(model.offset_ns),
+                clock_drift_ppm=None if model is None else model.drift_ppm,
+            )
+            try:
+                await link.client.start_capture(req)
+            except DaemonCallError as exc:
+                return SensorOutcome(link.sensor_id, False, exc.message)
+            link.set_state("recording")
+            return SensorOutcome(link.sensor_id, True)
+
+        res = await asyncio.gather(*(one(link) for link in self._usable(sensors)))
+        return CaptureOutcome(capture, t_start, tuple(res))
+
+    async def stop(self, capture: str, sensors: list[str] | None = None) -> CaptureOutcome:
+        t_stop = time.time_ns() + int(self.lead_s * 1e9)
+
+        async def one(link: SensorLink) -> SensorOutcome:
+            model = link.estimator.model
+            req = CaptureStopRequest(
+                capture=capture,
+                t_master_ns=t_stop,
+                stop_at_sensor_ns=None if model is None else int(model.to_sensor(t_stop)),
+                clock_model=None if model is None else model.to_dict(),
+            )
+            try:
+                r = await link.client.stop_capture(req)
+            except DaemonCallError as exc:
+                return SensorOutcome(link.sensor_id, False, exc.message)
+            if link.state == "recording":
+                link.set_state("online")
+            return SensorOutcome(link.sensor_id, r.file.state == "complete", r.file.reason, r.file)
+
+        res = await asyncio.gather(*(one(link) for link in self._usable(sensors)))
+        return CaptureOutcome(capture, t_stop, tuple(res))
+
+    async def assemble(
+        self,
+        session_dir: Path,
+        capture: str,
+        *,
+        kind: str = "take",
+        session_id: str | None = None,
+        sensors: list[str] | None = None,
+        started_utc: str | None = None,
+    ) -> AssembledCapture:
+        """Pull ``capture`` from every daemon that has it and write/merge ``session.json``."""
+        jobs = []
+        missing: list[str] = []
+        frames: dict[str, int] = {}
+        listed: dict[str, CaptureFile] = {}
+        for link in self._usable(sensors):
+            try:
+                lst = await link.client.captures()
+            except DaemonCallError as exc:
+                log.error("cannot list captures of %s: %s", link.sensor_id, exc.message)
+                missing.append(link.sensor_id)
+                continue
+            info = next((c for c in lst.captures if c.capture == capture), None)
+            if info is None or info.state in ("armed", "recording") or not info.sha256:
+                missing.append(link.sensor_id)
+                continue
+            listed[link.sensor_id] = info
+            frames[link.sensor_id] = info.frames_written
+            dest = Path(session_dir) / "captures" / capture / f"{link.sensor_id}.mcap"
+            jobs.append((link.client, info, dest))
+        results = await self.transfers.download_all(jobs)
+        ok_ids = [r.sensor_id for r in results if r.ok]
+        if ok_ids:
+            write_session_manifest(
+                Path(session_dir),
+                capture=capture,
+                kind=kind,
+                session_id=session_id,
+                links=[self.manager.links[i] for i in ok_ids],
+                listed=listed,
+                started_utc=started_utc,
+            )
+        return AssembledCapture(Path(session_dir), capture, tuple(results), tuple(missing), frames)
+
+
+def _sensor_info(link: SensorLink, listed: CaptureFile | None) -> Any:
+    from kinemesh_core.camera import CameraIntrinsics, kinect_v2_depth
+    from kinemesh_core.recording import SENSOR_MODELS, SensorInfo
+
+    desc = link.status.sensor if link.status is not None else None
+    depth = kinect_v2_depth()
+    color = None
+    T = np.eye(4)
+    model = "other"
+    if desc is not None:
+        if desc.depth_intrinsics:
+            depth = CameraIntrinsics.from_dict(dict(desc.depth_intrinsics))
+        if desc.color_intrinsics:
+            color = CameraIntrinsics.from_dict(dict(desc.color_intrinsics))
+        if desc.T_depth_color:
+            T = np.asarray(desc.T_depth_color, dtype=np.float64)
+        name = desc.model.removeprefix("synthetic-").removeprefix("playback-")
+        model = name if name in SENSOR_MODELS else "other"
+    return SensorInfo(
+        sensor_id=link.sensor_id,
+        model=model,
+        depth=depth,
+        color=color,
+        T_depth_color=T,
+        nominal_rate_hz=desc.fps if desc is not None else 30.0,
+    )
+
+
+def write_session_manifest(
+    session_dir: Path,
+    *,
+    capture: str,
+    kind: str,
+    session_id: str | None,
+    links: list[SensorLink],
+    listed: dict[str, CaptureFile],
+    started_utc: str | None = None,
+) -> Path:
+    """Create or extend ``SESSION/session.json`` with the sensors of ``links`` and ``capture``."""
+    from kinemesh_core.recording import (
+        MANIFEST_NAME,
+        CaptureInfo,
+        SessionManifest,
+        read_manifest,
+        write_manifest,
+    )
+
+    infos = {link.sensor_id: _sensor_info(link, listed.get(link.sensor_id)) for link in links}
+    durations = [
+        (f.last_t_sensor_ns - f.first_t_sensor_ns) / 1e9
+        for f in listed.values()
+        if f.first_t_sensor_ns is not None and f.last_t_sensor_ns is not None
+    ]
+    cap = CaptureInfo(
+        name=capture,
+        kind=kind,
+        sensors=tuple(sorted(infos)),
+        started_utc=started_utc or datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        duration_s=max(durations) if durations else None,
+    )
+    if (session_dir / MANIFEST_NAME).exists():
+        m = read_manifest(session_dir)
+        sensors = list(m.sensors) + [s for sid, s in infos.items() if sid not in m.sensor_ids]
+        m = SessionManifest(
+            session_id=m.session_id,
+            sensors=tuple(sensors),
+            captures=m.captures,
+            marker_grid=m.marker_grid,
+            created_utc=m.created_utc,
+            description=m.description,
+        ).with_capture(cap)
+    else:
+        m = SessionManifest(session_id=session_id or session_dir.name, sensors=tuple(infos.values()), captures=(cap,))
+    return write_manifest(session_dir, m)

@@ -1,0 +1,231 @@
+"""Master side of the PTP-like clock sync: one UDP client thread per daemon and a filtered estimate.
+
+The thread sends a ``SYNC`` every ``interval_s``, stamps ``t1``/``t4`` on the master clock and waits at most
+``timeout_s`` for the reply; each exchange goes to a :class:`ClockSyncEstimator`, which refits
+:func:`kinemesh_core.clock.fit_clock_model` (lowest-delay exchanges per window, robust offset + drift line) over
+a sliding window. The fit is the one the pipeline uses on the exchanges stored in each recording.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from app.protocol import PROTOCOL_VERSION, SYNC_PACKET_BYTES, SyncKind, SyncPacket, version_mismatch_message
+from kinemesh_core.clock import ClockExchange, ClockFitOptions, ClockModel, fit_clock_model
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SyncEstimate:
+    """What the operator sees for one daemon (all in ns unless named otherwise).
+
+    ``quality``: ``good`` (jitter ≤ 0.5 ms and ≥ 20 exchanges), ``fair`` (≤ 2 ms), ``poor``, or ``none``.
+    """
+
+    offset_ns: float
+    drift_ppm: float
+    jitter_ns: float
+    delay_min_ns: float
+    delay_median_ns: float
+    n_exchanges: int
+    n_used: int
+    lost: int
+    quality: str
+    model: ClockModel | None
+    age_s: float  # since the last exchange
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "offset_ms": self.offset_ns / 1e6,
+            "drift_ppm": self.drift_ppm,
+            "jitter_ms": self.jitter_ns / 1e6,
+            "delay_min_ms": self.delay_min_ns / 1e6,
+            "delay_median_ms": self.delay_median_ns / 1e6,
+            "n_exchanges": self.n_exchanges,
+            "n_used": self.n_used,
+            "lost": self.lost,
+            "quality": self.quality,
+            "age_s": self.age_s,
+        }
+
+
+class ClockSyncEstimator:
+    """Sliding-window offset/drift/jitter estimate from exchanges (thread-safe)."""
+
+    def __init__(self, *, window: int = 1200, refit_every: int = 10, options: ClockFitOptions | None = None) -> None:
+        self._ex: collections.deque[ClockExchange] = collections.deque(maxlen=window)
+        self._refit_every = refit_every
+        self._options = options or ClockFitOptions(window_s=2.0, keep_fraction=0.25, min_span_s=2.0)
+        self._model: ClockModel | None = None
+        self._since_fit = 0
+        self._lock = threading.Lock()
+        self._last_mono = 0.0
+        self.lost = 0
+
+    def add(self, ex: ClockExchange) -> None:
+        with self._lock:
+            self._ex.append(ex)
+            self._last_mono = time.monotonic()
+            self._since_fit += 1
+            if self._model is None or self._since_fit >= self._refit_every:
+                self._refit()
+
+    def _refit(self) -> None:
+        self._since_fit = 0
+        if len(self._ex) < 2:
+            return
+        try:
+            self._model = fit_clock_model(list(self._ex), self._options)
+        except ValueError as exc:
+            log.debug("clock fit failed: %s", exc)
+
+    def reset(self) -> None:
+        """Forget everything (the daemon restarted: its clock may have jumped)."""
+        with self._lock:
+            self._ex.clear()
+            self._model = None
+
+    @property
+    def model(self) -> ClockModel | None:
+        with self._lock:
+            return self._model
+
+    def exchanges(self) -> list[ClockExchange]:
+        with self._lock:
+            return list(self._ex)
+
+    def estimate(self) -> SyncEstimate:
+        with self._lock:
+            m = self._model
+            n = len(self._ex)
+            age = time.monotonic() - self._last_mono if self._last_mono else float("inf")
+        if m is None:
+            return SyncEstimate(0.0, 0.0, 0.0, 0.0, 0.0, n, 0, self.lost, "none", None, age)
+        if m.jitter_ns <= 0.5e6 and n >= 20:
+            q = "good"
+        elif m.jitter_ns <= 2e6:
+            q = "fair"
+        else:
+            q = "poor"
+        now_sensor = m.to_sensor(time.time_ns())
+        return SyncEstimate(
+            m.offset_at(now_sensor),
+            m.drift_ppm,
+            m.jitter_ns,
+            m.delay_min_ns,
+            m.delay_median_ns,
+            n,
+            m.n_used,
+            self.lost,
+            q,
+            m,
+            age,
+        )
+
+
+class SyncClient:
+    """Sends SYNC packets to one daemon from a thread and feeds an estimator.
+
+    ``on_incompatible(message)`` is called once when the daemon answers ``REJECT`` (protocol mismatch).
+    """
+
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        estimator: ClockSyncEstimator,
+        *,
+        interval_s: float = 0.05,
+        timeout_s: float = 0.2,
+        master_ns: Callable[[], int] = time.time_ns,
+        on_incompatible: Callable[[str], None] | None = None,
+        version: int = PROTOCOL_VERSION,
+    ) -> None:
+        self.addr = (host, port)
+        self.estimator = estimator
+        self.interval_s = interval_s
+        self.timeout_s = timeout_s
+        self.master_ns = master_ns
+        self.on_incompatible = on_incompatible
+        self.version = version
+        self.incompatible = ""
+        self._run = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.sent = 0
+
+    def start(self) -> None:
+        self._run.set()
+        self._thread = threading.Thread(target=self._loop, name=f"sync-{self.addr[1]}", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._run.clear()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+
+    def _loop(self) -> None:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.settimeout(self.timeout_s)
+        seq = 0
+        prev: tuple[int, int] = (0, 0)  # (seq, t4) of the last completed exchange: the follow-up
+        try:
+            while self._run.is_set():
+                seq = (seq + 1) & 0xFFFFFFFF
+                t1 = self.master_ns()
+                pkt = SyncPacket(
+                    SyncKind.SYNC, seq, t1, prev_seq=prev[0], prev_t4_master_ns=prev[1], version=self.version
+                )
+                try:
+                    sock.sendto(pkt.pack(), self.addr)
+                    self.sent += 1
+                    reply = self._await_reply(sock, seq)
+                except OSError as exc:  # e.g. ECONNREFUSED from a closed port: the daemon is down
+                    log.debug("sync to %s failed: %s", self.addr, exc)
+                    reply = None
+                if reply is None:
+                    self.estimator.lost += 1
+                elif reply[0].kind == SyncKind.REJECT:
+                    msg = version_mismatch_message(ours=self.version, theirs=reply[0].version, peer="daemon")
+                    if not self.incompatible:
+                        log.error("%s:%d: %s", *self.addr, msg)
+                        self.incompatible = msg
+                        if self.on_incompatible is not None:
+                            self.on_incompatible(msg)
+                else:
+                    r, t4 = reply
+                    try:
+                        self.estimator.add(ClockExchange(r.t1_master_ns, r.t2_sensor_ns, r.t3_sensor_ns, t4))
+                        prev = (r.seq, t4)
+                    except ValueError as exc:
+                        log.debug("dropped an inconsistent exchange: %s", exc)
+                time.sleep(self.interval_s)
+        finally:
+            sock.close()
+
+    def _await_reply(self, sock: socket.socket, seq: int) -> tuple[SyncPacket, int] | None:
+        deadline = time.monotonic() + self.timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            sock.settimeout(left)
+            try:
+                data, _ = sock.recvfrom(SYNC_PACKET_BYTES + 1)
+            except TimeoutError:
+                return None
+            t4 = self.master_ns()
+            try:
+                p = SyncPacket.unpack(data)
+            except ValueError:
+                continue
+            if p.seq != seq:
+                continue  # a late reply to an earlier SYNC: its delay is unknown-biased, skip it
+            if p.kind == SyncKind.REJECT or p.version == self.version:
+                return p, t4
