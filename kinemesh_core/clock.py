@@ -233,11 +233,78 @@ def _robust_std(r: NDArray[np.float64]) -> float:
     return 1.4826 * float(np.median(np.abs(r - med)))
 
 
+def _huber_line(x: NDArray[np.float64], y: NDArray[np.float64], fit_slope: bool, k: float) -> tuple[float, float]:
+    """Robust (IRLS, Huber) line ``y = a + b x``; ``b = 0`` when ``fit_slope`` is False."""
+    w = np.ones_like(x)
+    a, b = float(np.median(y)), 0.0
+    for _ in range(30):
+        if fit_slope:
+            A = np.stack([np.ones_like(x), x], axis=1)
+            sw = np.sqrt(w)
+            sol, *_ = np.linalg.lstsq(A * sw[:, None], y * sw, rcond=None)
+            a_new, b_new = float(sol[0]), float(sol[1])
+        else:
+            a_new, b_new = float(np.sum(w * y) / np.sum(w)), 0.0
+        r = y - (a_new + b_new * x)
+        c = k * max(_robust_std(r), 1.0)  # 1 ns floor: exact synthetic data would give 0
+        w = np.where(np.abs(r) <= c, 1.0, c / np.maximum(np.abs(r), 1e-12))
+        done = abs(a_new - a) < 1e-3 and abs(b_new - b) < 1e-15
+        a, b = a_new, b_new
+        if done:
+            break
+    return a, b
+
+
+def _lower_support_line(x: NDArray[np.float64], y: NDArray[np.float64], x_at: float) -> tuple[float, float]:
+    """Line below every point (x, y) that is highest at ``x_at``: (value at x_at, slope).
+
+    This is the linear programme of Moon, Skelly & Towsley (1999) for clock skew from one-way delays: the
+    optimum is the lower convex hull's edge above ``x_at``. One-sided (queueing) jitter only ever adds delay,
+    so the floor of the delays is the noise-free line; its bias shrinks like (mean jitter) / (number of points).
+    """
+    order = np.lexsort((y, x))
+    xs, ys = x[order], y[order]
+    keep = np.ones(xs.size, bool)
+    keep[1:] = xs[1:] != xs[:-1]  # equal x: keep the lowest y (sorted first)
+    xs, ys = xs[keep], ys[keep]
+    if xs.size == 1:
+        return float(ys[0]), 0.0
+    hull: list[int] = []
+    for i in range(xs.size):
+        while len(hull) >= 2:
+            i0, i1 = hull[-2], hull[-1]
+            cross = (xs[i1] - xs[i0]) * (ys[i] - ys[i0]) - (ys[i1] - ys[i0]) * (xs[i] - xs[i0])
+            if cross <= 0:
+                hull.pop()
+            else:
+                break
+        hull.append(i)
+    hx, hy = xs[hull], ys[hull]
+    j = int(np.clip(np.searchsorted(hx, x_at, side="right") - 1, 0, hx.size - 2))
+    slope = float((hy[j + 1] - hy[j]) / (hx[j + 1] - hx[j]))
+    return float(hy[j] + slope * (x_at - hx[j])), slope
+
+
 def fit_clock_model(
     exchanges: Sequence[ClockExchange] | ArrayLike,
     options: ClockFitOptions | None = None,
 ) -> ClockModel:
-    """Fit offset and drift to PTP-like exchanges, robust to one-sided network jitter.
+    """Fit offset and drift to PTP-like exchanges, robust to one-sided, asymmetric network jitter.
+
+    Method
+    ------
+    1. Keep the exchanges with a sane round trip (``t4 - t1 >= t3 - t2``).
+    2. Robust first line: in each ``window_s`` window keep the ``keep_fraction`` lowest-delay exchanges and fit
+       offset = a + b t through them by IRLS (Huber).
+    3. Consistency: an exchange with delay d cannot be off the true offset by more than ``d - d_min`` (the jitter
+       of each leg is >= 0); exchanges that break this bound by more than a few robust sigmas (clock steps,
+       mis-stamped packets) are dropped.
+    4. Final line: fit the **floor** of each direction separately (forward ``t2 - t1 = offset + d0 + e_f``,
+       backward ``t4 - t3 = -offset + d0 + e_b``, with e >= 0) by the lower-support-line LP, and combine
+       ``offset = (F - B) / 2``, ``drift = (F' - B') / 2``. Each floor is biased by only ~(mean jitter / n), so an
+       asymmetric jitter (one leg much noisier) no longer biases the offset by half its mean.
+
+    A constant asymmetry of the base delays is invisible to any two-way method (it biases the offset by half of it).
 
     Parameters
     ----------
@@ -246,23 +313,21 @@ def fit_clock_model(
 
     Returns
     -------
-    ClockModel with ``t_ref_sensor_ns`` at the median sensor time of the used exchanges (where the offset is
-    best determined).
+    ClockModel with ``t_ref_sensor_ns`` at the mean sensor time of the used exchanges (where the offset is
+    best determined); ``n_used`` counts the exchanges kept after step 3.
 
     Raises
     ------
     ValueError
-        With fewer than 2 usable exchanges (negative round trips are unusable), or a malformed array.
+        With fewer than 2 usable exchanges, or a malformed array.
     """
     opts = options or ClockFitOptions()
     ex = exchanges_to_array(exchanges)
     n_total = int(ex.shape[0])
     t1, t2, t3, t4 = ex[:, 0], ex[:, 1], ex[:, 2], ex[:, 3]
-    # Exact integer arithmetic for the differences (each well within int64), floats only afterwards.
+    # Exact integer arithmetic for the differences (each well within int64), floats only after removing a reference.
     fwd = t2 - t1
     bwd = t4 - t3
-    offset = (fwd - bwd).astype(np.float64) / 2.0
-    delay = (fwd + bwd).astype(np.float64) / 2.0
     round_trip_ok = ((t4 - t1) >= (t3 - t2)) & (t3 >= t2) & (t4 >= t1)
     usable = np.flatnonzero(round_trip_ok)
     if usable.size < 2:
@@ -271,66 +336,63 @@ def fit_clock_model(
             "(an exchange is unusable when its sensor turnaround t3-t2 exceeds the master round trip t4-t1); "
             "record clock-sync exchanges during the capture"
         )
-    t_mid = t2 + (t3 - t2) // 2  # sensor time of the measurement
-    t0 = int(np.min(t_mid[usable]))
-    x_all = (t_mid - np.int64(t0)).astype(np.float64)  # ns since first usable exchange
+    fwd, bwd = fwd[usable], bwd[usable]
+    f_ref, b_ref = int(np.median(fwd)), int(np.median(bwd))
+    fwd_r = (fwd - np.int64(f_ref)).astype(np.float64)
+    bwd_r = (bwd - np.int64(b_ref)).astype(np.float64)
+    off_ref = (f_ref - b_ref) / 2.0  # offset = off_ref + (fwd_r - bwd_r) / 2
+    offset_r = (fwd_r - bwd_r) / 2.0
+    delay = (fwd_r + bwd_r) / 2.0 + (f_ref + b_ref) / 2.0
+    t_mid = t2[usable] + (t3[usable] - t2[usable]) // 2  # sensor time of the measurement
+    t0 = int(np.min(t_mid))
+    x = (t_mid - np.int64(t0)).astype(np.float64)  # ns since the first usable exchange
 
-    # Keep the lowest-delay fraction of each window.
-    window_ns = opts.window_s * 1e9
-    win = np.floor(x_all[usable] / window_ns).astype(np.int64)
+    # 2. robust first line through the lowest-delay exchanges of each window
+    win = np.floor(x / (opts.window_s * 1e9)).astype(np.int64)
     keep: list[int] = []
     for w in np.unique(win):
-        idx = usable[win == w]
+        idx = np.flatnonzero(win == w)
         k = max(1, round(opts.keep_fraction * idx.size))
-        order = np.argsort(delay[idx], kind="stable")
-        keep.extend(idx[order[:k]].tolist())
+        keep.extend(idx[np.argsort(delay[idx], kind="stable")[:k]].tolist())
     kept = np.array(sorted(keep), dtype=np.int64)
     if kept.size < 2:
-        # One window only and keep_fraction leaves a single exchange: take the two best overall.
-        kept = usable[np.argsort(delay[usable], kind="stable")[:2]]
-
-    x = x_all[kept]
-    y = offset[kept]
+        kept = np.argsort(delay, kind="stable")[:2]
     span_s = float((x.max() - x.min()) / 1e9)
-    fit_drift = span_s >= opts.min_span_s
+    fit_drift = span_s >= opts.min_span_s and float((x[kept].max() - x[kept].min()) / 1e9) > 0
+    xc = float(np.mean(x[kept]))
+    a0, b0 = _huber_line(x[kept] - xc, offset_r[kept], fit_drift, opts.huber_k)
 
-    # IRLS with Huber weights; centre x for conditioning.
-    xc = float(np.median(x))
-    xs = x - xc
-    y0 = float(np.median(y))
-    ys = y - y0
-    w = np.ones_like(xs)
-    a, b = 0.0, 0.0
-    for _ in range(20):
-        if fit_drift:
-            A = np.stack([np.ones_like(xs), xs], axis=1)
-            sw = np.sqrt(w)
-            sol, *_ = np.linalg.lstsq(A * sw[:, None], ys * sw, rcond=None)
-            a_new, b_new = float(sol[0]), float(sol[1])
-        else:
-            a_new, b_new = float(np.sum(w * ys) / np.sum(w)), 0.0
-        r = ys - (a_new + b_new * xs)
-        s = max(_robust_std(r), 1.0)  # 1 ns floor: exact synthetic data would give 0
-        c = opts.huber_k * s
-        w_new = np.where(np.abs(r) <= c, 1.0, c / np.maximum(np.abs(r), 1e-12))
-        converged = abs(a_new - a) < 1e-3 and abs(b_new - b) < 1e-15
-        a, b, w = a_new, b_new, w_new
-        if converged:
-            break
+    # 3. delay-bound consistency
+    r0 = offset_r - (a0 + b0 * (x - xc))
+    s0 = max(_robust_std(r0[kept]), 1.0)
+    tol = 4.0 * s0 + 10_000.0  # ns
+    inl = np.flatnonzero(np.abs(r0) <= (delay - delay.min()) + tol)
+    if inl.size < 2:
+        inl = kept
 
-    r_used = ys - (a + b * xs)
-    r_all = (offset[usable] - y0) - (a + b * (x_all[usable] - xc))
-    t_ref = t0 + round(xc)
+    # 4. floors of the two directions
+    xm = float(np.mean(x[inl]))
+    if fit_drift:
+        vf, sf = _lower_support_line(x[inl], fwd_r[inl], xm)
+        vb, sb = _lower_support_line(x[inl], bwd_r[inl], xm)
+        a, b = (vf - vb) / 2.0, (sf - sb) / 2.0
+    else:
+        a, b = (float(fwd_r[inl].min()) - float(bwd_r[inl].min())) / 2.0, 0.0
+    if not (np.isfinite(a) and np.isfinite(b) and abs(b) < 0.01):
+        a, b, xm = a0, b0, xc  # degenerate floors (e.g. all points on one x): keep the robust line
+
+    t_ref = t0 + round(xm)
+    line = a + b * (x - xm)
     return ClockModel(
-        offset_ns=y0 + a + b * (t_ref - t0 - xc),
+        offset_ns=off_ref + a + b * (t_ref - t0 - xm),
         drift=b,
         t_ref_sensor_ns=t_ref,
-        n_used=int(kept.size),
+        n_used=int(inl.size),
         n_total=n_total,
-        residual_rms_ns=float(np.sqrt(np.mean(r_used**2))),
-        jitter_ns=_robust_std(r_all),
-        delay_min_ns=float(np.min(delay[usable])),
-        delay_median_ns=float(np.median(delay[usable])),
+        residual_rms_ns=float(np.sqrt(np.mean((offset_r[kept] - line[kept]) ** 2))),
+        jitter_ns=_robust_std(offset_r - line),
+        delay_min_ns=float(np.min(delay)),
+        delay_median_ns=float(np.median(delay)),
         span_s=span_s,
         drift_fitted=fit_drift,
     )

@@ -82,12 +82,24 @@ def test_fit_recovers_offset_and_drift_under_asymmetric_jitter(offset_s: float, 
     t_master = EPOCH + np.arange(0, 60_000_000_000, 50_000_000, dtype=np.int64)
     t_sensor = truth.to_sensor(t_master)
     err_ms = np.abs(model.to_master(t_sensor) - t_master).max() / 1e6
-    assert err_ms <= 0.1, f"max master-time error {err_ms:.4f} ms over a 60 s take (bar 0.5 ms, aim 0.1 ms)"
+    assert err_ms <= 0.05, f"max master-time error {err_ms:.4f} ms over a 60 s take (bar 0.5 ms, aim 0.1 ms)"
     assert abs(model.drift_ppm - drift_ppm) < 3.0, f"drift {model.drift_ppm:.2f} ppm vs {drift_ppm} ppm"
-    assert model.n_total == 600 and 100 <= model.n_used <= 200, model
+    assert model.n_total == 600 and model.n_used >= 590, model  # no outliers here: (nearly) all kept
     # jitter: per-exchange offset noise is of the order of the jitter means
     assert 50_000 < model.jitter_ns < 2_000_000, model.jitter_ns
     assert model.delay_min_ns >= 150_000 - 1
+
+
+def test_sparse_exchanges_of_a_short_take_stay_within_the_bar():
+    """The simulator's default: one exchange every 0.5 s from 5 s before a 5 s take (20 exchanges)."""
+    errs = []
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        truth = ClockModel(rng.uniform(-5e9, 5e9), rng.uniform(-100e-6, 100e-6), EPOCH)
+        ex = synthetic_exchanges(truth, EPOCH, 10.0, 2.0, rng, jitter_fwd_ns=500_000, jitter_bwd_ns=500_000)
+        t_master = EPOCH + np.linspace(5e9, 10e9, 50).astype(np.int64)  # the take
+        errs.append(np.abs(fit_clock_model(ex).to_master(truth.to_sensor(t_master)) - t_master).max() / 1e6)
+    assert max(errs) <= 0.5, f"worst master-time error {max(errs):.3f} ms (median {np.median(errs):.3f} ms), bar 0.5 ms"
 
 
 def test_naive_mean_would_be_biased():
@@ -128,7 +140,8 @@ def test_fit_is_robust_to_outliers():
     model = fit_clock_model(arr)
     t_sensor = truth.to_sensor(EPOCH + np.arange(0, 30_000_000_000, 10**9, dtype=np.int64))
     err = np.abs(model.to_master(t_sensor) - truth.to_master(t_sensor)).max()
-    assert err < 200_000, f"{err / 1e6:.3f} ms with 5 % outliers"
+    assert err < 100_000, f"{err / 1e6:.3f} ms with 5 % outliers"
+    assert model.n_used <= len(arr) - 10, f"only {len(arr) - model.n_used} of 15 outliers rejected"
 
 
 def test_clock_model_dict_round_trip_and_validation():
