@@ -1,0 +1,305 @@
+"""Tracking the body through asynchronous depth frames, one frame at a time (DESIGN 4.5).
+
+Frames from all sensors are integrated in master-time order, each on its own:
+
+1. **Predict** the pose at the frame's time with a constant-velocity model: per joint a local angular velocity
+   ``ω_k = log(R_prev,kᵀ R_k) / Δt`` from the last two fitted frames, ``R̂_k = R_k exp(γ ω_k Δt)``; the translation
+   likewise (``γ`` = :attr:`TrackingOptions.velocity_damping`, < 1 to keep overshoots small after a sudden stop).
+   Gaps longer than ``max_prediction_s`` reset the velocity (a long dropout must not fling the body away).
+2. **Fit** that frame alone (:func:`kinemesh_core.fitting.fit`, shape frozen) from the prediction, with the temporal
+   priors pulling toward the prediction. The measured points are first cropped to a box around the predicted body
+   (``crop_margin_m``), which removes background and other people cheaply.
+3. **Update the deformations** (:mod:`kinemesh_core.deformation`) with that frame's visible vertices.
+
+A frame older than the last integrated one (a late frame) is fitted from the current state without prediction and
+does not update the velocity. A sensor dropping out simply stops contributing frames.
+
+**Lost track.** A fit is *poor* when its inlier fraction is below ``lost_inlier_fraction``, its rms residual is
+above ``lost_rms_m`` or it failed. After ``lost_after`` poor fits in a row the track is declared lost: the tracker
+re-initializes from the latest frame of every sensor together (wide correspondence schedule, velocity reset,
+several heading hypotheses about the last good pose); the frames it could not fit are marked ``lost`` and are left
+out of the resampled output instead of drifting silently.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from kinemesh_core.body_model import BodyModel, forward
+from kinemesh_core.deformation import DeformationOptions, DeformationState, mean_edge_length, update_deformation
+from kinemesh_core.fitting import (
+    BodyState,
+    FitOptions,
+    FitResult,
+    JointLimits,
+    default_joint_limits,
+    fit,
+    prepare_observations,
+    visible_vertices,
+)
+from kinemesh_core.observations import Observation, crop_to_box
+from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
+
+Array = NDArray[np.float64]
+
+__all__ = ["TrackedFrame", "Tracker", "TrackingOptions", "track"]
+
+
+def _tracking_fit_options() -> FitOptions:
+    return FitOptions(max_iterations=4, tukey_schedule=(0.05, 0.035, 0.025), prune_schedule=(0.10, 0.07, 0.05))
+
+
+def _reinit_fit_options() -> FitOptions:
+    return FitOptions(
+        max_iterations=12,
+        tukey_schedule=(0.15, 0.1, 0.07, 0.05, 0.035, 0.025),
+        prune_schedule=(0.3, 0.2, 0.15, 0.1, 0.07, 0.05),
+        sigma_rotation=None,
+        sigma_translation=None,
+    )
+
+
+@dataclass(frozen=True)
+class TrackingOptions:
+    """Options of :class:`Tracker` (seconds, metres)."""
+
+    fit: FitOptions = field(default_factory=_tracking_fit_options)
+    reinit_fit: FitOptions = field(default_factory=_reinit_fit_options)
+    velocity_damping: float = 0.9
+    max_prediction_s: float = 0.15
+    velocity_baseline_s: float = 0.03
+    crop_margin_m: float = 0.3
+    n_candidates: int = 3000
+    lost_inlier_fraction: float = 0.3
+    lost_rms_m: float = 0.03
+    lost_after: int = 5
+    reinit_headings: tuple[float, ...] = (0.0, np.pi / 2, np.pi, -np.pi / 2)
+    reinit_accept_inlier_fraction: float = 0.45
+    update_deformations: bool = True
+    deformation: DeformationOptions = field(default_factory=DeformationOptions)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.velocity_damping <= 1.0:
+            raise ValueError(f"velocity_damping must be in [0, 1], got {self.velocity_damping}")
+        if self.lost_after < 1 or self.n_candidates < 10:
+            raise ValueError("lost_after must be >= 1 and n_candidates >= 10")
+
+
+@dataclass(frozen=True)
+class TrackedFrame:
+    """One integrated depth frame: the fitted state and its quality.
+
+    status: ``"ok"``, ``"poor"`` (kept, but below the quality bar), ``"lost"`` (not used for the output) or
+    ``"reinit"`` (the track was re-initialized on this frame).
+    """
+
+    t_master_ns: int
+    sensor_id: str
+    state: BodyState
+    status: str
+    rms_residual_m: float
+    inlier_fraction: float
+    n_correspondences: int
+    iterations: int
+    reason: str
+
+
+class Tracker:
+    """Stateful frame-by-frame tracker. Call :meth:`integrate` with observations in master-time order."""
+
+    def __init__(
+        self,
+        model: BodyModel,
+        start: BodyState,
+        *,
+        options: TrackingOptions | None = None,
+        limits: JointLimits | None = None,
+        deformation: DeformationState | None = None,
+        candidates: NDArray[np.int64] | None = None,
+        t_start_ns: int | None = None,
+    ) -> None:
+        self.model = model
+        self.options = options or TrackingOptions()
+        self.limits = limits if limits is not None else default_joint_limits(model)
+        self.state = start
+        self._history: list[tuple[int, BodyState]] = []
+        self._t: int | None = t_start_ns
+        self._omega = np.zeros((model.n_joints, 3))
+        self._vel = np.zeros(3)
+        self._poor = 0
+        self.lost = False
+        self._last_by_sensor: dict[str, Observation] = {}
+        self.deformation = deformation if deformation is not None else DeformationState.zeros(model.n_vertices)
+        self._sigma_def = self.options.deformation.sigma_m or mean_edge_length(model.v_template, model.faces)
+        if candidates is None:
+            step = max(1, model.n_vertices // self.options.n_candidates)
+            candidates = np.arange(0, model.n_vertices, step, dtype=np.int64)
+        self.candidates = candidates
+        self.n_reinit = 0
+
+    # ---- prediction ----
+    def predict(self, t_ns: int) -> BodyState:
+        """Constant-velocity prediction of the pose at ``t_ns`` (no change for late frames or long gaps)."""
+        if self._t is None or t_ns <= self._t:
+            return self.state
+        dt = (t_ns - self._t) * 1e-9
+        if dt > self.options.max_prediction_s:
+            return self.state
+        g = self.options.velocity_damping * dt
+        R = rotvec_to_matrix(self.state.pose) @ rotvec_to_matrix(self._omega * g)
+        return self.state.with_(pose=matrix_to_rotvec(R), transl=self.state.transl + self._vel * g)
+
+    def _update_velocity(self, t_ns: int, new: BodyState) -> None:
+        # Velocities from consecutive frames (often 1-10 ms apart, from different sensors) would amplify each
+        # fit's noise: differentiate over a baseline of at least ``velocity_baseline_s`` instead.
+        self._history.append((t_ns, new))
+        base = self.options.velocity_baseline_s
+        while len(self._history) > 2 and (t_ns - self._history[1][0]) * 1e-9 >= base:
+            self._history.pop(0)
+        t_old, old = self._history[0]
+        dt = (t_ns - t_old) * 1e-9
+        if dt < 0.5 * base or dt > self.options.max_prediction_s + base:
+            self._omega[:] = 0.0
+            self._vel[:] = 0.0
+            if dt > self.options.max_prediction_s + base:
+                self._history = [(t_ns, new)]
+            return
+        dR = np.swapaxes(rotvec_to_matrix(old.pose), -1, -2) @ rotvec_to_matrix(new.pose)
+        self._omega = matrix_to_rotvec(dR) / dt
+        self._vel = (new.transl - old.transl) / dt
+
+    def _crop(self, obs: Observation, state: BodyState) -> Observation:
+        v = forward(self.model, state.betas, state.pose, state.transl, compute_normals=False).vertices
+        m = self.options.crop_margin_m
+        return crop_to_box(obs, v.min(axis=0) - m, v.max(axis=0) + m)
+
+    def _is_poor(self, res: FitResult) -> bool:
+        o = self.options
+        return (not res.converged) or res.inlier_fraction < o.lost_inlier_fraction or res.rms_residual_m > o.lost_rms_m
+
+    # ---- integration ----
+    def integrate(self, obs: Observation) -> TrackedFrame:
+        """Integrate one depth frame; returns the fitted state and its status."""
+        t = int(obs.t_master_ns)
+        self._last_by_sensor[obs.sensor_id] = obs
+        if self.lost:
+            return self._try_reinit(obs)
+        late = self._t is not None and t < self._t
+        pred = self.predict(t)
+        cropped = self._crop(obs, pred)
+        prepared = prepare_observations([cropped])
+        res = fit(
+            self.model,
+            prepared,
+            pred,
+            prior=pred,
+            limits=self.limits,
+            options=self.options.fit,
+            candidates=self.candidates,
+        )
+        poor = self._is_poor(res)
+        self._poor = self._poor + 1 if poor else 0
+        if self._poor >= self.options.lost_after:
+            self.lost = True
+            return self._try_reinit(obs)
+        new = res.state if res.converged else pred
+        if not late:
+            self._update_velocity(t, new)
+            self.state = new
+            self._t = t
+        if self.options.update_deformations and not poor and prepared:
+            self._update_deformation(new, cropped, prepared[0].tree)
+        return TrackedFrame(
+            t, obs.sensor_id, new, "poor" if poor else "ok", res.rms_residual_m, res.inlier_fraction,
+            res.n_correspondences, res.iterations, res.reason,
+        )  # fmt: skip
+
+    def _update_deformation(self, state: BodyState, obs: Observation, tree: object) -> None:
+        posed = forward(self.model, state.betas, state.pose, state.transl)
+        vis = visible_vertices(posed.vertices, posed.normals, obs.viewpoint_world, obs.T_world_camera[:3, 2],
+                               min_view_cos=self.options.fit.min_view_cos)  # fmt: skip
+        self.deformation = update_deformation(
+            self.deformation,
+            posed.vertices,
+            posed.normals,
+            vis,
+            obs.points_world,
+            tree=tree,
+            sigma_m=self._sigma_def,
+            options=self.options.deformation,
+        )
+
+    def _try_reinit(self, obs: Observation) -> TrackedFrame:
+        """Re-initialize from the latest frame of every sensor around the last good pose and heading hypotheses."""
+        t = int(obs.t_master_ns)
+        recent = [o for o in self._last_by_sensor.values() if abs(o.t_master_ns - t) < 200_000_000]
+        base = self.state
+        pts = np.concatenate([o.points_world for o in recent]) if recent else np.zeros((0, 3))
+        best: FitResult | None = None
+        if pts.shape[0] > 0:
+            posed0 = forward(self.model, base.betas, base.pose, base.transl, compute_normals=False)
+            pelvis = posed0.joints[0]
+            # Centre the hypotheses on the measured points near the last position (the body may have moved).
+            near = pts[np.linalg.norm(pts[:, :2] - pelvis[:2], axis=1) < 1.0]
+            target = pelvis.copy() if near.shape[0] < 50 else np.array([*near.mean(axis=0)[:2], pelvis[2]])
+            prepared = prepare_observations(recent)
+            for h in self.options.reinit_headings:
+                Rz = rotvec_to_matrix(np.array([0.0, 0.0, h]))
+                pose = base.pose.copy()
+                pose[0] = matrix_to_rotvec(Rz @ rotvec_to_matrix(base.pose[0]))
+                start = base.with_(pose=pose)
+                start = start.with_(transl=self._transl_for_pelvis(start, target))
+                res = fit(self.model, prepared, start, limits=self.limits, options=self.options.reinit_fit,
+                          candidates=self.candidates)  # fmt: skip
+                if res.converged and (best is None or res.inlier_fraction > best.inlier_fraction):
+                    best = res
+        if best is not None and best.inlier_fraction >= self.options.reinit_accept_inlier_fraction:
+            self.lost = False
+            self._poor = 0
+            self.state = best.state
+            self._t = t
+            self._omega[:] = 0.0
+            self._vel[:] = 0.0
+            self._history = [(t, best.state)]
+            self.n_reinit += 1
+            return TrackedFrame(t, obs.sensor_id, best.state, "reinit", best.rms_residual_m, best.inlier_fraction,
+                                best.n_correspondences, best.iterations, "re-initialized")  # fmt: skip
+        q = best if best is not None else None
+        return TrackedFrame(
+            t, obs.sensor_id, self.state, "lost",
+            q.rms_residual_m if q else float("nan"), q.inlier_fraction if q else 0.0,
+            q.n_correspondences if q else 0, q.iterations if q else 0, "track lost; re-initialization failed",
+        )  # fmt: skip
+
+    def _transl_for_pelvis(self, s: BodyState, target: Array) -> Array:
+        j0 = forward(self.model, s.betas, s.pose, s.transl, compute_normals=False).joints[0]
+        return np.asarray(s.transl + (target - j0))
+
+
+def track(
+    model: BodyModel,
+    observations: Iterable[Observation],
+    start: BodyState,
+    *,
+    options: TrackingOptions | None = None,
+    deformation: DeformationState | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> tuple[list[TrackedFrame], Tracker]:
+    """Track through ``observations`` (sorted here by master time, stable). Returns the frames and the tracker."""
+    obs = sorted(observations, key=lambda o: o.t_master_ns)
+    tr = Tracker(model, start, options=options, deformation=deformation)
+    out = []
+    for i, o in enumerate(obs):
+        out.append(tr.integrate(o))
+        if progress is not None:
+            progress(i + 1)
+    return out, tr
+
+
+def with_fit_options(options: TrackingOptions, **kw: object) -> TrackingOptions:
+    """A copy of ``options`` with fields of its :class:`FitOptions` replaced."""
+    return replace(options, fit=replace(options.fit, **kw))  # type: ignore[arg-type]

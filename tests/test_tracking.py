@@ -1,0 +1,108 @@
+"""Tracking asynchronous frames: follows a synthetic motion, survives a sensor dropping out, detects a lost track."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from _fitting_fixtures import (
+    camera_ring,
+    exterior_vertices,
+    kinect,
+    render_depth_mm,
+    standing_root,
+    standing_transl,
+    subdivided,
+)
+
+from kinemesh_core.body_model import forward, synthetic_smpl_like
+from kinemesh_core.fitting import BodyState
+from kinemesh_core.observations import DepthProjector, Observation
+from kinemesh_core.resampling import resample_poses
+from kinemesh_core.tracking import Tracker, TrackingOptions
+
+
+@pytest.fixture(scope="module")
+def model():  # type: ignore[no-untyped-def]
+    return subdivided(synthetic_smpl_like(), 2)
+
+
+def _motion(m, t: float) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
+    pose = np.zeros((m.n_joints, 3))
+    pose[0] = standing_root(0.3 + 0.8 * t)  # turning at 0.8 rad/s
+    names = m.joint_names
+    pose[names.index("left_knee"), 0] = 0.6 + 0.5 * np.sin(4.0 * t)
+    pose[names.index("right_hip"), 0] = -0.4 * np.sin(4.0 * t)
+    pose[names.index("left_shoulder"), 2] = 0.6 * np.sin(3.0 * t)
+    pose[names.index("right_elbow"), 1] = 0.8 + 0.4 * np.sin(5.0 * t)
+    return pose, standing_transl(m, 0.2 * t, 0.0)
+
+
+def _frames(m, duration: float, drop_after: float | None):  # type: ignore[no-untyped-def]
+    K = kinect()
+    cams = camera_ring(4)
+    rng = np.random.default_rng(0)
+    phases = rng.uniform(0, 1 / 30, 4)
+    out: list[Observation] = []
+    for c, T in enumerate(cams):
+        proj = DepthProjector(K, T, sensor_id=f"cam{c}")
+        for t in np.arange(phases[c], duration, 1 / 30):
+            if drop_after is not None and c == 3 and t > drop_after:
+                break
+            pose, tr = _motion(m, t)
+            depth = render_depth_mm(forward(m, None, pose, tr).vertices, m.faces, K, T)
+            out.append(proj(depth, round(t * 1e9)))
+    return sorted(out, key=lambda o: o.t_master_ns)
+
+
+def test_tracks_a_motion_and_survives_a_sensor_dropping_out(model) -> None:  # type: ignore[no-untyped-def]
+    m = model
+    frames = _frames(m, 0.5, drop_after=0.25)
+    assert sum(f.sensor_id == "cam3" for f in frames) < 9
+    p0, t0 = _motion(m, 0.0)
+    tr = Tracker(m, BodyState(p0, t0, np.zeros(m.n_betas)), candidates=exterior_vertices(m)[::3])
+    errs = []
+    for o in frames:
+        f = tr.integrate(o)
+        pose, transl = _motion(m, o.t_master_ns * 1e-9)
+        got = forward(m, None, f.state.pose, f.state.transl).joints
+        errs.append(1000 * np.linalg.norm(got - forward(m, None, pose, transl).joints, axis=1).mean())
+        assert f.status in ("ok", "poor"), f"frame at {o.t_master_ns} ns: {f.status} ({f.reason})"
+    errs_a = np.array(errs)
+    late = errs_a[len(errs_a) // 2 :]
+    assert errs_a.mean() < 12.0 and late.max() < 25.0, (
+        f"MPJPE mean {errs_a.mean():.1f} mm, max after drop {late.max():.1f}"
+    )
+    assert not tr.lost
+
+
+def test_a_lost_track_is_detected(model) -> None:  # type: ignore[no-untyped-def]
+    m = model
+    frames = _frames(m, 0.15, drop_after=None)
+    p0, t0 = _motion(m, 0.0)
+    opt = TrackingOptions(lost_after=3)
+    tr = Tracker(m, BodyState(p0, t0, np.zeros(m.n_betas)), options=opt, candidates=exterior_vertices(m)[::3])
+    statuses = [tr.integrate(o).status for o in frames[:6]]
+    assert all(s == "ok" for s in statuses), statuses
+    # The subject leaves: every sensor now sees a small unrelated object 2 m away.
+    rng = np.random.default_rng(1)
+    blob = rng.normal([2.5, 2.0, 1.0], 0.05, (400, 3))
+    t_last = frames[5].t_master_ns
+    out = []
+    for i in range(6):
+        o = Observation(
+            blob, np.zeros_like(blob), np.array([0.0, 4.0, 1.5]), t_last + (i + 1) * 8_000_000, f"cam{i % 4}"
+        )
+        out.append(tr.integrate(o).status)
+    assert "lost" in out, f"statuses after the subject left: {out}"
+    assert out[:2] == ["poor", "poor"], out
+    assert tr.lost
+
+
+def test_resampled_tracking_output_is_60_hz(model) -> None:  # type: ignore[no-untyped-def]
+    m = synthetic_smpl_like()
+    t = np.sort(np.random.default_rng(2).uniform(0, 0.5, 60))
+    poses = np.stack([_motion(m, x)[0] for x in t])
+    transl = np.stack([_motion(m, x)[1] for x in t])
+    seq = resample_poses((t * 1e9).astype(np.int64), poses, transl, rate_hz=60.0)
+    rate = 1e9 / np.diff(seq.t_master_ns).mean()
+    assert abs(rate - 60.0) < 0.01, f"output rate {rate:.3f} Hz"
