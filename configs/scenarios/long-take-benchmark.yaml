@@ -16,6 +16,6 @@ captures:
     - name: long
       duration_s: 10.0
       motions:
-        - {name: turn, duration_s: 3.0}
+        - {name: turn_on_spot, duration_s: 3.0}
         - {name: jumping_jacks, duration_s: 3.5}
         - {name: squat}

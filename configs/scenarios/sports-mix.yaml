@@ -19,5 +19,5 @@ captures:
       motions:
         - {name: kick, duration_s: 2.5}
         - {name: throw, duration_s: 2.5}
-        - {name: run_in_place}
+        - {name: running_in_place}
 marker_grid: {spacing_m: 0.5, rows: 7, cols: 7}

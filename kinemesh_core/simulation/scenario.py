@@ -56,7 +56,8 @@ __all__ = [
 SENSOR_MODELS = ("kinect_v2", "kinect_v1", "ideal")
 PHENOTYPE_KEYS = ("gender", "age", "muscle", "weight", "height", "proportions")
 CLOTHING_GARMENTS = ("shirt", "shorts", "trousers", "hair")
-STATIC_POSES = ("a_pose", "t_pose")
+# Static initialization poses -> the motion library's names.
+STATIC_POSES = {"a_pose": "static_a_pose", "t_pose": "t_pose"}
 
 
 class ScenarioError(ValueError):
@@ -124,11 +125,13 @@ class ExplicitLayout:
 @dataclass(frozen=True)
 class ColorConfig:
     """Colour stream options. ``every`` = render colour for one depth frame in N (1 = every frame, the real
-    rig's behaviour; larger values leave gaps in the colour stream, frames stay 1920x1080 JPEG).
+    rig's behaviour; larger values leave gaps in the colour stream). ``scale`` renders the colour image at that
+    fraction of its size and upscales it: files keep the full 1920x1080 JPEG format, only detail is lost.
     ``enabled: false`` writes no colour at all (debug rigs only: initialization needs colour)."""
 
     enabled: bool = True
     every: int = 1
+    scale: float = 0.5
     jpeg_quality: int = 85
 
 
@@ -230,12 +233,13 @@ class RenderConfig:
 class TruthConfig:
     """Ground-truth rates: pose and joints at ``rate_hz``, clothed surface vertices at ``vertex_rate_hz``
     (float32; the surface at any time is also exactly ``forward(pose) + clothing offsets``), markers at
-    ``marker_rate_hz``. ``frame_vertices`` also stores vertices at every rendered frame's time (large)."""
+    ``marker_rate_hz`` (``markers: false`` skips them). ``frame_vertices`` also stores vertices at every rendered frame's time (large)."""
 
     rate_hz: float = 120.0
     vertex_rate_hz: float = 30.0
     marker_rate_hz: float = 480.0
     frame_vertices: bool = False
+    markers: bool = True
 
 
 @dataclass(frozen=True)
@@ -491,6 +495,7 @@ def _parse_sensors(n: _Node) -> SensorsConfig:
     color = ColorConfig(
         enabled=c.boolean("enabled", True),
         every=c.integer("every", 1, lo=1),
+        scale=c.number("scale", 0.5, lo=0.05, hi=1.0),
         jpeg_quality=c.integer("jpeg_quality", 85, lo=10, hi=100),
     )
     c.finish()
@@ -539,7 +544,25 @@ def _parse_motion(v: Any, path: str) -> MotionSpec:
     dur = n.raw("duration_s")
     duration = None if dur is None else _number(dur, n.sub("duration_s"), positive=True)
     n.finish()
+    _check_motion(name, params, n)
+    if duration is not None and "duration_s" in params:
+        raise ScenarioError(n.sub("params.duration_s"), "give duration_s once, beside name (not in params)")
     return MotionSpec(name=name, params=dict(params), duration_s=duration)
+
+
+def _check_motion(name: str, params: Mapping[str, Any], n: _Node) -> None:
+    """Motion names and parameter names are checked against the library here (values when it is built)."""
+    from kinemesh_core.simulation.motion import MOTIONS
+
+    if name not in MOTIONS:
+        raise ScenarioError(n.sub("name"), f"unknown motion {name!r}; expected one of {', '.join(sorted(MOTIONS))}")
+    known = MOTIONS[name].defaults
+    for k in params:
+        if k not in known:
+            raise ScenarioError(
+                f"{n.sub('params')}.{k}",
+                f"motion {name!r} has no such parameter; parameters: {', '.join(sorted(known))}",
+            )
 
 
 def _parse_take(v: Any, path: str, base_dir: Path | None) -> TakeSpec:
@@ -611,7 +634,10 @@ def parse_scenario(data: Any, *, name: str = "scenario", base_dir: Path | None =
     )
     cn.finish()
     inn = cap.node("init")
-    init = InitCapture(duration_s=inn.number("duration_s", 2.0, positive=True), pose=inn.string("pose", "a_pose"))
+    init = InitCapture(
+        duration_s=inn.number("duration_s", 2.0, positive=True),
+        pose=inn.string("pose", "a_pose", choices=tuple(STATIC_POSES)),
+    )
     inn.finish()
     takes_raw = cap.raw("takes")
     if not isinstance(takes_raw, list) or not takes_raw:
@@ -654,6 +680,7 @@ def parse_scenario(data: Any, *, name: str = "scenario", base_dir: Path | None =
         vertex_rate_hz=tn.number("vertex_rate_hz", 30.0, positive=True),
         marker_rate_hz=tn.number("marker_rate_hz", 480.0, positive=True),
         frame_vertices=tn.boolean("frame_vertices", False),
+        markers=tn.boolean("markers", True),
     )
     tn.finish()
     nm = n.raw("name")

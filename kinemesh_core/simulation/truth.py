@@ -90,7 +90,8 @@ class MarkerTruth:
 @dataclass(frozen=True)
 class CaptureTruth:
     """One capture's truth. Regular-rate arrays: t_s (T,), t_master_ns (T,), poses (T, J, 3) local
-    axis-angle, transl (T, 3), joints (T, J, 3) world, vertices (T, V, 3) float32 world, clothed."""
+    axis-angle, transl (T, 3), joints (T, J, 3) world; clothed surface ``vertices`` (U, V, 3) float32 world at
+    ``vertex_t_s`` (U,) (a lower rate). A capture without a person in view has T = U = 0."""
 
     name: str
     kind: str
@@ -101,6 +102,7 @@ class CaptureTruth:
     poses: F64
     transl: F64
     joints: F64
+    vertex_t_s: F64
     vertices: NDArray[np.float32]
     frames: FrameTruth | None
     markers: MarkerTruth | None
@@ -170,6 +172,7 @@ class Truth:
             poses=d["poses"],
             transl=d["transl"],
             joints=d["joints"],
+            vertex_t_s=d["vertex_t_s"],
             vertices=d["vertices"],
             frames=frames,
             markers=markers,
@@ -232,6 +235,7 @@ def write_capture_truth(root: Path, filename: str, ct: CaptureTruth) -> None:
         "poses": ct.poses,
         "transl": ct.transl,
         "joints": ct.joints,
+        "vertex_t_s": ct.vertex_t_s,
         "vertices": np.asarray(ct.vertices, dtype=np.float32),
     }
     if ct.frames is not None:

@@ -1,0 +1,181 @@
+"""Whole-session simulation: a tiny session reads back through the recording API and matches its truth."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from kinemesh_core.recording import open_session
+from kinemesh_core.simulation.render import FrameRenderer, StaticScene
+from kinemesh_core.simulation.scenario import load_scenario, parse_scenario
+from kinemesh_core.simulation.sensor import SensorModel, noise_model
+from kinemesh_core.simulation.session import (
+    SimBody,
+    SimulationSummary,
+    build_rig,
+    look_at,
+    rig_coverage,
+    simulate_session,
+)
+from kinemesh_core.simulation.truth import read_truth
+
+SCENARIOS = sorted((Path(__file__).resolve().parents[1] / "configs" / "scenarios").glob("*.yaml"))
+
+TINY: dict[str, Any] = {
+    "name": "tiny",
+    "seed": 3,
+    "sensors": {
+        "model": "kinect_v2",
+        "count": 2,
+        "layout": {"radius_m": 2.7, "height_m": 1.8, "jitter": {"angle_deg": 5, "radius_m": 0.1}},
+        "clock": {"offset_s": [-3, 3], "drift_ppm": [-40, 40], "drop_rate": 0.05},
+        "color": {"every": 2, "scale": 0.25},
+    },
+    "subject": {"body_model": "synthetic", "betas": [0.3, -0.2]},
+    "captures": {
+        "calibration": {"duration_s": 0.3},
+        "init": {"duration_s": 0.3},
+        "takes": [{"name": "take-001", "duration_s": 0.5, "motions": [{"name": "running_in_place"}]}],
+    },
+    "truth": {"frame_vertices": True, "markers": False},
+}
+
+
+@pytest.fixture(scope="module")
+def tiny_session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, SimulationSummary]:
+    out = tmp_path_factory.mktemp("sim") / "session"
+    calls: list[tuple[str, int, int]] = []
+    summary = simulate_session(parse_scenario(TINY), out, workers=1, progress=lambda c, d, n: calls.append((c, d, n)))
+    assert calls and calls[-1][0] == "take-001" and calls[-1][1] == calls[-1][2]
+    return out, summary
+
+
+def test_look_at_points_the_optical_axis() -> None:
+    T = look_at(np.array([4.0, 1.0, 1.8]), np.array([1.5, 1.5, 0.9]))
+    R = T[:3, :3]
+    fwd = np.array([1.5, 1.5, 0.9]) - np.array([4.0, 1.0, 1.8])
+    assert np.allclose(R[:, 2], fwd / np.linalg.norm(fwd))
+    assert np.allclose(R.T @ R, np.eye(3)) and np.linalg.det(R) > 0.999
+    assert R[2, 1] < 0 and abs(R[2, 0]) < 1e-12  # image y points down in the world, image x stays horizontal
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=[p.stem for p in SCENARIOS])
+def test_shipped_rigs_see_markers_and_body(path: Path) -> None:
+    sc = load_scenario(path)
+    from kinemesh_core.body_model import synthetic_smpl_like
+
+    body = SimBody.from_scenario(sc, synthetic_smpl_like())
+    standing = body.surface(*body.state(body.static_motion("a_pose", 1.0), np.zeros(1)))[0]
+    assert standing[:, 2].max() > 1.5, standing[:, 2].max()
+    cov = rig_coverage(build_rig(sc), sc.marker_grid.all_points_world(), standing)
+    assert len(cov) == sc.sensors.count
+    for c in cov:
+        assert c.markers_in_view >= 12, f"{path.stem}/{c.sensor_id} sees only {c.markers_in_view} markers"
+        assert c.body_points_in_view == 1.0, f"{path.stem}/{c.sensor_id} sees {c.body_points_in_view:.0%} of the body"
+
+
+def test_rig_is_deterministic_and_clocks_differ() -> None:
+    sc = parse_scenario(TINY)
+    a, b = build_rig(sc), build_rig(sc)
+    for sa, sb in zip(a.sensors, b.sensors, strict=True):
+        assert np.array_equal(sa.T_world_camera, sb.T_world_camera) and sa.clock == sb.clock
+    assert a.sensors[0].clock.offset_s != a.sensors[1].clock.offset_s
+
+
+def test_tiny_session_reads_back(tiny_session: tuple[Path, SimulationSummary]) -> None:
+    out, summary = tiny_session
+    s = open_session(out)
+    assert [c.name for c in s.captures()] == ["calibration", "init", "take-001"]
+    assert s.manifest.sensor_ids == ("sensor-1", "sensor-2")
+    assert s.manifest.marker_grid is not None
+    report = s.report()
+    problems = list(report.problems)
+    assert all("dropped" in p for p in problems), problems  # drop_rate 5 %: gaps are reported, nothing else
+    by_name = {c.name: c for c in summary.captures}
+    for cap, dur in (("calibration", 0.3), ("init", 0.3), ("take-001", 0.5)):
+        for sid in s.manifest.sensor_ids:
+            e = report.entry(cap, sid)
+            n = by_name[cap].frames[sid]
+            assert e.n_frames == n, (cap, sid, e.n_frames, n)
+            assert n + by_name[cap].dropped[sid] in range(round(dur * 30) - 1, round(dur * 30) + 2), (cap, sid, n)
+    d = summary.to_dict()
+    assert json.loads(json.dumps(d))["frames_rendered"] == sum(sum(c.frames.values()) for c in summary.captures)
+
+
+def test_frames_match_truth_and_master_time(tiny_session: tuple[Path, SimulationSummary]) -> None:
+    out, _ = tiny_session
+    truth = read_truth(out)
+    s = open_session(out)
+    take = truth.capture("take-001")
+    assert take.frames is not None and take.frames.vertices is not None
+    frames = list(s.frames("take-001"))
+    assert len(frames) == len(take.frames.t_s)
+    key = {
+        (str(sid), int(i)): k
+        for k, (sid, i) in enumerate(zip(take.frames.sensor, take.frames.frame_index, strict=True))
+    }
+    colour = 0
+    max_err_ms = 0.0
+    checked = 0
+    scene = StaticScene.from_marker_grid(parse_scenario(TINY).marker_grid)
+    for f in frames:
+        k = key[(f.sensor_id, f.frame_index)]
+        assert f.t_sensor_ns == int(take.frames.t_sensor_ns[k])
+        max_err_ms = max(max_err_ms, abs(f.t_master_ns - int(take.frames.t_master_ns[k])) * 1e-6)
+        colour += f.color_jpeg is not None
+        assert f.depth_mm.shape == (424, 512) and f.ir is not None
+        if checked < 4:
+            # The recorded depth is the true surface at the frame's true time: re-render the truth frame
+            # vertices with a noise-free copy of the unit and compare on the body.
+            st = truth.sensors[f.sensor_id]
+            unit = SensorModel.from_dict(st.unit)
+            ideal = replace(unit, noise=noise_model("ideal"), bias_mm=0.0)
+            r = FrameRenderer(ideal, st.T_world_camera, scene).render(
+                take.frames.vertices[k].astype(np.float64), truth.faces, rng=np.random.default_rng(0), with_color=False
+            )
+            assert r.body_mask is not None
+            m = r.body_mask & (f.depth_mm > 0)
+            e = np.abs(f.depth_mm[m].astype(float) - r.depth_mm[m].astype(float))
+            assert m.sum() > 2000 and np.median(e) <= 6.0, (m.sum(), np.median(e))
+            assert np.mean(e < 12) > 0.75, np.mean(e < 12)
+            checked += 1
+    assert max_err_ms <= 0.5, f"fitted clock maps frames to master time with {max_err_ms:.3f} ms error"
+    assert 0 < colour < len(frames)  # colour every 2nd frame (by frame counter)
+    assert np.all(np.diff(take.frames.t_master_ns) >= 0)
+
+
+def test_truth_round_trip(tiny_session: tuple[Path, SimulationSummary]) -> None:
+    out, _ = tiny_session
+    truth = read_truth(out)
+    sc = parse_scenario(TINY)
+    rig = build_rig(sc)
+    assert set(truth.sensors) == {"sensor-1", "sensor-2"}
+    for rs in rig.sensors:
+        assert np.array_equal(truth.sensors[rs.sensor_id].T_world_camera, rs.T_world_camera)
+        assert truth.sensors[rs.sensor_id].clock == rs.clock
+    assert truth.body_model_id.startswith("synthetic")
+    assert np.allclose(truth.betas[:2], [0.3, -0.2])
+    cal = truth.capture("calibration")
+    assert not cal.person_in_view and cal.t_s.size == 0 and cal.frames is not None and cal.frames.t_s.size > 0
+    take = truth.capture("take-001")
+    from kinemesh_core.body_model import forward_batch, synthetic_smpl_like
+
+    model = synthetic_smpl_like()
+    _, joints = forward_batch(model, truth.betas, take.poses, take.transl)
+    assert np.allclose(joints, take.joints, atol=1e-9)
+    assert take.t_s.size == 61 and np.allclose(np.diff(take.t_s), 1 / 120)  # 0.5 s at 120 Hz, both ends
+    assert take.vertices.dtype == np.float32 and take.vertices.shape[1:] == (model.n_vertices, 3)
+    assert take.vertices[:, :, 2].min() > -0.02, "the body stands on the floor"
+    assert np.all(truth.master_ns_to_s(take.t_master_ns) == pytest.approx(take.t_s, abs=1e-9))
+
+
+def test_refuses_non_empty_folder(tmp_path: Path) -> None:
+    (tmp_path / "x").write_text("keep me", encoding="utf-8")
+    with pytest.raises(ValueError, match="not empty"):
+        simulate_session(parse_scenario(TINY), tmp_path, workers=0)
+    assert (tmp_path / "x").read_text(encoding="utf-8") == "keep me"
