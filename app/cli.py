@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from kinemesh_core import __version__
 
 # Order here is the order in `kinemesh --help`.
-COMMANDS: tuple[str, ...] = ("studio", "daemon", "simulate", "inspect")
+COMMANDS: tuple[str, ...] = ("studio", "daemon", "simulate", "inspect", "process", "evaluate", "bench")
 
 
 class CommandError(Exception):

@@ -1,0 +1,323 @@
+"""Static initialization of the body: rough pose, then shape + pose from all sensors, first deformations (DESIGN 4.3).
+
+The subject holds the prescribed static pose (A-pose facing the +x axis marker) for the ``init`` capture.
+
+1. **Rough pose.** With keypoints from a :class:`~kinemesh_core.detection.PoseDetector`, each colour keypoint is
+   lifted to 3D: its colour-camera ray is mapped into the depth camera with the device's ``T_depth_color`` and the
+   measured point closest to that ray is taken. The heading comes from the lifted hips and shoulders
+   (``forward = up × (left − right)``), the root from the lifted hip centre. Without keypoints (the default
+   :class:`~kinemesh_core.detection.PrescribedPoseDetector`), the root is the centre of the point cloud and
+   ``n_headings`` heading hypotheses are tried.
+2. Every hypothesis starts from the prescribed pose, is fitted (pose only, wide correspondence schedule) to all
+   sensors' points together and scored by the robust data energy; the best is kept.
+3. **Shape + pose** are then fitted to several frames of all sensors at once (one data term per sensor and frame,
+   the subject being static), the shape prior keeping the betas small.
+4. **Deformations**: a first estimate from the same frames (:mod:`kinemesh_core.deformation`).
+
+:func:`locate_body` does steps 1-2 (pose only, shape given) and serves to start a take from the initialized
+shape wherever the subject stands when the take begins.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from kinemesh_core.body_model import Y_UP_TO_Z_UP_MATRIX, BodyModel, forward, rest_joints
+from kinemesh_core.camera import CameraIntrinsics
+from kinemesh_core.deformation import DeformationOptions, DeformationState, mean_edge_length, update_deformation
+from kinemesh_core.detection import Keypoints2D
+from kinemesh_core.fitting import (
+    BodyState,
+    FitOptions,
+    FitResult,
+    JointLimits,
+    data_energy,
+    default_joint_limits,
+    fit,
+    prepare_observations,
+    visible_vertices,
+)
+from kinemesh_core.observations import Observation
+from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
+
+Array = NDArray[np.float64]
+
+__all__ = [
+    "InitOptions",
+    "InitResult",
+    "heading_from_keypoints",
+    "initialize",
+    "lift_keypoints",
+    "locate_body",
+    "prescribed_pose",
+]
+
+
+def _rough_fit() -> FitOptions:
+    return FitOptions(
+        max_iterations=10,
+        tukey_schedule=(0.15, 0.10, 0.07, 0.05, 0.035),
+        prune_schedule=(0.30, 0.20, 0.15, 0.10, 0.07),
+        sigma_rotation=1.0,
+        sigma_translation=None,
+    )
+
+
+def _shape_fit() -> FitOptions:
+    return FitOptions(
+        max_iterations=10,
+        tukey_schedule=(0.05, 0.035, 0.025),
+        prune_schedule=(0.10, 0.07, 0.05),
+        fit_shape=True,
+        n_shape=10,
+        sigma_rotation=None,
+        sigma_translation=None,
+    )
+
+
+@dataclass(frozen=True)
+class InitOptions:
+    """Options of :func:`initialize`."""
+
+    n_headings: int = 8
+    rough_fit: FitOptions = field(default_factory=_rough_fit)
+    shape_fit: FitOptions = field(default_factory=_shape_fit)
+    shape_rounds: int = 2
+    deformation: DeformationOptions = field(default_factory=DeformationOptions)
+    min_points: int = 300
+
+    def __post_init__(self) -> None:
+        if self.n_headings < 1 or self.shape_rounds < 0:
+            raise ValueError(
+                f"n_headings must be >= 1 and shape_rounds >= 0, got {self.n_headings}, {self.shape_rounds}"
+            )
+
+
+@dataclass(frozen=True)
+class InitResult:
+    """Outcome of :func:`initialize` (``ok`` False with a ``reason`` when it could not find the body)."""
+
+    ok: bool
+    reason: str
+    state: BodyState
+    deformation: DeformationState
+    fit: FitResult | None
+    heading_rad: float
+    hypotheses: tuple[tuple[float, float], ...] = ()  # (heading, energy) per hypothesis
+
+    def __bool__(self) -> bool:
+        return self.ok
+
+
+def prescribed_pose(model: BodyModel, heading_rad: float = 0.0) -> Array:
+    """The prescribed static pose (the model's rest A-pose) standing up in the world, facing ``heading_rad``
+    (0 = +x). -> (J, 3). A y-up model facing +z faces −y after the axis change, hence the extra +90° turn."""
+    pose = np.zeros((model.n_joints, 3))
+    Rz = rotvec_to_matrix(np.array([0.0, 0.0, heading_rad + np.pi / 2]))
+    pose[0] = matrix_to_rotvec(Rz @ Y_UP_TO_Z_UP_MATRIX)
+    return pose
+
+
+def _transl_for_pelvis(model: BodyModel, betas: Array, pose: Array, target: Array) -> Array:
+    p = forward(model, betas, pose, np.zeros(3), compute_normals=False)
+    return np.asarray(target - p.joints[0])
+
+
+def _standing_pelvis_height(model: BodyModel, betas: Array) -> float:
+    """Height of the pelvis above the lowest vertex in the rest pose (the model's up axis)."""
+    from kinemesh_core.body_model import shaped_vertices
+
+    ax = {"x": 0, "y": 1, "z": 2}[model.up_axis]
+    v = shaped_vertices(model, betas)
+    return float(rest_joints(model, betas)[0, ax] - v[:, ax].min())
+
+
+def lift_keypoints(
+    keypoints: Keypoints2D,
+    color: CameraIntrinsics,
+    T_depth_color: Array,
+    observation: Observation,
+    *,
+    max_ray_distance_m: float = 0.05,
+) -> dict[str, Array]:
+    """Lift colour keypoints to world 3D using the depth points of the same device.
+
+    For each keypoint the colour ray is mapped into the world (``T_world_depth @ T_depth_color``) and the measured
+    point nearest to the ray (within ``max_ray_distance_m``) is returned. -> {name: (3,) world point}
+    """
+    T_world_color = observation.T_world_camera @ np.asarray(T_depth_color, dtype=np.float64)
+    o = T_world_color[:3, 3]
+    pts = observation.points_world
+    out: dict[str, Array] = {}
+    if pts.shape[0] == 0:
+        return out
+    rel = pts - o
+    for name in keypoints.names:
+        uv = keypoints.get(name)
+        if uv is None:
+            continue
+        d = T_world_color[:3, :3] @ color.pixel_rays(uv)
+        d = d / np.linalg.norm(d)
+        along = rel @ d
+        perp = np.linalg.norm(rel - along[:, None] * d, axis=1)
+        perp = np.where(along > 0, perp, np.inf)
+        i = int(np.argmin(perp))
+        if perp[i] <= max_ray_distance_m:
+            out[name] = pts[i]
+    return out
+
+
+def heading_from_keypoints(points: dict[str, Array]) -> tuple[float, Array] | None:
+    """Heading (rad, 0 = facing +x) and hip centre from lifted hips/shoulders; None when too few are known."""
+    lefts = [points[n] for n in ("left_hip", "left_shoulder") if n in points]
+    rights = [points[n] for n in ("right_hip", "right_shoulder") if n in points]
+    if not lefts or not rights:
+        return None
+    left = np.mean(lefts, axis=0) - np.mean(rights, axis=0)
+    left[2] = 0.0
+    if np.linalg.norm(left) < 0.05:
+        return None
+    fwd = np.cross([0.0, 0.0, 1.0], left)
+    hips = [points[n] for n in ("left_hip", "right_hip") if n in points]
+    centre = np.mean(hips, axis=0) if hips else np.mean(lefts + rights, axis=0)
+    return float(np.arctan2(fwd[1], fwd[0])), np.asarray(centre)
+
+
+def locate_body(
+    model: BodyModel,
+    observations: Sequence[Observation],
+    betas: Array,
+    *,
+    base_pose: Array | None = None,
+    headings: Sequence[float] | None = None,
+    centre_xy: Array | None = None,
+    options: FitOptions | None = None,
+    limits: JointLimits | None = None,
+    candidates: NDArray[np.int64] | None = None,
+) -> tuple[FitResult | None, tuple[tuple[float, float], ...]]:
+    """Rough pose by heading hypotheses: fit each to all observations together, keep the lowest energy.
+
+    ``base_pose`` (J, 3) gives the non-root joints (default: the prescribed pose). Returns the best fit (None when
+    no hypothesis converged) and the (heading, energy) of each hypothesis.
+    """
+    opt = options or _rough_fit()
+    lim = limits if limits is not None else default_joint_limits(model)
+    pts = np.concatenate([o.points_world for o in observations]) if observations else np.zeros((0, 3))
+    if pts.shape[0] == 0:
+        return None, ()
+    if centre_xy is None:
+        # The body is the densest thing above the floor: median of the points, then refine on a 0.8 m disc.
+        c = np.median(pts[:, :2], axis=0)
+        near = pts[np.linalg.norm(pts[:, :2] - c, axis=1) < 0.8]
+        centre_xy = np.median(near[:, :2], axis=0) if near.shape[0] > 50 else c
+    hs = list(headings) if headings is not None else [2 * np.pi * k / 8 for k in range(8)]
+    h_pelvis = _standing_pelvis_height(model, betas)
+    prepared = prepare_observations(observations)
+    best: FitResult | None = None
+    best_e = np.inf
+    scores: list[tuple[float, float]] = []
+    for h in hs:
+        pose = prescribed_pose(model, h)
+        if base_pose is not None:
+            pose[1:] = base_pose[1:]
+        target = np.array([centre_xy[0], centre_xy[1], h_pelvis])
+        start = BodyState(pose, _transl_for_pelvis(model, betas, pose, target), betas)
+        res = fit(model, prepared, start, limits=lim, options=opt, candidates=candidates)
+        e, _ = data_energy(model, prepared, res.state, options=opt, candidates=candidates)
+        scores.append((float(h), float(e)))
+        if res.n_correspondences > 0 and e < best_e:
+            best, best_e = res, e
+    return best, tuple(scores)
+
+
+def initialize(
+    model: BodyModel,
+    frames: Sequence[Sequence[Observation]],
+    *,
+    keypoints_3d: dict[str, Array] | None = None,
+    options: InitOptions | None = None,
+    limits: JointLimits | None = None,
+    candidates: NDArray[np.int64] | None = None,
+) -> InitResult:
+    """Initialize shape, pose and deformations from a static capture.
+
+    Parameters
+    ----------
+    frames : a few time steps, each a list of observations (one per sensor).
+    keypoints_3d : lifted keypoints (:func:`lift_keypoints`) merged over sensors; fixes heading and root.
+    """
+    opt = options or InitOptions()
+    lim = limits if limits is not None else default_joint_limits(model)
+    betas0 = np.zeros(model.n_betas)
+    empty = DeformationState.zeros(model.n_vertices)
+    all_obs = [o for f in frames for o in f if o.n_points > 0]
+    n_pts = sum(o.n_points for o in all_obs)
+    if not frames or n_pts < opt.min_points:
+        return InitResult(
+            False,
+            f"too few measured points ({n_pts}) in the init capture",
+            BodyState(prescribed_pose(model), np.zeros(3), betas0),
+            empty,
+            None,
+            0.0,
+        )
+    first = [o for o in frames[0] if o.n_points > 0]
+    headings: list[float] = [2 * np.pi * k / opt.n_headings for k in range(opt.n_headings)]
+    centre = None
+    if keypoints_3d:
+        hk = heading_from_keypoints(keypoints_3d)
+        if hk is not None:
+            headings = [hk[0] + d for d in (-0.3, 0.0, 0.3)]
+            centre = hk[1][:2]
+    best, scores = locate_body(
+        model,
+        first,
+        betas0,
+        headings=headings,
+        centre_xy=centre,
+        options=opt.rough_fit,
+        limits=lim,
+        candidates=candidates,
+    )
+    if best is None:
+        return InitResult(
+            False,
+            "no heading hypothesis matched the point cloud",
+            BodyState(prescribed_pose(model), np.zeros(3), betas0),
+            empty,
+            None,
+            0.0,
+            scores,
+        )
+    heading = min(scores, key=lambda s: s[1])[0]
+    state = best.state
+    res = best
+    prepared = prepare_observations(all_obs)
+    for _ in range(opt.shape_rounds):
+        res = fit(model, prepared, state, limits=lim, options=opt.shape_fit, candidates=candidates)
+        if res.converged:
+            state = res.state
+    # First deformation estimate from every observation of the static capture.
+    posed = forward(model, state.betas, state.pose, state.transl)
+    sigma = opt.deformation.sigma_m or mean_edge_length(model.v_template, model.faces)
+    dstate = empty
+    for po in prepared:
+        o = po.observation
+        vis = visible_vertices(
+            posed.vertices, posed.normals, o.viewpoint_world, o.T_world_camera[:3, 2], min_view_cos=0.3
+        )
+        dstate = update_deformation(
+            dstate,
+            posed.vertices,
+            posed.normals,
+            vis,
+            o.points_world,
+            tree=po.tree,
+            sigma_m=sigma,
+            options=opt.deformation,
+        )
+    return InitResult(True, "initialized", state, dstate, res, float(heading), scores)

@@ -1,0 +1,134 @@
+"""The processed result of one take on disk: ``SESSION/results/<take>/`` (documented in ``docs/tracking.md``).
+
+Files:
+
+* ``result.json`` — format name and version, take, body model id, joint names, output rate, counts, timing
+  and quality summary (what a person or a dashboard reads first).
+* ``motion.npz`` — the resampled sequence and everything needed to rebuild the meshes:
+
+  =====================  ==================  ==========================================================
+  key                    shape / dtype       meaning
+  =====================  ==================  ==========================================================
+  ``t_master_ns``        (T,) int64          output times on the master clock (regular grid)
+  ``poses``              (T, J, 3) float64   local rotation vectors (``pose[0]`` the root incl. the y-up→z-up turn)
+  ``transl``             (T, 3) float64      root translation, metres, world frame
+  ``joints``             (T, J, 3) float64   posed joint positions, world frame
+  ``nearest_fit``        (T,) int64          index into the ``fit_*`` arrays of the nearest fitted frame
+  ``gap_s``              (T,) float64        seconds from the output time to that fitted frame
+  ``betas``              (B,) float64        the subject's shape (frozen during the take)
+  ``offsets``            (V,) float64        smoothed deformation per vertex along the normal, metres
+  ``fit_t_master_ns``    (K,) int64          every integrated depth frame's time
+  ``fit_sensor``         (K,) str            its sensor id
+  ``fit_status``         (K,) str            ok / poor / lost / reinit
+  ``fit_rms_mm``         (K,) float64        point-to-plane rms residual
+  ``fit_inlier_fraction`` (K,) float64       share of visible vertices matched
+  ``fit_poses``          (K, J, 3) float64   the fitted (not resampled) poses
+  ``fit_transl``         (K, 3) float64
+  =====================  ==================  ==========================================================
+
+Deformed mesh at output frame k: ``v = forward(model, betas, poses[k], transl[k])`` then ``v + offsets · n``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+__all__ = ["RESULT_FORMAT", "RESULT_VERSION", "TakeResult", "read_result", "result_dir", "write_result"]
+
+RESULT_FORMAT = "kinemesh-take-result"
+RESULT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class TakeResult:
+    """A processed take (see the module docstring for every array's meaning)."""
+
+    take: str
+    body_model_id: str
+    joint_names: tuple[str, ...]
+    rate_hz: float
+    t_master_ns: NDArray[np.int64]
+    poses: Array
+    transl: Array
+    joints: Array
+    nearest_fit: NDArray[np.int64]
+    gap_s: Array
+    betas: Array
+    offsets: Array
+    fit_t_master_ns: NDArray[np.int64]
+    fit_sensor: NDArray[np.str_]
+    fit_status: NDArray[np.str_]
+    fit_rms_mm: Array
+    fit_inlier_fraction: Array
+    fit_poses: Array
+    fit_transl: Array
+    summary: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.t_master_ns.shape[0])
+
+
+def result_dir(session_dir: str | Path, take: str) -> Path:
+    return Path(session_dir) / "results" / take
+
+
+_ARRAYS = (
+    "t_master_ns", "poses", "transl", "joints", "nearest_fit", "gap_s", "betas", "offsets", "fit_t_master_ns",
+    "fit_sensor", "fit_status", "fit_rms_mm", "fit_inlier_fraction", "fit_poses", "fit_transl",
+)  # fmt: skip
+
+
+def write_result(session_dir: str | Path, result: TakeResult) -> Path:
+    """Write ``results/<take>/motion.npz`` and ``result.json``; returns the folder."""
+    d = result_dir(session_dir, result.take)
+    d.mkdir(parents=True, exist_ok=True)
+    arrays = {k: np.asarray(getattr(result, k)) for k in _ARRAYS}
+    tmp = d / "motion.npz.tmp"
+    with open(tmp, "wb") as fh:
+        np.savez_compressed(fh, **arrays)  # type: ignore[arg-type]
+    tmp.replace(d / "motion.npz")
+    header = {
+        "format": RESULT_FORMAT,
+        "version": RESULT_VERSION,
+        "take": result.take,
+        "body_model_id": result.body_model_id,
+        "joint_names": list(result.joint_names),
+        "rate_hz": result.rate_hz,
+        "n_frames": result.n_frames,
+        "n_fitted": int(result.fit_t_master_ns.shape[0]),
+        "summary": result.summary,
+    }
+    (d / "result.json").write_text(json.dumps(header, indent=2, default=float) + "\n")
+    return d
+
+
+def read_result(session_dir: str | Path, take: str) -> TakeResult:
+    """Read a take's result; ``ValueError`` with what to do when it is missing or of another format."""
+    d = result_dir(session_dir, take)
+    hp = d / "result.json"
+    if not hp.is_file():
+        raise ValueError(f"no result for take {take!r} at {d}; run `kinemesh process SESSION --take {take}` first")
+    h = json.loads(hp.read_text())
+    if h.get("format") != RESULT_FORMAT or int(h.get("version", -1)) != RESULT_VERSION:
+        raise ValueError(
+            f"{hp}: not a {RESULT_FORMAT} v{RESULT_VERSION} result (got {h.get('format')} v{h.get('version')})"
+        )
+    with np.load(d / "motion.npz", allow_pickle=False) as z:
+        arrays = {k: z[k] for k in _ARRAYS}
+    return TakeResult(
+        take=str(h["take"]),
+        body_model_id=str(h["body_model_id"]),
+        joint_names=tuple(h["joint_names"]),
+        rate_hz=float(h["rate_hz"]),
+        summary=dict(h.get("summary", {})),
+        **arrays,
+    )
