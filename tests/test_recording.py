@@ -384,3 +384,27 @@ def test_clock_model_without_exchanges_is_a_clear_error(tmp_path: Path):
         w.write_clock_model(ClockModel(5e8, 1e-6, 10**9))
         w.write_clock_exchange(ClockExchange(0, 5 * 10**8, 5 * 10**8 + 10, 100))
     assert s.clock_model("take-001", "b").offset_ns == 5e8
+
+
+def test_files_are_standard_mcap(tmp_path: Path):
+    """The official mcap reader (seeking and streaming) reads our files: summary, indexes, messages, attachments."""
+    from mcap.reader import NonSeekingReader, make_reader
+
+    truth = ClockModel(1e9, 0.0, EPOCH)
+    ex = synthetic_exchanges(truth, EPOCH, 1.0, 10.0, np.random.default_rng(0))
+    p = tmp_path / "k1.mcap"
+    frames = write_recording(p, "k1", "take-001", 20, t0_sensor_ns=EPOCH, exchanges=ex, compression="zstd")
+    with open(p, "rb") as f:
+        r = make_reader(f, validate_crcs=True)
+        summary = r.get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert summary.statistics.message_count == len(frames) + len(ex)
+        assert len(summary.chunk_indexes) >= 3
+        assert {c.topic for c in summary.channels.values()} >= {"/kinemesh/frames", "/kinemesh/clock/exchange"}
+        msgs = [(ch.topic, m.log_time, m.data) for _s, ch, m in r.iter_messages(topics=["/kinemesh/frames"])]
+        assert [t for _, t, _ in msgs] == [fr.t_sensor_ns for fr in frames]
+        assert {a.name for a in r.iter_attachments()} == {"kinemesh.frame_index.i64", "kinemesh.clock_exchanges.i64"}
+        assert [m.name for m in r.iter_metadata()] == ["kinemesh.recording"]
+    with open(p, "rb") as f:
+        n = sum(1 for _ in NonSeekingReader(f, validate_crcs=True).iter_messages())
+    assert n == len(frames) + len(ex)

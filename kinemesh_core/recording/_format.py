@@ -72,6 +72,17 @@ def encode_frame(
     color_jpeg: bytes | None,
 ) -> bytes:
     """Serialise one frame (arrays already validated as 2-D uint16)."""
+    return b"".join(encode_frame_parts(frame_index, t_sensor_ns, depth_mm, ir, color_jpeg))
+
+
+def encode_frame_parts(
+    frame_index: int,
+    t_sensor_ns: int,
+    depth_mm: np.ndarray,
+    ir: np.ndarray | None,
+    color_jpeg: bytes | None,
+) -> list[bytes]:
+    """The frame message as a list of byte strings (header, depth, IR, colour) to be joined by the writer."""
     h, w = depth_mm.shape
     depth_b = np.ascontiguousarray(depth_mm, dtype="<u2").tobytes()
     flags = 0
@@ -100,7 +111,7 @@ def encode_frame(
         len(col_b),
         0,
     )
-    return b"".join((header, depth_b, ir_b, col_b))
+    return [header, depth_b, ir_b, col_b]
 
 
 def decode_frame(data: bytes) -> tuple[int, int, np.ndarray, np.ndarray | None, bytes | None]:

@@ -11,15 +11,15 @@ from types import TracebackType
 from typing import IO, Literal
 
 import numpy as np
-from mcap.writer import CompressionType, Writer
 
 from kinemesh_core import __version__
 from kinemesh_core.clock import ClockExchange, ClockModel
 from kinemesh_core.recording import _format as F
+from kinemesh_core.recording._mcap_writer import LowCopyMcapWriter
 from kinemesh_core.recording._types import Frame
 
 Compression = Literal["lz4", "zstd", "none"]
-_COMPRESSION = {"lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD, "none": CompressionType.NONE}
+_COMPRESSION = {"lz4": "lz4", "zstd": "zstd", "none": ""}  # name in the file ("" = uncompressed)
 
 
 def _check_name(kind: str, name: str) -> None:
@@ -79,8 +79,8 @@ class RecordingWriter:
             self._file: IO[bytes] = open(self.path, "xb")  # closed in close()
         except FileExistsError:
             raise FileExistsError(f"recording {self.path} already exists; refusing to overwrite it") from None
-        # mcap's own size trigger is disabled: chunks are closed here, on time or size, then flushed to disk.
-        self._mcap = Writer(self._file, chunk_size=2**62, compression=_COMPRESSION[compression])
+        # Chunks are closed here, on sensor time or size, then flushed to the operating system.
+        self._mcap = LowCopyMcapWriter(self._file, _COMPRESSION[compression])
         self._mcap.start(profile=F.MCAP_PROFILE, library=f"kinemesh {software or __version__}")
         self._mcap.add_metadata(
             F.RECORDING_METADATA_NAME,
@@ -128,15 +128,14 @@ class RecordingWriter:
             raise ValueError(f"frame_index must increase: got {frame.frame_index} after {self._last_index}")
         if self._last_t is not None and frame.t_sensor_ns < self._last_t:
             raise ValueError(f"t_sensor_ns went backwards: {frame.t_sensor_ns} after {self._last_t}")
-        data = F.encode_frame(frame.frame_index, frame.t_sensor_ns, frame.depth_mm, frame.ir, frame.color_jpeg)
+        parts = F.encode_frame_parts(frame.frame_index, frame.t_sensor_ns, frame.depth_mm, frame.ir, frame.color_jpeg)
         t = frame.t_sensor_ns
-        self._mcap.add_message(
-            self._ch_frames, log_time=t, data=data, publish_time=t, sequence=frame.frame_index & 0xFFFFFFFF
-        )
+        self._mcap.add_message(self._ch_frames, t, t, frame.frame_index & 0xFFFFFFFF, parts)
         self._index.append((frame.frame_index, t))
         self._last_index, self._last_t = frame.frame_index, t
-        self.bytes_written_frames += len(data)
-        self._account(len(data), t)
+        n = sum(len(p) for p in parts)
+        self.bytes_written_frames += n
+        self._account(n, t)
 
     def write_clock_exchange(self, exchange: ClockExchange) -> None:
         """Append one clock-sync exchange (log time = its sensor receive time ``t2``)."""
@@ -144,7 +143,7 @@ class RecordingWriter:
         if not isinstance(exchange, ClockExchange):
             raise ValueError(f"write_clock_exchange needs a ClockExchange, got {type(exchange).__name__}")
         t = max(exchange.t2_sensor_ns, 0)
-        self._mcap.add_message(self._ch_clock, log_time=t, data=F.encode_clock_exchange(exchange), publish_time=t)
+        self._mcap.add_message(self._ch_clock, t, t, 0, [F.encode_clock_exchange(exchange)])
         self._exchanges.append(
             (exchange.t1_master_ns, exchange.t2_sensor_ns, exchange.t3_sensor_ns, exchange.t4_master_ns)
         )
@@ -157,7 +156,7 @@ class RecordingWriter:
             raise ValueError(f"write_clock_model needs a ClockModel, got {type(model).__name__}")
         t = max(int(t_sensor_ns if t_sensor_ns is not None else model.t_ref_sensor_ns), 0)
         data = json.dumps(model.to_dict()).encode()
-        self._mcap.add_message(self._ch_model, log_time=t, data=data, publish_time=t)
+        self._mcap.add_message(self._ch_model, t, t, 0, [data])
         self._account(len(data), t)
 
     def _account(self, nbytes: int, t: int) -> None:
@@ -170,7 +169,8 @@ class RecordingWriter:
     def flush(self) -> None:
         """Close the chunk in progress and push it to the operating system (and disk with ``fsync=True``)."""
         self._check_open()
-        self._mcap.flush()
+        self._mcap.flush_chunk()
+        self._file.flush()
         if self._fsync:
             os.fsync(self._file.fileno())
         self._chunk_bytes = 0
