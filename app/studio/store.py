@@ -74,6 +74,7 @@ MIGRATIONS: tuple[str, ...] = (
         state TEXT NOT NULL CHECK (state IN ('queued', 'running', 'done', 'failed')),
         progress REAL NOT NULL DEFAULT 0,
         message TEXT NOT NULL DEFAULT '',
+        result TEXT NOT NULL DEFAULT '{}',
         created REAL NOT NULL,
         updated REAL NOT NULL
     );
@@ -285,13 +286,21 @@ class Store:
         return int(cur.lastrowid or 0)
 
     def update_job(
-        self, job_id: int, *, state: str | None = None, progress: float | None = None, message: str | None = None
+        self,
+        job_id: int,
+        *,
+        state: str | None = None,
+        progress: float | None = None,
+        message: str | None = None,
+        result: dict[str, Any] | None = None,
     ) -> None:
-        sets, args = ["updated = ?"], [time.time()]
-        for col, val in (("state", state), ("progress", progress), ("message", message)):
+        sets: list[str] = ["updated = ?"]
+        args: list[Any] = [time.time()]
+        res = None if result is None else json.dumps(result)
+        for col, val in (("state", state), ("progress", progress), ("message", message), ("result", res)):
             if val is not None:
                 sets.append(f"{col} = ?")
-                args.append(val)  # type: ignore[arg-type]
+                args.append(val)
         with self._conn() as c:
             c.execute(f"UPDATE jobs SET {', '.join(sets)} WHERE id = ?", (*args, job_id))
 
@@ -300,7 +309,13 @@ class Store:
             r = c.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
         if r is None:
             raise StoreError(f"no job with id {job_id}")
-        return dict(r)
+        return self._job(r)
+
+    @staticmethod
+    def _job(r: sqlite3.Row) -> dict[str, Any]:
+        d = dict(r)
+        d["result"] = json.loads(d["result"])
+        return d
 
     def list_jobs(self, session_id: int | None = None) -> list[dict[str, Any]]:
         with self._conn() as c:
@@ -308,7 +323,7 @@ class Store:
                 rows = c.execute("SELECT * FROM jobs ORDER BY id DESC LIMIT 200")
             else:
                 rows = c.execute("SELECT * FROM jobs WHERE session_id = ? ORDER BY id DESC", (session_id,))
-            return [dict(r) for r in rows]
+            return [self._job(r) for r in rows]
 
     def fail_interrupted_jobs(self) -> int:
         """Jobs left 'running' by a previous process that died: mark them failed with a reason."""

@@ -1,0 +1,96 @@
+"""The job runner: calibration, processing and export jobs run as ``kinemesh`` subprocesses.
+
+A subprocess per job keeps open3d and the fitting off the server's threads (open3d holds the GIL), and a
+crash in the pipeline cannot take the studio down. Progress comes from the percentage the command's
+progress bar prints on stderr; the result is the one JSON object it prints on stdout with ``--json``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+import subprocess
+import sys
+import threading
+from concurrent.futures import Future, ThreadPoolExecutor
+from typing import Any
+
+from app.studio.store import Store
+
+log = logging.getLogger(__name__)
+
+_PERCENT = re.compile(rb"(\d{1,3})%\|")
+
+
+def _log_crash(job_id: int, fut: Future[None]) -> None:
+    if not fut.cancelled() and fut.exception() is not None:
+        log.error("job %d crashed: %s", job_id, fut.exception())
+
+
+class JobRunner:
+    def __init__(self, store: Store, *, workers: int = 1) -> None:
+        self.store = store
+        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="studio-job")
+        self._procs: dict[int, subprocess.Popen[bytes]] = {}
+        self._lock = threading.Lock()
+        self._closed = False
+
+    def submit(self, session_id: int, kind: str, target: str, argv: list[str]) -> int:
+        """Queue ``kinemesh <argv> --json``; returns the job id."""
+        job_id = self.store.add_job(session_id, kind, target)
+        fut: Future[None] = self._pool.submit(self._run, job_id, argv)
+        fut.add_done_callback(lambda f: _log_crash(job_id, f))
+        return job_id
+
+    def _run(self, job_id: int, argv: list[str]) -> None:
+        if self._closed:
+            return
+        self.store.update_job(job_id, state="running", progress=0.0, message="started")
+        cmd = [sys.executable, "-m", "app.cli", *argv, "--json"]
+        log.info("job %d: %s", job_id, " ".join(cmd[2:]))
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        with self._lock:
+            self._procs[job_id] = proc
+        tail: list[bytes] = []
+
+        def read_stderr() -> None:
+            assert proc.stderr is not None
+            buf = b""
+            while chunk := proc.stderr.read1(4096):  # type: ignore[attr-defined]
+                buf = (buf + chunk)[-8192:]
+                hits = _PERCENT.findall(chunk)
+                if hits:
+                    self.store.update_job(job_id, progress=min(int(hits[-1]), 100) / 100.0)
+                tail[:] = [buf]
+
+        reader = threading.Thread(target=read_stderr, daemon=True)
+        reader.start()
+        assert proc.stdout is not None
+        out = proc.stdout.read()
+        rc = proc.wait()
+        reader.join(timeout=5)
+        with self._lock:
+            self._procs.pop(job_id, None)
+        result: dict[str, Any] = {}
+        try:
+            parsed = json.loads(out.decode() or "{}")
+            result = parsed if isinstance(parsed, dict) else {"value": parsed}
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            result = {}
+        if rc == 0:
+            self.store.update_job(job_id, state="done", progress=1.0, message="finished", result=result)
+            return
+        last = (tail[0] if tail else b"").decode(errors="replace").strip().splitlines()
+        reason = next((ln for ln in reversed(last) if ln.strip() and "%|" not in ln), f"exit status {rc}")
+        if rc < 0:
+            reason = "stopped: the studio was shut down while this job ran; start it again"
+        self.store.update_job(job_id, state="failed", message=reason[-500:], result=result)
+
+    def shutdown(self) -> None:
+        self._closed = True
+        with self._lock:
+            procs = list(self._procs.values())
+        for p in procs:
+            p.terminate()
+        self._pool.shutdown(wait=False, cancel_futures=True)

@@ -1,0 +1,265 @@
+"""Athletes, sessions, captures (record → transfer), calibration, processing and exports."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import re
+from pathlib import Path
+from typing import Any, Literal
+
+from fastapi import APIRouter, HTTPException, Request
+from fastapi.responses import FileResponse
+from pydantic import BaseModel, ConfigDict, Field
+
+from app.studio.deps import MAX_ID, OperatorDep, RowId, StoreDep, ViewerDep
+
+log = logging.getLogger(__name__)
+router = APIRouter(prefix="/api/v1", tags=["sessions"])
+
+_NAME = r"^[\w .,'()-]{1,80}$"
+EXPORT_FORMATS = ("c3d", "trc", "mot", "bvh", "glb", "ply", "csv", "json")
+
+
+class AthleteCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str = Field(pattern=_NAME)
+    notes: str = Field(default="", max_length=2000)
+
+
+class SessionCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str = Field(pattern=_NAME)
+    athlete_id: int | None = Field(default=None, ge=1, le=MAX_ID)
+
+
+class CaptureStart(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["calibration", "init", "take"]
+    duration_s: float | None = Field(default=None, gt=0, le=600, description="stop automatically after this long")
+
+
+class ProcessRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    take: str = Field(pattern=r"^take-\d{3}$")
+
+
+class ExportRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    take: str = Field(pattern=r"^take-\d{3}$")
+    format: Literal["c3d", "trc", "mot", "bvh", "glb", "ply", "csv", "json"]
+
+
+def _session(store: StoreDep, session_id: int) -> tuple[dict[str, Any], Path]:
+    s = store.get_session(session_id)
+    return s, Path(s["directory"])
+
+
+def _safe_dir_name(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_-]+", "-", name).strip("-")[:40] or "session"
+
+
+# athletes ------------------------------------------------------------------------------------------
+@router.get("/athletes")
+async def athletes(store: StoreDep, user: ViewerDep) -> dict[str, Any]:
+    return {"athletes": store.list_athletes()}
+
+
+@router.post("/athletes", status_code=201)
+async def add_athlete(body: AthleteCreate, store: StoreDep, user: OperatorDep) -> dict[str, Any]:
+    return store.add_athlete(body.name, body.notes)
+
+
+# sessions ------------------------------------------------------------------------------------------
+@router.get("/sessions")
+async def sessions(store: StoreDep, user: ViewerDep) -> dict[str, Any]:
+    return {"sessions": store.list_sessions()}
+
+
+@router.post("/sessions", status_code=201)
+async def add_session(body: SessionCreate, request: Request, store: StoreDep, user: OperatorDep) -> dict[str, Any]:
+    root: Path = request.app.state.settings.sessions_dir
+    n = len(store.list_sessions()) + 1
+    directory = root / f"{n:04d}-{_safe_dir_name(body.name)}"
+    while directory.exists():
+        n += 1
+        directory = root / f"{n:04d}-{_safe_dir_name(body.name)}"
+    directory.mkdir(parents=True)
+    return store.add_session(body.name, str(directory.resolve()), body.athlete_id)
+
+
+@router.get("/sessions/{session_id}")
+async def session_detail(session_id: RowId, request: Request, store: StoreDep, user: ViewerDep) -> dict[str, Any]:
+    s, d = _session(store, session_id)
+    calib = None
+    path = d / "calibration.json"
+    if path.exists():
+        try:
+            calib = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            calib = {"error": f"calibration.json cannot be read: {exc}"}
+    results = sorted(p.name for p in (d / "results").iterdir() if p.is_dir()) if (d / "results").is_dir() else []
+    return {
+        "session": s,
+        "captures": store.list_captures(session_id),
+        "recording": request.app.state.recording.get(session_id),
+        "calibration": calib,
+        "results": results,
+        "jobs": store.list_jobs(session_id),
+    }
+
+
+# captures ------------------------------------------------------------------------------------------
+def _next_capture_name(store: StoreDep, session_id: RowId, kind: str) -> str:
+    if kind != "take":
+        return kind
+    takes = [c["name"] for c in store.list_captures(session_id) if c["kind"] == "take"]
+    return f"take-{len(takes) + 1:03d}"
+
+
+@router.post("/sessions/{session_id}/captures", status_code=201)
+async def start_capture(
+    session_id: RowId, body: CaptureStart, request: Request, store: StoreDep, user: OperatorDep
+) -> dict[str, Any]:
+    _session(store, session_id)
+    state = request.app.state
+    if state.recording.get(session_id):
+        raise HTTPException(409, f"{state.recording[session_id]} is still recording: stop it first")
+    if any(state.recording.values()):
+        raise HTTPException(409, "another session is recording on the sensors right now")
+    name = _next_capture_name(store, session_id, body.kind)
+    outcome = await state.captures.start(name)
+    started = [o.sensor_id for o in outcome.sensors if o.ok]
+    failed = {o.sensor_id: o.message for o in outcome.sensors if not o.ok}
+    if not started:
+        detail = "; ".join(f"{k}: {v}" for k, v in failed.items()) or "the rig has no sensors"
+        raise HTTPException(409, f"no sensor could start recording ({detail})")
+    state.recording[session_id] = name
+    store.upsert_capture(session_id, name, body.kind, "recording", {"sensors": started, "not_started": failed})
+    if body.duration_s:
+        asyncio.get_running_loop().call_later(
+            body.duration_s,
+            lambda: asyncio.ensure_future(_stop_and_transfer(request.app, store, session_id, name, body.kind)),
+        )
+    return {"capture": name, "sensors": started, "not_started": failed}
+
+
+def _spawn(app: Any, coro: Any) -> None:
+    """Run a background coroutine, keeping a reference so it is not garbage-collected mid-flight."""
+    task = asyncio.ensure_future(coro)
+    app.state.background.add(task)
+    task.add_done_callback(app.state.background.discard)
+
+
+async def _stop_and_transfer(app: Any, store: Any, session_id: RowId, name: str, kind: str) -> dict[str, Any]:
+    state = app.state
+    if state.recording.get(session_id) != name:
+        return {"capture": name, "state": "already stopped"}
+    state.recording.pop(session_id, None)
+    outcome = await state.captures.stop(name)
+    stopped = {o.sensor_id: (o.message or "complete") for o in outcome.sensors}
+    store.upsert_capture(session_id, name, kind, "transferring", {"stopped": stopped})
+    session_dir = Path(store.get_session(session_id)["directory"])
+
+    async def transfer() -> None:
+        try:
+            assembled = await state.captures.assemble(session_dir, name, kind=kind, session_id=str(session_id))
+        except Exception as exc:
+            log.exception("transfer of %s failed", name)
+            store.upsert_capture(session_id, name, kind, "transfer_failed", {"error": str(exc)})
+            return
+        detail = {
+            "frames": assembled.frames,
+            "missing": list(assembled.missing),
+            "failed": {t.sensor_id: t.error for t in assembled.transfers if not t.ok},
+        }
+        store.upsert_capture(session_id, name, kind, "transferred" if assembled.ok else "transfer_incomplete", detail)
+
+    _spawn(app, transfer())
+    return {"capture": name, "state": "transferring", "stopped": stopped}
+
+
+@router.post("/sessions/{session_id}/captures/{name}/stop")
+async def stop_capture(
+    session_id: RowId, name: str, request: Request, store: StoreDep, user: OperatorDep
+) -> dict[str, Any]:
+    _session(store, session_id)
+    if request.app.state.recording.get(session_id) != name:
+        raise HTTPException(409, f"{name} is not recording")
+    kind = next(c["kind"] for c in store.list_captures(session_id) if c["name"] == name)
+    return await _stop_and_transfer(request.app, store, session_id, name, kind)
+
+
+@router.get("/sessions/{session_id}/transfers")
+async def transfers(session_id: RowId, request: Request, store: StoreDep, user: ViewerDep) -> dict[str, Any]:
+    _session(store, session_id)
+    names = {c["name"] for c in store.list_captures(session_id)}
+    prog = request.app.state.captures.transfers.progress
+    return {
+        "transfers": [
+            {"capture": cap, "sensor_id": sid, "state": p.state, "fraction": round(p.fraction, 4), "error": p.error}
+            for (cap, sid), p in prog.items()
+            if cap in names
+        ]
+    }
+
+
+# pipeline jobs --------------------------------------------------------------------------------------
+def _require_capture(store: StoreDep, session_id: RowId, name: str) -> None:
+    caps = {c["name"]: c for c in store.list_captures(session_id)}
+    if name not in caps:
+        raise HTTPException(404, f"this session has no capture {name!r}: record it first")
+    if caps[name]["state"] not in ("transferred", "transfer_incomplete"):
+        raise HTTPException(409, f"{name} is {caps[name]['state']}: wait until its transfer has finished")
+
+
+@router.post("/sessions/{session_id}/calibrate", status_code=202)
+async def calibrate(session_id: RowId, request: Request, store: StoreDep, user: OperatorDep) -> dict[str, Any]:
+    _, d = _session(store, session_id)
+    _require_capture(store, session_id, "calibration")
+    job = request.app.state.jobs.submit(session_id, "calibrate", "calibration", ["calibrate", str(d)])
+    return {"job_id": job}
+
+
+@router.post("/sessions/{session_id}/process", status_code=202)
+async def process(
+    session_id: RowId, body: ProcessRequest, request: Request, store: StoreDep, user: OperatorDep
+) -> dict[str, Any]:
+    _, d = _session(store, session_id)
+    _require_capture(store, session_id, body.take)
+    if not (d / "calibration.json").exists():
+        raise HTTPException(409, "calibrate the rig first: processing needs the camera positions")
+    _require_capture(store, session_id, "init")
+    job = request.app.state.jobs.submit(session_id, "process", body.take, ["process", str(d), "--take", body.take])
+    return {"job_id": job}
+
+
+@router.post("/sessions/{session_id}/export", status_code=202)
+async def export(
+    session_id: RowId, body: ExportRequest, request: Request, store: StoreDep, user: OperatorDep
+) -> dict[str, Any]:
+    _, d = _session(store, session_id)
+    if not (d / "results" / body.take).is_dir():
+        raise HTTPException(409, f"{body.take} has not been processed yet")
+    out = d / "exports" / body.take / f"{body.take}.{body.format}"
+    argv = ["export", str(d), "--take", body.take, "--format", body.format, "--out", str(out)]
+    job = request.app.state.jobs.submit(session_id, "export", f"{body.take}.{body.format}", argv)
+    return {"job_id": job}
+
+
+@router.get("/sessions/{session_id}/exports/{take}/{file_name}")
+async def download_export(
+    session_id: RowId, take: str, file_name: str, store: StoreDep, user: ViewerDep
+) -> FileResponse:
+    _, d = _session(store, session_id)
+    root = (d / "exports").resolve()
+    path = (root / take / file_name).resolve()
+    if not path.is_relative_to(root) or not path.is_file():
+        raise HTTPException(404, "no such export")
+    return FileResponse(path, filename=file_name)
+
+
+@router.get("/jobs/{job_id}")
+async def job(job_id: RowId, store: StoreDep, user: ViewerDep) -> dict[str, Any]:
+    return store.get_job(job_id)

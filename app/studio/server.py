@@ -1,0 +1,125 @@
+"""The studio's FastAPI app: ``create_app(settings)``.
+
+Routers per domain (``routes_auth``, ``routes_sensors``, ``routes_sessions``); the SQLite store, the
+sensor manager (daemon links, clock sync), capture control and the job runner live on ``app.state``.
+Errors reach the browser as ``{"detail": "<plain sentence>"}``; an unexpected exception is logged with
+its traceback and answered with a 500 that says where to look, never the traceback itself.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, JSONResponse, Response
+from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from app.studio.jobs import JobRunner
+from app.studio.previews import PreviewRelay
+from app.studio.settings import StudioSettings
+from app.studio.store import Store, StoreError
+
+log = logging.getLogger(__name__)
+
+STATIC_DIR = Path(__file__).resolve().parents[2] / "static"
+
+
+def _validation_message(exc: RequestValidationError) -> str:
+    parts = []
+    for e in exc.errors()[:5]:
+        loc = ".".join(str(x) for x in e.get("loc", ()) if x not in ("body", "query", "path"))
+        parts.append(f"{loc}: {e.get('msg', 'invalid')}" if loc else str(e.get("msg", "invalid")))
+    return "invalid request: " + "; ".join(parts)
+
+
+def create_app(settings: StudioSettings, *, setup_token: str | None = None, preview_relay: bool = True) -> FastAPI:
+    """Build the studio app. ``setup_token`` (printed by the launcher) lets the first admin be created."""
+    from app.master.capture import CaptureController
+    from app.master.rig import RigConfig
+    from app.master.sensors import SensorManager
+    from app.studio import routes_auth, routes_sensors, routes_sessions
+
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    settings.sessions_dir.mkdir(parents=True, exist_ok=True)
+    store = Store(settings.database_path)
+    interrupted = store.fail_interrupted_jobs()
+    if interrupted:
+        log.warning("%d job(s) were interrupted by the last shutdown and are marked failed", interrupted)
+    rig = settings.rig or RigConfig.model_construct(sensors=())
+    manager = SensorManager(rig, poll_interval_s=settings.poll_interval_s, sync_interval_s=settings.sync_interval_s)
+    jobs = JobRunner(store, workers=settings.job_workers)
+
+    previews = PreviewRelay(rig.sensors) if preview_relay else None
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        await manager.start()
+        if previews is not None:
+            previews.start()
+        try:
+            yield
+        finally:
+            jobs.shutdown()
+            if previews is not None:
+                await previews.close()
+            await manager.close()
+
+    app = FastAPI(title="Kinemesh studio", version="1", lifespan=lifespan)
+    app.state.settings = settings
+    app.state.store = store
+    app.state.sensor_manager = manager
+    app.state.captures = CaptureController(manager)
+    app.state.jobs = jobs
+    app.state.previews = previews
+    app.state.setup_token = setup_token
+    app.state.recording = {}  # session id -> capture name being recorded
+    app.state.background = set()  # transfer tasks in flight
+
+    @app.middleware("http")
+    async def limit_body(request: Request, call_next: Any) -> Response:
+        length = request.headers.get("content-length")
+        if length is not None and (not length.isdigit() or int(length) > settings.max_request_bytes):
+            return JSONResponse({"detail": f"request too large (limit {settings.max_request_bytes} bytes)"}, 413)
+        response: Response = await call_next(request)
+        response.headers.setdefault("X-Content-Type-Options", "nosniff")
+        response.headers.setdefault("X-Frame-Options", "SAMEORIGIN")
+        response.headers.setdefault("Referrer-Policy", "no-referrer")
+        return response
+
+    @app.exception_handler(StoreError)
+    async def store_error(_: Request, exc: StoreError) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, 404 if str(exc).startswith("no ") else 409)
+
+    @app.exception_handler(RequestValidationError)
+    async def validation_error(_: Request, exc: RequestValidationError) -> JSONResponse:
+        return JSONResponse({"detail": _validation_message(exc)}, 422)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+        return JSONResponse({"detail": exc.detail}, exc.status_code, headers=getattr(exc, "headers", None))
+
+    @app.exception_handler(Exception)
+    async def unexpected(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unexpected error in %s %s", request.method, request.url.path)
+        return JSONResponse(
+            {"detail": "something went wrong inside the studio; the details are in the studio log"}, 500
+        )
+
+    app.include_router(routes_auth.router)
+    app.include_router(routes_sensors.router)
+    app.include_router(routes_sessions.router)
+
+    if STATIC_DIR.is_dir():
+        app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+
+        @app.get("/", include_in_schema=False)
+        async def index() -> FileResponse:
+            return FileResponse(STATIC_DIR / "index.html")
+
+    return app

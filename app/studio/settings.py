@@ -1,0 +1,50 @@
+"""Studio settings (pydantic-settings: arguments, then ``KINEMESH_*`` environment variables, then defaults)."""
+
+from __future__ import annotations
+
+import ipaddress
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from app.master.rig import RigConfig
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class StudioSettings(BaseSettings):
+    """Everything the studio server needs.
+
+    Authentication is always on (there is no switch to turn it off), so binding beyond loopback is
+    allowed; the launcher warns when that happens without ``cookie_secure`` (HTTPS in front).
+    """
+
+    model_config = SettingsConfigDict(env_prefix="KINEMESH_", extra="forbid", frozen=True)
+
+    data_dir: Path = Path("kinemesh-data")
+    host: str = "127.0.0.1"
+    port: int = Field(default=8600, ge=0, le=65535)
+    viewer_port: int = Field(default=8610, ge=0, le=65535)
+    rig: RigConfig | None = None
+    session_ttl_s: float = Field(default=12 * 3600.0, gt=0)
+    cookie_secure: bool = False
+    poll_interval_s: float = Field(default=1.0, gt=0)
+    sync_interval_s: float = Field(default=0.05, gt=0)
+    max_request_bytes: int = Field(default=1 << 20, gt=0)
+    job_workers: int = Field(default=1, ge=1, le=16)
+
+    @property
+    def database_path(self) -> Path:
+        return self.data_dir / "studio.sqlite3"
+
+    @property
+    def sessions_dir(self) -> Path:
+        return self.data_dir / "sessions"
