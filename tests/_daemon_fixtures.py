@@ -53,10 +53,10 @@ class DaemonProcess:
 
     def start(self, timeout_s: float = 20.0) -> DaemonProcess:
         env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
-        log = self.log_path.open("ab")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "app.cli", "daemon", *self.args], cwd=ROOT, env=env, stdout=log, stderr=log
-        )
+        with self.log_path.open("ab") as log:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "app.daemon", *self.args], cwd=ROOT, env=env, stdout=log, stderr=log
+            )
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             if self.proc.poll() is not None:

@@ -120,7 +120,7 @@ async def download_capture(
                     with part.open("r+b" if have else "wb") as f:
                         f.seek(have)
                         f.truncate()
-                        async for b in r.aiter_bytes(1 << 20):
+                        async for b in r.aiter_bytes():  # as received: a cut keeps every byte that arrived
                             f.write(b)
                             h.update(b)
                             prog.done_bytes += len(b)
