@@ -102,9 +102,11 @@ def test_ideal_box_face_matches_analytic_depth():
     assert np.all(fr.depth_mm[outside] == 0)
 
 
-@pytest.mark.parametrize("height", [1.0, 2.0, 3.0])
-def test_kinect_v2_noise_sigma_matches_model(height):
-    sensor = make_sensor("kinect_v2", seed=5, distortion=False)
+@pytest.mark.parametrize(
+    ("kind", "height"), [("kinect_v2", 1.0), ("kinect_v2", 2.0), ("kinect_v2", 3.0), ("kinect_v1", 2.0)]
+)
+def test_noise_sigma_matches_model(kind, height):
+    sensor = make_sensor(kind, seed=5, distortion=False)
     T = look_at([0.0, 0.0, height], [0.0, 0.0, 0.0], up_world=(0.0, 1.0, 0.0))  # face-on floor
     fr = FrameRenderer(sensor, T, EMPTY)
     K = sensor.depth
@@ -153,8 +155,10 @@ def _marker_setup(kind):
     return grid, scene, sensor, T
 
 
-def test_markers_are_bright_blobs_at_their_projections():
-    grid, scene, sensor, T = _marker_setup("ideal")
+@pytest.mark.parametrize(("kind", "tol_px"), [("ideal", 0.5), ("kinect_v2", 0.6)])
+def test_markers_are_bright_blobs_at_their_projections(kind, tol_px):
+    """Blob centroids sit at the projected marker centres (with lens distortion and IR noise on Kinect v2)."""
+    grid, scene, sensor, T = _marker_setup(kind)
     out = FrameRenderer(sensor, T, scene).render(None, None, rng=np.random.default_rng(0), with_color=False)
     ir = out.ir.astype(np.float64)
     pts_cam = apply_transform(invert_transform(T), grid.all_points_world())
@@ -173,7 +177,7 @@ def test_markers_are_bright_blobs_at_their_projections():
         yy, xx = np.mgrid[iv - 7 : iv + 8, iu - 7 : iu + 8]
         cu, cv = (excess * xx).sum() / excess.sum(), (excess * yy).sum() / excess.sum()
         errs.append(np.hypot(cu - u, cv - v))
-    assert max(errs) < 0.5, f"IR blob centroid within 0.5 px of the projected centre, worst {max(errs):.3f} px"
+    assert max(errs) < tol_px, f"IR blob centroid within {tol_px} px of the projected centre, worst {max(errs):.3f} px"
 
 
 def test_marker_depth_is_unreliable_on_kinect_v2():
@@ -272,3 +276,30 @@ def test_render_pool_matches_in_process_rendering():
         assert np.array_equal(g.depth_true_m, want.depth_true_m)
     assert got[0].color_jpeg is not None and got[1].color_jpeg is None
     assert np.count_nonzero(got[0].depth_mm) > 10000
+
+
+def test_flying_pixels_appear_only_along_depth_edges():
+    sensor = make_sensor("kinect_v2", seed=9)
+    box = Box((0.0, 2.0, 0.75), (0.8, 0.8, 1.5))  # front face at y = 1.6 m, floor behind it
+    wall = Box((0.0, 3.5, 1.5), (8.0, 0.2, 3.0))
+    scene = StaticScene(floor_size_m=30.0, floor_center_xy=(0.0, 0.0), boxes=(box, wall))
+    T = look_at([0.0, 0.0, 0.75], [0.0, 2.0, 0.75])
+    fr = FrameRenderer(sensor, T, scene)
+    out = fr.render(None, None, rng=np.random.default_rng(3), with_color=False)
+    d = out.depth_mm.astype(np.float64) / 1000.0
+    true = out.depth_true_m.astype(np.float64)
+    err = np.abs(d - true)
+    outlier = (d > 0) & (err > 0.05)
+    outlier[int(sensor.depth.cy) - 3 :] = False  # below the horizon the grazing floor is legitimately noisy
+    import cv2
+
+    zmax = cv2.dilate(true.astype(np.float32), np.ones((3, 3), np.uint8))
+    zmin = cv2.erode(true.astype(np.float32), np.ones((3, 3), np.uint8))
+    edge = (zmax - zmin) > 0.05
+    assert outlier.sum() > 50, f"flying pixels exist on the box's silhouette, got {outlier.sum()}"
+    assert np.all(edge[outlier]), "every gross outlier lies on a depth edge"
+    between = outlier & (d > zmin - 0.01) & (d < zmax + 0.01)
+    assert np.mean(between[outlier]) > 0.95, "flying pixels lie between foreground and background depth"
+    # noise-free Kinect v1 frame renders at its own resolution
+    v1 = FrameRenderer(make_sensor("kinect_v1", seed=1), T, scene).render(None, None, rng=np.random.default_rng(0))
+    assert v1.depth_mm.shape == (480, 640) and v1.color_jpeg is not None

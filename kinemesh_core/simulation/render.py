@@ -54,6 +54,25 @@ __all__ = [
 F32 = NDArray[np.float32]
 F64 = NDArray[np.float64]
 
+_NORMAL_BANK: list[F32] = []
+
+
+def _std_normal(rng: np.random.Generator, shape: tuple[int, ...]) -> F32:
+    """Standard-normal float32 samples of ``shape``: a slice at a random offset of a fixed 4M-sample bank.
+
+    Drawing 217k fresh normals costs ~2 ms, a quarter of a frame; a slice costs ~0. Each frame's samples are
+    still N(0, 1) and independent across pixels; only far-apart frames may reuse values at shifted pixels.
+    """
+    if not _NORMAL_BANK:
+        _NORMAL_BANK.append(np.random.default_rng(0x6A55).standard_normal(1 << 22, dtype=np.float32))
+    bank = _NORMAL_BANK[0]
+    n = int(np.prod(shape))
+    if n > bank.size:
+        return rng.standard_normal(shape, dtype=np.float32)
+    off = int(rng.integers(0, bank.size - n + 1))
+    return bank[off : off + n].reshape(shape)
+
+
 _DEFAULT_BODY_RGB = (0.78, 0.58, 0.47)  # RGB; reversed to BGR where pixels are written
 _BACKGROUND_RGB = (0.22, 0.23, 0.25)
 
@@ -155,6 +174,8 @@ class RenderOptions:
 
     ``color_scale`` renders the colour image at that fraction of the colour camera's size and upscales it
     (1.0 = full 1920x1080 raycast). ``light_dir_world`` points from the scene toward the key light.
+    ``threads`` is open3d's thread count for building and casting (0 = all cores; :class:`RenderPool` workers
+    use 1 so that the processes do not oversubscribe the cores).
     """
 
     color_scale: float = 0.5
@@ -164,6 +185,7 @@ class RenderOptions:
     ambient: float = 0.35
     psf_sigma_px: float = 0.6
     body_ir_albedo: float = 0.6
+    threads: int = 0
 
     def __post_init__(self) -> None:
         if not 0.05 <= self.color_scale <= 1.0:
@@ -275,6 +297,11 @@ class FrameRenderer:
         self._cos_max = np.float32(np.cos(np.radians(noise.max_incidence_deg)))
         self._color_cam = _scaled(sensor.color, self.options.color_scale)
         self._color_static: dict[str, Any] | None = None  # built on the first colour frame
+
+    def prepare_color(self) -> None:
+        """Build the static colour image now (otherwise the first colour frame does it, ~0.5-1 s)."""
+        if self._color_static is None:
+            self._color_static = self._build_color_static()
 
     # ------------------------------------------------------------------ static part
     def _static_geometry_camera(self, T_camera_world: F64) -> list[tuple[F32, NDArray[np.uint32], float]]:
@@ -452,24 +479,26 @@ class FrameRenderer:
         The first surface a ray meets on a closed mesh faces it, so culling the others changes no hit. The
         winding's orientation is read from the mesh's signed volume, so inward-wound meshes work too.
         """
-        v0 = verts[faces[:, 0]]
-        n = np.cross(verts[faces[:, 1]] - v0, verts[faces[:, 2]] - v0)
+        v0, v1, v2 = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
+        a, b = v1 - v0, v2 - v0
+        n = np.empty_like(a)  # a x b, written out (np.cross is 3x slower on (F, 3))
+        n[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+        n[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+        n[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
         sign = 1.0 if float(np.einsum("ij,ij->", v0, n, dtype=np.float64)) >= 0 else -1.0
         keep = np.zeros(faces.shape[0], dtype=bool)
         for eye in eyes:
             keep |= sign * np.einsum("ij,ij->i", n, v0 - eye.astype(np.float32)) < 0
         return np.flatnonzero(keep)
 
-    @staticmethod
-    def _body_scene(verts: F32, faces: NDArray[np.uint32]) -> Any:
+    def _body_scene(self, verts: F32, faces: NDArray[np.uint32]) -> Any:
         import open3d as o3d
 
-        rs = o3d.t.geometry.RaycastingScene()
+        rs = o3d.t.geometry.RaycastingScene(nthreads=self.options.threads)
         rs.add_triangles(o3d.core.Tensor.from_numpy(verts), o3d.core.Tensor.from_numpy(np.ascontiguousarray(faces)))
         return rs
 
-    @staticmethod
-    def _cast(rs: Any, origin: F64, dirs: F32) -> dict[str, Any]:
+    def _cast(self, rs: Any, origin: F64, dirs: F32) -> dict[str, Any]:
         """Cast rays (h, w) from ``origin`` along ``dirs`` (h, w, 3) (z = 1 in the camera that owns them).
 
         Returns ``t`` (h, w) float32 (inf = miss; = that camera's z-depth), ``cos`` |cos incidence|, ``n``
@@ -481,7 +510,7 @@ class FrameRenderer:
         r6 = np.empty((h, w, 6), dtype=np.float32)
         r6[..., :3] = origin.astype(np.float32)
         r6[..., 3:] = dirs
-        ans = rs.cast_rays(o3d.core.Tensor.from_numpy(r6))
+        ans = rs.cast_rays(o3d.core.Tensor.from_numpy(r6), nthreads=self.options.threads)
         n = ans["primitive_normals"].numpy()
         ndotd = np.einsum("hwi,hwi->hw", n, dirs) / np.linalg.norm(dirs, axis=-1)
         return {
@@ -548,7 +577,7 @@ class FrameRenderer:
                 v0, v1, u0, u1 = box
                 dirs = self._rays32[v0:v1, u0:u1]
                 if noise.lateral_sigma_px > 0:
-                    jit = rng.standard_normal((v1 - v0, u1 - u0, 2), dtype=np.float32) * self._jitter_scale
+                    jit = _std_normal(rng, (v1 - v0, u1 - u0, 2)) * self._jitter_scale
                     dirs = dirs.copy()
                     dirs[..., :2] += jit
                 hit = self._cast(rs, eye_depth, dirs)
@@ -628,7 +657,7 @@ class FrameRenderer:
         ir_clean = ir + (np.where(body_mask, np.float32(0.0), self._marker_ir) if box is not None else self._marker_ir)
         if noise.ir_shot_noise > 0 or noise.ir_read_noise > 0:
             sd = np.sqrt(np.float32(noise.ir_shot_noise) * ir_clean + np.float32(noise.ir_read_noise**2))
-            ir_out = ir_clean + sd * rng.standard_normal((H, W), dtype=np.float32)
+            ir_out = ir_clean + sd * _std_normal(rng, (H, W))
         else:
             ir_out = ir_clean
         ir_u16 = np.clip(np.rint(ir_out), 0, noise.ir_saturation).astype(np.uint16)
@@ -644,7 +673,7 @@ class FrameRenderer:
                 v0, v1, u0, u1 = box
                 zw, cw = z[v0:v1, u0:u1], cos[v0:v1, u0:u1]
                 sigma[v0:v1, u0:u1] = axial_sigma_m(noise, zw, np.arccos(np.clip(cw, 0.0, 1.0)))
-            zn = z + sigma * rng.standard_normal((H, W), dtype=np.float32) + np.float32(1e-3 * self.sensor.bias_mm)
+            zn = z + sigma * _std_normal(rng, (H, W)) + np.float32(1e-3 * self.sensor.bias_mm)
             if noise.flying_pixel_prob > 0:
                 self._flying_pixels(z, zn, hit, rng)
             idx = self._marker_idx
@@ -655,8 +684,8 @@ class FrameRenderer:
                 zn.flat[idx] += (1e-3 * (lo + (hi - lo) * rng.random(idx.size))).astype(np.float32)
                 valid.flat[idx[u < noise.marker_invalid_prob]] = False
         valid &= (zn >= cam.min_depth_m) & (zn <= cam.max_depth_m)
-        mm = np.where(valid, np.rint(zn * np.float32(1000.0)), np.float32(0.0))
-        return np.clip(mm, 0, 65535).astype(np.uint16), ir_u16
+        mm = np.clip(np.rint(zn * np.float32(1000.0)), 0, 65535) * valid  # (a multiply beats np.where here)
+        return mm.astype(np.uint16), ir_u16
 
     def _flying_pixels(self, z: F32, zn: F32, hit: NDArray[np.bool_], rng: np.random.Generator) -> None:
         """In place: pixels next to a depth jump take a depth between the local foreground and background."""
@@ -687,9 +716,9 @@ class FrameRenderer:
         """Colour frame of the central sub-exposure, raycast in the depth camera's frame from the colour centre."""
         import cv2
 
-        if self._color_static is None:
-            self._color_static = self._build_color_static()
+        self.prepare_color()
         cs = self._color_static
+        assert cs is not None
         cam = self._color_cam
         img8 = cs["rgb8"].copy()
         if verts_depth_cam is not None and faces_u32 is not None and central_scene is not None:
@@ -715,7 +744,7 @@ class FrameRenderer:
                     px = base[:, ::-1] * (255.0 * shade)[:, None]  # RGB -> BGR
                     sigma = self.sensor.noise.color_noise_sigma
                     if sigma > 0:
-                        px = px + np.float32(sigma) * rng.standard_normal(px.shape, dtype=np.float32)
+                        px = px + np.float32(sigma) * _std_normal(rng, px.shape)
                     win = img8[v0:v1, u0:u1]
                     win[m] = np.clip(np.rint(px), 0, 255).astype(np.uint8)
         full = self.sensor.color
@@ -777,26 +806,30 @@ def render_job(
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_init(specs: Sequence[RendererSpec], faces: Any, vertex_colors: Any) -> None:
-    _WORKER["specs"] = list(specs)
+def _worker_init(
+    specs: Sequence[RendererSpec], faces: Any, vertex_colors: Any, prepare_color: bool, threads: int
+) -> None:
     _WORKER["faces"] = None if faces is None else np.ascontiguousarray(faces, dtype=np.uint32)
     _WORKER["vertex_colors"] = vertex_colors
-    _WORKER["renderers"] = {}
+    renderers = [replace(s, options=replace(s.options, threads=threads)).build() for s in specs]
+    if prepare_color:
+        for r in renderers:
+            r.prepare_color()
+    _WORKER["renderers"] = renderers
 
 
 def _worker_render(job: RenderJob) -> RenderedFrame:
-    cache: dict[int, FrameRenderer] = _WORKER["renderers"]
-    if job.renderer not in cache:
-        cache[job.renderer] = _WORKER["specs"][job.renderer].build()
-    return render_job(cache[job.renderer], job, _WORKER["faces"], _WORKER["vertex_colors"])
+    renderer: FrameRenderer = _WORKER["renderers"][job.renderer]
+    return render_job(renderer, job, _WORKER["faces"], _WORKER["vertex_colors"])
 
 
 class RenderPool:
     """Render frames of several sensors in worker processes (open3d holds the GIL).
 
-    Each worker builds the renderers it is asked for once (from ``specs``) and keeps them. ``faces`` and
-    ``vertex_colors`` are sent once at start; jobs carry only vertices and a seed. Results come back in
-    job order and equal in-process :func:`render_job` with the same seed.
+    Each worker builds every renderer once at start (from ``specs``; with ``prepare_color`` also their static
+    colour images, ~0.5-1 s each) and keeps them. ``faces`` and ``vertex_colors`` are sent once at start; jobs
+    carry only vertices and a seed. Results come back in job order and equal in-process :func:`render_job`
+    with the same seed.
 
     Use as a context manager, or call :meth:`close`.
     """
@@ -809,6 +842,8 @@ class RenderPool:
         vertex_colors: ArrayLike | None = None,
         processes: int = 2,
         start_method: str = "spawn",
+        prepare_color: bool = True,
+        threads_per_worker: int = 1,
     ) -> None:
         if not specs:
             raise ValueError("RenderPool needs at least one RendererSpec")
@@ -822,7 +857,9 @@ class RenderPool:
         f = None if faces is None else np.ascontiguousarray(faces, dtype=np.uint32)
         vc = None if vertex_colors is None else np.asarray(vertex_colors, dtype=np.float64)
         ctx = mp.get_context(start_method)
-        self._pool = ctx.Pool(processes, initializer=_worker_init, initargs=(list(specs), f, vc))
+        self._pool = ctx.Pool(
+            processes, initializer=_worker_init, initargs=(list(specs), f, vc, prepare_color, threads_per_worker)
+        )
 
     def render_many(self, jobs: Sequence[RenderJob]) -> list[RenderedFrame]:
         """Render ``jobs`` in parallel; results in the same order."""

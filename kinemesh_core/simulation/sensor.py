@@ -78,7 +78,7 @@ class NoiseModel:
 
     kind: str = "kinect_v2"
     lateral_sigma_px: float = 0.25
-    flying_pixel_prob: float = 0.5
+    flying_pixel_prob: float = 0.35
     flying_pixel_width_px: int = 1
     edge_threshold_m: float = 0.05
     max_incidence_deg: float = 80.0
