@@ -1,0 +1,196 @@
+"""``kinemesh studio``: start simulated daemons (or use a real rig), the master server and the console.
+
+The daemons run as child processes in their own process group with a parent-death signal, so neither
+Ctrl-C nor a killed studio leaves orphans behind; on shutdown they get SIGTERM, then SIGKILL after a
+grace period, and their ports are free again when this returns.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import logging
+import os
+import secrets
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import httpx
+
+from app.master.rig import DaemonEndpoint, RigConfig, load_rig
+from app.studio.settings import StudioSettings, is_loopback
+
+log = logging.getLogger(__name__)
+
+DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "configs" / "scenarios" / "default.yaml"
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def _die_with_parent() -> None:
+    """Child-side: get SIGTERM when the studio process dies, however it dies (Linux prctl)."""
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+@dataclass
+class SimulatedRig:
+    """N ``kinemesh daemon --backend sim`` children on loopback."""
+
+    count: int
+    data_dir: Path
+    scenario: Path | None = None
+    fps: float = 30.0
+    resolution_scale: float = 1.0
+    procs: list[subprocess.Popen[bytes]] = field(default_factory=list)
+    endpoints: list[DaemonEndpoint] = field(default_factory=list)
+
+    def start(self, *, timeout_s: float = 90.0) -> RigConfig:
+        token = secrets.token_urlsafe(24)
+        rng = secrets.SystemRandom()
+        for i in range(self.count):
+            sid = f"k{i + 1}"
+            port = free_port()
+            cmd = [
+                sys.executable,
+                "-m",
+                "app.cli",
+                "daemon",
+                "--backend",
+                "sim",
+                "--id",
+                sid,
+                "--port",
+                str(port),
+                "--data-dir",
+                str(self.data_dir / "daemons" / sid),
+                "--sim-index",
+                str(i),
+                "--sim-count",
+                str(self.count),
+                "--fps",
+                str(self.fps),
+                "--resolution-scale",
+                str(self.resolution_scale),
+                # Free-running clocks, as real units: seconds apart and drifting.
+                "--clock-offset-s",
+                f"{rng.uniform(-3.0, 3.0):.6f}",
+                "--clock-drift-ppm",
+                f"{rng.uniform(-60.0, 60.0):.3f}",
+                "--seed",
+                str(i),
+            ]
+            if self.scenario is not None:
+                cmd += ["--scenario", str(self.scenario)]
+            log_path = self.data_dir / "logs" / f"daemon-{sid}.log"
+            log_path.parent.mkdir(parents=True, exist_ok=True)
+            with log_path.open("ab") as logf:
+                proc = subprocess.Popen(
+                    cmd,
+                    stdout=logf,
+                    stderr=subprocess.STDOUT,
+                    env={**os.environ, "KINEMESH_DAEMON_TOKEN": token, "OMP_NUM_THREADS": "1"},
+                    preexec_fn=_die_with_parent,  # only prctl: safe between fork and exec
+                    start_new_session=True,
+                )
+            self.procs.append(proc)
+            self.endpoints.append(DaemonEndpoint(sensor_id=sid, host="127.0.0.1", port=port, token=token))
+        self._wait_healthy(timeout_s)
+        return RigConfig(sensors=tuple(self.endpoints))
+
+    def _wait_healthy(self, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        pending = {ep.sensor_id: ep for ep in self.endpoints}
+        while pending and time.monotonic() < deadline:
+            for i, proc in enumerate(self.procs):
+                if proc.poll() is not None:
+                    sid = self.endpoints[i].sensor_id
+                    raise RuntimeError(
+                        f"simulated sensor {sid} exited at start (status {proc.returncode}); "
+                        f"see {self.data_dir / 'logs' / f'daemon-{sid}.log'}"
+                    )
+            for sid, ep in list(pending.items()):
+                with contextlib.suppress(httpx.HTTPError):
+                    if httpx.get(f"{ep.base_url}/api/v1/health", timeout=1.0).status_code == 200:
+                        del pending[sid]
+            time.sleep(0.2)
+        if pending:
+            raise RuntimeError(f"simulated sensors {sorted(pending)} did not come up within {timeout_s:.0f} s")
+
+    def stop(self, grace_s: float = 5.0) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        for p in self.procs:
+            try:
+                p.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+        self.procs.clear()
+
+
+def run_studio(
+    *,
+    host: str,
+    port: int,
+    data_dir: Path,
+    sim: int,
+    config: Path | None,
+    scenario: Path | None,
+    sim_fps: float = 30.0,
+    sim_resolution_scale: float = 1.0,
+) -> int:
+    import uvicorn
+
+    from app.studio.server import create_app
+    from app.studio.store import Store
+
+    rig_sim: SimulatedRig | None = None
+    try:
+        if config is not None:
+            rig = load_rig(config)
+        else:
+            if sim < 1:
+                raise ValueError("--sim needs at least one simulated sensor (or give --config for a real rig)")
+            print(f"kinemesh studio: starting {sim} simulated sensors …", file=sys.stderr, flush=True)
+            rig_sim = SimulatedRig(sim, data_dir, scenario, fps=sim_fps, resolution_scale=sim_resolution_scale)
+            rig = rig_sim.start()
+        settings = StudioSettings(data_dir=data_dir, host=host, port=port, rig=rig)
+        if not is_loopback(host) and not settings.cookie_secure:
+            log.warning(
+                "the studio listens on %s, beyond this machine: put HTTPS in front and set KINEMESH_COOKIE_SECURE=true",
+                host,
+            )
+        setup_token = secrets.token_urlsafe(18) if Store(settings.database_path).user_count() == 0 else None
+        app = create_app(settings, setup_token=setup_token)
+        server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning", lifespan="on"))
+        url = f"http://{'127.0.0.1' if host in ('0.0.0.0', '::') else host}:{port}/"
+        print(f"kinemesh studio: open {url}", file=sys.stderr, flush=True)
+        if setup_token:
+            print(
+                f"kinemesh studio: first run — create the administrator at {url}#setup with the one-time token "
+                f"{setup_token}",
+                file=sys.stderr,
+                flush=True,
+            )
+        server.run()
+        return 0
+    finally:
+        if rig_sim is not None:
+            rig_sim.stop()
