@@ -4,7 +4,8 @@
 
 Frames: 512x424 depth (a floor plane and a body-sized blob with 1-3 mm noise and 3 % invalid pixels, like a
 Kinect v2 frame), 512x424 IR, and a 1920x1080 JPEG (quality 90) of a textured image. Prints one JSON line
-per codec. Real depth compresses better than this noise-dominated synthetic frame.
+per codec, with wall-clock rates and CPU time per frame (process time: less sensitive to a loaded machine).
+Real depth compresses better than this noise-dominated synthetic frame.
 """
 
 from __future__ import annotations
@@ -61,15 +62,19 @@ def main() -> None:
         for codec in ("lz4", "zstd", "none"):
             p = Path(d) / f"{codec}.mcap"
             t = time.perf_counter()
+            c = time.process_time()
             with RecordingWriter(p, sensor_id="k1", capture="take-001", compression=codec) as w:  # type: ignore[arg-type]
                 for f in frames:
                     w.write_frame(f)
             t_write = time.perf_counter() - t
+            c_write = time.process_time() - c
             t = time.perf_counter()
+            c = time.process_time()
             n = 0
             for f in iter_frames(p):
                 n += int(f.depth_mm[0, 0] >= 0)
             t_read = time.perf_counter() - t
+            c_read = time.process_time() - c
             t = time.perf_counter()
             rep = check_recording(p, verify=True)
             t_check = time.perf_counter() - t
@@ -86,8 +91,10 @@ def main() -> None:
                         "ratio": round(raw / size, 2),
                         "write_fps": round(len(frames) / t_write, 1),
                         "write_MBps_raw": round(raw / t_write / 1e6, 1),
+                        "write_cpu_ms_per_frame": round(c_write / len(frames) * 1e3, 2),
                         "read_fps": round(len(frames) / t_read, 1),
                         "read_MBps_raw": round(raw / t_read / 1e6, 1),
+                        "read_cpu_ms_per_frame": round(c_read / len(frames) * 1e3, 2),
                         "verify_fps": round(len(frames) / t_check, 1),
                     }
                 )
