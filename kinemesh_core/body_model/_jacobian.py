@@ -48,19 +48,23 @@ def _ids(model: BodyModel, posed: PosedBody, vertex_ids: ArrayLike) -> NDArray[n
 
 
 def _lever_arms(model: BodyModel, posed: PosedBody, ids: NDArray[np.intp]) -> FloatArray:
-    """d_ik = a_ik − s_ik c_k : (n, J, 3), the subtree-weighted vertex about each posed joint centre."""
+    """d_ik = a_ik − s_ik c_k as (n, 3, J): the subtree-weighted vertex about each posed joint centre.
+
+    Laid out (n, 3, J) so both products are single 2-D BLAS calls: x = [T_i; 1] · A (n × 4 @ 4 × 3J) and
+    a = (w ∘ x) · S ((3n) × J @ J × J, S the subtree mask).
+    """
     J = model.n_joints
     n = ids.shape[0]
     T_h = np.empty((n, 4))
     T_h[:, :3] = posed.rest_vertices[ids]
     T_h[:, 3] = 1.0
-    x = (T_h @ posed.skinning[:, :3, :].reshape(3 * J, 4).T).reshape(n, J, 3)  # x_ij, one BLAS call
+    A = posed.skinning[:, :3, :].transpose(2, 1, 0).reshape(4, 3 * J)  # column c·J + j
     w = model.weights[ids]  # (n, J)
+    wx = (T_h @ A).reshape(n, 3, J) * w[:, None, :]  # w_ij x_ij
     S = model._derived("subtree")  # (J, J): S[j, k] = j in subtree(k)
-    wx = (w[:, :, None] * x).transpose(0, 2, 1)  # (n, 3, J)
-    a = (wx @ S).transpose(0, 2, 1)  # (n, J, 3)
+    a = (wx.reshape(3 * n, J) @ S).reshape(n, 3, J)
     s = w @ S  # (n, J)
-    return np.asarray(a - s[:, :, None] * posed.joints[None, :, :])
+    return np.asarray(a - s[:, None, :] * posed.joints.T[None, :, :])
 
 
 def pose_jacobian(model: BodyModel, posed: PosedBody, vertex_ids: ArrayLike) -> FloatArray:
@@ -80,17 +84,24 @@ def pose_jacobian(model: BodyModel, posed: PosedBody, vertex_ids: ArrayLike) -> 
     J = model.n_joints
     n = ids.shape[0]
     d = _lever_arms(model, posed, ids)
-    Rg = posed.T_world_joint[:, :3, :3]  # (J, 3, 3)
-    out = np.zeros((n, 3, 3 + 3 * J))
-    out[:, 0, 0] = out[:, 1, 1] = out[:, 2, 2] = 1.0
-    # −[d]× R, written out: row a of [d]× is (0, −d2, d1), (d2, 0, −d0), (−d1, d0, 0).
-    d0, d1, d2 = d[..., 0, None], d[..., 1, None], d[..., 2, None]  # (n, J, 1)
-    R0, R1, R2 = Rg[None, :, 0, :], Rg[None, :, 1, :], Rg[None, :, 2, :]  # (1, J, 3) rows of R
-    blk = out[:, :, 3:].reshape(n, 3, J, 3)
-    blk[:, 0] = d2 * R1 - d1 * R2
-    blk[:, 1] = d0 * R2 - d2 * R0
-    blk[:, 2] = d1 * R0 - d0 * R1
+    out = np.empty((n, 3, 3 + 3 * J))
+    out[:, :, :3] = np.eye(3)
+    # −[d]× G_k, written out: rows of [d]× are (0, −d2, d1), (d2, 0, −d0), (−d1, d0, 0). Each d_c is
+    # repeated to (n, 3J) so every product runs over a contiguous 3J-long row (NumPy is slow on
+    # broadcasts whose innermost axis has length 3).
+    dr = np.repeat(d, 3, axis=2)  # (n, 3, 3J): dr[:, c, 3k + m] = d[:, c, k]
+    Rf = _rows_flat(posed)  # (3, 3J): Rf[c, 3k + m] = G_k[c, m]
+    d0, d1, d2 = dr[:, 0], dr[:, 1], dr[:, 2]
+    np.subtract(d2 * Rf[1], d1 * Rf[2], out=out[:, 0, 3:])
+    np.subtract(d0 * Rf[2], d2 * Rf[0], out=out[:, 1, 3:])
+    np.subtract(d1 * Rf[0], d0 * Rf[1], out=out[:, 2, 3:])
     return out
+
+
+def _rows_flat(posed: PosedBody) -> FloatArray:
+    """(3, 3J) with ``[c, 3k + m] = G_k[c, m]`` (row c of each joint's global rotation, side by side)."""
+    Rg = posed.T_world_joint[:, :3, :3]
+    return np.ascontiguousarray(Rg.transpose(1, 0, 2).reshape(3, -1))
 
 
 def point_to_plane_jacobian(
@@ -107,12 +118,18 @@ def point_to_plane_jacobian(
     if nrm.shape != (ids.shape[0], 3):
         raise ValueError(f"normals must have shape (n={ids.shape[0]}, 3), got {nrm.shape}")
     J = model.n_joints
+    n = ids.shape[0]
     d = _lever_arms(model, posed, ids)
-    e = np.cross(d, nrm[:, None, :])  # (n, J, 3)
-    Rg = posed.T_world_joint[:, :3, :3]
-    out = np.empty((ids.shape[0], 3 + 3 * J))
+    d0, d1, d2 = d[:, 0], d[:, 1], d[:, 2]  # (n, J)
+    n0, n1, n2 = nrm[:, 0, None], nrm[:, 1, None], nrm[:, 2, None]  # (n, 1)
+    Rf = _rows_flat(posed)
+    out = np.empty((n, 3 + 3 * J))
     out[:, :3] = nrm
-    out[:, 3:] = np.einsum("nkb,kbm->nkm", e, Rg).reshape(-1, 3 * J)
+    # (d × n)ᵀ G_k = Σ_c (d × n)_c · row c of G_k, with (d × n)_c repeated over the 3 columns of joint k
+    blk = out[:, 3:]
+    np.multiply(np.repeat(d1 * n2 - d2 * n1, 3, axis=1), Rf[0], out=blk)
+    blk += np.repeat(d2 * n0 - d0 * n2, 3, axis=1) * Rf[1]
+    blk += np.repeat(d0 * n1 - d1 * n0, 3, axis=1) * Rf[2]
     return out
 
 
@@ -134,6 +151,9 @@ def shape_jacobian(model: BodyModel, posed: PosedBody, vertex_ids: ArrayLike) ->
         dg[k] = dg[p] + Rg[p] @ (JS[k] - JS[p])
     D = dg - Rg @ JS  # (J, 3, B)
     w = model.weights[ids]
-    Rw = (w @ Rg.reshape(J, 9)).reshape(-1, 3, 3)
+    Rw = (w @ Rg.reshape(J, 9)).reshape(-1, 3, 3)  # blended rotations Σ_j w_ij G_j
     S_i = model.shapedirs[ids]  # (n, 3, B)
-    return np.asarray(Rw @ S_i + np.einsum("nj,jcb->ncb", w, D))
+    out = (w @ D.reshape(J, -1)).reshape(-1, 3, D.shape[2])
+    for a in range(3):  # Rw @ S_i, written out (batched 3×3 matmuls are slow in NumPy)
+        out += Rw[:, :, a, None] * S_i[:, None, a, :]
+    return np.asarray(out)

@@ -100,19 +100,30 @@ def global_transforms(parents: NDArray[np.int64], R_local: FloatArray, joints_re
     return G
 
 
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Cross product over the last axis, written out (np.cross is several times slower on big arrays)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
+
+
 def _incidence_normals(incidence: object, vertices: FloatArray, faces: NDArray[np.int64]) -> FloatArray:
     v0 = vertices[..., faces[:, 0], :]
-    fn = np.cross(vertices[..., faces[:, 1], :] - v0, vertices[..., faces[:, 2], :] - v0)  # 2 × area-weighted
+    fn = _cross(vertices[..., faces[:, 1], :] - v0, vertices[..., faces[:, 2], :] - v0)  # 2 × area-weighted
     if vertices.ndim == 2:
-        n = incidence @ fn  # type: ignore[operator]
+        n = np.asarray(incidence @ fn)  # type: ignore[operator]
     else:
         lead = vertices.shape[:-2]
         F = faces.shape[0]
         flat = np.moveaxis(fn.reshape(-1, F, 3), 0, 1).reshape(F, -1)
         n = np.moveaxis((incidence @ flat).reshape(-1, int(np.prod(lead)), 3), 1, 0).reshape(*lead, -1, 3)  # type: ignore[operator]
-    norm = np.linalg.norm(n, axis=-1, keepdims=True)
-    # Vertices that belong to no face (or only degenerate ones) get a zero normal, not NaN.
-    return np.asarray(np.divide(n, norm, out=np.zeros_like(n), where=norm > 0))
+    norm = np.sqrt(np.einsum("...a,...a->...", n, n))
+    # Vertices in no face (or only degenerate ones) keep a zero normal: 0 × (1 / tiny) = 0, no NaN.
+    return np.asarray(n * (1.0 / np.maximum(norm, 1e-300))[..., None])
 
 
 def vertex_normals(vertices: ArrayLike, faces: ArrayLike) -> FloatArray:
@@ -168,6 +179,12 @@ class PosedBody:
     transl: FloatArray
 
 
+def _apply_blended(M: FloatArray, v: FloatArray) -> FloatArray:
+    """Apply per-vertex 3×4 matrices M (..., V, 3, 4) to points v (..., V, 3), written out for speed."""
+    x, y, z = v[..., 0, None], v[..., 1, None], v[..., 2, None]
+    return np.asarray(M[..., 0] * x + M[..., 1] * y + M[..., 2] * z + M[..., 3])
+
+
 def _pose_feature(R_local: FloatArray) -> FloatArray:
     """SMPL's pose-corrective input ``(R_k − I)`` for the non-root joints, flattened. (..., J, 3, 3) -> (..., 9(J−1))"""
     d = R_local[..., 1:, :, :] - np.eye(3)
@@ -211,7 +228,7 @@ def forward(
     A[:, :3, 3] -= np.einsum("kab,kb->ka", G[:, :3, :3], j_rest)
     # Blend the 3×4 matrices per vertex, then apply: (V, J) @ (J, 12) is one BLAS call.
     M = (model.weights @ A[:, :3, :].reshape(-1, 12)).reshape(-1, 3, 4)
-    verts = np.einsum("vab,vb->va", M[:, :, :3], v_rest) + M[:, :, 3]
+    verts = _apply_blended(M, v_rest)
     if compute_normals:
         normals = _incidence_normals(model._derived("vertex_face_incidence"), verts, model.faces)
     else:
@@ -265,6 +282,8 @@ def forward_batch(
     G[..., :3, 3] += t[:, None, :]
     A = G[..., :3, :].copy()
     A[..., :3, 3] -= np.einsum("tkab,tkb->tka", G[..., :3, :3], j_rest_t)
-    M = np.einsum("vk,tkc->tvc", model.weights, A.reshape(T, -1, 12)).reshape(T, -1, 3, 4)
-    verts = np.einsum("tvab,tvb->tva", M[..., :3], v_rest) + M[..., 3]
+    J = model.n_joints
+    # One (V, J) @ (J, T·12) product blends every frame's matrices.
+    M = (model.weights @ A.reshape(T, J, 12).transpose(1, 0, 2).reshape(J, T * 12)).reshape(-1, T, 3, 4)
+    verts = _apply_blended(M.transpose(1, 0, 2, 3), v_rest)
     return verts, G[..., :3, 3].copy()
