@@ -1,0 +1,381 @@
+// Kinemesh studio console: plain JavaScript, no external assets (works without internet).
+"use strict";
+
+const state = { csrf: null, user: null, view: null, sessionId: null, timers: [], clockHistory: {}, jobs: {} };
+const $ = (sel) => document.querySelector(sel);
+const FORMATS = ["c3d", "trc", "mot", "bvh", "glb", "ply", "csv", "json"];
+
+function el(tag, attrs = {}, ...children) {
+  const e = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs)) {
+    if (k === "class") e.className = v;
+    else if (k.startsWith("on")) e.addEventListener(k.slice(2), v);
+    else if (v !== null && v !== undefined) e.setAttribute(k, v);
+  }
+  for (const c of children.flat()) e.append(c instanceof Node ? c : document.createTextNode(String(c)));
+  return e;
+}
+
+function showMessage(text, isError = false) {
+  const m = $("#message");
+  m.textContent = text;
+  m.className = "message" + (isError ? " error" : "");
+  m.hidden = !text;
+  if (text && !isError) setTimeout(() => { if (m.textContent === text) m.hidden = true; }, 5000);
+}
+
+class ApiError extends Error {
+  constructor(status, detail) { super(detail); this.status = status; }
+}
+
+async function api(method, path, body) {
+  const headers = { Accept: "application/json" };
+  if (body !== undefined) headers["Content-Type"] = "application/json";
+  if (state.csrf && method !== "GET") headers["X-CSRF-Token"] = state.csrf;
+  let r;
+  try {
+    r = await fetch(path, { method, headers, credentials: "same-origin", body: body === undefined ? undefined : JSON.stringify(body) });
+  } catch (e) {
+    throw new ApiError(0, "the studio is not answering: is `kinemesh studio` still running?");
+  }
+  let data = null;
+  try { data = await r.json(); } catch (e) { data = null; }
+  if (!r.ok) {
+    const detail = (data && data.detail) ? (typeof data.detail === "string" ? data.detail : JSON.stringify(data.detail)) : `error ${r.status}`;
+    if (r.status === 401 && !path.startsWith("/api/v1/auth/")) { showView("login"); }
+    throw new ApiError(r.status, detail);
+  }
+  return data;
+}
+
+async function guarded(fn) {
+  try { return await fn(); } catch (e) { showMessage(e.message || String(e), true); return null; }
+}
+
+function clearTimers() { state.timers.forEach(clearInterval); state.timers = []; }
+
+function showView(name) {
+  clearTimers();
+  state.view = name;
+  document.querySelectorAll(".view").forEach((v) => { v.hidden = v.id !== `view-${name}`; });
+  document.querySelectorAll("nav a").forEach((a) => a.classList.toggle("active", a.dataset.view === name));
+  $("#nav").hidden = !state.user;
+  if (name === "dashboard") startDashboard();
+  if (name === "sessions") loadSessions();
+  if (name === "session") startSession();
+}
+
+function route() {
+  if (!state.user) return;
+  const h = location.hash.replace(/^#/, "");
+  if (h.startsWith("session/")) { state.sessionId = parseInt(h.split("/")[1], 10); showView("session"); }
+  else if (h === "sessions") showView("sessions");
+  else showView("dashboard");
+}
+
+// ---- accounts ----------------------------------------------------------------------------------------
+async function boot() {
+  const st = await guarded(() => api("GET", "/api/v1/auth/state"));
+  if (!st) return;
+  if (st.needs_setup) { showView("setup"); return; }
+  try {
+    const me = await api("GET", "/api/v1/auth/me");
+    loggedIn(me, me.csrf_token);
+  } catch (e) { showView("login"); }
+}
+
+function loggedIn(user, csrf) {
+  state.user = user; state.csrf = csrf;
+  document.body.classList.toggle("viewer", user.role === "viewer");
+  const who = $("#who"); who.replaceChildren(`${user.username} (${user.role})`,
+    el("button", { class: "secondary", onclick: logout }, "Log out"));
+  route();
+}
+
+async function logout() {
+  await guarded(() => api("POST", "/api/v1/auth/logout"));
+  state.user = null; state.csrf = null; $("#who").replaceChildren(); showView("login");
+}
+
+function formData(form) { return Object.fromEntries(new FormData(form).entries()); }
+
+$("#setup-form").addEventListener("submit", async (ev) => {
+  ev.preventDefault();
+  const r = await guarded(() => api("POST", "/api/v1/auth/setup", formData(ev.target)));
+  if (r) { showMessage("Administrator created."); loggedIn(r.user, r.csrf_token); }
+});
+$("#login-form").addEventListener("submit", async (ev) => {
+  ev.preventDefault();
+  const r = await guarded(() => api("POST", "/api/v1/auth/login", formData(ev.target)));
+  if (r) { showMessage(""); loggedIn(r.user, r.csrf_token); }
+});
+
+// ---- dashboard ---------------------------------------------------------------------------------------
+function fmt(v, digits = 1, unit = "") { return (v === null || v === undefined || Number.isNaN(v)) ? "–" : `${Number(v).toFixed(digits)}${unit}`; }
+
+function drawPlot(canvas, values) {
+  const ctx = canvas.getContext("2d");
+  const w = canvas.width = canvas.clientWidth || 260, h = canvas.height = 60;
+  ctx.clearRect(0, 0, w, h);
+  const vals = values.filter((v) => v !== null && Number.isFinite(v));
+  if (vals.length < 2) return;
+  const lo = Math.min(...vals), hi = Math.max(...vals), span = Math.max(hi - lo, 1e-3);
+  ctx.strokeStyle = "#58a6ff"; ctx.beginPath();
+  values.forEach((v, i) => {
+    if (v === null || !Number.isFinite(v)) return;
+    const x = (i / (values.length - 1)) * (w - 4) + 2, y = h - 4 - ((v - lo) / span) * (h - 8);
+    if (i === 0) ctx.moveTo(x, y); else ctx.lineTo(x, y);
+  });
+  ctx.stroke();
+  ctx.fillStyle = "#8b98a5"; ctx.font = "10px sans-serif";
+  ctx.fillText(`offset ${lo.toFixed(3)} … ${hi.toFixed(3)} ms`, 4, 11);
+}
+
+function renderAlerts(alerts) {
+  const box = $("#alerts");
+  box.replaceChildren(...alerts.map((a) => el("div", { class: `alert ${a.level}` }, a.message)));
+}
+
+function sensorCard(s) {
+  const d = s.daemon || {}, c = s.clock || {};
+  const hist = (state.clockHistory[s.sensor_id] = state.clockHistory[s.sensor_id] || []);
+  hist.push(c.offset_ms ?? null); if (hist.length > 120) hist.shift();
+  const card = el("div", { class: "card sensor", "data-sensor": s.sensor_id },
+    el("h3", {}, s.sensor_id, el("span", { class: `badge ${s.state}` }, s.state)),
+    el("dl", { class: "kv" },
+      el("dt", {}, "frame rate"), el("dd", {}, fmt(d.fps, 1, " Hz")),
+      el("dt", {}, "dropped"), el("dd", {}, d.frames_dropped ?? "–"),
+      el("dt", {}, "disk free"), el("dd", {}, d.disk_free_bytes ? fmt(d.disk_free_bytes / 2 ** 30, 1, " GB") : "–"),
+      el("dt", {}, "clock offset"), el("dd", {}, fmt(c.offset_ms, 3, " ms")),
+      el("dt", {}, "jitter / drift"), el("dd", {}, `${fmt(c.jitter_ms === undefined ? null : c.jitter_ms * 1000, 0, " µs")} / ${fmt(c.drift_ppm, 2, " ppm")}`),
+      el("dt", {}, "backend"), el("dd", {}, d.backend ?? "–")),
+    s.message ? el("div", { class: "status" }, s.message) : "",
+    el("canvas", { class: "plot" }),
+    el("div", { class: "previews" },
+      ...["depth", "ir"].map((ch) => el("img", { alt: `${ch} preview of ${s.sensor_id}`, "data-channel": ch }))));
+  return card;
+}
+
+async function refreshSensors() {
+  const r = await api("GET", "/api/v1/sensors").catch((e) => { showMessage(e.message, true); return null; });
+  if (!r) return;
+  renderAlerts(r.alerts);
+  const online = r.sensors.filter((s) => s.state === "online" || s.state === "recording").length;
+  $("#sensor-summary").textContent = `${online} of ${r.sensors.length} healthy`;
+  const grid = $("#sensors");
+  grid.replaceChildren(...r.sensors.map(sensorCard));
+  grid.querySelectorAll(".sensor").forEach((card) => {
+    const sid = card.dataset.sensor;
+    drawPlot(card.querySelector("canvas"), state.clockHistory[sid]);
+    card.querySelectorAll("img").forEach((img) => {
+      img.onerror = () => { img.style.visibility = "hidden"; };
+      img.onload = () => { img.style.visibility = "visible"; };
+      img.src = `/api/v1/sensors/${sid}/preview/${img.dataset.channel}?t=${Date.now()}`;
+    });
+  });
+}
+
+function startDashboard() {
+  refreshSensors();
+  state.timers.push(setInterval(refreshSensors, 1500));
+}
+
+// ---- sessions ----------------------------------------------------------------------------------------
+async function loadSessions() {
+  const [a, s] = await Promise.all([guarded(() => api("GET", "/api/v1/athletes")), guarded(() => api("GET", "/api/v1/sessions"))]);
+  if (!a || !s) return;
+  const names = Object.fromEntries(a.athletes.map((x) => [x.id, x.name]));
+  $("#athlete-select").replaceChildren(el("option", { value: "" }, "(none)"),
+    ...a.athletes.map((x) => el("option", { value: x.id }, x.name + (x.betas ? " · shape known" : ""))));
+  $("#session-table tbody").replaceChildren(...s.sessions.map((x) => el("tr", {},
+    el("td", {}, el("a", { href: `#session/${x.id}` }, x.name)),
+    el("td", {}, names[x.athlete_id] || "–"),
+    el("td", {}, new Date(x.created * 1000).toLocaleString()))));
+}
+
+$("#athlete-form").addEventListener("submit", async (ev) => {
+  ev.preventDefault();
+  if (await guarded(() => api("POST", "/api/v1/athletes", formData(ev.target)))) { ev.target.reset(); loadSessions(); }
+});
+$("#session-form").addEventListener("submit", async (ev) => {
+  ev.preventDefault();
+  const f = formData(ev.target);
+  const body = { name: f.name, athlete_id: f.athlete_id ? parseInt(f.athlete_id, 10) : null };
+  const s = await guarded(() => api("POST", "/api/v1/sessions", body));
+  if (s) location.hash = `#session/${s.id}`;
+});
+
+// ---- one session: the wizard -------------------------------------------------------------------------
+function capture(detail, name) { return detail.captures.find((c) => c.name === name); }
+function latestJob(detail, kind, target) { return detail.jobs.find((j) => j.kind === kind && (target === undefined || j.target === target)); }
+
+function jobText(j) {
+  if (!j) return "";
+  if (j.state === "running" || j.state === "queued") return `${j.kind}: ${j.state} ${Math.round(j.progress * 100)} %`;
+  if (j.state === "failed") return `${j.kind} failed: ${j.message}`;
+  return `${j.kind}: done`;
+}
+
+function captureText(c) {
+  if (!c) return "not captured yet";
+  const d = c.detail || {};
+  if (c.state === "transferred") return `captured and transferred (${Object.values(d.frames || {}).reduce((a, b) => a + b, 0)} frames)`;
+  if (c.state === "transfer_incomplete") return `transferred with problems: ${JSON.stringify(d.failed || d.missing)}`;
+  if (c.state === "transfer_failed") return `transfer failed: ${d.error}`;
+  return c.state;
+}
+
+function renderCalibration(calib) {
+  const box = $("#calibration-result");
+  if (!calib) { box.replaceChildren(); drawRig(null); return; }
+  if (calib.error) { box.replaceChildren(el("p", { class: "verdict failed" }, calib.error)); return; }
+  const rows = calib.cameras.map((c) => el("tr", {},
+    el("td", {}, c.sensor_id), el("td", { class: `verdict ${c.verdict}` }, c.verdict),
+    el("td", {}, c.n_markers_used), el("td", {}, fmt(c.residual_rms_mm, 2, " mm")),
+    el("td", {}, c.held_out ? fmt(c.held_out.rms_mm, 2, " mm") : "–")));
+  const advice = [...(calib.advice || []), ...calib.cameras.flatMap((c) => c.advice || [])];
+  box.replaceChildren(
+    el("p", {}, "Result: ", el("span", { class: `verdict ${calib.verdict}` }, calib.verdict),
+      ` · residual ${fmt(calib.residual_rms_mm, 2, " mm")} RMS · held-out markers ${fmt(calib.held_out_rms_mm, 2, " mm")}`),
+    el("table", { class: "table", id: "calibration-table" },
+      el("thead", {}, el("tr", {}, ...["Camera", "Verdict", "Markers", "Residual", "Held-out"].map((h) => el("th", {}, h)))),
+      el("tbody", {}, ...rows)),
+    advice.length ? el("ul", { class: "advice" }, ...advice.map((a) => el("li", {}, a))) : "");
+  drawRig(calib);
+}
+
+function drawRig(calib) {
+  const cv = $("#rig-canvas"), ctx = cv.getContext("2d");
+  ctx.clearRect(0, 0, cv.width, cv.height);
+  if (!calib) return;
+  const pts = calib.markers.map((m) => m.position_world);
+  const cams = calib.cameras.filter((c) => c.T_world_camera).map((c) => ({ id: c.sensor_id, T: c.T_world_camera }));
+  const xs = pts.map((p) => p[0]).concat(cams.map((c) => c.T[0][3])), ys = pts.map((p) => p[1]).concat(cams.map((c) => c.T[1][3]));
+  const minx = Math.min(...xs) - 0.5, maxx = Math.max(...xs) + 0.5, miny = Math.min(...ys) - 0.5, maxy = Math.max(...ys) + 0.5;
+  const s = Math.min(cv.width / (maxx - minx), cv.height / (maxy - miny));
+  const P = (x, y) => [(x - minx) * s, cv.height - (y - miny) * s];
+  ctx.fillStyle = "#8b98a5";
+  pts.forEach((p) => { const [u, v] = P(p[0], p[1]); ctx.fillRect(u - 2, v - 2, 4, 4); });
+  ctx.strokeStyle = "#f85149"; ctx.beginPath(); ctx.moveTo(...P(0, 0)); ctx.lineTo(...P(1, 0)); ctx.stroke();
+  ctx.strokeStyle = "#3fb950"; ctx.beginPath(); ctx.moveTo(...P(0, 0)); ctx.lineTo(...P(0, 1)); ctx.stroke();
+  ctx.font = "12px sans-serif";
+  cams.forEach((c) => {
+    const [u, v] = P(c.T[0][3], c.T[1][3]); const [du, dv] = [c.T[0][2], c.T[1][2]];
+    ctx.fillStyle = "#58a6ff"; ctx.beginPath(); ctx.arc(u, v, 6, 0, 2 * Math.PI); ctx.fill();
+    ctx.strokeStyle = "#58a6ff"; ctx.beginPath(); ctx.moveTo(u, v); ctx.lineTo(u + du * 30, v - dv * 30); ctx.stroke();
+    ctx.fillStyle = "#e6edf3"; ctx.fillText(c.id, u + 8, v - 8);
+  });
+}
+
+function setStep(detail) {
+  const cal = detail.calibration && detail.calibration.verdict && detail.calibration.verdict !== "failed";
+  const init = capture(detail, "init") && capture(detail, "init").state === "transferred";
+  const takes = detail.captures.some((c) => c.kind === "take");
+  const done = { calibration: cal, init, takes, review: detail.results.length > 0 };
+  let current = null;
+  document.querySelectorAll("#steps li").forEach((li) => {
+    const k = li.dataset.step;
+    li.classList.toggle("done", !!done[k]);
+    const isCurrent = !done[k] && current === null;
+    if (isCurrent) current = k;
+    li.classList.toggle("current", isCurrent);
+  });
+}
+
+function renderTakes(detail) {
+  const takes = detail.captures.filter((c) => c.kind === "take");
+  $("#take-table tbody").replaceChildren(...takes.map((c) => {
+    const j = latestJob(detail, "process", c.name);
+    const frames = Object.values((c.detail || {}).frames || {}).reduce((a, b) => a + b, 0);
+    const canProcess = (c.state === "transferred" || c.state === "transfer_incomplete") && (!j || j.state === "failed");
+    return el("tr", { "data-take": c.name },
+      el("td", {}, c.name), el("td", {}, captureText(c)), el("td", {}, frames || "–"),
+      el("td", {}, j ? jobText(j) : "–"),
+      el("td", {}, canProcess ? el("button", { class: "operator-only", onclick: () => processTake(c.name) }, "Process") : ""));
+  }));
+  const rec = detail.recording;
+  $("#btn-record").disabled = !!rec; $("#btn-stop").disabled = !rec;
+  state.recordingName = rec;
+}
+
+function renderReview(detail) {
+  const box = $("#review-list");
+  if (!detail.results.length) { box.replaceChildren(el("p", { class: "status" }, "Processed takes appear here.")); return; }
+  box.replaceChildren(...detail.results.map((take) => el("div", { class: "review-take", "data-take": take },
+    el("h3", {}, take),
+    el("p", {}, "Export: ", ...FORMATS.map((f) => {
+      const j = latestJob(detail, "export", `${take}.${f}`);
+      if (j && j.state === "done") return el("a", { href: `/api/v1/sessions/${detail.session.id}/exports/${take}/${take}.${f}`, download: "" }, ` ${f} ⬇ `);
+      return el("button", { class: "secondary operator-only", onclick: () => exportTake(take, f), disabled: j && j.state === "running" ? "" : null }, f);
+    })))));
+}
+
+async function refreshSession() {
+  const d = await api("GET", `/api/v1/sessions/${state.sessionId}`).catch((e) => { showMessage(e.message, true); return null; });
+  if (!d) return;
+  $("#session-title").textContent = `Session · ${d.session.name}`;
+  const calCap = capture(d, "calibration"), calJob = latestJob(d, "calibrate");
+  $("#calibration-status").textContent = [captureText(calCap), jobText(calJob)].filter(Boolean).join(" · ");
+  $("#btn-calibrate").disabled = !(calCap && calCap.state.startsWith("transferred")) || (calJob && calJob.state === "running");
+  $("#init-status").textContent = captureText(capture(d, "init"));
+  renderCalibration(d.calibration);
+  renderTakes(d);
+  renderReview(d);
+  setStep(d);
+  const t = await api("GET", `/api/v1/sessions/${state.sessionId}/transfers`).catch(() => null);
+  if (t) {
+    const active = t.transfers.filter((x) => x.state !== "verified");
+    $("#transfer-status").replaceChildren(...active.map((x) => el("div", {}, `${x.capture} from ${x.sensor_id}: `,
+      el("progress", { max: 1, value: x.fraction }), ` ${x.state}${x.error ? " – " + x.error : ""}`)));
+  }
+}
+
+function startSession() {
+  refreshSession();
+  state.timers.push(setInterval(refreshSession, 1000));
+}
+
+async function startCapture(kind, duration_s) {
+  const r = await guarded(() => api("POST", `/api/v1/sessions/${state.sessionId}/captures`, duration_s ? { kind, duration_s } : { kind }));
+  if (r) {
+    const missing = Object.keys(r.not_started || {});
+    showMessage(`Recording ${r.capture} on ${r.sensors.join(", ")}` + (missing.length ? ` (not started: ${missing.join(", ")})` : ""));
+    if (kind === "take") startTimer();
+    refreshSession();
+  }
+}
+
+function startTimer() {
+  const t0 = Date.now();
+  const id = setInterval(() => {
+    if (!state.recordingName) { $("#record-timer").textContent = ""; clearInterval(id); return; }
+    $("#record-timer").textContent = `recording ${((Date.now() - t0) / 1000).toFixed(1)} s`;
+  }, 100);
+  state.timers.push(id);
+}
+
+async function processTake(take) {
+  if (await guarded(() => api("POST", `/api/v1/sessions/${state.sessionId}/process`, { take }))) showMessage(`Processing ${take} …`);
+  refreshSession();
+}
+
+async function exportTake(take, format) {
+  if (await guarded(() => api("POST", `/api/v1/sessions/${state.sessionId}/export`, { take, format }))) showMessage(`Exporting ${take} as ${format} …`);
+  refreshSession();
+}
+
+$("#btn-capture-calibration").addEventListener("click", () => startCapture("calibration", 2));
+$("#btn-capture-init").addEventListener("click", () => startCapture("init", 2));
+$("#btn-record").addEventListener("click", () => startCapture("take"));
+$("#btn-stop").addEventListener("click", async () => {
+  if (!state.recordingName) return;
+  if (await guarded(() => api("POST", `/api/v1/sessions/${state.sessionId}/captures/${state.recordingName}/stop`))) showMessage("Stopped; transferring …");
+  refreshSession();
+});
+$("#btn-calibrate").addEventListener("click", async () => {
+  if (await guarded(() => api("POST", `/api/v1/sessions/${state.sessionId}/calibrate`))) showMessage("Calibrating …");
+  refreshSession();
+});
+
+window.addEventListener("hashchange", route);
+boot();
