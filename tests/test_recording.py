@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from kinemesh_core.clock import ClockExchange, ClockModel
 from kinemesh_core.recording import (
@@ -408,3 +410,63 @@ def test_files_are_standard_mcap(tmp_path: Path):
     with open(p, "rb") as f:
         n = sum(1 for _ in NonSeekingReader(f, validate_crcs=True).iter_messages())
     assert n == len(frames) + len(ex)
+
+
+@settings(max_examples=60, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_random_corruption_never_crashes_nor_returns_wrong_frames(recorded, tmp_path_factory, data):
+    """Flipped bytes anywhere: the reader returns a report or a RecordingError, and only frames that are intact."""
+    _, frames, raw = recorded
+    buf = bytearray(raw)
+    for _ in range(data.draw(st.integers(1, 4))):
+        pos = data.draw(st.integers(0, len(buf) - 1))
+        buf[pos] ^= data.draw(st.integers(1, 255))
+    q = tmp_path_factory.mktemp("fuzz") / "fuzz.mcap"
+    q.write_bytes(bytes(buf))
+    report = check_recording(q)
+    assert report.error is None or isinstance(report.error, str)
+    check_recording(q, verify=False)
+    by_index = {f.frame_index: f for f in frames}
+    try:
+        got = list(iter_frames(q))
+    except RecordingError:
+        return
+    for f in got:
+        orig = by_index.get(f.frame_index)
+        assert orig is not None, f"frame index {f.frame_index} was never written"
+        assert f.t_sensor_ns == orig.t_sensor_ns and np.array_equal(f.depth_mm, orig.depth_mm)
+
+
+@given(
+    h=st.integers(1, 40),
+    w=st.integers(1, 40),
+    with_ir=st.booleans(),
+    jpeg=st.one_of(st.none(), st.binary(max_size=64)),
+    fi=st.integers(0, 2**63 - 1),
+    t=st.integers(0, 2**63 - 1),
+)
+def test_frame_codec_round_trip(h: int, w: int, with_ir: bool, jpeg: bytes | None, fi: int, t: int):
+    from kinemesh_core.recording._format import decode_frame, encode_frame
+
+    rng = np.random.default_rng(h * 41 + w)
+    depth = rng.integers(0, 65536, (h, w), dtype=np.uint16)
+    ir = rng.integers(0, 65536, (w, h), dtype=np.uint16) if with_ir else None  # IR may differ in shape
+    fi2, t2, d2, ir2, jpeg2 = decode_frame(encode_frame(fi, t, depth, ir, jpeg))
+    assert (fi2, t2, jpeg2) == (fi, t, jpeg)
+    assert np.array_equal(d2, depth) and d2.dtype == np.uint16
+    assert (ir2 is None) == (ir is None) and (ir is None or np.array_equal(ir2, ir))
+
+
+def test_misplaced_recording_is_reported(tmp_path: Path):
+    clocks = {"k1": ClockModel(1e9, 0.0, EPOCH), "k2": ClockModel(2e9, 0.0, EPOCH)}
+    write_session(tmp_path, clocks, n_frames=10)
+    a, b = recording_path(tmp_path, "take-001", "k1"), recording_path(tmp_path, "take-001", "k2")
+    data_a = a.read_bytes()
+    a.write_bytes(b.read_bytes())  # k2's file copied over k1's
+    s = open_session(tmp_path)
+    assert any("k1/take-001.mcap: the file holds sensor 'k2'" in p for p in s.report().problems)
+    with pytest.raises(RecordingError, match="misplaced"):
+        list(s.frames("take-001"))
+    a.write_bytes(data_a)
+    (tmp_path / "captures" / "stray").mkdir()
+    assert any("captures/stray/ is not listed" in p for p in open_session(tmp_path).report().problems)

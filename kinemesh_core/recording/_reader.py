@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.records import Attachment, AttachmentIndex, Channel, Chunk, Footer, Header, Message, Metadata
 from mcap.stream_reader import breakup_chunk
@@ -104,46 +105,69 @@ class _Scanner:
                 rec_end = offset + 9 + length
                 if opcode == Opcode.CHUNK:
                     yield from self._chunk(body, offset)
-                elif opcode == Opcode.MESSAGE:
-                    msg = Message.read(ReadDataStream(io.BytesIO(body)), length)
-                    topic = st.channels.get(msg.channel_id)
-                    if topic is not None:
-                        yield topic, msg
-                elif opcode == Opcode.CHANNEL:
-                    ch = Channel.read(ReadDataStream(io.BytesIO(body)))
-                    st.channels[ch.id] = ch.topic
-                elif opcode == Opcode.HEADER:
-                    st.header = Header.read(ReadDataStream(io.BytesIO(body)))
-                    if st.header.profile != F.MCAP_PROFILE:
-                        raise RecordingError(
-                            f"{self.path} is an MCAP file but not a kinemesh recording "
-                            f"(profile {st.header.profile!r}, expected {F.MCAP_PROFILE!r})"
+                else:
+                    try:
+                        item = self._small_record(opcode, body, length, f)
+                    except RecordingError:
+                        raise
+                    except (McapError, struct.error, UnicodeDecodeError, ValueError) as exc:
+                        st.problems.append(
+                            f"{self.path.name} has a corrupt record {self._where(offset)} "
+                            f"({type(exc).__name__}: {exc}); skipped"
                         )
-                elif opcode == Opcode.METADATA:
-                    md = Metadata.read(ReadDataStream(io.BytesIO(body)))
-                    if md.name == F.RECORDING_METADATA_NAME:
-                        st.info = dict(md.metadata)
-                        v = st.info.get("format_version", "?")
-                        if v != str(F.FORMAT_VERSION):
-                            raise RecordingError(
-                                f"{self.path} has recording format version {v}; this kinemesh reads version "
-                                f"{F.FORMAT_VERSION} (upgrade kinemesh)"
-                            )
-                elif opcode == Opcode.DATA_END:
-                    st.data_end = True
-                elif opcode == Opcode.FOOTER:
-                    Footer.read(ReadDataStream(io.BytesIO(body)))
-                    tail = f.read(8)
-                    if tail == MCAP_MAGIC:
-                        st.complete = True
-                        st.intact_bytes = rec_end + 8
-                    else:
-                        st.intact_bytes = rec_end
-                        st.problems.append(f"{self.path.name} lacks its closing magic bytes (the copy was cut short)")
-                        st.truncated = True
-                    return
+                        item = None
+                    if item == "end":
+                        return
+                    if isinstance(item, tuple):
+                        yield item
                 offset = rec_end
                 st.intact_bytes = offset
+
+    def _small_record(
+        self, opcode: int, body: bytes, length: int, f: io.BufferedReader
+    ) -> tuple[str, Message] | str | None:
+        """Parse one record outside a chunk; returns a message to yield, ``"end"`` after the footer, or None."""
+        st = self.state
+        stream = ReadDataStream(io.BytesIO(body))
+        if opcode == Opcode.MESSAGE:
+            msg = Message.read(stream, length)
+            topic = st.channels.get(msg.channel_id)
+            return None if topic is None else (topic, msg)
+        if opcode == Opcode.CHANNEL:
+            ch = Channel.read(stream)
+            st.channels[ch.id] = ch.topic
+        elif opcode == Opcode.HEADER:
+            st.header = Header.read(stream)
+            if st.header.profile != F.MCAP_PROFILE:
+                raise RecordingError(
+                    f"{self.path} is an MCAP file but not a kinemesh recording "
+                    f"(profile {st.header.profile!r}, expected {F.MCAP_PROFILE!r})"
+                )
+        elif opcode == Opcode.METADATA:
+            md = Metadata.read(stream)
+            if md.name == F.RECORDING_METADATA_NAME:
+                st.info = dict(md.metadata)
+                v = st.info.get("format_version", "?")
+                if v != str(F.FORMAT_VERSION):
+                    raise RecordingError(
+                        f"{self.path} has recording format version {v}; this kinemesh reads version "
+                        f"{F.FORMAT_VERSION} (upgrade kinemesh)"
+                    )
+        elif opcode == Opcode.DATA_END:
+            st.data_end = True
+        elif opcode == Opcode.FOOTER:
+            Footer.read(stream)
+            rec_end = f.tell()
+            tail = f.read(8)
+            if tail == MCAP_MAGIC:
+                st.complete = True
+                st.intact_bytes = rec_end + 8
+            else:
+                st.intact_bytes = rec_end
+                st.problems.append(f"{self.path.name} lacks its closing magic bytes (the copy was cut short)")
+                st.truncated = True
+            return "end"
+        return None
 
     def _truncated(self, offset: int, what: str) -> None:
         st = self.state
@@ -284,6 +308,9 @@ def _read_summary_attachments(path: Path) -> dict[str, bytes] | None:
                     ai = AttachmentIndex.read(ReadDataStream(io.BytesIO(summary[pos + 9 : pos + 9 + ln])))
                     f.seek(ai.offset)
                     raw = f.read(ai.length)
+                    (crc_att,) = struct.unpack_from("<I", raw, len(raw) - 4)
+                    if crc_att != 0 and zlib.crc32(raw[9:-4]) != crc_att:
+                        return None  # damaged summary data: the caller scans the file instead
                     att = Attachment.read(ReadDataStream(io.BytesIO(raw[9:])))
                     out[att.name] = att.data
                 pos += 9 + ln
@@ -381,8 +408,6 @@ def _fast_report(p: Path, size: int, digest: str | None) -> RecordingReport | No
         complete=True,
         verified=False,
         n_frames=int(index.shape[0]),
-        n_frames_with_ir=-1,
-        n_frames_with_color=-1,
         first_frame_index=int(index[0, 0]) if len(index) else None,
         last_frame_index=int(index[-1, 0]) if len(index) else None,
         dropped_frames=dropped,

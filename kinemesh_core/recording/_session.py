@@ -200,7 +200,7 @@ class Session:
                 log.warning("%s/%s: recording %s is missing; merging the other sensors", sid, capture, path)
                 continue
             model = (clock_models or {}).get(sid) or self.clock_model(capture, sid)
-            streams.append(_timed(path, model, rank))
+            streams.append(_timed(path, model, rank, sid, capture))
         if not streams:
             raise RecordingError(f"capture {capture!r} has no recordings under {self.path / CAPTURES_DIR / capture}")
         for _, _, tf in heapq.merge(*streams, key=lambda x: (x[0], x[1])):
@@ -222,6 +222,11 @@ class Session:
                 rec = check_recording(path, verify=verify)
                 clock: ClockModel | None = None
                 clock_error: str | None = None
+                if rec.error is None and (rec.sensor_id, rec.capture) != (sid, cap.name):
+                    problems.append(
+                        f"{rel}: the file holds sensor {rec.sensor_id!r}'s recording of capture {rec.capture!r} "
+                        "(misplaced or renamed file)"
+                    )
                 if rec.error is None:
                     try:
                         clock = self.clock_model(cap.name, sid)
@@ -266,8 +271,15 @@ class Session:
         return SessionReport(str(self.path), self.manifest, tuple(entries), tuple(problems))
 
 
-def _timed(path: Path, model: ClockModel, rank: int) -> Iterator[tuple[int, int, TimedFrame]]:
+def _timed(
+    path: Path, model: ClockModel, rank: int, sensor_id: str, capture: str
+) -> Iterator[tuple[int, int, TimedFrame]]:
     for f in iter_frames(path):
+        if f.sensor_id != sensor_id or f.capture != capture:
+            raise RecordingError(
+                f"{path} holds sensor {f.sensor_id!r}'s recording of capture {f.capture!r}, "
+                f"expected {sensor_id!r}/{capture!r} (misplaced or renamed file)"
+            )
         t_master = model.to_master(f.t_sensor_ns)
         yield (
             t_master,

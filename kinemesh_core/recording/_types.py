@@ -116,8 +116,8 @@ class RecordingReport:
     corrupt_chunks: int = 0
     verified: bool = False
     n_frames: int = 0
-    n_frames_with_ir: int = 0
-    n_frames_with_color: int = 0
+    n_frames_with_ir: int | None = None  # None: not counted (summary-only check of a complete file)
+    n_frames_with_color: int | None = None
     first_frame_index: int | None = None
     last_frame_index: int | None = None
     dropped_frames: int = 0
