@@ -52,6 +52,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--color-scale", type=float, default=0.5)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    import os
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    load = os.getloadavg()[0]
 
     from kinemesh_core.marker_grid import MarkerGrid
     from kinemesh_core.simulation.render import RendererSpec, RenderJob, RenderOptions, RenderPool, StaticScene
@@ -60,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     grid = MarkerGrid()
     scene = StaticScene.from_marker_grid(grid)
     centre = grid.centre_world
-    opts = RenderOptions(color_scale=args.color_scale)
+    opts = RenderOptions(color_scale=args.color_scale, threads=1)  # in-process runs measure one core
     specs = []
     for i in range(args.sensors):
         a = 2 * np.pi * i / args.sensors + 0.3
@@ -104,18 +108,22 @@ def main(argv: list[str] | None = None) -> int:
         r.prepare_color()
     results["color_build_s_per_renderer"] = (time.perf_counter() - t0) / len(specs)
     for label, jobs in (("in_process_depth", jobs_depth), ("in_process_color", jobs_color)):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for j in jobs:
             render_job(renderers[j.renderer], j, faces)
         results[f"{label}_fps"] = n / (time.perf_counter() - t0)
+        # CPU time per frame: robust on a shared, busy machine; 2 idle cores give ~2000 / this frames/s
+        results[f"{label}_cpu_ms_per_frame"] = 1e3 * (time.process_time() - c0) / n
 
     with RenderPool(specs, faces=faces, processes=args.processes) as pool:
         pool.render_many([RenderJob(i, None, seed=0) for i in range(args.sensors)] * args.processes)  # started
         for label, jobs in (("pool_depth", jobs_depth), ("pool_color", jobs_color)):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             for b in range(0, n, 4 * args.sensors):
                 pool.render_many(jobs[b : b + 4 * args.sensors])
             results[f"{label}_fps"] = n / (time.perf_counter() - t0)
+            # what the pool costs the calling process (pickling jobs and results)
+            results[f"{label}_parent_cpu_ms_per_frame"] = 1e3 * (time.process_time() - c0) / n
 
     info = {
         "body": body_desc,
@@ -124,6 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         "sub_exposures": n_sub,
         "processes": args.processes,
         "color_scale": args.color_scale,
+        "load_average_1min_at_start": round(load, 2),
         **{k: round(v, 3) for k, v in results.items()},
     }
     if args.json:

@@ -73,6 +73,18 @@ def _std_normal(rng: np.random.Generator, shape: tuple[int, ...]) -> F32:
     return bank[off : off + n].reshape(shape)
 
 
+def _vertex_normals(verts: F32, faces: NDArray[np.uint32]) -> F32:
+    """Area-weighted vertex normals (V, 3), unnormalised direction is fine for interpolation (normalised here)."""
+    v0 = verts[faces[:, 0]]
+    fn = np.cross(verts[faces[:, 1]] - v0, verts[faces[:, 2]] - v0)
+    vn = np.zeros((verts.shape[0], 3), dtype=np.float64)
+    for k in range(3):
+        for c in range(3):
+            vn[:, c] += np.bincount(faces[:, k], weights=fn[:, c], minlength=verts.shape[0])
+    vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
+    return vn.astype(np.float32)
+
+
 _DEFAULT_BODY_RGB = (0.78, 0.58, 0.47)  # RGB; reversed to BGR where pixels are written
 _BACKGROUND_RGB = (0.22, 0.23, 0.25)
 
@@ -732,15 +744,22 @@ class FrameRenderer:
                 sz = cs["z"][v0:v1, u0:u1]
                 m = np.isfinite(hit["t"]) & ((sz <= 0) | (hit["t"] < sz))
                 if np.any(m):
+                    tri = faces_u32[keep[hit["prim"][m].astype(np.intp)]]
+                    w = hit["uv"][m]
+                    w1, w2 = w[:, :1], w[:, 1:2]
+                    w0 = 1 - w1 - w2
+                    # smooth (Phong-interpolated) normals, turned toward the ray
+                    vn = _vertex_normals(verts_depth_cam, faces_u32)
+                    n = w0 * vn[tri[:, 0]] + w1 * vn[tri[:, 1]] + w2 * vn[tri[:, 2]]
+                    d = cs["dirs_depth"][v0:v1, u0:u1][m]
+                    n *= np.where(np.einsum("ij,ij->i", n, d) > 0, -1.0, 1.0).astype(np.float32)[:, None]
+                    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
                     amb = np.float32(self.options.ambient)
-                    shade = amb + (1 - amb) * np.clip(hit["n"][m] @ cs["light_depth"], 0.0, 1.0)
+                    shade = amb + (1 - amb) * np.clip(n @ cs["light_depth"], 0.0, 1.0)
                     if vcol is None:
                         base = np.broadcast_to(np.asarray(_DEFAULT_BODY_RGB, dtype=np.float32), (int(m.sum()), 3))
                     else:
-                        tri = faces_u32[keep[hit["prim"][m].astype(np.intp)]]
-                        w = hit["uv"][m]
-                        w1, w2 = w[:, :1], w[:, 1:2]
-                        base = (1 - w1 - w2) * vcol[tri[:, 0]] + w1 * vcol[tri[:, 1]] + w2 * vcol[tri[:, 2]]
+                        base = w0 * vcol[tri[:, 0]] + w1 * vcol[tri[:, 1]] + w2 * vcol[tri[:, 2]]
                     px = base[:, ::-1] * (255.0 * shade)[:, None]  # RGB -> BGR
                     sigma = self.sensor.noise.color_noise_sigma
                     if sigma > 0:

@@ -71,7 +71,7 @@ class NoiseModel:
         biased by ``marker_bias_mm`` (uniform range) away from the sensor (multipath / saturation).
     n_sub_exposures : how many sub-exposures the simulator should render per frame (1 = no motion blur).
     exposure_span_s : time spanned by the sub-exposures of one frame (centred on the frame time).
-    blur_disagree_m : sub-exposure depths spreading more than this are "smeared": averaged (an intermediate
+    blur_disagree_m : sub-exposure depths spreading more than this (5 cm) are "smeared": averaged (an intermediate
         depth) or, with ``blur_invalid_prob``, invalid (phase unwrapping fails).
     color_noise_sigma : Gaussian noise of the colour image (8-bit levels, before JPEG).
     """
@@ -93,7 +93,7 @@ class NoiseModel:
     marker_bias_mm: tuple[float, float] = (5.0, 30.0)
     n_sub_exposures: int = 3
     exposure_span_s: float = 0.012
-    blur_disagree_m: float = 0.03
+    blur_disagree_m: float = 0.05
     blur_invalid_prob: float = 0.3
     color_noise_sigma: float = 2.0
 
