@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from kinemesh_core.body_model import BodyModel, PosedBody, forward, point_to_plane_jacobian, shape_jacobian
+from kinemesh_core.body_model import BodyModel, PosedBody, forward, shape_jacobian
 from kinemesh_core.observations import Observation
 from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix, skew
 
@@ -56,6 +56,7 @@ __all__ = [
     "clamp_to_limits",
     "data_energy",
     "default_joint_limits",
+    "fast_point_to_plane_jacobian",
     "fit",
     "gauss_newton_step",
     "prepare_observations",
@@ -308,6 +309,38 @@ def visible_vertices(
     return ids[facing & unoccluded & ok[ids]]
 
 
+def fast_point_to_plane_jacobian(model: BodyModel, posed: PosedBody, vertex_ids: IntArray, normals: Array) -> Array:
+    """:func:`kinemesh_core.body_model.point_to_plane_jacobian` computed with (n·3, J) BLAS products and
+    elementwise (n, J) arithmetic instead of n small batched matrix products (same result, ~5x faster here).
+
+    vertex_ids : (n,), normals : (n, 3) -> (n, 3 + 3J)
+    """
+    J = model.n_joints
+    n = vertex_ids.shape[0]
+    A = posed.skinning[:, :3, :]  # (J, 3, 4)
+    rest = posed.rest_vertices[vertex_ids]
+    # x[i, c, j] = (A_j [T_i; 1])_c
+    x = (rest @ A[:, :, :3].reshape(3 * J, 3).T + A[:, :, 3].reshape(3 * J)).reshape(n, J, 3).transpose(0, 2, 1)
+    w = model.weights[vertex_ids]  # (n, J)
+    S = np.asarray(model._derived("subtree"))  # (J, J)
+    a = ((x * w[:, None, :]).reshape(n * 3, J) @ S).reshape(n, 3, J)
+    s = w @ S  # (n, J)
+    lx = a[:, 0] - s * posed.joints[:, 0]
+    ly = a[:, 1] - s * posed.joints[:, 1]
+    lz = a[:, 2] - s * posed.joints[:, 2]
+    nx, ny, nz = normals[:, 0:1], normals[:, 1:2], normals[:, 2:3]
+    ex = ly * nz - lz * ny  # (n, J): world-axis derivative (lever × n)
+    ey = lz * nx - lx * nz
+    ez = lx * ny - ly * nx
+    R = posed.T_world_joint[:, :3, :3]  # (J, 3, 3): local = R_kᵀ e_k
+    out = np.empty((n, 3 + 3 * J))
+    out[:, :3] = normals
+    blk = out[:, 3:].reshape(n, J, 3)
+    for m in range(3):
+        blk[:, :, m] = ex * R[:, 0, m] + ey * R[:, 1, m] + ez * R[:, 2, m]
+    return out
+
+
 def _inv_right_jacobian(phi: Array) -> Array:
     """Inverse right Jacobian of SO(3) at rotation vectors phi (..., 3): d log(R exp(δ)) = Jr⁻¹ δ."""
     th = np.linalg.norm(phi, axis=-1)[..., None, None]
@@ -400,7 +433,7 @@ def _normal_equations(
     inv_sd2 = 1.0 / opt.sigma_data**2
     r = np.einsum("ij,ij->i", normals, posed.vertices[ids] - points)
     w = _tukey_weights(r, c)
-    Jd = point_to_plane_jacobian(model, posed, ids, normals)
+    Jd = fast_point_to_plane_jacobian(model, posed, ids, normals)
     if B:
         Js = shape_jacobian(model, posed, ids)[:, :, :B]
         Jd = np.concatenate([Jd, np.einsum("nab,na->nb", Js, normals)], axis=1)

@@ -89,6 +89,7 @@ class InitOptions:
     shape_rounds: int = 2
     deformation: DeformationOptions = field(default_factory=DeformationOptions)
     min_points: int = 300
+    prescribed_heading_rad: float = 0.0
 
     def __post_init__(self) -> None:
         if self.n_headings < 1 or self.shape_rounds < 0:
@@ -187,6 +188,17 @@ def heading_from_keypoints(points: dict[str, Array]) -> tuple[float, Array] | No
     return float(np.arctan2(fwd[1], fwd[0])), np.asarray(centre)
 
 
+def _facing(model: BodyModel, state: BodyState) -> Array:
+    """Horizontal (x, y) facing direction of a posed body: up × (left hip − right hip)."""
+    j = forward(model, state.betas, state.pose, state.transl, compute_normals=False).joints
+    names = model.joint_names
+    left = (
+        j[names.index("left_hip")] - j[names.index("right_hip")] if "left_hip" in names else np.array([0.0, 1.0, 0.0])
+    )
+    f = np.cross([0.0, 0.0, 1.0], left)
+    return np.asarray(f[:2] / max(float(np.linalg.norm(f[:2])), 1e-9))
+
+
 def locate_body(
     model: BodyModel,
     observations: Sequence[Observation],
@@ -198,8 +210,14 @@ def locate_body(
     options: FitOptions | None = None,
     limits: JointLimits | None = None,
     candidates: NDArray[np.int64] | None = None,
+    prefer_heading: float | None = None,
+    prefer_factor: float = 0.75,
 ) -> tuple[FitResult | None, tuple[tuple[float, float], ...]]:
     """Rough pose by heading hypotheses: fit each to all observations together, keep the lowest energy.
+
+    With ``prefer_heading`` (the protocol's prescribed heading), hypotheses within 0.4 rad of it have their energy
+    multiplied by ``prefer_factor``: a near front/back-symmetric body (noise, loose clothes) must clearly fit
+    better facing another way before the protocol is overruled.
 
     ``base_pose`` (J, 3) gives the non-root joints (default: the prescribed pose). Returns the best fit (None when
     no hypothesis converged) and the (heading, energy) of each hypothesis.
@@ -229,6 +247,8 @@ def locate_body(
         res = fit(model, prepared, start, limits=lim, options=opt, candidates=candidates)
         e, _ = data_energy(model, prepared, res.state, options=opt, candidates=candidates)
         scores.append((float(h), float(e)))
+        if prefer_heading is not None and abs(np.angle(np.exp(1j * (h - prefer_heading)))) < 0.4:
+            e *= prefer_factor
         if res.n_correspondences > 0 and e < best_e:
             best, best_e = res, e
     return best, tuple(scores)
@@ -293,7 +313,7 @@ def initialize(
             0.0,
             scores,
         )
-    heading = min(scores, key=lambda s: s[1])[0]
+    heading = float(np.arctan2(*_facing(model, best.state)[::-1]))
     state = best.state
     res = best
     prepared = prepare_observations(all_obs)

@@ -6,8 +6,9 @@ One depth map (uint16 millimetres of z-depth, 0 = invalid) from one calibrated s
 
 The steps, all vectorised over the pixel grid:
 
-1. **Downsample** by a pixel stride (``stride=2`` keeps one pixel in four: ~5k body points a frame for a
-   Kinect v2 at 2-3 m, plenty for a 7k-vertex model, and a 4x cheaper nearest-neighbour search).
+1. **Downsample** by a pixel stride (default 1: every pixel, ~4-6k body points a frame for a Kinect v2 at
+   2.7 m; ``stride=2`` keeps one pixel in four, which measurably hurts tracking in deep squats where few
+   pixels see each limb).
 2. **Range gate** to the sensor's valid range.
 3. **Flying pixels**: a pixel whose depth differs from any of its four grid neighbours by more than
    ``edge_jump_m + edge_jump_rel * z`` is dropped. Time-of-flight sensors mix foreground and background at
@@ -45,7 +46,7 @@ class ObservationOptions:
     ``volume_min``/``volume_max`` bound the capture volume in the world frame (z up, floor at 0).
     """
 
-    stride: int = 2
+    stride: int = 1
     edge_jump_m: float = 0.03
     edge_jump_rel: float = 0.02
     floor_margin_m: float = 0.02

@@ -50,7 +50,11 @@ __all__ = ["TrackedFrame", "Tracker", "TrackingOptions", "track"]
 
 
 def _tracking_fit_options() -> FitOptions:
-    return FitOptions(max_iterations=4, tukey_schedule=(0.05, 0.035, 0.025), prune_schedule=(0.10, 0.07, 0.05))
+    # sigma_rotation 0.1 rad: at ~120 frames/s a joint turns a few hundredths of a radian between frames; a tight
+    # pull toward the prediction keeps the limbs this sensor does not see from being dragged by wrong matches.
+    return FitOptions(
+        max_iterations=5, tukey_schedule=(0.05, 0.035, 0.025), prune_schedule=(0.10, 0.07, 0.05), sigma_rotation=0.1
+    )
 
 
 def _reinit_fit_options() -> FitOptions:

@@ -160,3 +160,16 @@ def test_shape_is_recovered_with_several_views(fine_model) -> None:  # type: ign
     assert v_err < 0.4 * v_start and v_err < 8.0, (
         f"vertex error {v_err:.1f} mm after the shape fit (start {v_start:.1f})"
     )
+
+
+def test_fast_jacobian_equals_the_body_model_jacobian() -> None:
+    from kinemesh_core.body_model import point_to_plane_jacobian
+    from kinemesh_core.fitting import fast_point_to_plane_jacobian
+
+    m = synthetic_smpl_like()
+    pose, tr = _truth_pose(m, seed=4)
+    posed = forward(m, None, pose, tr)
+    ids = np.arange(0, m.n_vertices, 3)
+    ref = point_to_plane_jacobian(m, posed, ids, posed.normals[ids])
+    got = fast_point_to_plane_jacobian(m, posed, ids, posed.normals[ids])
+    assert np.abs(got - ref).max() < 1e-12, f"max difference {np.abs(got - ref).max():.2e}"

@@ -263,7 +263,7 @@ def run(args: argparse.Namespace) -> int:
     log.info("initialized: heading %.0f deg, betas %s", np.degrees(init.heading_rad), np.round(init.state.betas[:4], 2))
     cap = next(c for c in session.captures("take") if c.name == args.take)
     est = int((cap.duration_s or 0) * 30 * len(rig.projectors)) or None
-    with tqdm(total=est, desc=f"tracking {args.take}", unit="frame", file=sys.stderr, disable=None) as bar:
+    with tqdm(total=est, desc=f"tracking {args.take}", unit="frame", file=sys.stderr, mininterval=1.0) as bar:
         last = [0]
 
         def progress(n: int) -> None:
