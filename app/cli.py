@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from kinemesh_core import __version__
 
 # Order here is the order in `kinemesh --help`.
-COMMANDS: tuple[str, ...] = ("studio", "daemon", "simulate", "inspect", "process", "evaluate", "bench")
+COMMANDS: tuple[str, ...] = ("studio", "daemon", "simulate", "inspect", "calibrate", "process", "evaluate", "export", "bench")
 
 
 class CommandError(Exception):
