@@ -402,3 +402,28 @@ def test_playback_backend_replays_a_session(daemon: RunningDaemon, tmp_path: Pat
         assert all(fr.depth_mm.tobytes() in originals for fr in frames), "replayed frames differ from the recording"
     finally:
         rd.stop()
+
+
+def test_sim_backend_renders_a_scenario_with_its_clock(tmp_path: Path) -> None:
+    """With --scenario the sim backend renders the studio simulator's body for that rig sensor, and the daemon
+    clock takes that sensor's true offset and drift."""
+    from app.daemon.runner import make_backend, make_clock
+    from kinemesh_core.simulation.scenario import load_scenario
+    from kinemesh_core.simulation.session import build_rig
+
+    scenario = ROOT / "configs" / "scenarios" / "sports-mix.yaml"
+    s = DaemonSettings(
+        sensor_id="sensor-2", token=TOKEN, data_dir=tmp_path, scenario=scenario, sim_index=1, resolution_scale=0.25
+    )
+    truth = build_rig(load_scenario(scenario)).sensors[1].clock
+    clock = make_clock(s)
+    assert clock.offset_ns == round(truth.offset_s * 1e9) and clock.drift_ppm == truth.drift_ppm
+    backend = make_backend(s, clock)
+    desc = backend.open()
+    assert desc.depth_width == 128 and desc.model == "kinect_v2", desc
+    frames = [f for f in (backend.read(2.0) for _ in range(4)) if f is not None]
+    assert len(frames) == 4
+    valid = [float((f.depth_mm > 0).mean()) for f in frames]
+    assert min(valid) > 0.2, f"valid depth fractions {valid}"
+    assert len({f.t_sensor_ns for f in frames}) == 4
+    assert bool(np.all(np.diff([f.sequence for f in frames]) > 0))

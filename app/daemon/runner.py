@@ -22,10 +22,21 @@ log = logging.getLogger(__name__)
 
 
 def make_clock(settings: DaemonSettings) -> DaemonClock:
+    """The daemon clock: the board's own for real sensors; for ``sim``, the offset/drift given, else (with a
+    scenario) that scenario sensor's true clock."""
     if settings.backend == "sim":
+        offset_s, drift_ppm = settings.clock_offset_s, settings.clock_drift_ppm
+        if settings.scenario is not None and offset_s == 0.0 and drift_ppm == 0.0:
+            from kinemesh_core.simulation.scenario import load_scenario
+            from kinemesh_core.simulation.session import build_rig
+
+            rig = build_rig(load_scenario(settings.scenario))
+            if settings.sim_index < len(rig.sensors):
+                c = rig.sensors[settings.sim_index].clock
+                offset_s, drift_ppm = float(c.offset_s), float(c.drift_ppm)
         return DaemonClock(
-            offset_ns=round(settings.clock_offset_s * 1e9),
-            drift_ppm=settings.clock_drift_ppm,
+            offset_ns=round(offset_s * 1e9),
+            drift_ppm=drift_ppm,
             t_ref_host_ns=settings.clock_ref_host_ns or time.time_ns(),
         )
     return DaemonClock()

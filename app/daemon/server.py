@@ -277,12 +277,13 @@ def create_daemon_app(daemon: Daemon, *, token: str) -> FastAPI:
                 stop.set()
 
         task = asyncio.create_task(reader())
-        last_index = 0
         loop = asyncio.get_running_loop()
         try:
             while not stop.is_set():
                 t_next = loop.time() + 1.0 / settings.rate_hz
-                last_index, frame = await asyncio.to_thread(daemon.wait_frame, last_index, 1.0)
+                # Wait for the *next* frame, not the latest one: a preview leaves as soon as its frame exists.
+                now_index, _ = daemon.latest_frame()
+                _, frame = await asyncio.to_thread(daemon.wait_frame, now_index, 1.0)
                 if frame is not None and not stop.is_set():
                     msgs = downsample_preview(frame, settings, daemon.config.sensor_id, daemon.clock.now_ns())
                     for m in msgs:

@@ -97,21 +97,22 @@ class SimBackend(SensorBackend):
         )
 
     def _build_scenario(self) -> SensorDescription:
-        try:
-            from kinemesh_core import simulation  # lazy: pulls the renderer (open3d) only for scenario scenes
+        assert self.scenario is not None
+        if self._scene is not None and getattr(self._scene, "scale", None) == self.scale:
+            d0: SensorDescription = self._scene.description()
+            return d0
+        try:  # lazy: the body model and the open3d raycaster, only for scenario scenes
+            from app.daemon.backends.scenario_scene import ScenarioScene
         except ImportError as exc:
             raise BackendUnavailable(f"the simulator cannot be imported ({exc}); run without --scenario") from exc
-        loader = getattr(simulation, "load_scenario", None)
-        live = getattr(simulation, "LiveSensorRenderer", None)
-        if loader is None or live is None:
-            raise BackendUnavailable(
-                "this kinemesh_core.simulation has no live (frame-by-frame) renderer yet; "
-                "run the sim backend without --scenario (synthetic scene)"
-            )
-        self._scene = live(loader(self.scenario), self.index, resolution_scale=self.scale)
-        self._loop_s = float(getattr(self._scene, "duration_s", 3600.0))
-        d: SensorDescription = self._scene.description()
-        return d
+        try:
+            scene = ScenarioScene(self.scenario, self.index, resolution_scale=self.scale, seed=self._seed)
+        except (ValueError, OSError) as exc:
+            raise BackendUnavailable(f"cannot simulate {self.scenario}: {exc}") from exc
+        self._scene = scene
+        self._loop_s = scene.duration_s
+        self.fps = scene.description().fps
+        return scene.description()
 
     def open(self) -> SensorDescription:
         desc = self._build()

@@ -1,0 +1,90 @@
+"""Live rendering of one sensor of a scenario with :mod:`kinemesh_core.simulation` (the studio simulator).
+
+Imported only by the ``sim`` backend when ``--scenario`` is given: it pulls the body model and the open3d
+raycaster, which a real ARM daemon never needs. The scene is the scenario's first take (looped), seen by rig
+sensor ``index`` with its unit's noise, lens and sub-exposure blur, rendered frame by frame as the daemon's clock
+reaches each exposure.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from app.protocol import SensorDescription
+from kinemesh_core.camera import CameraIntrinsics
+
+
+def _scale(cam: CameraIntrinsics, s: float) -> CameraIntrinsics:
+    if s == 1.0:
+        return cam
+    w, h = max(8, round(cam.width * s)), max(8, round(cam.height * s))
+    sx, sy = w / cam.width, h / cam.height
+    return replace(
+        cam,
+        width=w,
+        height=h,
+        fx=cam.fx * sx,
+        fy=cam.fy * sy,
+        cx=(cam.cx + 0.5) * sx - 0.5,
+        cy=(cam.cy + 0.5) * sy - 0.5,
+    )
+
+
+class ScenarioScene:
+    """Renders sensor ``index`` of ``scenario_path`` at scene time ``t`` (seconds, looped over the take)."""
+
+    def __init__(self, scenario_path: Path, index: int, *, resolution_scale: float = 1.0, seed: int = 0) -> None:
+        from kinemesh_core.simulation.render import FrameRenderer, RenderOptions, StaticScene
+        from kinemesh_core.simulation.scenario import load_scenario
+        from kinemesh_core.simulation.session import SimBody, build_rig
+
+        scenario = load_scenario(scenario_path)
+        rig = build_rig(scenario)
+        if not 0 <= index < len(rig.sensors):
+            raise ValueError(f"scenario {scenario_path} has {len(rig.sensors)} sensors; --sim-index {index} is not one")
+        if not scenario.takes:
+            raise ValueError(f"scenario {scenario_path} has no take to play")
+        rs = rig.sensors[index]
+        self.scale = resolution_scale
+        self.sensor_id = rs.sensor_id
+        self.clock = rs.clock
+        self.unit = replace(rs.unit, depth=_scale(rs.unit.depth, resolution_scale))
+        self.T_world_camera = np.asarray(rs.T_world_camera, dtype=np.float64)
+        self.body = SimBody.from_scenario(scenario)
+        self.motion = self.body.take_motion(scenario, 0)
+        self.duration_s = float(scenario.takes[0].duration_s)
+        self._faces = self.body.faces
+        self._renderer: Any = FrameRenderer(
+            self.unit,
+            self.T_world_camera,
+            StaticScene.from_marker_grid(scenario.marker_grid),
+            RenderOptions(threads=1),
+        )
+        self._rng = np.random.default_rng(seed * 1000 + index)
+
+    def description(self) -> SensorDescription:
+        u = self.unit
+        return SensorDescription(
+            model=str(u.kind),
+            depth_width=u.depth.width,
+            depth_height=u.depth.height,
+            fps=1.0 / float(self.clock.frame_interval_s),
+            has_ir=True,
+            has_color=False,
+            depth_intrinsics=u.depth.to_dict(),
+            color_intrinsics=u.color.to_dict(),
+            T_depth_color=np.asarray(u.T_depth_color).tolist(),
+        )
+
+    def render(self, t_s: float) -> tuple[NDArray[np.uint16], NDArray[np.uint16], bytes | None]:
+        offs = self.unit.noise.sub_exposure_offsets_s()
+        times = np.clip(t_s + offs, 0.0, self.duration_s)
+        poses, transl = self.body.state(self.motion, times)
+        verts = self.body.surface(poses, transl).astype(np.float32)
+        fr = self._renderer.render(verts, self._faces, rng=self._rng, with_color=False)
+        return fr.depth_mm, fr.ir, None
