@@ -439,6 +439,7 @@ def main() -> None:
         name=f"kinemesh-default (anny {anny.__version__}, {len(keep)} vertices, {B} betas)",
         phenotype_names=tuple(m.phenotype_labels),
         phenotype_to_betas=phen_to_betas,
+        phenotype_default=np.where(np.arange(len(m.phenotype_labels)) == age, 0.5 * sum(AGE_RANGE), 0.5),
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     save_model(model, args.out, float_dtype=np.float32)

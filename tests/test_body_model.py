@@ -398,3 +398,48 @@ def test_resolve_model_prefers_path_then_setting(tmp_path: Path) -> None:
     assert bm.resolve_model(None, setting=str(p)).n_vertices == m.n_vertices
     with pytest.raises(bm.ModelFileError, match="no such model file"):
         bm.resolve_model(None, setting=str(tmp_path / "nope.npz"))
+
+
+def test_jacobian_out_buffers_are_filled_and_checked() -> None:
+    m = bm.synthetic_smpl_like()
+    betas, pose, t = _params(m)
+    posed = bm.forward(m, betas, pose, t)
+    ids = np.arange(0, m.n_vertices, 3)
+    buf = np.full((ids.size, 3, 3 + 3 * m.n_joints), np.nan)
+    assert bm.pose_jacobian(m, posed, ids, out=buf) is buf
+    assert np.array_equal(buf, bm.pose_jacobian(m, posed, ids))
+    nrm = posed.normals[ids]
+    buf2 = np.full((ids.size, 3 + 3 * m.n_joints), np.nan)
+    assert bm.point_to_plane_jacobian(m, posed, ids, nrm, out=buf2) is buf2
+    assert np.allclose(buf2, np.einsum("na,nac->nc", nrm, buf), atol=1e-12)
+    with pytest.raises(ValueError, match="out must be"):
+        bm.pose_jacobian(m, posed, ids, out=np.zeros((ids.size, 3, 3)))
+
+
+def test_phenotype_map_round_trips_through_files(tmp_path: Path) -> None:
+    m = bm.synthetic_model(n_betas=3)
+    P = np.arange(9, dtype=float).reshape(3, 3)
+    m2 = bm.BodyModel(
+        v_template=m.v_template,
+        shapedirs=m.shapedirs,
+        posedirs=None,
+        J_regressor=m.J_regressor,
+        J_template=None,
+        J_shapedirs=None,
+        weights=m.weights,
+        parents=m.parents,
+        faces=m.faces,
+        joint_names=m.joint_names,
+        phenotype_names=("gender", "height"),
+        phenotype_to_betas=P,
+        phenotype_default=np.array([0.5, 0.25]),
+    )
+    assert np.allclose(m2.betas_from_phenotype({"gender": 1.0}), [1.0, 1.0, 0.25] @ P)
+    assert np.allclose(m2.betas_from_phenotype(np.array([0.0, 1.0])), [1.0, 0.0, 1.0] @ P)
+    p = tmp_path / "ph.npz"
+    bm.save_model(m2, p)
+    back = bm.load_model(p)
+    assert back.phenotype_names == ("gender", "height")
+    assert np.array_equal(back.phenotype_to_betas, P) and np.array_equal(back.phenotype_default, [0.5, 0.25])
+    with pytest.raises(ValueError, match="no phenotype_to_betas"):
+        m.betas_from_phenotype({"gender": 0.1})

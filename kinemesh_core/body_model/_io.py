@@ -226,6 +226,7 @@ def model_from_arrays(data: Mapping[str, Any], *, source: str = "<arrays>", name
             posedirs = None  # an all-zero corrective block costs time and changes nothing
     kr = data.get("keypoint_regressor")
     pb = data.get("phenotype_to_betas")
+    pdft = data.get("phenotype_default")
     try:
         return BodyModel(
             v_template=np.asarray(data["v_template"], dtype=np.float64),
@@ -244,6 +245,7 @@ def model_from_arrays(data: Mapping[str, Any], *, source: str = "<arrays>", name
             name=name or (_as_str(data["name"]) if "name" in data else path.stem),
             phenotype_names=_as_str_tuple(data["phenotype_names"]) if "phenotype_names" in data else (),
             phenotype_to_betas=None if pb is None else np.asarray(pb, dtype=np.float64),
+            phenotype_default=None if pdft is None else np.asarray(pdft, dtype=np.float64),
         )
     except ValueError as e:
         if isinstance(e, ModelFileError):
@@ -339,6 +341,8 @@ def save_model(model: BodyModel, path: str | Path, *, float_dtype: type = np.flo
     if model.phenotype_to_betas is not None:
         arrays["phenotype_to_betas"] = model.phenotype_to_betas.astype(np.float64)
         arrays["phenotype_names"] = np.array(model.phenotype_names)
+    if model.phenotype_default is not None:
+        arrays["phenotype_default"] = model.phenotype_default.astype(np.float64)
     write_npz_deterministic(path, arrays)
 
 

@@ -51,7 +51,8 @@ def _lever_arms(model: BodyModel, posed: PosedBody, ids: NDArray[np.intp]) -> Fl
     """d_ik = a_ik − s_ik c_k as (n, 3, J): the subtree-weighted vertex about each posed joint centre.
 
     Laid out (n, 3, J) so both products are single 2-D BLAS calls: x = [T_i; 1] · A (n × 4 @ 4 × 3J) and
-    a = (w ∘ x) · S ((3n) × J @ J × J, S the subtree mask).
+    a = (w ∘ x) · S ((3n) × J @ J × J, S the subtree mask). Few, in-place temporaries: at these sizes
+    fresh allocations (page faults) cost more than the arithmetic.
     """
     J = model.n_joints
     n = ids.shape[0]
@@ -60,14 +61,34 @@ def _lever_arms(model: BodyModel, posed: PosedBody, ids: NDArray[np.intp]) -> Fl
     T_h[:, 3] = 1.0
     A = posed.skinning[:, :3, :].transpose(2, 1, 0).reshape(4, 3 * J)  # column c·J + j
     w = model.weights[ids]  # (n, J)
-    wx = (T_h @ A).reshape(n, 3, J) * w[:, None, :]  # w_ij x_ij
+    x = T_h @ A  # x_ij, (n, 3J)
+    x.reshape(n, 3, J)[:] *= w[:, None, :]  # w_ij x_ij
     S = model._derived("subtree")  # (J, J): S[j, k] = j in subtree(k)
-    a = (wx.reshape(3 * n, J) @ S).reshape(n, 3, J)
+    a = (x.reshape(3 * n, J) @ S).reshape(n, 3, J)
     s = w @ S  # (n, J)
-    return np.asarray(a - s[:, None, :] * posed.joints.T[None, :, :])
+    c = posed.joints
+    for k in range(3):
+        a[:, k, :] -= s * c[:, k]
+    return a
 
 
-def pose_jacobian(model: BodyModel, posed: PosedBody, vertex_ids: ArrayLike) -> FloatArray:
+def _rows_flat(posed: PosedBody) -> FloatArray:
+    """(3, 3J) with ``[c, 3k + m] = G_k[c, m]`` (row c of each joint's global rotation, side by side)."""
+    Rg = posed.T_world_joint[:, :3, :3]
+    return np.ascontiguousarray(Rg.transpose(1, 0, 2).reshape(3, -1))
+
+
+def _out(out: FloatArray | None, shape: tuple[int, ...]) -> FloatArray:
+    if out is None:
+        return np.empty(shape)
+    if out.shape != shape or out.dtype != np.float64:
+        raise ValueError(f"out must be a float64 array of shape {shape}, got {out.dtype} {out.shape}")
+    return out
+
+
+def pose_jacobian(
+    model: BodyModel, posed: PosedBody, vertex_ids: ArrayLike, *, out: FloatArray | None = None
+) -> FloatArray:
     """∂v_i/∂(transl, δ_0..δ_{J−1}) for the chosen posed vertices.
 
     Parameters
@@ -75,6 +96,7 @@ def pose_jacobian(model: BodyModel, posed: PosedBody, vertex_ids: ArrayLike) -> 
     model : the model ``posed`` was computed with.
     posed : result of :func:`forward`.
     vertex_ids : (n,) int vertex indices.
+    out : optional (n, 3, 3 + 3J) float64 array to write into (saves an allocation per call).
 
     Returns
     -------
@@ -84,34 +106,36 @@ def pose_jacobian(model: BodyModel, posed: PosedBody, vertex_ids: ArrayLike) -> 
     J = model.n_joints
     n = ids.shape[0]
     d = _lever_arms(model, posed, ids)
-    out = np.empty((n, 3, 3 + 3 * J))
-    out[:, :, :3] = np.eye(3)
+    res = _out(out, (n, 3, 3 + 3 * J))
+    res[:, :, :3] = np.eye(3)
     # −[d]× G_k, written out: rows of [d]× are (0, −d2, d1), (d2, 0, −d0), (−d1, d0, 0). Each d_c is
     # repeated to (n, 3J) so every product runs over a contiguous 3J-long row (NumPy is slow on
     # broadcasts whose innermost axis has length 3).
-    dr = np.repeat(d, 3, axis=2)  # (n, 3, 3J): dr[:, c, 3k + m] = d[:, c, k]
     Rf = _rows_flat(posed)  # (3, 3J): Rf[c, 3k + m] = G_k[c, m]
-    d0, d1, d2 = dr[:, 0], dr[:, 1], dr[:, 2]
-    np.subtract(d2 * Rf[1], d1 * Rf[2], out=out[:, 0, 3:])
-    np.subtract(d0 * Rf[2], d2 * Rf[0], out=out[:, 1, 3:])
-    np.subtract(d1 * Rf[0], d0 * Rf[1], out=out[:, 2, 3:])
-    return out
-
-
-def _rows_flat(posed: PosedBody) -> FloatArray:
-    """(3, 3J) with ``[c, 3k + m] = G_k[c, m]`` (row c of each joint's global rotation, side by side)."""
-    Rg = posed.T_world_joint[:, :3, :3]
-    return np.ascontiguousarray(Rg.transpose(1, 0, 2).reshape(3, -1))
+    r = [np.repeat(d[:, c, :], 3, axis=1) for c in range(3)]  # r[c][:, 3k + m] = d[:, c, k]
+    tmp = np.empty((n, 3 * J))
+    for row, (p, q) in enumerate(((2, 1), (0, 2), (1, 0))):
+        # row 0: d2 G[1] − d1 G[2]; row 1: d0 G[2] − d2 G[0]; row 2: d1 G[0] − d0 G[1]
+        dst = res[:, row, 3:]
+        np.multiply(r[p], Rf[(row + 1) % 3], out=dst)
+        np.multiply(r[q], Rf[(row + 2) % 3], out=tmp)
+        dst -= tmp
+    return res
 
 
 def point_to_plane_jacobian(
-    model: BodyModel, posed: PosedBody, vertex_ids: ArrayLike, normals: ArrayLike
+    model: BodyModel,
+    posed: PosedBody,
+    vertex_ids: ArrayLike,
+    normals: ArrayLike,
+    *,
+    out: FloatArray | None = None,
 ) -> FloatArray:
     """∂(n_iᵀ v_i)/∂(transl, δ) with the normals held constant (point-to-plane residual rows).
 
     vertex_ids : (n,), normals : (n, 3) -> (n, 3 + 3J); column layout as :func:`pose_jacobian`.
     Row i is ``[n_iᵀ, ((d_ik × n_i)ᵀ G_k)_k]`` (DESIGN 4.2's ``((a_ik − s_ik c_k) × n_i)ᵀ``, converted
-    to the local increment through the joint's global rotation).
+    to the local increment through the joint's global rotation). ``out``: optional (n, 3 + 3J) float64.
     """
     ids = _ids(model, posed, vertex_ids)
     nrm = np.asarray(normals, dtype=np.float64)
@@ -123,14 +147,17 @@ def point_to_plane_jacobian(
     d0, d1, d2 = d[:, 0], d[:, 1], d[:, 2]  # (n, J)
     n0, n1, n2 = nrm[:, 0, None], nrm[:, 1, None], nrm[:, 2, None]  # (n, 1)
     Rf = _rows_flat(posed)
-    out = np.empty((n, 3 + 3 * J))
-    out[:, :3] = nrm
+    res = _out(out, (n, 3 + 3 * J))
+    res[:, :3] = nrm
     # (d × n)ᵀ G_k = Σ_c (d × n)_c · row c of G_k, with (d × n)_c repeated over the 3 columns of joint k
-    blk = out[:, 3:]
+    blk = res[:, 3:]
+    tmp = np.empty((n, 3 * J))
     np.multiply(np.repeat(d1 * n2 - d2 * n1, 3, axis=1), Rf[0], out=blk)
-    blk += np.repeat(d2 * n0 - d0 * n2, 3, axis=1) * Rf[1]
-    blk += np.repeat(d0 * n1 - d1 * n0, 3, axis=1) * Rf[2]
-    return out
+    np.multiply(np.repeat(d2 * n0 - d0 * n2, 3, axis=1), Rf[1], out=tmp)
+    blk += tmp
+    np.multiply(np.repeat(d0 * n1 - d1 * n0, 3, axis=1), Rf[2], out=tmp)
+    blk += tmp
+    return res
 
 
 def shape_jacobian(model: BodyModel, posed: PosedBody, vertex_ids: ArrayLike) -> FloatArray:

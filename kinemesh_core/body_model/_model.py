@@ -104,6 +104,9 @@ class BodyModel:
         Names of the phenotype values ``phenotype_to_betas`` takes (anny's, in [0, 1]).
     phenotype_to_betas : (1 + P_ph, B) float64 or None
         Affine map ``betas = [1, phenotype] @ phenotype_to_betas`` (least-squares fit).
+    phenotype_default : (P_ph,) float64 or None
+        Values :meth:`betas_from_phenotype` uses for names not given (the middle of the population
+        the shape space was fitted to; 0.5 each when ``None``).
     """
 
     v_template: FloatArray
@@ -122,6 +125,7 @@ class BodyModel:
     name: str = "body model"
     phenotype_names: tuple[str, ...] = ()
     phenotype_to_betas: FloatArray | None = None
+    phenotype_default: FloatArray | None = None
     # Per-model precomputations (subtree masks, flattened blendshapes...), filled lazily.
     _cache: dict[str, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
 
@@ -189,6 +193,10 @@ class BodyModel:
         if pb is not None:
             want = (1 + len(self.phenotype_names), B)
             _check(pb.shape == want, f"phenotype_to_betas must be (1 + n_phenotypes, B) = {want}, got {pb.shape}")
+        pdft = arr("phenotype_default")
+        if pdft is not None:
+            want_d = (len(self.phenotype_names),)
+            _check(pdft.shape == want_d, f"phenotype_default must have shape {want_d}, got {pdft.shape}")
 
     @property
     def n_vertices(self) -> int:
@@ -205,8 +213,9 @@ class BodyModel:
     def betas_from_phenotype(self, phenotype: dict[str, float] | NDArray[np.float64]) -> FloatArray:
         """Betas for anny phenotype values in [0, 1] (e.g. ``{"gender": 0.2, "height": 0.7}``).
 
-        Missing names take 0.5 (anny's neutral value). Raises ``ValueError`` when the model has
-        no phenotype map or a name is unknown.
+        Missing names take ``phenotype_default`` (0.5 when the model has none). For the default model
+        gender 0 is male and 1 female; age 0.55–1 spans teenagers to the elderly (the shape space
+        covers adults only). Raises ``ValueError`` when the model has no phenotype map or a name is unknown.
         """
         if self.phenotype_to_betas is None:
             raise ValueError(f"model {self.name!r} has no phenotype_to_betas map; give betas instead")
@@ -214,7 +223,12 @@ class BodyModel:
             unknown = sorted(set(phenotype) - set(self.phenotype_names))
             if unknown:
                 raise ValueError(f"unknown phenotype names {unknown}; known: {list(self.phenotype_names)}")
-            x = np.array([float(phenotype.get(n, 0.5)) for n in self.phenotype_names])
+            base = (
+                self.phenotype_default
+                if self.phenotype_default is not None
+                else np.full(len(self.phenotype_names), 0.5)
+            )
+            x = np.array([float(phenotype.get(n, base[i])) for i, n in enumerate(self.phenotype_names)])
         else:
             x = np.asarray(phenotype, dtype=np.float64)
             if x.shape != (len(self.phenotype_names),):
