@@ -102,6 +102,35 @@ def test_ideal_box_face_matches_analytic_depth():
     assert np.all(fr.depth_mm[outside] == 0)
 
 
+def test_kinect_v2_box_face_within_modelled_noise():
+    yaw = np.radians(25)
+    sensor = make_sensor("kinect_v2", seed=6, distortion=False)
+    box = Box((3.0, 0.0, 1.0), (1.0, 1.2, 2.0), yaw_rad=yaw)  # front face turned 25 deg from the axis
+    scene = StaticScene(floor_size_m=30.0, floor_center_xy=(0.0, 0.0), boxes=(box,))
+    T = look_at([0.0, 0.0, 1.0], [3.0, 0.0, 1.0])
+    out = FrameRenderer(sensor, T, scene).render(None, None, rng=np.random.default_rng(4), with_color=False)
+    # analytic depth of the front face's plane along every pixel ray (camera frame, rays with z = 1)
+    R = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
+    T_cw = invert_transform(T)
+    n_cam = T_cw[:3, :3] @ (R @ [-1.0, 0.0, 0.0])
+    p_cam = apply_transform(T_cw, (np.array([3.0, 0.0, 1.0]) + R @ [-0.5, 0.0, 0.0])[None])[0]
+    rays = sensor.depth.pixel_grid_rays()
+    plane = (n_cam @ p_cam) / (rays @ n_cam)
+    true = out.depth_true_m.astype(np.float64)
+    face = np.abs(true - plane) < 1e-4  # pixels that see the front face
+    import cv2
+
+    face = cv2.erode(face.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)  # away from its edges
+    assert face.sum() > 5000, f"the front face covers {face.sum()} pixels"
+    theta = np.arccos(np.abs(rays @ n_cam) / np.linalg.norm(rays, axis=-1))
+    sig = np.sqrt(axial_sigma_m(sensor.noise, plane, theta) ** 2 + (1e-3) ** 2 / 12)  # + mm quantisation
+    d = out.depth_mm.astype(np.float64) / 1000.0
+    assert np.all(d[face] > 0), "a 25-degree face well inside the range is valid"
+    z = (d[face] - plane[face] - 1e-3 * sensor.bias_mm) / sig[face]
+    assert abs(z.mean()) < 0.1 and abs(z.std() - 1) < 0.2, f"normalised residuals {z.mean():.3f} +- {z.std():.3f}"
+    assert np.mean(np.abs(z) > 5) < 1e-3, "no gross outliers away from edges"
+
+
 @pytest.mark.parametrize(
     ("kind", "height"), [("kinect_v2", 1.0), ("kinect_v2", 2.0), ("kinect_v2", 3.0), ("kinect_v1", 2.0)]
 )
@@ -265,7 +294,7 @@ def test_render_pool_matches_in_process_rendering():
     v, f = sphere([1.5, 1.5, 1.0], 0.3)
     verts = np.stack([v, v + 0.01, v + 0.02]).astype(np.float32)
     jobs = [RenderJob(0, verts, seed=11), RenderJob(1, verts, seed=12, with_color=False), RenderJob(0, None, seed=13)]
-    with RenderPool(specs, faces=f, processes=2) as pool:
+    with RenderPool(specs, faces=f, processes=2, prepare_color=False) as pool:
         got = pool.render_many(jobs)
     renderers = [s.build() for s in specs]
     for job, g in zip(jobs, got, strict=True):
