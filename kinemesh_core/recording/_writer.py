@@ -15,17 +15,12 @@ import numpy as np
 from kinemesh_core import __version__
 from kinemesh_core.clock import ClockExchange, ClockModel
 from kinemesh_core.recording import _format as F
+from kinemesh_core.recording._manifest import _check_name
 from kinemesh_core.recording._mcap_writer import LowCopyMcapWriter
 from kinemesh_core.recording._types import Frame
 
 Compression = Literal["lz4", "zstd", "none"]
 _COMPRESSION = {"lz4": "lz4", "zstd": "zstd", "none": ""}  # name in the file ("" = uncompressed)
-
-
-def _check_name(kind: str, name: str) -> None:
-    ok = bool(name) and all(c.isalnum() or c in "-_." for c in name) and name[0].isalnum()
-    if not ok or name.isascii() is False:
-        raise ValueError(f"{kind} must be a non-empty ASCII name of letters, digits, '-', '_' or '.', got {name!r}")
 
 
 class RecordingWriter:
