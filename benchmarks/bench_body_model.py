@@ -2,7 +2,8 @@
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_body_model.py [--json] [--repeats N]
 
-Prints the median and the 10th-percentile time in milliseconds of each operation.
+Prints the median, 10th percentile and minimum time in milliseconds of each operation. On a shared,
+loaded machine the median is mostly other processes; the minimum is the uncontended cost.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ def _time(fn: Callable[[], object], repeats: int) -> dict[str, float]:
         fn()
         ts.append((time.perf_counter() - t0) * 1e3)
     a = np.array(ts)
-    return {"median_ms": float(np.median(a)), "p10_ms": float(np.percentile(a, 10))}
+    return {"median_ms": float(np.median(a)), "p10_ms": float(np.percentile(a, 10)), "min_ms": float(a.min())}
 
 
 def main() -> None:
@@ -51,6 +52,8 @@ def main() -> None:
     poses = rng.normal(0, 0.3, (T, model.n_joints, 3))
     transls = rng.normal(0, 1, (T, 3))
     r = args.repeats
+    buf_pose = np.empty((args.visible, 3, 3 + 3 * model.n_joints))
+    buf_p2p = np.empty((args.visible, 3 + 3 * model.n_joints))
     results = {
         "model": {"name": model.name, "vertices": model.n_vertices, "joints": model.n_joints, "betas": model.n_betas},
         "forward (shape + LBS + normals)": _time(lambda: bm.forward(model, betas, pose, transl), r),
@@ -58,6 +61,12 @@ def main() -> None:
         f"pose_jacobian ({args.visible} vertices)": _time(lambda: bm.pose_jacobian(model, posed, ids), r),
         f"point_to_plane_jacobian ({args.visible} vertices)": _time(
             lambda: bm.point_to_plane_jacobian(model, posed, ids, normals), r
+        ),
+        f"pose_jacobian ({args.visible} vertices, out= buffer)": _time(
+            lambda: bm.pose_jacobian(model, posed, ids, out=buf_pose), r
+        ),
+        f"point_to_plane_jacobian ({args.visible} vertices, out= buffer)": _time(
+            lambda: bm.point_to_plane_jacobian(model, posed, ids, normals, out=buf_p2p), r
         ),
         f"shape_jacobian ({args.visible} vertices)": _time(lambda: bm.shape_jacobian(model, posed, ids), r),
         f"forward_batch ({T} frames), per frame": {
@@ -70,7 +79,7 @@ def main() -> None:
     print(f"{results['model']}")
     for k, v in results.items():
         if k != "model":
-            print(f"{k:55s} median {v['median_ms']:7.3f} ms   p10 {v['p10_ms']:7.3f} ms")
+            print(f"{k:62s} median {v['median_ms']:7.3f}   p10 {v['p10_ms']:7.3f}   min {v['min_ms']:7.3f} ms")
 
 
 if __name__ == "__main__":

@@ -443,3 +443,19 @@ def test_phenotype_map_round_trips_through_files(tmp_path: Path) -> None:
     assert np.array_equal(back.phenotype_to_betas, P) and np.array_equal(back.phenotype_default, [0.5, 0.25])
     with pytest.raises(ValueError, match="no phenotype_to_betas"):
         m.betas_from_phenotype({"gender": 0.1})
+
+
+def test_app_edge_reads_kinemesh_body_model(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from app.body_model import BODY_MODEL_ENV, app_body_model, body_model_setting
+
+    p = tmp_path / "small.npz"
+    bm.save_model(bm.synthetic_model(), p)
+    monkeypatch.delenv(BODY_MODEL_ENV, raising=False)
+    assert body_model_setting() is None
+    monkeypatch.setenv(BODY_MODEL_ENV, str(p))
+    assert body_model_setting() == str(p)
+    assert app_body_model().n_vertices == 378
+    assert app_body_model(bm.DEFAULT_MODEL_PATH).n_joints == 24, "an explicit path wins over the setting"
+    monkeypatch.setenv(BODY_MODEL_ENV, str(tmp_path / "missing.pkl"))
+    with pytest.raises(bm.ModelFileError, match="missing.pkl: no such model file"):
+        app_body_model()
