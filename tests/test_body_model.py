@@ -457,5 +457,5 @@ def test_app_edge_reads_kinemesh_body_model(tmp_path: Path, monkeypatch: pytest.
     assert app_body_model().n_vertices == 378
     assert app_body_model(bm.DEFAULT_MODEL_PATH).n_joints == 24, "an explicit path wins over the setting"
     monkeypatch.setenv(BODY_MODEL_ENV, str(tmp_path / "missing.pkl"))
-    with pytest.raises(bm.ModelFileError, match="missing.pkl: no such model file"):
+    with pytest.raises(bm.ModelFileError, match=r"missing\.pkl: no such model file"):
         app_body_model()
