@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from kinemesh_core.evaluation import marker_rmse, point_to_mesh_distance
 from kinemesh_core.recording import open_session
 from kinemesh_core.simulation.render import FrameRenderer, StaticScene
 from kinemesh_core.simulation.scenario import load_scenario, parse_scenario
@@ -42,7 +43,7 @@ TINY: dict[str, Any] = {
         "init": {"duration_s": 0.3},
         "takes": [{"name": "take-001", "duration_s": 0.5, "motions": [{"name": "running_in_place"}]}],
     },
-    "truth": {"frame_vertices": True, "markers": False},
+    "truth": {"frame_vertices": True},
 }
 
 
@@ -69,7 +70,9 @@ def test_shipped_rigs_see_markers_and_body(path: Path) -> None:
     sc = load_scenario(path)
     from kinemesh_core.body_model import synthetic_smpl_like
 
-    body = SimBody.from_scenario(sc, synthetic_smpl_like())
+    # The tiny synthetic model has no phenotype map: mean shape for phenotype subjects.
+    subject = replace(sc.subject, phenotype=None) if sc.subject.phenotype is not None else sc.subject
+    body = SimBody.from_scenario(replace(sc, subject=subject), synthetic_smpl_like())
     standing = body.surface(*body.state(body.static_motion("a_pose", 1.0), np.zeros(1)))[0]
     assert standing[:, 2].max() > 1.5, standing[:, 2].max()
     cov = rig_coverage(build_rig(sc), sc.marker_grid.all_points_world(), standing)
@@ -172,6 +175,17 @@ def test_truth_round_trip(tiny_session: tuple[Path, SimulationSummary]) -> None:
     assert take.vertices.dtype == np.float32 and take.vertices.shape[1:] == (model.n_vertices, 3)
     assert take.vertices[:, :, 2].min() > -0.02, "the body stands on the floor"
     assert np.all(truth.master_ns_to_s(take.t_master_ns) == pytest.approx(take.t_s, abs=1e-9))
+    # Virtual markers at 480 Hz on the clothed surface; the MHAD protocol applied to the true surface itself
+    # (markers attached in the first frame, followed on the surface) reproduces them to within a millimetre.
+    mk = take.markers
+    assert mk is not None and mk.positions.shape == (241, len(mk.names), 3) and len(mk.names) >= 30
+    assert 0 < mk.extremity.sum() < len(mk.names)
+    idx = np.searchsorted(mk.t_s, take.vertex_t_s - 1e-9)
+    assert np.allclose(mk.t_s[idx], take.vertex_t_s, atol=1e-9)
+    d = point_to_mesh_distance(mk.positions[idx[0]], take.vertices[0], truth.faces)
+    assert np.all(d < 0.02), d.max()
+    res = marker_rmse(take.vertices, truth.faces, mk.positions[idx], exclude=mk.extremity, names=mk.names)
+    assert res.median_mm < 1.0, res.median_mm
 
 
 def test_refuses_non_empty_folder(tmp_path: Path) -> None:

@@ -23,6 +23,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -412,7 +413,13 @@ def clothing_offsets_for(model: Any, betas: F64, clothing: dict[str, float]) -> 
         return np.zeros(model.n_vertices)
     from kinemesh_core.simulation.subject import ClothingSpec, clothing_offsets
 
-    return np.asarray(clothing_offsets(model, betas, ClothingSpec(**clothing)), dtype=np.float64)
+    spec = ClothingSpec(
+        shirt=clothing.get("shirt", 0.0),
+        shorts=clothing.get("shorts", 0.0),
+        trousers=clothing.get("trousers", 0.0),
+        hair=clothing.get("hair", 0.0),
+    )
+    return np.asarray(clothing_offsets(model, betas, spec), dtype=np.float64)
 
 
 def bvh_motion(take: Any, body: SimBody) -> Any:
@@ -523,58 +530,69 @@ def _render_capture(
             )
             ex_next[i] += 1
 
-    render_s = 0.0
+    def make_jobs(chunk: list[tuple[float, int, int]]) -> list[Any]:
+        verts_per_item: list[Any] = [None] * len(chunk)
+        if motion is not None:
+            offs = [rig.sensors[i].unit.noise.sub_exposure_offsets_s() for _, i, _ in chunk]
+            times = np.concatenate([t + o for (t, _, _), o in zip(chunk, offs, strict=True)])
+            poses, transl = body.state(motion, times - plan.t_start_s)
+            verts = body.surface(poses, transl).astype(np.float32)
+            pos = 0
+            for j, o in enumerate(offs):
+                verts_per_item[j] = verts[pos : pos + len(o)]
+                pos += len(o)
+        jobs = []
+        for j, (_, i, k) in enumerate(chunk):
+            fidx = int(schedules[i].frame_index[k])
+            jobs.append(
+                RenderJob(
+                    renderer=i,
+                    body_vertices_world=verts_per_item[j],
+                    seed=_frame_seed(scenario, ci, i, fidx),
+                    with_color=col.enabled and fidx % col.every == 0,
+                    keep_truth=False,
+                )
+            )
+        return jobs
+
+    def write(chunk: list[tuple[float, int, int]], rendered: list[Any]) -> None:
+        for (_, i, k), fr in zip(chunk, rendered, strict=True):
+            stamp = int(schedules[i].t_sensor_ns[k])
+            flush_exchanges(i, stamp)
+            writers[i].write_frame(
+                Frame(
+                    sensor_id=rig.sensors[i].sensor_id,
+                    capture=plan.name,
+                    frame_index=int(schedules[i].frame_index[k]),
+                    t_sensor_ns=stamp,
+                    depth_mm=fr.depth_mm,
+                    ir=fr.ir,
+                    color_jpeg=fr.color_jpeg,
+                )
+            )
+
+    # Double buffering: while the workers render chunk n+1, this process writes chunk n (MCAP + lz4) and
+    # poses the body for the chunk after; the workers never wait for the writer.
+    chunks = [items[c0 : c0 + CHUNK_FRAMES] for c0 in range(0, total, CHUNK_FRAMES)]
+    t_r = time.perf_counter()
     done = 0
     try:
-        for c0 in range(0, total, CHUNK_FRAMES):
-            chunk = items[c0 : c0 + CHUNK_FRAMES]
-            verts_per_item: list[Any] = [None] * len(chunk)
-            if motion is not None:
-                offs = [rig.sensors[i].unit.noise.sub_exposure_offsets_s() for _, i, _ in chunk]
-                times = np.concatenate([t + o for (t, _, _), o in zip(chunk, offs, strict=True)])
-                poses, transl = body.state(motion, times - plan.t_start_s)
-                verts = body.surface(poses, transl).astype(np.float32)
-                pos = 0
-                for j, o in enumerate(offs):
-                    verts_per_item[j] = verts[pos : pos + len(o)]
-                    pos += len(o)
-            jobs = []
-            for j, (_, i, k) in enumerate(chunk):
-                fidx = int(schedules[i].frame_index[k])
-                jobs.append(
-                    RenderJob(
-                        renderer=i,
-                        body_vertices_world=verts_per_item[j],
-                        seed=_frame_seed(scenario, ci, i, fidx),
-                        with_color=col.enabled and fidx % col.every == 0,
-                        keep_truth=False,
-                    )
-                )
-            t_r = time.perf_counter()
-            rendered = renderers.render(jobs)
-            render_s += time.perf_counter() - t_r
-            for (_, i, k), fr in zip(chunk, rendered, strict=True):
-                stamp = int(schedules[i].t_sensor_ns[k])
-                flush_exchanges(i, stamp)
-                writers[i].write_frame(
-                    Frame(
-                        sensor_id=rig.sensors[i].sensor_id,
-                        capture=plan.name,
-                        frame_index=int(schedules[i].frame_index[k]),
-                        t_sensor_ns=stamp,
-                        depth_mm=fr.depth_mm,
-                        ir=fr.ir,
-                        color_jpeg=fr.color_jpeg,
-                    )
-                )
-            done += len(chunk)
-            if progress is not None:
-                progress(plan.name, done, total)
+        with ThreadPoolExecutor(max_workers=1) as ex:
+            pending = ex.submit(renderers.render, make_jobs(chunks[0])) if chunks else None
+            for n, chunk in enumerate(chunks):
+                assert pending is not None
+                rendered = pending.result()
+                pending = ex.submit(renderers.render, make_jobs(chunks[n + 1])) if n + 1 < len(chunks) else None
+                write(chunk, rendered)
+                done += len(chunk)
+                if progress is not None:
+                    progress(plan.name, done, total)
         for i in range(len(rig.sensors)):
             flush_exchanges(i, None)
     finally:
         for w in writers:
             w.close()
+    render_s = time.perf_counter() - t_r
     truth_entry = _write_capture_truth(out / "truth", scenario, rig, body, plan, motion, schedules)
     return _CaptureResult(
         frames={s.sensor_id: len(sch) for s, sch in zip(rig.sensors, schedules, strict=True)},
@@ -734,6 +752,15 @@ def simulate_session(
     rig = build_rig(scenario)
     body = SimBody.from_scenario(scenario, body_model)
     plans = plan_captures(scenario)
+    # Build and sample every take's motion once before rendering anything: parameter errors surface now.
+    for i, take in enumerate(scenario.takes):
+        try:
+            m = body.take_motion(scenario, i)
+            body.state(m, np.array([0.0, 0.5 * take.duration_s, take.duration_s]))
+        except ValueError as exc:
+            msg = str(exc)
+            prefix = f"captures.takes[{i}]"
+            raise ValueError(msg if msg.startswith(prefix) else f"{prefix} ({take.name}): {msg}") from None
     standing_motion = body.static_motion(scenario.init.pose, 1.0)
     standing = body.surface(*body.state(standing_motion, np.zeros(1)))[0]
     coverage = rig_coverage(rig, scenario.marker_grid.all_points_world(), standing)
