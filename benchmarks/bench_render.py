@@ -50,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--processes", type=int, default=2)
     ap.add_argument("--sensors", type=int, default=4)
     ap.add_argument("--color-scale", type=float, default=0.5)
+    ap.add_argument("--sub-exposures", type=int, default=None, help="vertex sets per frame (default: the sensor's, 3)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     import os
@@ -73,8 +74,13 @@ def main(argv: list[str] | None = None) -> int:
             RendererSpec(make_sensor("kinect_v2", seed=i), look_at(eye, centre + np.array([0, 0, 0.9])), scene, opts)
         )
     v_rest, faces, body_desc = body_mesh()
-    n_sub = specs[0].sensor.noise.n_sub_exposures
-    offsets = specs[0].sensor.noise.sub_exposure_offsets_s()
+    noise = specs[0].sensor.noise
+    if args.sub_exposures is not None:
+        from dataclasses import replace
+
+        noise = replace(noise, n_sub_exposures=args.sub_exposures)
+    n_sub = noise.n_sub_exposures
+    offsets = noise.sub_exposure_offsets_s()
 
     def vertices_at(t: float) -> np.ndarray:
         """Body walking in a 1 m circle and turning: (S, V, 3) float32 for the sub-exposures around t."""
