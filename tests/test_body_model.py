@@ -459,3 +459,17 @@ def test_app_edge_reads_kinemesh_body_model(tmp_path: Path, monkeypatch: pytest.
     monkeypatch.setenv(BODY_MODEL_ENV, str(tmp_path / "missing.pkl"))
     with pytest.raises(bm.ModelFileError, match=r"missing\.pkl: no such model file"):
         app_body_model()
+
+
+def test_pickles_with_old_numpy_and_scipy_module_paths_load(tmp_path: Path) -> None:
+    """Files written by Python 2 / numpy 1.x name numpy.core.multiarray and scipy.sparse.csc."""
+    m = bm.synthetic_model()
+    data = _smpl_arrays(m)
+    data.pop("posedirs")
+    p = tmp_path / "old.pkl"
+    _write_chumpy_pickle(p, data, ("v_template",))
+    raw = p.read_bytes()
+    assert b"cnumpy._core.multiarray\n" in raw and b"cscipy.sparse._csc\n" in raw
+    raw = raw.replace(b"cnumpy._core.multiarray\n", b"cnumpy.core.multiarray\n")
+    p.write_bytes(raw.replace(b"cscipy.sparse._csc\n", b"cscipy.sparse.csc\n"))
+    _assert_same_model(bm.load_model(p), m)  # and no DeprecationWarning (warnings are errors here)
