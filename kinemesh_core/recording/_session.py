@@ -257,7 +257,10 @@ class Session:
                 if r.corrupt_chunks:
                     problems.append(f"{rel} has {r.corrupt_chunks} corrupt chunk(s) whose frames were skipped")
                 if r.dropped_frames:
-                    problems.append(f"{rel}: {r.dropped_frames} frames dropped in {len(r.gaps)} gap(s)")
+                    n, g = r.dropped_frames, len(r.gaps)
+                    problems.append(
+                        f"{rel}: {n} frame{'s' if n != 1 else ''} dropped in {g} gap{'s' if g != 1 else ''}"
+                    )
                 for p in r.problems:
                     if "truncated" not in p and "corrupt chunk" not in p and "intact and usable" not in p:
                         problems.append(p)
