@@ -15,7 +15,18 @@ from collections.abc import Sequence
 from kinemesh_core import __version__
 
 # Order here is the order in `kinemesh --help`.
-COMMANDS: tuple[str, ...] = ("studio", "daemon", "simulate", "inspect", "calibrate", "process", "evaluate", "export", "bench")
+COMMANDS: tuple[str, ...] = (
+    "studio",
+    "daemon",
+    "simulate",
+    "inspect",
+    "calibrate",
+    "process",
+    "evaluate",
+    "export",
+    "batch",
+    "bench",
+)
 
 
 class CommandError(Exception):

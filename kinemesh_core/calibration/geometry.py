@@ -61,15 +61,21 @@ class GeometryOptions:
     max_floor_angle_deg: float = 6.0
     max_floor_offset_m: float = 0.03
     ransac_iterations: int = 200
+    max_ir_range_m: float = 8.0
 
 
 @dataclass(frozen=True)
 class MarkerPoint:
-    """3D estimate of one candidate; ``position_camera`` is None with ``reason`` when rejected."""
+    """3D estimate of one candidate; ``position_camera`` is None with ``reason`` when rejected.
+
+    ``from_floor_plane``: no valid depth around the marker, so it was placed on the camera's floor plane
+    (its depth is then not a measurement).
+    """
 
     position_camera: Array | None
     reason: str = ""
     local_plane: Plane | None = None
+    from_floor_plane: bool = False
 
 
 def fit_plane(points: Array) -> Plane:
@@ -205,7 +211,7 @@ def marker_positions(
     cos_max = np.cos(np.radians(opts.max_floor_angle_deg))
     for centroid, radius in zip(c, np.asarray(radii_px, dtype=np.float64), strict=True):
         ray = intrinsics.pixel_rays(centroid[None])[0]
-        pts, n_ring = _annulus(depth_m, rays, centroid, float(radius), opts)
+        pts, _ = _annulus(depth_m, rays, centroid, float(radius), opts)
         local: Plane | None = None
         if len(pts) >= opts.min_annulus_points:
             local = fit_plane(pts)
@@ -222,14 +228,15 @@ def marker_positions(
             if fg > opts.max_foreground_fraction:
                 out.append(MarkerPoint(None, "partly covered: something stands next to it", local))
                 continue
+        from_floor = False
         if local is None:
             if floor is None:
                 out.append(MarkerPoint(None, "no valid depth around it", None))
                 continue
-            if n_ring and len(pts) < 0.25 * n_ring:
-                out.append(MarkerPoint(None, "no valid depth around it", None))
-                continue
+            # No depth around it (beyond the sensor's depth range, or a dark floor): the IR centroid is still
+            # good, and the camera's floor plane places it.
             local = floor
+            from_floor = True
         if floor is not None:
             if abs(float(local.normal @ floor.normal)) < cos_max:
                 out.append(MarkerPoint(None, "not on the floor (tilted surface: a reflection?)", local))
@@ -241,10 +248,12 @@ def marker_positions(
         if floor is not None and abs(float(floor.distance(p[None])[0])) > opts.max_floor_offset_m:
             out.append(MarkerPoint(None, "not on the floor (a reflection on an object?)", local))
             continue
-        if not (intrinsics.min_depth_m <= p[2] <= intrinsics.max_depth_m + 0.5):
-            out.append(MarkerPoint(None, f"out of the sensor's depth range ({p[2]:.1f} m)", local))
+        if not (
+            intrinsics.min_depth_m <= p[2] <= (opts.max_ir_range_m if from_floor else intrinsics.max_depth_m + 0.5)
+        ):
+            out.append(MarkerPoint(None, f"out of range ({p[2]:.1f} m)", local))
             continue
-        out.append(MarkerPoint(p, "", local))
+        out.append(MarkerPoint(p, "", local, from_floor))
     return out
 
 

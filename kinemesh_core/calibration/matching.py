@@ -42,6 +42,10 @@ class MatchOptions:
     min_axis_markers: int = 1
     min_margin_without_axis: float = 3.0
     min_matched_fraction: float = 0.5
+    n_candidates: int = 6
+    max_ir_range_m: float = 8.0
+    min_predicted_area_px: float = 3.0
+    candidate_window: float = 8.0
     image_margin_px: float = 6.0
     occlusion_m: float = 0.08
 
@@ -54,7 +58,8 @@ class GridMatch:
     ``T_world_camera`` is the rough pose from the lattice frame refined by a rigid fit of the matched 3D
     points. On failure ``T_world_camera`` is None and ``reason`` is a code (``too_few_markers``,
     ``no_lattice``, ``spacing_mismatch``, ``axis_markers_not_seen``, ``ambiguous``, ``mirrored_layout``) with
-    ``detail`` in words.
+    ``detail`` in words. ``candidates`` keeps the best few placements (score, labels, pose), best first, also
+    when the match is ambiguous, so that other cameras can pick the one consistent with them.
     """
 
     labels: NDArray[np.int64]
@@ -65,6 +70,7 @@ class GridMatch:
     score: float = 0.0
     runner_up_score: float = float("-inf")
     spacing_measured_m: float = float("nan")
+    candidates: tuple[tuple[float, NDArray[np.int64], Array], ...] = ()
 
     @property
     def ok(self) -> bool:
@@ -162,7 +168,7 @@ def match_grid(
     origin_plane = -floor.offset * nrm  # foot of the camera centre on the floor
     c0_3d = origin_plane + c0[0] * e1 + c0[1] * e2
 
-    best: tuple[float, int, Array, Array, Array, Array, bool] | None = None
+    hyps: list[tuple[float, Array, Array, Array, NDArray[np.int64], NDArray[np.bool_]]] = []
     scores_proper: list[float] = []
     scores_mirror: list[float] = []
     for mirror in (False, True):
@@ -196,9 +202,16 @@ def match_grid(
             with np.errstate(divide="ignore", invalid="ignore"):
                 uv = intrinsics.project(np.where(z[..., None] > 1e-3, pc, np.nan))
             m = opts.image_margin_px
+            # A marker is detectable where its blob is big enough (it shrinks with distance and grazing view);
+            # IR sees farther than the depth range.
+            rng = np.linalg.norm(pc, axis=-1)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                cos_inc = np.abs(pc @ nrm) / rng
+                area = np.pi / 4.0 * (intrinsics.fx * grid.marker_diameter_m / z) ** 2 * cos_inc
             vis = (
                 (z > intrinsics.min_depth_m)
-                & (z < intrinsics.max_depth_m)
+                & (z < opts.max_ir_range_m)
+                & (area >= opts.min_predicted_area_px)
                 & (uv[..., 0] >= m)
                 & (uv[..., 0] <= intrinsics.width - 1 - m)
                 & (uv[..., 1] >= m)
@@ -221,17 +234,36 @@ def match_grid(
             )
             order = np.argsort(-score)
             (scores_mirror if mirror else scores_proper).extend(score[order[:2]].tolist())
-            j = int(order[0])
-            if not mirror and (best is None or score[j] > best[0]):
-                best = (float(score[j]), j, x_dir, y_dir, np.array([OA[j], OB[j]]), idx[j], bool(mirror))
-                best_hit = hit[j]
-    assert best is not None
+            if not mirror:
+                for j in order[: opts.n_candidates]:
+                    hyps.append((float(score[j]), x_dir, y_dir, np.array([OA[j], OB[j]]), idx[j], hit[j]))
     scores_proper.sort(reverse=True)
     scores_mirror.sort(reverse=True)
-    score, _, x_dir, y_dir, o_lat, idx_best, _ = best
+    hyps.sort(key=lambda h: -h[0])
+
+    def refine(
+        h: tuple[float, Array, Array, Array, NDArray[np.int64], NDArray[np.bool_]],
+    ) -> tuple[NDArray[np.int64], Array]:
+        """Labels and pose of a hypothesis: lattice frame, rigid fit of the matched 3D points, re-labelling."""
+        _, xd, yd, ol, idx_h, hit_h = h
+        lab = _dedupe(np.where(hit_h, idx_h, -1).astype(np.int64), q2, c0, xd, yd, e1, e2, ol, s, model)
+        o_cam = c0_3d + ol[0] * s * xd + ol[1] * s * yd
+        T_h = invert_transform(make_transform(np.stack([xd, yd, nrm], axis=1), o_cam))
+        for _ in range(2):
+            good = lab >= 0
+            if good.sum() < 3:
+                break
+            T_h = kabsch(P[good], model[lab[good]])
+            pw = P @ T_h[:3, :3].T + T_h[:3, 3]
+            d, ii = model_tree.query(pw[:, :2])
+            ok = (d < opts.refine_tolerance_m) & (np.abs(pw[:, 2]) < opts.refine_tolerance_m)
+            lab = _dedupe_by_distance(np.where(ok, ii, -1).astype(np.int64), d)
+        return lab, T_h
+
+    score = hyps[0][0]
+    cands = tuple((h[0], *refine(h)) for h in hyps[: opts.n_candidates] if h[0] >= score - opts.candidate_window)
     runner = scores_proper[1] if len(scores_proper) > 1 else float("-inf")
-    labels = np.where(best_hit, idx_best, -1).astype(np.int64)
-    labels = _dedupe(labels, q2, c0, x_dir, y_dir, e1, e2, o_lat, s, model)
+    labels, T = cands[0][1], cands[0][2]
     n_axis = int(np.sum(labels >= n_grid))
     if scores_mirror and scores_mirror[0] > score + opts.min_margin:
         return GridMatch(
@@ -259,6 +291,7 @@ def match_grid(
             score,
             runner,
             spacing_measured,
+            cands,
         )
     if score - runner < opts.min_margin:
         return GridMatch(
@@ -270,21 +303,8 @@ def match_grid(
             score,
             runner,
             spacing_measured,
+            cands,
         )
-    # Rough pose from the lattice frame, then a rigid fit of the matched 3D points and one re-labelling.
-    o_cam = c0_3d + o_lat[0] * s * x_dir + o_lat[1] * s * y_dir
-    T_camera_world = make_transform(np.stack([x_dir, y_dir, nrm], axis=1), o_cam)
-    T = invert_transform(T_camera_world)
-    for _ in range(2):
-        good = labels >= 0
-        if good.sum() < 3:
-            break
-        T = kabsch(P[good], model[labels[good]])
-        pw = P @ T[:3, :3].T + T[:3, 3]
-        d, ii = model_tree.query(pw[:, :2])
-        ok = (d < opts.refine_tolerance_m) & (np.abs(pw[:, 2]) < opts.refine_tolerance_m)
-        labels = np.where(ok, ii, -1).astype(np.int64)
-        labels = _dedupe_by_distance(labels, d)
     n_matched = int(np.sum(labels >= 0))
     if n_matched < 3:
         return GridMatch(empty, None, "too_few_markers", "fewer than 3 markers match the grid", n_axis, score, runner)
@@ -300,7 +320,7 @@ def match_grid(
             spacing_measured,
         )
     n_axis = int(np.sum(labels >= n_grid))
-    return GridMatch(labels, T, "", "", n_axis, score, runner, spacing_measured)
+    return GridMatch(labels, T, "", "", n_axis, score, runner, spacing_measured, cands)
 
 
 def _dedupe_by_distance(labels: NDArray[np.int64], dist: Array) -> NDArray[np.int64]:

@@ -121,6 +121,7 @@ class CameraObservation:
     background_depth_m: Array
     rejected: tuple[RejectedCandidate, ...]
     capture_shift_px: float
+    depth_measured: NDArray[np.bool_]  # (n,) False where the marker was placed on the floor plane (no depth)
 
 
 def observe_camera(capture: CameraCapture, options: CalibrationOptions | None = None) -> CameraObservation:
@@ -144,12 +145,14 @@ def observe_camera(capture: CameraCapture, options: CalibrationOptions | None = 
     pts = marker_positions(depth, cam, rays, cents, radii, floor, opts.geometry) if floor is not None else []
     keep = np.zeros(len(cents), dtype=bool)
     P = np.zeros((len(cents), 3))
+    measured = np.zeros(len(cents), dtype=bool)
     for i, mp in enumerate(pts):
         if mp.position_camera is None:
             rejected.append(RejectedCandidate((float(cents[i, 0]), float(cents[i, 1])), mp.reason))
         else:
             keep[i] = True
             P[i] = mp.position_camera
+            measured[i] = not mp.from_floor_plane
     return CameraObservation(
         capture.sensor_id,
         cam,
@@ -163,6 +166,7 @@ def observe_camera(capture: CameraCapture, options: CalibrationOptions | None = 
         depth,
         tuple(rejected),
         capture_shift,
+        measured[keep],
     )
 
 
@@ -188,7 +192,7 @@ def _capture_shift_px(frames: list[FrameDetections]) -> float:
     return worst_shift
 
 
-@dataclass
+@dataclass(eq=False)
 class _Cam:
     obs: CameraObservation
     match: GridMatch | None = None
@@ -339,7 +343,7 @@ def calibrate(
             cam_l.append(np.full(int(sel.sum()), k))
             mk_l.append(lab[sel])
             px_l.append(st.obs.pixels[sel])
-            dz_l.append(st.obs.points_camera[sel, 2])
+            dz_l.append(np.where(st.obs.depth_measured[sel], st.obs.points_camera[sel, 2], np.nan))
         obs_all = Observations(
             np.concatenate(cam_l).astype(np.int64),
             np.concatenate(mk_l).astype(np.int64),
@@ -535,55 +539,58 @@ def calibrate(
     )
 
 
-def _confirm_unanchored(cams: list[_Cam], grid: MarkerGrid, max_offset_m: float = 0.05) -> None:
-    """Accept a camera labelled without any axis marker only where cameras that saw axis markers confirm it.
+def _confirm_unanchored(cams: list[_Cam], grid: MarkerGrid) -> None:
+    """Decide about cameras that recognised no axis marker.
 
-    A camera that sees no axis marker was labelled from the grid's edges and from where axis markers are
-    *not* seen; that is right when the origin corner is out of its view, and wrong when the axis markers are
-    covered or missing. It must share at least 3 markers with the cameras anchored by axis markers, and put
-    them where those cameras do (within ``max_offset_m``); otherwise it fails rather than be silently wrong.
+    Such a camera is labelled from the grid's edges and from where axis markers are *not* seen. That is right
+    when the origin corner is out of its view, and wrong when the axis markers are missing or covered; other
+    cameras cannot cross-check it (a wrongly labelled camera agrees with the grid as well as a right one: the
+    grid is periodic and symmetric). So it is accepted only when its own placement is clear
+    (``MatchOptions.min_margin_without_axis``, checked in :func:`match_grid`) *and* at least one other camera
+    sees axis markers, which shows that they are on the floor and uncovered. Otherwise it fails with advice.
     """
-    model_n = len(grid.all_points_world())
-    sums = np.zeros((model_n, 3))
-    counts = np.zeros(model_n)
-    anchored = [st for st in cams if st.T is not None and st.match is not None and st.match.n_axis_matched > 0]
-    for st in anchored:
-        assert st.match is not None and st.T is not None
-        g = st.match.labels >= 0
-        pw = st.obs.points_camera[g] @ st.T[:3, :3].T + st.T[:3, 3]
-        np.add.at(sums, st.match.labels[g], pw)
-        np.add.at(counts, st.match.labels[g], 1)
+    anchored = any(st.T is not None and st.match is not None and st.match.n_axis_matched > 0 for st in cams)
     for st in cams:
-        if st.T is None or st.match is None or st.match.n_axis_matched > 0:
+        m = st.match
+        if m is None:
+            continue
+        unanchored_ok = st.T is not None and m.n_axis_matched == 0
+        if not (unanchored_ok and not anchored) and st.fail not in ("ambiguous", "axis_markers_not_seen"):
             continue
         sid = st.obs.sensor_id
-        g = st.match.labels >= 0
-        lab = st.match.labels[g]
-        pw = st.obs.points_camera[g] @ st.T[:3, :3].T + st.T[:3, 3]
-        shared = counts[lab] > 0
-        if not anchored:
-            st.fail = "axis_markers_not_seen"
-        elif shared.sum() < 3:
-            st.fail = "unconfirmed_origin"
-        else:
-            ref = sums[lab[shared]] / counts[lab[shared]][:, None]
-            off = float(np.median(np.linalg.norm(pw[shared, :2] - ref[:, :2], axis=1)))
-            if off <= max_offset_m:
-                continue
-            st.fail = "labelling_disagrees"
         st.T = None
-        if st.fail == "axis_markers_not_seen":
-            st.fail_advice = (
-                f"camera {sid} sees {int(g.sum())} markers but no axis marker, so it cannot tell where the origin is: "
-                f"make sure it sees the {grid.axis_x_count} x-axis and {grid.axis_y_count} y-axis markers at the "
-                "origin corner, and that they are not covered"
-            )
-        else:
-            st.fail_advice = (
-                f"camera {sid} does not see the axis markers and {'shares fewer than 3 markers with' if st.fail == 'unconfirmed_origin' else 'disagrees about the grid with'} "
-                "the cameras that do, so where it puts the origin cannot be confirmed: turn it so it sees the corner "
-                "with the axis markers, or more of the markers the other cameras see"
-            )
+        st.fail = "axis_markers_not_seen"
+        hint = _axis_hint(st.obs, grid, m.candidates[0][2] if m.candidates else None)
+        seen = "no axis marker" if m.n_axis_matched == 0 else f"only {m.n_axis_matched} axis marker(s), ambiguously"
+        st.fail_advice = (
+            f"camera {sid} sees {len(st.obs.pixels)} markers but {seen}, so it cannot tell for sure where "
+            f"the origin is: {hint}make sure it sees some of the {grid.axis_x_count} x-axis and "
+            f"{grid.axis_y_count} y-axis markers at the origin corner, and that they are not covered"
+        )
+
+
+def _axis_hint(obs: CameraObservation, grid: MarkerGrid, T: Array | None) -> str:
+    """Where the axis markers probably are relative to the camera's view (from its best placement)."""
+    if T is None:
+        return ""
+    ax, ay = grid.axis_points_world()
+    T_cw = invert_transform(T)
+    pc = np.concatenate([ax, ay]) @ T_cw[:3, :3].T + T_cw[:3, 3]
+    cam = obs.intrinsics
+    if np.any(pc[:, 2] <= 0.1):
+        return ""
+    if float(np.max(pc[:, 2])) > cam.max_depth_m:
+        return f"they are probably beyond its {cam.max_depth_m:.1f} m range (move it closer to the origin corner); "
+    uv = cam.project(pc).mean(axis=0)
+    if uv[1] > cam.height:
+        return "they are probably just below its view (tilt it down a little); "
+    if uv[1] < 0:
+        return "they are probably above its view (tilt it up a little); "
+    if uv[0] < 0:
+        return "they are probably left of its view (turn it left a little); "
+    if uv[0] > cam.width:
+        return "they are probably right of its view (turn it right a little); "
+    return ""
 
 
 def _roll_deg(R: Array) -> float:
@@ -687,7 +694,7 @@ def _held_out(
 
 def _overall_advice(results: list[CameraCalibration], grid: MarkerGrid, markers: list[MarkerReport]) -> list[str]:
     advice: list[str] = []
-    axis_fail = [c for c in results if set(c.issues) & {"axis_markers_not_seen", "ambiguous", "unconfirmed_origin"}]
+    axis_fail = [c for c in results if set(c.issues) & {"axis_markers_not_seen", "ambiguous"}]
     if axis_fail and len(axis_fail) == len(results):
         advice.append(
             f"axis markers not found in any camera: check that the {grid.axis_x_count} x-axis and "

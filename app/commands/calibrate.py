@@ -1,0 +1,114 @@
+"""``kinemesh calibrate SESSION [--json] [--check CAPTURE] [--grid FILE]``: floor-marker calibration (issue 4).
+
+Writes ``SESSION/calibration.json`` and prints a report table (verdict per camera, errors in mm, advice).
+A calibration that failed never replaces a working one: it goes to ``calibration.failed.json`` instead.
+With ``--check CAPTURE`` it compares a new capture with the stored calibration and reports moved cameras.
+Exit status: 0 good or poor (check: all cameras in place), 1 failed (check: a camera moved or could not be
+checked), 2 a usage error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+from app.cli import CommandError
+
+log = logging.getLogger(__name__)
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("calibrate", help="calibrate the cameras from the floor markers; report errors in mm")
+    p.add_argument("session", metavar="SESSION", type=Path, help="session folder (with session.json)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--capture", metavar="NAME", help="calibration capture to use (default: the session's last)")
+    p.add_argument("--check", metavar="CAPTURE", help="check a new capture against the stored calibration")
+    p.add_argument(
+        "--grid", metavar="FILE", help="grid layout YAML or bundled name (default: the session's, else default)"
+    )
+    p.add_argument("--frames", type=int, default=8, metavar="N", help="frames per camera to use (default 8)")
+    p.add_argument("--max-rotation-deg", type=float, default=0.2, help="check: rotation that counts as moved")
+    p.add_argument("--max-translation-mm", type=float, default=4.0, help="check: translation that counts as moved")
+    p.set_defaults(func=run)
+
+
+def _clean(x: Any) -> Any:
+    """JSON has no NaN: write null."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_clean(v) for v in x]
+    return x
+
+
+def run(args: argparse.Namespace) -> int:
+    from kinemesh_core.calibration import (
+        CheckOptions,
+        calibrate,
+        check_calibration,
+        format_report,
+        load_calibration,
+        save_calibration,
+    )
+    from kinemesh_core.calibration.grids import load_grid
+    from kinemesh_core.calibration.session import CALIBRATION_FILE, FAILED_CALIBRATION_FILE, read_capture
+
+    session: Path = args.session
+    if not (session / "session.json").is_file():
+        raise CommandError(
+            f"{session} is not a session folder (no session.json); pass one written by a studio or `kinemesh simulate`"
+        )
+    if args.frames < 1:
+        raise CommandError(f"--frames must be at least 1, got {args.frames}")
+    try:
+        if args.check:
+            stored = load_calibration(session / CALIBRATION_FILE)
+            caps, _, name = read_capture(session, args.check, max_frames=args.frames)
+            opts = CheckOptions(max_rotation_deg=args.max_rotation_deg, max_translation_mm=args.max_translation_mm)
+            res = check_calibration(stored, caps, opts)
+        else:
+            caps, grid_manifest, name = read_capture(session, args.capture, max_frames=args.frames)
+            grid = load_grid(args.grid) if args.grid else (grid_manifest or load_grid("default"))
+            log.info("calibrating %d camera(s) from capture %r", len(caps), name)
+            result = calibrate(caps, grid)
+    except ValueError as exc:
+        raise CommandError(str(exc)) from None
+
+    if args.check:
+        d = res.to_dict()
+        d["capture"] = name
+        if args.json:
+            print(json.dumps(_clean(d)))
+        else:
+            print(f"Check of capture {name!r} against {session / CALIBRATION_FILE}: {res.status.upper()}")
+            for c in res.cameras:
+                rot = "-" if not math.isfinite(c.rotation_change_deg) else f"{c.rotation_change_deg:.3f} deg"
+                tr = "-" if not math.isfinite(c.translation_change_mm) else f"{c.translation_change_mm:.1f} mm"
+                print(
+                    f"  {c.sensor_id:<12} {c.status:<14} rotation {rot:>10}  translation {tr:>9}  markers {c.n_markers}"
+                )
+            for a in res.advice:
+                print(f"  - {a}")
+        return 0 if res.status == "ok" else 1
+
+    target = session / CALIBRATION_FILE
+    if result.verdict == "failed" and target.exists():
+        target = session / FAILED_CALIBRATION_FILE
+        log.warning("calibration failed; kept the previous %s and wrote %s", CALIBRATION_FILE, target.name)
+    save_calibration(target, result)
+    if args.json:
+        d = result.to_dict()
+        d["written_to"] = str(target)
+        d["capture"] = name
+        print(json.dumps(_clean(d)))
+    else:
+        print(format_report(result))
+        print(f"\nwritten to {target}", file=sys.stderr)
+    return 1 if result.verdict == "failed" else 0

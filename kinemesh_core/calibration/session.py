@@ -1,0 +1,100 @@
+"""Calibration of a session folder: read its calibration capture, evaluate against the simulator's truth.
+
+Reading a session and writing ``SESSION/calibration.json`` sit here (not in the pure stages) so that the
+command line, the studio and batch runs share one implementation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kinemesh_core.calibration.pipeline import CameraCapture
+from kinemesh_core.calibration.report import load_calibration
+from kinemesh_core.marker_grid import MarkerGrid
+
+CALIBRATION_FILE = "calibration.json"
+FAILED_CALIBRATION_FILE = "calibration.failed.json"
+
+
+def read_capture(
+    session_dir: str | Path, capture: str | None = None, *, kind: str = "calibration", max_frames: int = 8,
+    sensors: Sequence[str] | None = None,
+) -> tuple[list[CameraCapture], MarkerGrid | None, str]:  # fmt: skip
+    """IR + depth frames of one capture, per sensor (up to ``max_frames`` each, spread over the capture).
+
+    Returns the captures, the session's marker grid (None when the manifest has none) and the capture name.
+    ``capture`` None picks the session's last capture of ``kind``. ValueError when there is nothing to read.
+    """
+    from kinemesh_core.recording import RecordingError, open_session
+
+    if max_frames < 1:
+        raise ValueError(f"max_frames must be >= 1, got {max_frames}")
+    try:
+        session = open_session(session_dir)
+    except RecordingError as exc:
+        raise ValueError(str(exc)) from None
+    if capture is None:
+        caps = session.captures(kind)
+        if not caps:
+            raise ValueError(f"session {session_dir} has no {kind} capture; record one first")
+        capture = caps[-1].name
+    try:
+        ids = session.sensors(capture)
+    except (KeyError, ValueError, RecordingError) as exc:
+        raise ValueError(f"session {session_dir}: {exc}") from None
+    chosen = list(sensors) if sensors is not None else list(ids)
+    out: list[CameraCapture] = []
+    for sid in chosen:
+        info = session.manifest.sensor(sid)
+        try:
+            frames = [f for f in session.frames(capture, [sid]) if f.ir is not None]
+        except RecordingError as exc:
+            raise ValueError(f"{sid}/{capture}: {exc}") from None
+        if not frames:
+            raise ValueError(f"{sid}/{capture}: no frames with an IR image; calibration needs IR + depth")
+        pick = np.unique(np.linspace(0, len(frames) - 1, min(max_frames, len(frames))).round().astype(int))
+        ir = np.stack([np.asarray(frames[i].ir) for i in pick])
+        depth = np.stack([np.asarray(frames[i].depth_mm) for i in pick])
+        if info.depth_scale_mm != 1.0:
+            depth = np.clip(np.rint(depth * info.depth_scale_mm), 0, 65535).astype(np.uint16)
+        out.append(CameraCapture(sid, info.depth, ir, depth))
+    return out, session.manifest.marker_grid, capture
+
+
+def evaluate_calibration(session_dir: str | Path) -> dict[str, Any]:
+    """Calibration errors of ``SESSION/calibration.json`` against ``SESSION/truth/`` (DESIGN section 6 keys).
+
+    Returns ``rotation_error_deg_max``, ``translation_error_mm_max`` (over the cameras with a pose),
+    ``residual_rms_mm``, ``verdict``, ``cameras_failed`` (ids of cameras without a pose: never silently left out)
+    and ``per_sensor``. ValueError when the calibration or the truth is missing.
+    """
+    from kinemesh_core.evaluation import calibration_errors
+    from kinemesh_core.simulation.truth import read_truth
+
+    root = Path(session_dir)
+    cal = load_calibration(root / CALIBRATION_FILE)
+    truth = read_truth(root)
+    true = truth.T_world_camera
+    est = {c.sensor_id: np.asarray(c.T_world_camera) for c in cal.cameras if c.T_world_camera is not None}
+    failed = sorted(set(true) - set(est))
+    nan = float("nan")
+    out: dict[str, Any] = {
+        "rotation_error_deg_max": nan,
+        "translation_error_mm_max": nan,
+        "residual_rms_mm": float(cal.residual_rms_mm),
+        "held_out_rms_mm": float(cal.held_out_rms_mm),
+        "verdict": cal.verdict,
+        "cameras_failed": failed,
+        "per_sensor": {},
+    }
+    common = {k: v for k, v in true.items() if k in est}
+    if common:
+        ce = calibration_errors(est, common)
+        out["rotation_error_deg_max"] = ce.rotation_error_deg_max
+        out["translation_error_mm_max"] = ce.translation_error_mm_max
+        out["per_sensor"] = ce.to_dict()["per_sensor"]
+    return out
