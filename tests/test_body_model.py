@@ -185,8 +185,6 @@ def _numeric_pose_jacobian(m: bm.BodyModel, betas, pose, t, ids, h=1e-5):  # typ
 
 
 def test_pose_jacobian_matches_central_differences(model: bm.BodyModel) -> None:
-    if model.posedirs is not None:
-        pytest.skip("the pose Jacobian ignores pose correctives by design (documented)")
     betas, pose, t = _params(model)
     ids = np.random.default_rng(5).choice(model.n_vertices, 60, replace=False)
     posed = bm.forward(model, betas, pose, t)
@@ -194,6 +192,10 @@ def test_pose_jacobian_matches_central_differences(model: bm.BodyModel) -> None:
     Jn = _numeric_pose_jacobian(model, betas, pose, t, ids)
     assert Ja.shape == (60, 3, 3 + 3 * model.n_joints)
     err = _rel(Ja, Jn)
+    if model.posedirs is not None:
+        # By design the pose Jacobian leaves out the pose correctives (documented): close, not exact.
+        assert 1e-4 < err < 0.1, f"pose Jacobian with correctives ignored: relative error {err:.2e}"
+        return
     assert err < 1e-5, f"pose Jacobian relative error {err:.2e}"
     normals = posed.normals[ids]
     Jp = bm.point_to_plane_jacobian(model, posed, ids, normals)
