@@ -10,13 +10,14 @@ from kinemesh_core.simulation.motion import (
     DEFAULT_POSITION,
     GRAVITY_M_S2,
     MOTIONS,
+    blend,
     concatenate,
     hermite,
     make_motion,
     smootherstep,
 )
 from kinemesh_core.simulation.motion import _rig as motion_rig
-from kinemesh_core.transforms import rotvec_to_matrix
+from kinemesh_core.transforms import quat_distance, rotvec_to_matrix, rotvec_to_quat_wxyz
 
 RATE = 480.0
 
@@ -199,3 +200,39 @@ def test_spline_helpers():
     assert np.allclose(s, [0.0, 0.5, 1.0])
     with pytest.raises(ValueError):
         hermite([0.0, 0.0], [0.0, 1.0], [0.0, 0.0], t)
+
+
+def test_default_model_jump_is_grounded_and_ballistic():
+    from kinemesh_core.body_model import load_default
+
+    m = load_default()
+    b = m.betas_from_phenotype({"height": 0.8}) if m.phenotype_to_betas is not None else np.zeros(m.n_betas)
+    motion = make_motion("countermovement_jump", {"jump_height_m": 0.3})
+    t = np.arange(0.0, motion.duration_s, 1.0 / RATE)
+    poses, transl = motion.sample(m, b, t)
+    joints = _joints(m, b, poses, transl)
+    acc = np.linalg.norm(np.diff(joints, 2, axis=0), axis=-1) * RATE**2
+    assert acc.max() < 2500.0, f"max joint acceleration {acc.max():.0f} m/s²"
+    (t0, t1) = motion._drive(motion_rig(m, b), t).flights[0]
+    stand = t < t0 - 0.8
+    verts, _ = forward_batch(m, b, poses[stand][::48], transl[stand][::48])
+    assert np.abs(verts[..., 2].min(axis=1)).max() < 1e-6, "default model not standing on the floor"
+    inside = (t > t0 + 0.01) & (t < t1 - 0.01)
+    g = -2.0 * np.polyfit(t[inside], transl[inside, 2], 2)[0]
+    assert abs(g - GRAVITY_M_S2) < 0.05 * GRAVITY_M_S2, f"fitted g = {g:.3f}"
+    apex = transl[inside, 2].max() - transl[np.searchsorted(t, t0), 2]
+    assert abs(apex - 0.3) < 0.02, f"rise {apex:.3f} m for jump_height_m 0.3"
+
+
+def test_blend_mixes_two_motions(model, betas):
+    a = make_motion("static_a_pose")
+    b = make_motion("t_pose")
+    half = blend(a, b, 0.5)
+    t = np.array([1.0])
+    pa, _ = a.sample(model, betas, t)
+    pb, _ = b.sample(model, betas, t)
+    ph, _ = half.sample(model, betas, t)
+    k = model.joint_names.index("left_shoulder")
+    qa, qb, qh = (rotvec_to_quat_wxyz(p[0, k]) for p in (pa, pb, ph))
+    d = float(quat_distance(qa, qb))
+    assert d > 0.5 and abs(float(quat_distance(qa, qh)) - d / 2) < 1e-6
