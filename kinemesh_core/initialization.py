@@ -5,7 +5,7 @@ The subject holds the prescribed static pose (A-pose facing the +x axis marker) 
 1. **Rough pose.** With keypoints from a :class:`~kinemesh_core.detection.PoseDetector`, each colour keypoint is
    lifted to 3D: its colour-camera ray is mapped into the depth camera with the device's ``T_depth_color`` and the
    measured point closest to that ray is taken. The heading comes from the lifted hips and shoulders
-   (``forward = up × (left − right)``), the root from the lifted hip centre. Without keypoints (the default
+   (``forward = (left − right) × up``), the root from the lifted hip centre. Without keypoints (the default
    :class:`~kinemesh_core.detection.PrescribedPoseDetector`), the root is the centre of the point cloud and
    ``n_headings`` heading hypotheses are tried.
 2. Every hypothesis starts from the prescribed pose, is fitted (pose only, wide correspondence schedule) to all
@@ -182,20 +182,20 @@ def heading_from_keypoints(points: dict[str, Array]) -> tuple[float, Array] | No
     left[2] = 0.0
     if np.linalg.norm(left) < 0.05:
         return None
-    fwd = np.cross([0.0, 0.0, 1.0], left)
+    fwd = np.cross(left, [0.0, 0.0, 1.0])
     hips = [points[n] for n in ("left_hip", "right_hip") if n in points]
     centre = np.mean(hips, axis=0) if hips else np.mean(lefts + rights, axis=0)
     return float(np.arctan2(fwd[1], fwd[0])), np.asarray(centre)
 
 
 def _facing(model: BodyModel, state: BodyState) -> Array:
-    """Horizontal (x, y) facing direction of a posed body: up × (left hip − right hip)."""
+    """Horizontal (x, y) facing direction of a posed body: (left hip − right hip) × up."""
     j = forward(model, state.betas, state.pose, state.transl, compute_normals=False).joints
     names = model.joint_names
     left = (
         j[names.index("left_hip")] - j[names.index("right_hip")] if "left_hip" in names else np.array([0.0, 1.0, 0.0])
     )
-    f = np.cross([0.0, 0.0, 1.0], left)
+    f = np.cross(left, [0.0, 0.0, 1.0])
     return np.asarray(f[:2] / max(float(np.linalg.norm(f[:2])), 1e-9))
 
 

@@ -1,0 +1,94 @@
+"""Static initialization from rendered depth (prescribed pose, no detector) and the take result format."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from _fitting_fixtures import camera_ring, exterior_vertices, kinect, render_depth_mm, subdivided
+
+from kinemesh_core.body_model import forward, synthetic_smpl_like
+from kinemesh_core.detection import Keypoints2D, PrescribedPoseDetector, ProjectedJointsDetector
+from kinemesh_core.initialization import (
+    InitOptions,
+    _standing_pelvis_height,
+    _transl_for_pelvis,
+    heading_from_keypoints,
+    initialize,
+    prescribed_pose,
+)
+from kinemesh_core.observations import DepthProjector
+from kinemesh_core.results import TakeResult, read_result, write_result
+
+
+@pytest.fixture(scope="module")
+def model():  # type: ignore[no-untyped-def]
+    return subdivided(synthetic_smpl_like(), 2)
+
+
+def test_prescribed_pose_faces_plus_x() -> None:
+    m = synthetic_smpl_like()
+    j = forward(m, None, prescribed_pose(m, 0.0)).joints
+    left = j[m.joint_names.index("left_hip")] - j[m.joint_names.index("right_hip")]
+    fwd = np.cross(left, [0.0, 0.0, 1.0])
+    assert fwd[0] > 0.9 * np.linalg.norm(fwd), f"facing {fwd}"
+    assert j[m.joint_names.index("head")][2] > j[0][2] + 0.3, "head is not above the pelvis"
+
+
+def test_initialization_finds_the_body_shape_and_heading(model) -> None:  # type: ignore[no-untyped-def]
+    m = model
+    betas = np.zeros(m.n_betas)
+    betas[:2] = [0.8, -0.5]
+    pose = prescribed_pose(m, 0.15)  # the subject stands roughly as asked
+    h = _standing_pelvis_height(m, betas)
+    tr = _transl_for_pelvis(m, betas, pose, np.array([0.3, -0.2, h]))
+    truth = forward(m, betas, pose, tr)
+    K = kinect()
+    frames = [[DepthProjector(K, T)(render_depth_mm(truth.vertices, m.faces, K, T)) for T in camera_ring(4)]]
+    res = initialize(m, frames, options=InitOptions(n_headings=4, shape_rounds=1), candidates=exterior_vertices(m)[::2])
+    assert res.ok, res.reason
+    got = forward(m, res.state.betas, res.state.pose, res.state.transl)
+    mpjpe = 1000 * np.linalg.norm(got.joints - truth.joints, axis=1).mean()
+    v_err = 1000 * np.linalg.norm(got.vertices - truth.vertices, axis=1).mean()
+    assert abs(np.angle(np.exp(1j * (res.heading_rad - 0.15)))) < 0.15, f"heading {res.heading_rad:.2f} rad, true 0.15"
+    assert mpjpe < 15.0 and v_err < 15.0, f"init MPJPE {mpjpe:.1f} mm, vertex error {v_err:.1f} mm"
+    assert (res.deformation.W > 0).mean() > 0.3, "no first deformation estimate"
+
+
+def test_too_few_points_is_a_typed_failure() -> None:
+    m = synthetic_smpl_like()
+    res = initialize(m, [[]])
+    assert not res.ok and "too few measured points" in res.reason
+
+
+def test_detectors_and_keypoint_heading() -> None:
+    m = synthetic_smpl_like()
+    assert PrescribedPoseDetector().detect(np.zeros((4, 4, 3), np.uint8)) is None
+    j = forward(m, None, prescribed_pose(m, 1.0)).joints
+    pts = {n: j[m.joint_names.index(n)] for n in ("left_hip", "right_hip", "left_shoulder", "right_shoulder")}
+    hk = heading_from_keypoints(pts)
+    assert hk is not None and abs(hk[0] - 1.0) < 0.05, hk
+    from kinemesh_core.camera import kinect_v2_color
+
+    T = camera_ring(1)[0]
+    det = ProjectedJointsDetector(j, m.joint_names, {"c": (kinect_v2_color(), T)}, noise_px=0.0)
+    kp = det.detect(np.zeros((2, 2, 3), np.uint8), "c")
+    assert isinstance(kp, Keypoints2D) and np.all(kp.confidence == 1.0)
+
+
+def test_result_round_trip(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    T, J, K, V = 5, 24, 7, 100
+    rng = np.random.default_rng(0)
+    r = TakeResult(
+        take="take-001", body_model_id="m", joint_names=tuple(f"j{i}" for i in range(J)), rate_hz=60.0,
+        t_master_ns=np.arange(T, dtype=np.int64) * 16_666_667, poses=rng.standard_normal((T, J, 3)),
+        transl=rng.standard_normal((T, 3)), joints=rng.standard_normal((T, J, 3)), nearest_fit=np.arange(T),
+        gap_s=np.zeros(T), betas=np.zeros(10), offsets=np.zeros(V), fit_t_master_ns=np.arange(K, dtype=np.int64),
+        fit_sensor=np.array(["a"] * K), fit_status=np.array(["ok"] * K), fit_rms_mm=np.ones(K),
+        fit_inlier_fraction=np.ones(K), fit_poses=np.zeros((K, J, 3)), fit_transl=np.zeros((K, 3)),
+        summary={"frames_fitted": K},
+    )  # fmt: skip
+    write_result(tmp_path, r)
+    back = read_result(tmp_path, "take-001")
+    assert np.array_equal(back.poses, r.poses) and back.joint_names == r.joint_names and back.summary == r.summary
+    with pytest.raises(ValueError, match="kinemesh process"):
+        read_result(tmp_path, "other")
