@@ -332,3 +332,39 @@ def test_flying_pixels_appear_only_along_depth_edges():
     # noise-free Kinect v1 frame renders at its own resolution
     v1 = FrameRenderer(make_sensor("kinect_v1", seed=1), T, scene).render(None, None, rng=np.random.default_rng(0))
     assert v1.depth_mm.shape == (480, 640) and v1.color_jpeg is not None
+
+
+def test_ir_follows_active_illumination_falloff():
+    """IR amplitude of a face-on floor ~ albedo * cos / range^2: 4x darker at twice the distance."""
+    sensor = make_sensor("ideal", seed=0)
+    K = sensor.depth
+    means = {}
+    for h in (1.0, 2.0):
+        T = look_at([0.0, 0.0, h], [0.0, 0.0, 0.0], up_world=(0.0, 1.0, 0.0))
+        out = FrameRenderer(sensor, T, EMPTY).render(None, None, rng=np.random.default_rng(0), with_color=False)
+        assert out.ir.dtype == np.uint16 and out.depth_mm.dtype == np.uint16 and out.ir.shape == (K.height, K.width)
+        c = out.ir[int(K.cy) - 5 : int(K.cy) + 6, int(K.cx) - 5 : int(K.cx) + 6].astype(np.float64)
+        means[h] = c.mean()
+    expect = sensor.noise.ir_gain * EMPTY.floor_ir_albedo
+    assert abs(means[1.0] / expect - 1) < 0.01, f"face-on floor at 1 m: {means[1.0]:.0f}, model {expect:.0f}"
+    assert abs(means[1.0] / means[2.0] - 4.0) < 0.05, f"1 m / 2 m IR ratio {means[1.0] / means[2.0]:.3f}, expected 4"
+
+
+def test_single_vertex_set_and_body_mask():
+    sensor = make_sensor("kinect_v2", seed=10)
+    T = look_at([0.0, -2.5, 1.2], [0.0, 0.0, 1.0])
+    v, f = sphere([0.0, 0.0, 1.0], 0.3)
+    fr = FrameRenderer(sensor, T, EMPTY)
+    out = fr.render(v, f, rng=np.random.default_rng(0), with_color=False)  # (V, 3): one sub-exposure
+    assert out.color_jpeg is None and out.body_mask is not None and out.depth_true_m is not None
+    K = sensor.depth
+    # body mask = the sphere's projected disc (radius fx * r / sqrt(d^2 - r^2)), within a pixel at its rim
+    T_cw = invert_transform(T)
+    c = apply_transform(T_cw, np.array([[0.0, 0.0, 1.0]]))[0]
+    dist = np.linalg.norm(c)
+    r_px = K.fx * 0.3 / np.sqrt(dist**2 - 0.3**2)
+    area = out.body_mask.sum()
+    assert abs(area / (np.pi * r_px**2) - 1) < 0.1, f"mask area {area} vs disc {np.pi * r_px**2:.0f} px"
+    z_front = dist - 0.3
+    d = out.depth_true_m[out.body_mask]
+    assert d.min() > z_front - 0.01 and d.max() < dist + 0.01
