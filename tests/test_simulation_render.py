@@ -368,3 +368,19 @@ def test_single_vertex_set_and_body_mask():
     z_front = dist - 0.3
     d = out.depth_true_m[out.body_mask]
     assert d.min() > z_front - 0.01 and d.max() < dist + 0.01
+
+
+@pytest.mark.parametrize("scale", [0.5, 0.25])
+def test_windowed_colour_upscale_equals_full_upscale(scale):
+    """The cached-background fast path (integer scale) encodes exactly the image a full upscale gives."""
+    sensor = make_sensor("kinect_v2", seed=11)
+    T = look_at([0.0, -2.5, 1.5], [0.0, 0.0, 0.9])
+    v, f = sphere([0.1, 0.0, 1.0], 0.3)
+    fr = FrameRenderer(sensor, T, StaticScene.from_marker_grid(MarkerGrid()), RenderOptions(color_scale=scale))
+    fast = fr.render(v, f, rng=np.random.default_rng(5)).color_jpeg
+    assert fr._color_static is not None and fr._color_static["k"] == round(1 / scale)
+    fr._color_static["k"] = None  # force the general path: compose the small image, upscale all of it
+    slow = fr.render(v, f, rng=np.random.default_rng(5)).color_jpeg
+    assert fast == slow
+    fr._color_static["k"] = round(1 / scale)
+    assert fr.render(v, f, rng=np.random.default_rng(5)).color_jpeg == fast, "the cached background was restored"
