@@ -31,7 +31,8 @@ class DetectionOptions:
     threshold_fraction: float = 0.5
     min_contrast: float = 2000.0
     min_ratio: float = 4.0
-    min_area_px: int = 3
+    min_area_px: int = 2
+    min_shape_area_px: int = 6
     max_area_px: int = 600
     max_elongation: float = 4.0
     border_margin_px: int = 2
@@ -158,7 +159,8 @@ def detect_blobs(ir: ArrayLike, options: DetectionOptions | None = None) -> Fram
         cov = np.cov(np.stack([px, py]).astype(np.float64)) if area > 2 else np.eye(2)
         ev = np.linalg.eigvalsh(cov + 1e-3 * np.eye(2))
         elongation = float(np.sqrt(ev[1] / ev[0]))
-        if elongation > opts.max_elongation:
+        # Tiny far blobs (a few pixels) have no meaningful shape.
+        if area >= opts.min_shape_area_px and elongation > opts.max_elongation:
             rejected.append((centroid, f"elongated (ratio {elongation:.1f}): not a round marker"))
             continue
         blobs.append(Blob(centroid, area, elongation, float(np.sqrt(area / np.pi))))

@@ -44,7 +44,8 @@ class MatchOptions:
     min_matched_fraction: float = 0.5
     n_candidates: int = 6
     max_ir_range_m: float = 8.0
-    min_predicted_area_px: float = 3.0
+    min_predicted_area_px: float = 2.0
+    full_evidence_area_px: float = 5.0
     candidate_window: float = 8.0
     image_margin_px: float = 6.0
     occlusion_m: float = 0.08
@@ -208,10 +209,13 @@ def match_grid(
             with np.errstate(divide="ignore", invalid="ignore"):
                 cos_inc = np.abs(pc @ nrm) / rng
                 area = np.pi / 4.0 * (intrinsics.fx * grid.marker_diameter_m / z) ** 2 * cos_inc
+            # Small far blobs are missed often: their absence is weak evidence (weight ramps 0 -> 1 with area).
+            lo, hi = opts.min_predicted_area_px, opts.full_evidence_area_px
+            weight = np.clip((np.nan_to_num(area) - lo) / (hi - lo), 0.0, 1.0)
             vis = (
                 (z > intrinsics.min_depth_m)
                 & (z < opts.max_ir_range_m)
-                & (area >= opts.min_predicted_area_px)
+                & (weight > 0)
                 & (uv[..., 0] >= m)
                 & (uv[..., 0] <= intrinsics.width - 1 - m)
                 & (uv[..., 1] >= m)
@@ -224,7 +228,7 @@ def match_grid(
                 bg = background_depth_m[vi, ui]
                 occluded = np.isfinite(bg) & (bg < z - opts.occlusion_m)
                 vis &= ~occluded
-            missing = (vis & ~matched_model).sum(axis=1)
+            missing = np.where(vis & ~matched_model, weight, 0.0).sum(axis=1)
             unexplained = n - hit.sum(axis=1)
             score = (
                 matched_model[:, :n_grid].sum(axis=1)
