@@ -75,10 +75,23 @@ def url(rd: RunningDaemon, path: str) -> str:
     return f"http://127.0.0.1:{rd.port}/api/v1{path}"
 
 
-def record(rd: RunningDaemon, name: str, seconds: float) -> dict[str, object]:
+def wait_frames(rd: RunningDaemon, n: int, timeout_s: float = 20.0) -> None:
+    """Wait until the running capture has ``n`` frames (the machine is shared: time alone is not enough)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        c = rd.daemon.status().capture
+        if c is not None and c.frames_written >= n:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"the capture did not reach {n} frames in {timeout_s} s")
+
+
+def record(rd: RunningDaemon, name: str, seconds: float, min_frames: int = 0) -> dict[str, object]:
     r = httpx.post(url(rd, "/captures/start"), headers=HEADERS, json={"capture": name, "t_master_ns": time.time_ns()})
     assert r.status_code == 200, r.text
     time.sleep(seconds)
+    if min_frames:
+        wait_frames(rd, min_frames)
     r = httpx.post(
         url(rd, "/captures/stop"), headers=HEADERS, json={"capture": name, "t_master_ns": time.time_ns()}, timeout=20
     )
@@ -199,7 +212,7 @@ def test_request_size_is_bounded(daemon: RunningDaemon) -> None:
 
 
 def test_recording_range_download_and_listing(daemon: RunningDaemon) -> None:
-    f = record(daemon, "take-002", 0.8)
+    f = record(daemon, "take-002", 0.5, min_frames=15)
     assert f["state"] == "complete" and f["frames_written"] >= 15, f
     lst = httpx.get(url(daemon, "/captures"), headers=HEADERS).json()["captures"]
     assert [c["capture"] for c in lst] == ["take-002"] and lst[0]["sha256"] == f["sha256"]
@@ -237,7 +250,7 @@ def test_start_refused_when_disk_nearly_full(daemon: RunningDaemon, disk: FakeDi
 def test_capture_stops_cleanly_when_disk_fills(daemon: RunningDaemon, disk: FakeDisk) -> None:
     r = httpx.post(url(daemon, "/captures/start"), headers=HEADERS, json={"capture": "full", "t_master_ns": 1})
     assert r.status_code == 200
-    time.sleep(0.8)
+    wait_frames(daemon, 10)
     disk.free = 10 << 20  # below the 50 MiB reserve: the daemon must stop on its own
     end = time.monotonic() + 5
     while daemon.daemon.status().capture is not None and time.monotonic() < end:
@@ -395,7 +408,7 @@ def test_playback_backend_replays_a_session(daemon: RunningDaemon, tmp_path: Pat
         end = time.monotonic() + 5
         while rd.daemon.status().state.value != "idle" and time.monotonic() < end:
             time.sleep(0.05)
-        f = record(rd, "replay", 0.8)
+        f = record(rd, "replay", 0.5, min_frames=15)
         assert f["frames_written"] >= 15, f
         frames = list(iter_frames(tmp_path / "pb" / "captures" / "replay" / "cam0.mcap"))
         originals = {fr.depth_mm.tobytes() for fr in iter_frames(src)}

@@ -357,11 +357,15 @@ class Daemon:
             if self._recorder is not rec:  # already finished by someone else
                 m = read_meta(rec.meta_path)
                 return m.to_file() if m else rec.meta.to_file()
+            self._stop_at_sensor_ns = -1  # no more frames; the capture stays current until its file is final
+        # Idempotent: a second caller (stop request racing a disk-full stop) waits and gets the same file.
+        f = rec.finish(t_master_stop_ns=t_master_stop_ns, clock_model=clock_model)
+        with self._lock:
+            if self._recorder is not rec:
+                return f
             self._recorder = None
             self._stop_at_sensor_ns = None
             self._state = DaemonState.idle if not self._error else DaemonState.error
-        f = rec.finish(t_master_stop_ns=t_master_stop_ns, clock_model=clock_model)
-        with self._lock:
             self._dropped_closed += rec.dropped
             self._last_stop_reason = f.reason or reason or f"capture {f.capture} {f.state}"
         log.info("capture %s %s: %d frames, %s", f.capture, f.state, f.frames_written, f.reason)
@@ -382,7 +386,8 @@ class Daemon:
                 return CaptureStopResponse(capture=req.capture, file=m.to_file())
             now = self.clock.now_ns()
             stop_at = req.stop_at_sensor_ns if req.stop_at_sensor_ns is not None else now
-            self._stop_at_sensor_ns = stop_at
+            if self._stop_at_sensor_ns is None:  # not already finishing (e.g. a disk-full stop)
+                self._stop_at_sensor_ns = stop_at
         wait_s = min(max(0.0, (stop_at - now) / 1e9), self.config.max_stop_wait_s)
         if wait_s > 0:
             time.sleep(wait_s)

@@ -177,6 +177,8 @@ class CaptureRecorder:
         self.min_free_bytes = int(min_free_bytes)
         self.dropped = 0
         self.flush_every = 6  # 0.2 s at 30 Hz: what a kill can lose
+        self._finish_lock = threading.Lock()
+        self._result: CaptureFile | None = None
         self._q: queue.Queue[tuple[str, Any] | None] = queue.Queue(maxsize=queue_frames)
         self._on_stopped = on_stopped
         self._stop_reason = ""
@@ -277,7 +279,14 @@ class CaptureRecorder:
                 self._fail(f"writing failed ({exc}); {index} frames were recorded and kept")
 
     def finish(self, *, t_master_stop_ns: int | None, clock_model: ClockModel | None = None) -> CaptureFile:
-        """Drain the queue, close the file, hash it and write the final metadata."""
+        """Drain the queue, close the file, hash it and write the final metadata (once; later calls wait for and
+        return the same result)."""
+        with self._finish_lock:
+            if self._result is None:
+                self._result = self._finish(t_master_stop_ns, clock_model)
+            return self._result
+
+    def _finish(self, t_master_stop_ns: int | None, clock_model: ClockModel | None) -> CaptureFile:
         self._q.put(None)
         self._thread.join()
         try:

@@ -69,7 +69,7 @@ class AssembledCapture:
 class CaptureController:
     """Start/stop captures on every usable daemon of a :class:`SensorManager` and pull them."""
 
-    def __init__(self, manager: SensorManager, *, lead_s: float = 0.3, transfers: TransferManager | None = None):
+    def __init__(self, manager: SensorManager, *, lead_s: float = 0.5, transfers: TransferManager | None = None):
         self.manager = manager
         self.lead_s = lead_s
         self.transfers = transfers or TransferManager()
@@ -95,11 +95,16 @@ class CaptureController:
                 clock_drift_ppm=None if model is None else model.drift_ppm,
             )
             try:
-                await link.client.start_capture(req)
+                resp = await link.client.start_capture(req)
             except DaemonCallError as exc:
                 return SensorOutcome(link.sensor_id, False, exc.message)
             link.set_state("recording")
-            return SensorOutcome(link.sensor_id, True)
+            msg = ""
+            if req.start_at_sensor_ns is not None and resp.start_at_sensor_ns > req.start_at_sensor_ns:
+                late_ms = (resp.start_at_sensor_ns - req.start_at_sensor_ns) / 1e6
+                msg = f"the start request arrived {late_ms:.0f} ms after the common start time: started on receipt"
+                log.warning("%s: %s", link.sensor_id, msg)
+            return SensorOutcome(link.sensor_id, True, msg)
 
         res = await asyncio.gather(*(one(link) for link in self._usable(sensors)))
         return CaptureOutcome(capture, t_start, tuple(res))
