@@ -114,7 +114,7 @@ def encode_frame_parts(
     return [header, depth_b, ir_b, col_b]
 
 
-def decode_frame(data: bytes) -> tuple[int, int, np.ndarray, np.ndarray | None, bytes | None]:
+def decode_frame(data: bytes | memoryview) -> tuple[int, int, np.ndarray, np.ndarray | None, bytes | None]:
     """Parse a frame message into (frame_index, t_sensor_ns, depth (H, W) uint16, IR or None, JPEG or None).
 
     The arrays are read-only views of ``data`` (no copy).
@@ -141,7 +141,7 @@ def decode_frame(data: bytes) -> tuple[int, int, np.ndarray, np.ndarray | None, 
     return int(fi), int(ts), depth, ir, color
 
 
-def peek_frame_header(data: bytes) -> tuple[int, int]:
+def peek_frame_header(data: bytes | memoryview) -> tuple[int, int]:
     """(frame_index, t_sensor_ns) of a frame message without decoding its images."""
     if len(data) < FRAME_HEADER.size or data[:4] != FRAME_MAGIC:
         raise FormatError("not a kinemesh frame message")
@@ -155,7 +155,7 @@ def encode_clock_exchange(ex: ClockExchange) -> bytes:
     )
 
 
-def decode_clock_exchange(data: bytes) -> ClockExchange:
+def decode_clock_exchange(data: bytes | memoryview) -> ClockExchange:
     if len(data) < CLOCK_HEADER.size or data[:4] != CLOCK_MAGIC:
         raise FormatError(f"clock exchange message of {len(data)} bytes is malformed")
     _, _, _, t1, t2, t3, t4 = CLOCK_HEADER.unpack_from(data, 0)

@@ -18,13 +18,13 @@ import zlib
 from collections.abc import Generator, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
-from mcap.records import Attachment, AttachmentIndex, Channel, Chunk, Footer, Header, Message, Metadata
-from mcap.stream_reader import breakup_chunk
+from mcap.records import Attachment, AttachmentIndex, Channel, Footer, Header, Message, Metadata
 
 from kinemesh_core.clock import ClockExchange, ClockModel
 from kinemesh_core.recording import _format as F
@@ -34,6 +34,32 @@ log = logging.getLogger(__name__)
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _RECORD_HEAD = struct.Struct("<BQ")
+_CHUNK_FIXED = struct.Struct("<QQQII")  # start time, end time, uncompressed size, crc, compression name length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+class _Msg(NamedTuple):
+    """A message as the scanner yields it; ``data`` is a zero-copy view into the decompressed chunk."""
+
+    channel_id: int
+    log_time: int
+    data: memoryview | bytes
+
+
+def _decompress(name: str, payload: memoryview, size: int) -> bytes | memoryview:
+    if name == "lz4":
+        import lz4.frame
+
+        return bytes(lz4.frame.decompress(payload))
+    if name == "zstd":
+        import zstandard
+
+        return bytes(zstandard.ZstdDecompressor().decompress(payload, max_output_size=size))
+    if name == "":
+        return payload
+    raise ValueError(f"unsupported chunk compression {name!r}")
+
+
 _MAX_RECORD = 1 << 32  # a larger record length means the bytes are garbage
 
 
@@ -57,7 +83,7 @@ def _human_bytes(n: int) -> str:
 
 
 class _Scanner:
-    """Yield ``(topic, Message)`` of a kinemesh MCAP file in file order; damage is recorded in ``state``."""
+    """Yield ``(topic, _Msg)`` of a kinemesh MCAP file in file order; damage is recorded in ``state``."""
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
         p = Path(path)
@@ -71,7 +97,7 @@ class _Scanner:
     def _where(self, offset: int) -> str:
         return f"at byte {offset} of {self.state.size}"
 
-    def messages(self) -> Generator[tuple[str, Message], None, None]:
+    def messages(self) -> Generator[tuple[str, _Msg], None, None]:
         st = self.state
         with open(self.path, "rb") as f:
             magic = f.read(8)
@@ -125,14 +151,14 @@ class _Scanner:
 
     def _small_record(
         self, opcode: int, body: bytes, length: int, f: io.BufferedReader
-    ) -> tuple[str, Message] | str | None:
+    ) -> tuple[str, _Msg] | str | None:
         """Parse one record outside a chunk; returns a message to yield, ``"end"`` after the footer, or None."""
         st = self.state
         stream = ReadDataStream(io.BytesIO(body))
         if opcode == Opcode.MESSAGE:
-            msg = Message.read(stream, length)
-            topic = st.channels.get(msg.channel_id)
-            return None if topic is None else (topic, msg)
+            m = Message.read(stream, length)
+            topic = st.channels.get(m.channel_id)
+            return None if topic is None else (topic, _Msg(m.channel_id, m.log_time, m.data))
         if opcode == Opcode.CHANNEL:
             ch = Channel.read(stream)
             st.channels[ch.id] = ch.topic
@@ -182,11 +208,11 @@ class _Scanner:
                 f"{self.path.name} is truncated {self._where(offset)} {what} ({_human_bytes(lost)} unreadable)"
             )
 
-    def _chunk(self, body: bytes, offset: int) -> Iterator[tuple[str, Message]]:
+    def _chunk(self, body: bytes, offset: int) -> Iterator[tuple[str, _Msg]]:
+        """Messages of one chunk record; a chunk that fails any check is skipped whole and reported."""
         st = self.state
         try:
-            chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
-            records = breakup_chunk(chunk, validate_crc=True)
+            out = self._parse_chunk(memoryview(body))
         except Exception as exc:  # CRC mismatch, bad lz4/zstd stream, malformed records
             st.corrupt_chunks += 1
             st.problems.append(
@@ -194,19 +220,44 @@ class _Scanner:
                 "its frames were skipped"
             )
             return
-        if chunk.uncompressed_crc == 0:
-            # CRCs disabled by the writer: still check what we can below (message decoding).
-            pass
-        for rec in records:
-            if isinstance(rec, Channel):
-                st.channels[rec.id] = rec.topic
-            elif isinstance(rec, Message):
-                topic = st.channels.get(rec.channel_id)
+        yield from out
+
+    def _parse_chunk(self, mv: memoryview) -> list[tuple[str, _Msg]]:
+        _t0, _t1, usize, crc, name_len = _CHUNK_FIXED.unpack_from(mv, 0)
+        p = _CHUNK_FIXED.size
+        name = bytes(mv[p : p + name_len]).decode()
+        p += name_len
+        (dlen,) = struct.unpack_from("<Q", mv, p)
+        p += 8
+        if p + dlen > len(mv):
+            raise ValueError(f"chunk payload of {dlen} bytes overruns its record")
+        raw = _decompress(name, mv[p : p + dlen], usize)
+        if len(raw) != usize:
+            raise ValueError(f"chunk decompressed to {len(raw)} bytes, its header says {usize}")
+        if crc != 0 and zlib.crc32(raw) != crc:
+            raise ValueError("chunk CRC mismatch")
+        rv = memoryview(raw)
+        out: list[tuple[str, _Msg]] = []
+        pos, n = 0, len(rv)
+        channels = self.state.channels
+        while pos < n:
+            op, ln = _RECORD_HEAD.unpack_from(rv, pos)
+            end = pos + 9 + ln
+            if end > n:
+                raise ValueError("a record overruns its chunk")
+            if op == Opcode.MESSAGE:
+                ch, _seq, log_time, _pub = _MESSAGE_HEAD.unpack_from(rv, pos + 9)
+                topic = channels.get(ch)
                 if topic is not None:
-                    yield topic, rec
+                    out.append((topic, _Msg(ch, log_time, rv[pos + 9 + _MESSAGE_HEAD.size : end])))
+            elif op == Opcode.CHANNEL:
+                c = Channel.read(ReadDataStream(io.BytesIO(bytes(rv[pos + 9 : end]))))
+                channels[c.id] = c.topic
+            pos = end
+        return out
 
 
-def _frame_from(msg: Message, sensor_id: str, capture: str) -> Frame:
+def _frame_from(msg: _Msg, sensor_id: str, capture: str) -> Frame:
     fi, ts, depth, ir, color = F.decode_frame(msg.data)
     return Frame(sensor_id, capture, fi, ts, depth, ir, color)
 
@@ -267,7 +318,7 @@ def _scan_clock(path: str | os.PathLike[str]) -> tuple[list[ClockExchange], list
                 continue
         elif topic == F.TOPIC_CLOCK_MODEL:
             try:
-                models.append(ClockModel.from_dict(json.loads(msg.data)))
+                models.append(ClockModel.from_dict(json.loads(bytes(msg.data))))
             except (ValueError, TypeError):
                 continue
     return exchanges, models
@@ -497,5 +548,5 @@ def read_recording(path: str | os.PathLike[str]) -> RecordingContents:
         elif topic == F.TOPIC_CLOCK_EXCHANGE:
             exchanges.append(F.decode_clock_exchange(msg.data))
         elif topic == F.TOPIC_CLOCK_MODEL:
-            models.append(ClockModel.from_dict(json.loads(msg.data)))
+            models.append(ClockModel.from_dict(json.loads(bytes(msg.data))))
     return RecordingContents(tuple(frames), tuple(exchanges), tuple(models), check_recording(path, verify=False))
