@@ -81,6 +81,14 @@ def test_minimal_scenario_defaults() -> None:
         ("captures.takes", [], "captures.takes", "non-empty list"),
         ("marker_grid", {"spacing_m": 0.5, "rows": 1}, "marker_grid", "at least 2 rows"),
         ("seeed", 1, "seeed", "unknown key"),
+        (
+            "captures.takes.0.motions",
+            [{"name": "squat", "params": {"depht": 0.5}}],
+            "captures.takes[0].motions[0].params.depht",
+            "motion 'squat' has no such parameter",
+        ),
+        ("captures.takes.0.motions", ["moonwalk"], "captures.takes[0].motions[0].name", "unknown motion 'moonwalk'"),
+        ("captures.init.pose", "x_pose", "captures.init.pose", "expected one of a_pose, t_pose"),
     ],
 )
 def test_bad_fields_name_the_path(path: str, value: Any, field: str, expect: str) -> None:

@@ -75,6 +75,9 @@ def test_shipped_rigs_see_markers_and_body(path: Path) -> None:
     body = SimBody.from_scenario(replace(sc, subject=subject), synthetic_smpl_like())
     standing = body.surface(*body.state(body.static_motion("a_pose", 1.0), np.zeros(1)))[0]
     assert standing[:, 2].max() > 1.5, standing[:, 2].max()
+    for i, take in enumerate(sc.takes):  # every take's motions build and play for the whole take
+        poses, transl = body.state(body.take_motion(sc, i), np.linspace(0.0, take.duration_s, 20))
+        assert np.all(np.isfinite(poses)) and transl[:, 2].min() > 0.3, transl[:, 2].min()
     cov = rig_coverage(build_rig(sc), sc.marker_grid.all_points_world(), standing)
     assert len(cov) == sc.sensors.count
     for c in cov:

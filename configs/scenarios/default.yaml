@@ -29,7 +29,7 @@ captures:
     - name: take-001
       duration_s: 5.0
       motions:
-        - {name: squat, duration_s: 2.5, params: {depth: 0.8}}
+        - {name: squat, duration_s: 2.4, params: {repetitions: 2, depth: 0.8}}
         - {name: countermovement_jump}
 marker_grid: {spacing_m: 0.5, rows: 7, cols: 7, marker_diameter_m: 0.04, axis_x_count: 3, axis_y_count: 2}
 network: {interval_s: 0.5, base_delay_ms: 0.15, jitter_ms: 0.5, asymmetry_ms: 0.0}

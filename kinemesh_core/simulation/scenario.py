@@ -533,7 +533,7 @@ def _parse_subject(n: _Node) -> SubjectConfig:
 
 def _parse_motion(v: Any, path: str) -> MotionSpec:
     if isinstance(v, str):
-        return MotionSpec(name=v)
+        v = {"name": v}
     n = _Node(v, path)
     name = n.string("name", None)
     params = n.raw("params")
