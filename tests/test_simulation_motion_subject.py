@@ -113,6 +113,12 @@ def test_subject_from_phenotype(model, default_model):
     h_tall = np.ptp(forward(default_model, tall.betas).vertices[:, 1])
     h_short = np.ptp(forward(default_model, short.betas).vertices[:, 1])
     assert h_tall > h_short + 0.1, f"heights {h_tall:.3f} vs {h_short:.3f} m"
+    # Same height setting: anny's male body (gender 0) is the taller one.
+    man = subject_from_phenotype(default_model, {"gender": "male", "height": 0.5})
+    woman = subject_from_phenotype(default_model, {"gender": "female", "height": 0.5})
+    h_man = np.ptp(forward(default_model, man.betas).vertices[:, 1])
+    h_woman = np.ptp(forward(default_model, woman.betas).vertices[:, 1])
+    assert h_man > h_woman + 0.05, f"male {h_man:.3f} m should be taller than female {h_woman:.3f} m"
     with pytest.raises(ValueError, match="unknown phenotype"):
         subject_from_phenotype(default_model, {"shoe_size": 0.5})
     with pytest.raises(ValueError, match=r"\[0, 1\]"):

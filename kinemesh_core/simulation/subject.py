@@ -171,7 +171,8 @@ class Subject:
             raise ValueError(f"Subject.clothing must be a ClothingSpec, got {type(self.clothing).__name__}")
 
 
-_GENDER_WORDS = {"female": 0.0, "woman": 0.0, "male": 1.0, "man": 1.0}
+# anny encodes gender as 0 = male, 1 = female (measured: gender 0 is 1.90 m tall, gender 1 is 1.76 m).
+_GENDER_WORDS = {"male": 0.0, "man": 0.0, "female": 1.0, "woman": 1.0}
 
 
 def subject_from_phenotype(
