@@ -305,7 +305,9 @@ class FrameRenderer:
         self._static_sigma = axial_sigma_m(noise, st["z"], theta).astype(np.float32)
         self._coverage = self._marker_coverage(cam, st["geom"])
         self._marker_ir = self._marker_radiance().astype(np.float32)
-        self._marker_idx = np.flatnonzero(self._coverage > 0.3)
+        # ToF pixels that a marker covers, or that its bloom saturates, carry unreliable depth
+        saturated = self._marker_ir + self._static_ir >= noise.ir_saturation
+        self._marker_idx = np.flatnonzero((self._coverage > 0.3) | saturated)
         self._cos_max = np.float32(np.cos(np.radians(noise.max_incidence_deg)))
         self._color_cam = _scaled(sensor.color, self.options.color_scale)
         self._color_static: dict[str, Any] | None = None  # built on the first colour frame
