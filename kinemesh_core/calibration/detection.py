@@ -106,12 +106,11 @@ def detect_blobs(ir: ArrayLike, options: DetectionOptions | None = None) -> Fram
         raise ValueError(f"ir must be a non-empty (H, W) image, got shape {img.shape}")
     background = float(np.median(img))
     peak = float(img.max())
-    # Retro-reflectors return ~100x what the diffuse floor does: a marker must stand well above the
-    # brightest floor (the 99th percentile), not merely above the median (a bright illumination hot spot).
-    bright_floor = float(np.percentile(img, 99.0))
-    if peak - background < opts.min_contrast or peak < opts.min_ratio * max(bright_floor, 1.0):
+    # Retro-reflectors return ~100x what the diffuse floor does: a marker must stand well above the floor,
+    # and each blob well above its own surroundings (a bright illumination hot spot on the floor is not).
+    if peak - background < opts.min_contrast or peak < opts.min_ratio * max(background, 1.0):
         return FrameDetections((), (), background, peak)
-    threshold = max(background + opts.threshold_fraction * (peak - background), opts.min_ratio * bright_floor)
+    threshold = max(background + opts.threshold_fraction * (peak - background), opts.min_ratio * background)
     labels, n = ndimage.label(img > threshold)
     if n == 0:
         return FrameDetections((), (), background, peak)
