@@ -14,6 +14,8 @@
   point. Per-marker RMSE over the sequence; markers flagged as hands/feet are excluded; the summary is the
   median over markers. :func:`marker_rmse_histogram_png` draws the per-marker histogram in cm (Fig. 6 of
   the paper).
+* :func:`tracking_errors` — all of the above for one simulated take against ``truth/``, predictions evaluated
+  at truth times.
 * :func:`sample_at_times` — linear interpolation of a time series at query times (evaluate predictions or
   dense truth at common times), with a validity mask outside the source span.
 
@@ -25,6 +27,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -36,6 +39,7 @@ __all__ = [
     "MarkerAttachment",
     "MarkerRmse",
     "SurfaceError",
+    "TrackingErrors",
     "attach_markers",
     "calibration_errors",
     "follow_markers",
@@ -46,6 +50,7 @@ __all__ = [
     "point_to_mesh_distance",
     "sample_at_times",
     "surface_error",
+    "tracking_errors",
 ]
 
 Array = NDArray[np.float64]
@@ -459,3 +464,113 @@ def sample_at_times(
         out = (1.0 - w) * v[i] + w * v[i + 1]
     out[~ok] = np.nan
     return out, ok
+
+
+# --------------------------------------------------------------------------------------------- tracking vs truth
+
+
+@dataclass(frozen=True)
+class TrackingErrors:
+    """Tracking result of one take against the simulator's truth (``kinemesh evaluate``'s ``tracking``).
+
+    ``mpjpe_mm`` over the truth's regular-rate samples inside the prediction span; ``per_joint_mm`` (J,);
+    ``surface`` / ``markers`` None (and the summary numbers NaN) when no vertices were given or truth has none.
+    """
+
+    mpjpe_mm: float
+    per_joint_mm: Array
+    surface: SurfaceError | None
+    markers: MarkerRmse | None
+    frames_evaluated: int
+    span_s: tuple[float, float]
+
+    @property
+    def surface_error_mm_mean(self) -> float:
+        return float("nan") if self.surface is None else self.surface.mean_mm
+
+    @property
+    def marker_rmse_mm_median(self) -> float:
+        return float("nan") if self.markers is None else self.markers.median_mm
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "mpjpe_mm": self.mpjpe_mm,
+            "marker_rmse_mm_median": self.marker_rmse_mm_median,
+            "surface_error_mm_mean": self.surface_error_mm_mean,
+            "frames_evaluated": self.frames_evaluated,
+        }
+
+
+def tracking_errors(
+    truth: Any,
+    take: str,
+    pred_t_master_ns: ArrayLike,
+    pred_joints: ArrayLike,
+    *,
+    pred_vertices: ArrayLike | None = None,
+    pred_faces: ArrayLike | None = None,
+    marker_rate_hz: float = 60.0,
+    max_surface_frames: int = 120,
+) -> TrackingErrors:
+    """Compare a tracked sequence with the truth of ``take`` (a :class:`~kinemesh_core.simulation.truth.Truth`).
+
+    Predictions are evaluated **at truth times**: each truth sample inside ``[pred_t[0], pred_t[-1]]`` gets the
+    prediction linearly interpolated there (:func:`sample_at_times`).
+
+    Parameters
+    ----------
+    truth : ``read_truth(session)``.
+    take : capture name.
+    pred_t_master_ns : (P,) increasing master-clock times of the predictions.
+    pred_joints : (P, J, 3) joints in the world frame, the truth model's joint order.
+    pred_vertices, pred_faces : (P, V, 3) fitted (deformed) surface and its (F, 3) faces, for the surface
+        error (true clothed surface -> predicted mesh, :func:`surface_error`) and the MHAD marker RMSE.
+    marker_rate_hz : the 480 Hz truth markers are subsampled to about this rate for the marker RMSE.
+    max_surface_frames : at most this many (evenly spaced) truth surface frames for the surface error.
+    """
+    ct = truth.capture(take)
+    tp = truth.master_ns_to_s(np.asarray(pred_t_master_ns, dtype=np.int64))
+    pj = np.asarray(pred_joints, dtype=np.float64)
+    if tp.ndim != 1 or tp.size < 2 or pj.shape[0] != tp.size:
+        raise ValueError(f"tracking_errors: need (P >= 2,) times and (P, J, 3) joints, got {tp.shape} and {pj.shape}")
+    if ct.t_s.size == 0:
+        raise ValueError(f"tracking_errors: capture {take!r} has no person in view (no truth poses)")
+    if pj.shape[1:] != ct.joints.shape[1:]:
+        raise ValueError(f"tracking_errors: predicted joints {pj.shape[1:]} vs truth joints {ct.joints.shape[1:]}")
+    sel = (ct.t_s >= tp[0]) & (ct.t_s <= tp[-1])
+    if not sel.any():
+        raise ValueError(
+            f"tracking_errors: predictions span [{tp[0]:.3f}, {tp[-1]:.3f}] s, truth [{ct.t_s[0]:.3f}, "
+            f"{ct.t_s[-1]:.3f}] s: no overlap (are the times master-clock ns?)"
+        )
+    pj_at, _ = sample_at_times(tp, pj, ct.t_s[sel])
+    per = per_joint_error_mm(pj_at, ct.joints[sel])
+    surface = None
+    markers = None
+    if pred_vertices is not None:
+        if pred_faces is None:
+            raise ValueError("tracking_errors: pred_vertices need pred_faces")
+        pv = np.asarray(pred_vertices, dtype=np.float64)
+        if pv.ndim != 3 or pv.shape[0] != tp.size:
+            raise ValueError(f"tracking_errors: pred_vertices must be (P={tp.size}, V, 3), got {pv.shape}")
+        vsel = np.flatnonzero((ct.vertex_t_s >= tp[0]) & (ct.vertex_t_s <= tp[-1]))
+        if vsel.size:
+            vsel = vsel[np.unique(np.linspace(0, vsel.size - 1, min(vsel.size, max_surface_frames)).astype(int))]
+            pv_at, _ = sample_at_times(tp, pv, ct.vertex_t_s[vsel])
+            surface = surface_error(pv_at, pred_faces, ct.vertices[vsel].astype(np.float64))
+        mk = ct.markers
+        if mk is not None:
+            msel = np.flatnonzero((mk.t_s >= tp[0]) & (mk.t_s <= tp[-1]))
+            step = max(1, round((1.0 / marker_rate_hz) / np.median(np.diff(mk.t_s)))) if mk.t_s.size > 1 else 1
+            msel = msel[::step]
+            if msel.size:
+                pv_m, _ = sample_at_times(tp, pv, mk.t_s[msel])
+                markers = marker_rmse(pv_m, pred_faces, mk.positions[msel], exclude=mk.extremity, names=mk.names)
+    return TrackingErrors(
+        mpjpe_mm=float(np.mean(per)),
+        per_joint_mm=per.mean(axis=0),
+        surface=surface,
+        markers=markers,
+        frames_evaluated=int(sel.sum()),
+        span_s=(float(tp[0]), float(tp[-1])),
+    )

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from kinemesh_core.evaluation import marker_rmse, point_to_mesh_distance
+from kinemesh_core.evaluation import marker_rmse, point_to_mesh_distance, tracking_errors
 from kinemesh_core.recording import open_session
 from kinemesh_core.simulation.render import FrameRenderer, StaticScene
 from kinemesh_core.simulation.scenario import load_scenario, parse_scenario
@@ -196,3 +196,25 @@ def test_refuses_non_empty_folder(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="not empty"):
         simulate_session(parse_scenario(TINY), tmp_path, workers=0)
     assert (tmp_path / "x").read_text(encoding="utf-8") == "keep me"
+
+
+def test_tracking_errors_against_truth(tiny_session: tuple[Path, SimulationSummary]) -> None:
+    out, _ = tiny_session
+    truth = read_truth(out)
+    take = truth.capture("take-001")
+    fr = take.frames
+    assert fr is not None and fr.vertices is not None
+    # "Predictions" = the truth at the rendered frames' times (~60 Hz over both sensors): only the linear
+    # interpolation to the 120 Hz truth times separates them.
+    keep = np.concatenate([[True], np.diff(fr.t_master_ns) > 0])
+    t, joints, verts = fr.t_master_ns[keep], fr.joints[keep], fr.vertices[keep].astype(np.float64)
+    res = tracking_errors(truth, "take-001", t, joints, pred_vertices=verts, pred_faces=truth.faces)
+    assert res.mpjpe_mm < 3.0, res.mpjpe_mm
+    assert res.surface is not None and res.surface_error_mm_mean < 3.0, res.surface
+    assert res.markers is not None and res.marker_rmse_mm_median < 3.0, res.markers.median_mm
+    assert res.frames_evaluated >= 50
+    shifted = tracking_errors(truth, "take-001", t, joints + np.array([0.0, 0.0, 0.02]))
+    assert shifted.mpjpe_mm == pytest.approx(20.0, abs=3.0), shifted.mpjpe_mm
+    assert set(res.to_dict()) >= {"mpjpe_mm", "marker_rmse_mm_median", "surface_error_mm_mean"}
+    with pytest.raises(ValueError, match="no overlap"):
+        tracking_errors(truth, "take-001", t + 10**11, joints)

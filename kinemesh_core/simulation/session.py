@@ -402,9 +402,13 @@ class SimBody:
         return forward_batch(self.clothed, self.betas, poses, transl)[0]
 
     def joints(self, poses: F64, transl: F64) -> F64:
-        from kinemesh_core.body_model import forward_batch
+        """Joints (T, J, 3) of the bare model: the kinematic chain only (no skinning of vertices)."""
+        from kinemesh_core.body_model import global_transforms, rest_joints
 
-        return forward_batch(self.model, self.betas, poses, transl)[1]
+        if len(poses) == 0:
+            return np.zeros((0, self.model.n_joints, 3))
+        G = global_transforms(self.model.parents, rotvec_to_matrix(poses), rest_joints(self.model, self.betas))
+        return np.asarray(G[..., :3, 3] + np.asarray(transl)[:, None, :])
 
 
 def clothing_offsets_for(model: Any, betas: F64, clothing: dict[str, float]) -> F64:
