@@ -29,8 +29,15 @@ def _log_crash(job_id: int, fut: Future[None]) -> None:
 
 
 class JobRunner:
-    def __init__(self, store: Store, *, workers: int = 1) -> None:
+    """Runs jobs locally as subprocesses, or on a Dask cluster when ``scheduler`` is an address.
+
+    On a cluster the job runs in a worker process through :func:`app.batch.run_cli` (the same command, the
+    session folder must be on a filesystem the workers share); progress then jumps from 0 to done.
+    """
+
+    def __init__(self, store: Store, *, workers: int = 1, scheduler: str | None = None) -> None:
         self.store = store
+        self.scheduler = scheduler
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="studio-job")
         self._procs: dict[int, subprocess.Popen[bytes]] = {}
         self._lock = threading.Lock()
@@ -47,6 +54,9 @@ class JobRunner:
         if self._closed:
             return
         self.store.update_job(job_id, state="running", progress=0.0, message="started")
+        if self.scheduler:
+            self._run_on_cluster(job_id, argv)
+            return
         cmd = [sys.executable, "-m", "app.cli", *argv, "--json"]
         log.info("job %d: %s", job_id, " ".join(cmd[2:]))
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -86,6 +96,30 @@ class JobRunner:
         if rc < 0:
             reason = "stopped: the studio was shut down while this job ran; start it again"
         self.store.update_job(job_id, state="failed", message=reason[-500:], result=result)
+
+    def _run_on_cluster(self, job_id: int, argv: list[str]) -> None:
+        from distributed import Client
+
+        from app.batch import run_cli
+
+        try:
+            with Client(self.scheduler, timeout=10) as client:
+                rc, out, err = client.submit(run_cli, [*argv, "--json"], pure=False).result()
+        except Exception as exc:
+            self.store.update_job(
+                job_id, state="failed", message=f"the cluster at {self.scheduler} failed: {exc}"[:500]
+            )
+            return
+        try:
+            parsed = json.loads(out or "{}")
+        except json.JSONDecodeError:
+            parsed = {}
+        result = parsed if isinstance(parsed, dict) else {"value": parsed}
+        if rc == 0:
+            self.store.update_job(job_id, state="done", progress=1.0, message="finished on the cluster", result=result)
+        else:
+            lines = [ln for ln in err.splitlines() if ln.strip() and "%|" not in ln]
+            self.store.update_job(job_id, state="failed", message=(lines[-1] if lines else f"exit status {rc}")[-500:])
 
     def shutdown(self) -> None:
         self._closed = True

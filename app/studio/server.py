@@ -53,7 +53,7 @@ def create_app(settings: StudioSettings, *, setup_token: str | None = None, prev
         log.warning("%d job(s) were interrupted by the last shutdown and are marked failed", interrupted)
     rig = settings.rig or RigConfig.model_construct(sensors=())
     manager = SensorManager(rig, poll_interval_s=settings.poll_interval_s, sync_interval_s=settings.sync_interval_s)
-    jobs = JobRunner(store, workers=settings.job_workers)
+    jobs = JobRunner(store, workers=settings.job_workers, scheduler=settings.dask_scheduler)
 
     previews = PreviewRelay(rig.sensors) if preview_relay else None
 

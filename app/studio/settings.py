@@ -40,6 +40,7 @@ class StudioSettings(BaseSettings):
     sync_interval_s: float = Field(default=0.05, gt=0)
     max_request_bytes: int = Field(default=1 << 20, gt=0)
     job_workers: int = Field(default=1, ge=1, le=16)
+    dask_scheduler: str | None = None  # run pipeline jobs on this Dask cluster instead of locally
 
     @property
     def database_path(self) -> Path:
