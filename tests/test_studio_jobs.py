@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -12,7 +13,7 @@ from app.studio.store import Store
 from tests._take_fixtures import make_processed_take
 
 
-def _wait(store: Store, job_id: int, timeout_s: float = 120.0) -> dict:  # type: ignore[type-arg]
+def _wait(store: Store, job_id: int, timeout_s: float = 120.0) -> dict[str, Any]:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         job = store.get_job(job_id)
