@@ -1,6 +1,6 @@
 """Write/read throughput of the recording format with full-size Kinect v2 frames.
 
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/recording_throughput.py [--frames 90] [--no-color]
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/recording_throughput.py [--frames 90] [--no-color] [--repeat 3]
 
 Frames: 512x424 depth (a floor plane and a body-sized blob with 1-3 mm noise and 3 % invalid pixels, like a
 Kinect v2 frame), 512x424 IR, and a 1920x1080 JPEG (quality 90) of a textured image. Prints one JSON line
@@ -55,31 +55,37 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=90)
     ap.add_argument("--no-color", action="store_true")
+    ap.add_argument("--repeat", type=int, default=3, help="best of N runs per codec")
     args = ap.parse_args()
     frames = synthetic_frames(args.frames, not args.no_color)
     raw = sum(f.depth_mm.nbytes + (f.ir.nbytes if f.ir is not None else 0) + len(f.color_jpeg or b"") for f in frames)
     with tempfile.TemporaryDirectory() as d:
         for codec in ("lz4", "zstd", "none"):
-            p = Path(d) / f"{codec}.mcap"
-            t = time.perf_counter()
-            c = time.process_time()
-            with RecordingWriter(p, sensor_id="k1", capture="take-001", compression=codec) as w:  # type: ignore[arg-type]
-                for f in frames:
-                    w.write_frame(f)
-            t_write = time.perf_counter() - t
-            c_write = time.process_time() - c
-            t = time.perf_counter()
-            c = time.process_time()
-            n = 0
-            for f in iter_frames(p):
-                n += int(f.depth_mm[0, 0] >= 0)
-            t_read = time.perf_counter() - t
-            c_read = time.process_time() - c
-            t = time.perf_counter()
-            rep = check_recording(p, verify=True)
-            t_check = time.perf_counter() - t
-            assert n == len(frames) and rep.ok
-            size = p.stat().st_size
+            best: dict[str, float] = {}
+            for rep in range(args.repeat):  # best of N: the machine is shared
+                p = Path(d) / f"{codec}-{rep}.mcap"
+                t = time.perf_counter()
+                c = time.process_time()
+                with RecordingWriter(p, sensor_id="k1", capture="take-001", compression=codec) as w:  # type: ignore[arg-type]
+                    for f in frames:
+                        w.write_frame(f)
+                m = {"t_write": time.perf_counter() - t, "c_write": time.process_time() - c}
+                t = time.perf_counter()
+                c = time.process_time()
+                n = 0
+                for f in iter_frames(p):
+                    n += int(f.depth_mm[0, 0] >= 0)
+                m |= {"t_read": time.perf_counter() - t, "c_read": time.process_time() - c}
+                t = time.perf_counter()
+                rep_ok = check_recording(p, verify=True).ok
+                m["t_check"] = time.perf_counter() - t
+                assert n == len(frames) and rep_ok
+                best = {k: min(v, best.get(k, v)) for k, v in m.items()}
+                size = p.stat().st_size
+                p.unlink()
+            t_write, c_write, t_read, c_read, t_check = (
+                best[k] for k in ("t_write", "c_write", "t_read", "c_read", "t_check")
+            )
             print(
                 json.dumps(
                     {

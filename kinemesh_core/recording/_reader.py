@@ -274,7 +274,7 @@ def iter_frames(path: str | os.PathLike[str], *, strict: bool = False) -> Iterat
     """Frames of one recording, lazily, in file order (= sensor-time order).
 
     A damaged file yields every intact frame, then logs a warning (``strict=True``: raises
-    :class:`RecordingError` at the damage instead). Memory: one decompressed chunk (~8 MB) at a time.
+    :class:`RecordingError` at the damage instead). Memory: one decompressed chunk (~2 MB) at a time.
     """
     sc = _Scanner(path)
     ids: tuple[str, str] | None = None

@@ -33,7 +33,8 @@ class RecordingWriter:
     compression : chunk compression, ``"lz4"`` (default: cheapest to write on an ARM daemon), ``"zstd"``
         (smaller files, ~2.5x more CPU to write) or ``"none"``.
     chunk_max_s : close the current chunk once it spans this much sensor time (default 1 s).
-    chunk_max_bytes : ... or once it holds this many bytes (default 8 MiB, ~7 frames at full size).
+    chunk_max_bytes : ... or once it holds this many bytes (default 2 MiB: one or two full-size frames; chunks
+        that fit in the CPU caches halve the write and read CPU against 8 MiB ones, at the same file size).
     fsync : also ``os.fsync`` after each chunk (survives power loss, not just a killed process; slower on SD cards).
 
     The file is written at its final path, not ``.partial`` + rename: MCAP is designed to be read after a crash,
@@ -50,7 +51,7 @@ class RecordingWriter:
         capture: str,
         compression: Compression = "lz4",
         chunk_max_s: float = 1.0,
-        chunk_max_bytes: int = 8 * 1024 * 1024,
+        chunk_max_bytes: int = 2 * 1024 * 1024,
         fsync: bool = False,
         software: str | None = None,
     ) -> None:
