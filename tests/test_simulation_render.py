@@ -293,7 +293,12 @@ def test_render_pool_matches_in_process_rendering():
     ]  # fmt: skip
     v, f = sphere([1.5, 1.5, 1.0], 0.3)
     verts = np.stack([v, v + 0.01, v + 0.02]).astype(np.float32)
-    jobs = [RenderJob(0, verts, seed=11), RenderJob(1, verts, seed=12, with_color=False), RenderJob(0, None, seed=13)]
+    jobs = [
+        RenderJob(0, verts, seed=11),
+        RenderJob(1, verts, seed=12, with_color=False),
+        RenderJob(0, None, seed=13),
+        RenderJob(1, verts[1], seed=14, with_color=False, keep_truth=False),
+    ]
     with RenderPool(specs, faces=f, processes=2, prepare_color=False) as pool:
         got = pool.render_many(jobs)
     renderers = [s.build() for s in specs]
@@ -301,6 +306,9 @@ def test_render_pool_matches_in_process_rendering():
         want = render_job(renderers[job.renderer], job, f)
         assert np.array_equal(g.depth_mm, want.depth_mm) and np.array_equal(g.ir, want.ir)
         assert g.color_jpeg == want.color_jpeg
+        if not job.keep_truth:
+            assert g.depth_true_m is None and g.body_mask is None
+            continue
         assert g.depth_true_m is not None and want.depth_true_m is not None
         assert np.array_equal(g.depth_true_m, want.depth_true_m)
     assert got[0].color_jpeg is not None and got[1].color_jpeg is None
