@@ -58,6 +58,11 @@ def test_round_trip_is_bit_exact(tmp_path: Path, compression: str):
     assert read_clock_exchanges(p) == tuple(ex)
     contents = read_recording(p)
     assert len(contents.frames) == 37 and contents.clock_exchanges == tuple(ex)
+    assert (
+        contents.report.ok
+        and contents.report.verified
+        and contents.report.n_frames_with_ir == sum(f.ir is not None for f in frames)
+    )
     for verify in (True, False):
         r = check_recording(p, verify=verify, sha256=True)
         assert r.ok, r.problems
@@ -132,6 +137,8 @@ def test_truncated_file_is_read_up_to_the_damage(tmp_path: Path, recorded, cut: 
     assert r.n_frames == len(got)
     assert any("truncated" in p for p in r.problems), r.problems
     assert any(f"frames up to frame {got[-1].frame_index}" in p for p in r.problems) if got else True
+    contents = read_recording(q)
+    assert len(contents.frames) == len(got) and contents.report.truncated
     # the fast path notices the missing footer and scans instead
     assert check_recording(q, verify=False).n_frames == len(got)
     with pytest.raises(RecordingError, match="truncated"):
@@ -470,3 +477,16 @@ def test_misplaced_recording_is_reported(tmp_path: Path):
     a.write_bytes(data_a)
     (tmp_path / "captures" / "stray").mkdir()
     assert any("captures/stray/ is not listed" in p for p in open_session(tmp_path).report().problems)
+
+
+def test_recording_package_stays_light_for_the_daemon():
+    """The ARM daemon imports kinemesh_core.recording: no open3d, viser, OpenCV or scipy on that path."""
+    import subprocess
+
+    code = (
+        "import sys, kinemesh_core.recording, kinemesh_core.clock\n"
+        "heavy = sorted(m for m in ('open3d', 'viser', 'cv2', 'scipy', 'torch') if m in sys.modules)\n"
+        "print(','.join(heavy))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "", f"heavy modules imported: {out.stdout.strip()}"

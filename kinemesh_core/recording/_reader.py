@@ -473,24 +473,44 @@ def _fast_report(p: Path, size: int, digest: str | None) -> RecordingReport | No
     )
 
 
-def _scan_report(p: Path, size: int, digest: str | None) -> RecordingReport:
+@dataclass
+class _Collected:
+    frames: list[Frame] = field(default_factory=list)
+    exchanges: list[ClockExchange] = field(default_factory=list)
+    models: list[ClockModel] = field(default_factory=list)
+
+
+def _scan_report(p: Path, size: int, digest: str | None, collect: _Collected | None = None) -> RecordingReport:
+    """Scan the whole file for its report; with ``collect``, also keep every frame, exchange and model."""
     sc = _Scanner(p)
     rows: list[tuple[int, int]] = []
     n_ir = n_col = n_ex = n_models = 0
     for topic, msg in sc.messages():
         if topic == F.TOPIC_FRAMES:
             try:
-                fi, ts, _d, ir, col = F.decode_frame(msg.data)
+                fi, ts, depth, ir, col = F.decode_frame(msg.data)
             except ValueError as exc:
                 sc.state.problems.append(f"{p.name}: a frame message is malformed ({exc}); skipped")
                 continue
             rows.append((fi, ts))
             n_ir += ir is not None
             n_col += col is not None
+            if collect is not None:
+                collect.frames.append(Frame(*_ids(sc.state, p), fi, ts, depth, ir, col))
         elif topic == F.TOPIC_CLOCK_EXCHANGE:
             n_ex += 1
+            if collect is not None:
+                try:
+                    collect.exchanges.append(F.decode_clock_exchange(msg.data))
+                except ValueError as exc:
+                    sc.state.problems.append(f"{p.name}: a clock exchange is malformed ({exc}); skipped")
         elif topic == F.TOPIC_CLOCK_MODEL:
             n_models += 1
+            if collect is not None:
+                try:
+                    collect.models.append(ClockModel.from_dict(json.loads(bytes(msg.data))))
+                except (ValueError, TypeError) as exc:
+                    sc.state.problems.append(f"{p.name}: a stored clock model is malformed ({exc}); skipped")
     st = sc.state
     index = np.array(rows, dtype=np.int64).reshape(-1, 2)
     gaps, dropped, ooo = _gaps(index)
@@ -537,16 +557,12 @@ def _scan_report(p: Path, size: int, digest: str | None) -> RecordingReport:
 
 
 def read_recording(path: str | os.PathLike[str]) -> RecordingContents:
-    """Load a whole recording in memory (frames, clock exchanges and models, report). For tests and short clips."""
-    sc = _Scanner(path)
-    frames: list[Frame] = []
-    exchanges: list[ClockExchange] = []
-    models: list[ClockModel] = []
-    for topic, msg in sc.messages():
-        if topic == F.TOPIC_FRAMES:
-            frames.append(_frame_from(msg, *_ids(sc.state, sc.path)))
-        elif topic == F.TOPIC_CLOCK_EXCHANGE:
-            exchanges.append(F.decode_clock_exchange(msg.data))
-        elif topic == F.TOPIC_CLOCK_MODEL:
-            models.append(ClockModel.from_dict(json.loads(bytes(msg.data))))
-    return RecordingContents(tuple(frames), tuple(exchanges), tuple(models), check_recording(path, verify=False))
+    """Load a whole recording in memory (frames, clock exchanges and models, and its verified report) in one pass.
+
+    For tests and short clips; stream long takes with :func:`iter_frames`. Raises :class:`RecordingError` when
+    the file cannot be read at all; a damaged file gives what is intact (see ``report.problems``).
+    """
+    p = Path(path)
+    collected = _Collected()
+    report = _scan_report(p, p.stat().st_size if p.is_file() else 0, None, collected)
+    return RecordingContents(tuple(collected.frames), tuple(collected.exchanges), tuple(collected.models), report)
