@@ -264,12 +264,9 @@ def median_depth_m(depth_mm_frames: NDArray[np.generic]) -> Array:
         d = d[None]
     if d.ndim != 3:
         raise ValueError(f"depth frames must be (F, H, W) or (H, W), got {d.shape}")
-    f = d.astype(np.float64)
-    f[d == 0] = np.nan
-    if f.shape[0] == 1:
-        return f[0] / 1000.0
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN pixels are expected (invalid everywhere)
-        return np.nanmedian(f, axis=0) / 1000.0
+    f = np.sort(np.where(d == 0, np.inf, d.astype(np.float64)), axis=0)  # invalid (0) sorts last
+    n = np.sum(d != 0, axis=0)
+    lo = np.clip((n - 1) // 2, 0, None)[None]
+    hi = np.clip(n // 2, 0, None)[None]
+    med = 0.5 * (np.take_along_axis(f, lo, axis=0)[0] + np.take_along_axis(f, hi, axis=0)[0])
+    return np.where(n > 0, med, np.nan) / 1000.0

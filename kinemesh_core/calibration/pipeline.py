@@ -683,7 +683,7 @@ def _held_out(
             if not test.any() or train.sum() < opts.min_markers:
                 continue
             s = solve_cameras(T_world_camera[k : k + 1], [intr[k]], sub.subset(train), model, free_markers=False,
-                              options=opts.solve)  # fmt: skip
+                              options=opts.solve, max_nfev=12)  # fmt: skip
             e = floor_residuals_mm(s.T_world_camera[0], intr[k], sub.pixel[test], model[sub.marker[test]])
             errs += e.tolist()
         if errs:

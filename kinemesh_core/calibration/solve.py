@@ -91,6 +91,7 @@ def solve_cameras(
     *,
     free_markers: bool = True,
     options: SolveOptions | None = None,
+    max_nfev: int | None = None,
 ) -> Solution:
     """Refine camera poses (and optionally marker positions) by robust least squares.
 
@@ -103,7 +104,7 @@ def solve_cameras(
     free_markers : estimate each observed marker's (x, y) with a prior toward its nominal position.
     """
     from scipy.optimize import least_squares
-    from scipy.sparse import lil_matrix
+    from scipy.sparse import coo_matrix
 
     opts = options or SolveOptions()
     T0 = np.asarray(T_world_camera_init, dtype=np.float64)
@@ -154,30 +155,36 @@ def solve_cameras(
 
     n_par = n_cam_par + 2 * n_m
     n_res = 3 * o + C + 2 * n_m
-    sp = lil_matrix((n_res, n_par), dtype=np.int8)
-    for i in range(o):
-        c = obs.camera[i]
-        cols = [*range(3 * c, 3 * c + 3), *range(3 * C + 3 * c, 3 * C + 3 * c + 3)]
-        for r in (2 * i, 2 * i + 1):
-            sp[r, cols] = 1
-        sp[2 * o + i, [*cols, 6 * C + c]] = 1
-        if free_markers:
-            k = n_cam_par + 2 * slot[obs.marker[i]]
-            for r in (2 * i, 2 * i + 1, 2 * o + i):
-                sp[r, [k, k + 1]] = 1
-    for c in range(C):
-        sp[3 * o + c, 6 * C + c] = 1
-    for j in range(2 * n_m):
-        sp[3 * o + C + j, n_cam_par + j] = 1
+    rows: list[NDArray[np.int64]] = []
+    cols: list[NDArray[np.int64]] = []
+    oi = np.arange(o)
+    cam6 = np.concatenate([3 * obs.camera[:, None] + np.arange(3), 3 * C + 3 * obs.camera[:, None] + np.arange(3)], 1)
+    for r in (2 * oi, 2 * oi + 1, 2 * o + oi):
+        rows.append(np.repeat(r, 6))
+        cols.append(cam6.ravel())
+    rows.append(2 * o + oi)
+    cols.append(6 * C + obs.camera)
+    if free_markers:
+        k = n_cam_par + 2 * slot[obs.marker]
+        for r in (2 * oi, 2 * oi + 1, 2 * o + oi):
+            rows.append(np.repeat(r, 2))
+            cols.append(np.stack([k, k + 1], 1).ravel())
+    rows.append(3 * o + np.arange(C))
+    cols.append(6 * C + np.arange(C))
+    rows.append(3 * o + C + np.arange(2 * n_m))
+    cols.append(n_cam_par + np.arange(2 * n_m))
+    r_all, c_all = np.concatenate(rows), np.concatenate(cols)
+    sp = coo_matrix((np.ones(len(r_all), dtype=np.int8), (r_all, c_all)), shape=(n_res, n_par)).tocsr()
+    sp.data[:] = 1
     x0 = np.zeros(n_par)
     res = least_squares(
         fun,
         x0,
-        jac_sparsity=sp.tocsr(),
+        jac_sparsity=sp,
         loss="soft_l1",
         f_scale=opts.loss_scale,
         x_scale="jac",
-        max_nfev=opts.max_nfev,
+        max_nfev=opts.max_nfev if max_nfev is None else max_nfev,
         method="trf",
     )
     R, t, b, M = unpack(res.x)
