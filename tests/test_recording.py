@@ -336,6 +336,9 @@ def test_session_frames_merge_in_master_time_order_lazily(session_dir, monkeypat
     # per sensor, the frames stay in their own order
     for sid in clocks:
         assert [f.frame_index for f in merged if f.sensor_id == sid] == list(range(45))
+    lo, hi = t[20], t[80]
+    window = list(s.frames("take-001", start_master_ns=lo, end_master_ns=hi))
+    assert [f.t_master_ns for f in window] == [x for x in t if lo <= x <= hi]
     only = list(s.frames("take-001", sensors=["k2"]))
     assert [f.frame_index for f in only] == list(range(45))
 

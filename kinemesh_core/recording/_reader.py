@@ -270,7 +270,7 @@ def _ids(st: _ScanState, path: Path) -> tuple[str, str]:
     return sensor_id, capture
 
 
-def iter_frames(path: str | os.PathLike[str], *, strict: bool = False) -> Iterator[Frame]:
+def iter_frames(path: str | os.PathLike[str], *, strict: bool = False) -> Generator[Frame, None, None]:
     """Frames of one recording, lazily, in file order (= sensor-time order).
 
     A damaged file yields every intact frame, then logs a warning (``strict=True``: raises

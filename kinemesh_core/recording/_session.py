@@ -179,12 +179,15 @@ class Session:
         sensors: Iterable[str] | None = None,
         *,
         clock_models: dict[str, ClockModel] | None = None,
+        start_master_ns: int | None = None,
+        end_master_ns: int | None = None,
     ) -> Iterator[TimedFrame]:
         """Frames of ``capture`` from all (or the given) sensors, merged lazily in master-time order.
 
         Each recording is streamed (one chunk in memory per sensor). Ties in master time are broken by the
         sensor's order in the manifest. A missing recording is skipped with a warning; pass ``clock_models``
-        to override the fitted ones (e.g. for tests or a master-side model).
+        to override the fitted ones (e.g. for tests or a master-side model). ``start_master_ns`` /
+        ``end_master_ns`` keep only frames in that closed master-time interval (each file stops at its end).
         """
         chosen = tuple(sensors) if sensors is not None else self.sensors(capture)
         known = self.sensors(capture)
@@ -200,7 +203,7 @@ class Session:
                 log.warning("%s/%s: recording %s is missing; merging the other sensors", sid, capture, path)
                 continue
             model = (clock_models or {}).get(sid) or self.clock_model(capture, sid)
-            streams.append(_timed(path, model, rank, sid, capture))
+            streams.append(_timed(path, model, rank, sid, capture, start_master_ns, end_master_ns))
         if not streams:
             raise RecordingError(f"capture {capture!r} has no recordings under {self.path / CAPTURES_DIR / capture}")
         for _, _, tf in heapq.merge(*streams, key=lambda x: (x[0], x[1])):
@@ -275,15 +278,27 @@ class Session:
 
 
 def _timed(
-    path: Path, model: ClockModel, rank: int, sensor_id: str, capture: str
+    path: Path,
+    model: ClockModel,
+    rank: int,
+    sensor_id: str,
+    capture: str,
+    start_master_ns: int | None = None,
+    end_master_ns: int | None = None,
 ) -> Iterator[tuple[int, int, TimedFrame]]:
-    for f in iter_frames(path):
+    frames = iter_frames(path)
+    for f in frames:
         if f.sensor_id != sensor_id or f.capture != capture:
             raise RecordingError(
                 f"{path} holds sensor {f.sensor_id!r}'s recording of capture {f.capture!r}, "
                 f"expected {sensor_id!r}/{capture!r} (misplaced or renamed file)"
             )
         t_master = model.to_master(f.t_sensor_ns)
+        if start_master_ns is not None and t_master < start_master_ns:
+            continue
+        if end_master_ns is not None and t_master > end_master_ns:
+            frames.close()  # sensor time is monotonic in a file: nothing later can be in range
+            return
         yield (
             t_master,
             rank,
