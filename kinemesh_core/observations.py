@@ -113,6 +113,8 @@ class DepthProjector:
         s = self.options.stride
         rays = intrinsics.pixel_grid_rays()[::s, ::s]
         self._rays = np.ascontiguousarray(rays)
+        # Rays in world axes, precomputed: a point is then ``t + z * ray_world`` (no per-frame rotation).
+        self._rays_world = np.ascontiguousarray(rays @ T[:3, :3].T)
         self._shape = rays.shape[:2]
 
     @property
@@ -142,35 +144,35 @@ class DepthProjector:
         bad[:-1, :] |= jv
         bad[:, 1:] |= jh
         bad[:, :-1] |= jh
-        keep = valid & ~bad
-        pts_cam = self._rays * zf[..., None]
-        normals_cam = None
-        if o.compute_normals:
-            # Central differences on the grid; border pixels use zeros (they are few and get dropped below).
-            gx = np.zeros_like(pts_cam)
-            gy = np.zeros_like(pts_cam)
-            gx[:, 1:-1] = pts_cam[:, 2:] - pts_cam[:, :-2]
-            gy[1:-1, :] = pts_cam[2:, :] - pts_cam[:-2, :]
-            n = np.cross(gx, gy)
-            norm = np.linalg.norm(n, axis=-1)
-            okn = np.isfinite(norm) & (norm > 1e-12)
-            keep &= okn
-            normals_cam = n[keep] / norm[keep][:, None]
-        p = pts_cam[keep]
-        R = self.T_world_camera[:3, :3]
+        # World coordinates on the whole grid are cheap (one 3x3 product); the crop and the floor test then
+        # leave only the body's pixels, and normals are computed for those alone.
         t = self.T_world_camera[:3, 3]
-        pw = p @ R.T + t
-        if normals_cam is not None:
-            nw = normals_cam @ R.T
-            # Orient toward the sensor.
-            flip = np.einsum("ij,ij->i", nw, t - pw) < 0
+        pw_grid = self._rays_world * zf[..., None] + t
+        keep = valid & ~bad
+        keep[0, :] = keep[-1, :] = False
+        keep[:, 0] = keep[:, -1] = False
+        with np.errstate(invalid="ignore"):
+            keep &= pw_grid[..., 2] > o.floor_margin_m
+            lo = np.asarray(o.volume_min, dtype=np.float64)
+            hi = np.asarray(o.volume_max, dtype=np.float64)
+            keep &= np.all((pw_grid >= lo) & (pw_grid <= hi), axis=-1)
+        ii, jj = np.nonzero(keep)
+        pw = pw_grid[ii, jj]
+        if o.compute_normals and ii.size:
+            # Central differences on the grid (the edge test guarantees the four neighbours are valid).
+            gx = pw_grid[ii, jj + 1] - pw_grid[ii, jj - 1]
+            gy = pw_grid[ii + 1, jj] - pw_grid[ii - 1, jj]
+            nw = np.cross(gx, gy)
+            nrm = np.linalg.norm(nw, axis=1)
+            okn = nrm > 1e-12
+            pw, nw = pw[okn], nw[okn] / nrm[okn, None]
+            flip = np.einsum("ij,ij->i", nw, t - pw) < 0  # orient toward the sensor
             nw[flip] *= -1.0
         else:
             nw = np.zeros_like(pw)
-        m = _box_mask(pw, o.volume_min, o.volume_max) & (pw[:, 2] > o.floor_margin_m)
         return Observation(
-            points_world=np.ascontiguousarray(pw[m]),
-            normals_world=np.ascontiguousarray(nw[m]),
+            points_world=np.ascontiguousarray(pw),
+            normals_world=np.ascontiguousarray(nw),
             viewpoint_world=t.copy(),
             t_master_ns=int(t_master_ns),
             sensor_id=self.sensor_id,

@@ -131,6 +131,7 @@ class Tracker:
         self.limits = limits if limits is not None else default_joint_limits(model)
         self.state = start
         self._history: list[tuple[int, BodyState]] = []
+        self._box: tuple[Array, Array] | None = None
         self._t: int | None = t_start_ns
         self._omega = np.zeros((model.n_joints, 3))
         self._vel = np.zeros(3)
@@ -177,9 +178,13 @@ class Tracker:
         self._vel = (new.transl - old.transl) / dt
 
     def _crop(self, obs: Observation, state: BodyState) -> Observation:
-        v = forward(self.model, state.betas, state.pose, state.transl, compute_normals=False).vertices
         m = self.options.crop_margin_m
-        return crop_to_box(obs, v.min(axis=0) - m, v.max(axis=0) + m)
+        if self._box is not None:
+            lo, hi = self._box  # the last fitted body's box (computed with the deformation update)
+        else:
+            v = forward(self.model, state.betas, state.pose, state.transl, compute_normals=False).vertices
+            lo, hi = v.min(axis=0), v.max(axis=0)
+        return crop_to_box(obs, lo - m, hi + m)
 
     def _is_poor(self, res: FitResult) -> bool:
         o = self.options
@@ -224,6 +229,9 @@ class Tracker:
 
     def _update_deformation(self, state: BodyState, obs: Observation, tree: object) -> None:
         posed = forward(self.model, state.betas, state.pose, state.transl)
+        # The body box for the next frame's crop (widened by the crop margin there; the motion between two
+        # frames, a few cm, is far below the 0.3 m margin).
+        self._box = (posed.vertices.min(axis=0), posed.vertices.max(axis=0))
         vis = visible_vertices(posed.vertices, posed.normals, obs.viewpoint_world, obs.T_world_camera[:3, 2],
                                min_view_cos=self.options.fit.min_view_cos)  # fmt: skip
         self.deformation = update_deformation(
@@ -269,6 +277,7 @@ class Tracker:
             self._omega[:] = 0.0
             self._vel[:] = 0.0
             self._history = [(t, best.state)]
+            self._box = None
             self.n_reinit += 1
             return TrackedFrame(t, obs.sensor_id, best.state, "reinit", best.rms_residual_m, best.inlier_fraction,
                                 best.n_correspondences, best.iterations, "re-initialized")  # fmt: skip
