@@ -29,6 +29,8 @@ def register(sub: Any) -> None:
     p.add_argument("--calibration", type=Path, default=None, help="calibration JSON (default SESSION/calibration.json)")
     p.add_argument("--rate", type=float, default=60.0, help="output rate in Hz (60 default, up to 120)")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many depth frames (debugging)")
+    p.add_argument("--drop-sensor", default=None, help="(testing) ignore this sensor's frames after --drop-after-s")
+    p.add_argument("--drop-after-s", type=float, default=0.0, help="(testing) seconds into the take of the dropout")
     p.add_argument("--json", action="store_true", help="print one JSON summary on stdout")
     p.set_defaults(func=run)
 
@@ -133,6 +135,7 @@ def process_take(
     rate_hz: float = 60.0,
     max_frames: int | None = None,
     progress: Callable[[int], None] | None = None,
+    drop: tuple[str, float] | None = None,
 ) -> tuple[Any, dict[str, Any]]:
     """Track ``take`` from the initialized shape; returns the :class:`TakeResult` and timing."""
     from kinemesh_core.body_model import forward_batch
@@ -170,7 +173,10 @@ def process_take(
         yield from pending
         yield from frames
 
+    t_take0 = int(first_obs[0].t_master_ns) if first_obs else 0
     for fr in all_frames():
+        if drop is not None and fr.sensor_id == drop[0] and (int(fr.t_master_ns) - t_take0) * 1e-9 > drop[1]:
+            continue  # simulated dropout of one sensor mid-take
         o = _observation(rig, fr)
         if o is None:
             continue
