@@ -14,12 +14,13 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import httpx
 import numpy as np
 import websockets
 
-from app.daemon.runner import start_in_thread
+from app.daemon.runner import RunningDaemon, start_in_thread
 from app.daemon.settings import DaemonSettings
 from app.master import ClockSyncEstimator, DaemonClient, DaemonEndpoint, SyncClient, TransferManager
 from app.protocol import PROTOCOL_VERSION, CaptureFile, PreviewSettings, PreviewSubscribe, decode_preview
@@ -28,7 +29,7 @@ TOKEN = "bench-token-0123456789"
 H = {"Authorization": f"Bearer {TOKEN}", "X-Kinemesh-Protocol": str(PROTOCOL_VERSION)}
 
 
-def _daemon(tmp: Path, sid: str, **kw: object):  # type: ignore[no-untyped-def]
+def _daemon(tmp: Path, sid: str, **kw: Any) -> RunningDaemon:
     s = DaemonSettings(
         sensor_id=sid,
         token=TOKEN,
@@ -37,7 +38,7 @@ def _daemon(tmp: Path, sid: str, **kw: object):  # type: ignore[no-untyped-def]
         udp_port=0,
         min_free_bytes_start=0,
         min_free_bytes_run=0,
-        **kw,  # type: ignore[arg-type]
+        **kw,
     )
     rd = start_in_thread(s)
     end = time.monotonic() + 10
@@ -99,7 +100,7 @@ def bench_preview(tmp: Path, n: int, scale: float) -> dict[str, object]:
     try:
 
         async def go() -> list[tuple[float, float]]:
-            out = []
+            out: list[tuple[float, float]] = []
             uri = f"ws://127.0.0.1:{rd.port}/api/v1/preview"
             async with websockets.connect(uri, additional_headers=H) as ws:
                 await ws.send(

@@ -46,6 +46,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     g.add_argument("--capture", default=None, help="capture to replay (default: the first take)")
     g.add_argument("--sensor", default=None, help="sensor of the session to replay (default: --id)")
     g.add_argument("--no-loop", action="store_true", help="stop at the end instead of looping")
+    p.add_argument(
+        "--epoch-ns",
+        type=int,
+        default=0,
+        help="host time (ns) of scene time 0 (sim) / of the recording's start (playback: lockstep replay)",
+    )
     p.set_defaults(func=run)
 
 
@@ -86,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
             playback_capture=args.capture,
             playback_sensor=args.sensor,
             playback_loop=not args.no_loop,
+            epoch_host_ns=args.epoch_ns,
         )
     except ValidationError as exc:
         msgs = "; ".join(e["msg"].removeprefix("Value error, ") for e in exc.errors())

@@ -68,6 +68,7 @@ def make_backend(settings: DaemonSettings, clock: DaemonClock) -> SensorBackend:
             capture=settings.playback_capture,
             sensor_id=settings.playback_sensor or settings.sensor_id,
             loop=settings.playback_loop,
+            epoch_host_ns=settings.epoch_host_ns,
         )
     if settings.backend == "realsense":
         from app.daemon.backends.realsense import RealSenseBackend

@@ -140,8 +140,10 @@ class CaptureController:
         session_id: str | None = None,
         sensors: list[str] | None = None,
         started_utc: str | None = None,
+        marker_grid: Any = None,
     ) -> AssembledCapture:
-        """Pull ``capture`` from every daemon that has it and write/merge ``session.json``."""
+        """Pull ``capture`` from every daemon that has it and write/merge ``session.json`` (``marker_grid``, a
+        :class:`kinemesh_core.marker_grid.MarkerGrid`, is what calibration needs to know about the floor)."""
         jobs = []
         missing: list[str] = []
         frames: dict[str, int] = {}
@@ -172,6 +174,7 @@ class CaptureController:
                 links=[self.manager.links[i] for i in ok_ids],
                 listed=listed,
                 started_utc=started_utc,
+                marker_grid=marker_grid,
             )
         return AssembledCapture(Path(session_dir), capture, tuple(results), tuple(missing), frames)
 
@@ -213,6 +216,7 @@ def write_session_manifest(
     links: list[SensorLink],
     listed: dict[str, CaptureFile],
     started_utc: str | None = None,
+    marker_grid: Any = None,
 ) -> Path:
     """Create or extend ``SESSION/session.json`` with the sensors of ``links`` and ``capture``."""
     from kinemesh_core.recording import (
@@ -243,10 +247,15 @@ def write_session_manifest(
             session_id=m.session_id,
             sensors=tuple(sensors),
             captures=m.captures,
-            marker_grid=m.marker_grid,
+            marker_grid=m.marker_grid if m.marker_grid is not None else marker_grid,
             created_utc=m.created_utc,
             description=m.description,
         ).with_capture(cap)
     else:
-        m = SessionManifest(session_id=session_id or session_dir.name, sensors=tuple(infos.values()), captures=(cap,))
+        m = SessionManifest(
+            session_id=session_id or session_dir.name,
+            sensors=tuple(infos.values()),
+            captures=(cap,),
+            marker_grid=marker_grid,
+        )
     return write_manifest(session_dir, m)

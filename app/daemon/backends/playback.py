@@ -2,7 +2,9 @@
 
 Frames come out at their recorded intervals (paced on the host clock) and are stamped with the daemon clock at
 the moment they are delivered — a replayed frame is a new observation of the daemon, so its time is the daemon's
-time; the recorded sensor times only set the pacing. ``sequence`` follows the recorded frame index (a recorded
+time; the recorded sensor times only set the pacing. In lockstep mode (``epoch_host_ns``) frame *k* is scheduled
+at ``epoch + (t_master(k) − t0)`` from the recording's own clock model, and stamped with that scheduled instant
+(on the daemon clock): several playback daemons with one epoch replay the rig with its cross-sensor timing. ``sequence`` follows the recorded frame index (a recorded
 gap stays a gap). Reads with :mod:`kinemesh_core.recording` (numpy + mcap only).
 """
 
@@ -29,6 +31,7 @@ class PlaybackBackend(SensorBackend):
         capture: str | None = None,
         sensor_id: str,
         loop: bool = True,
+        epoch_host_ns: int = 0,
     ) -> None:
         self.clock = clock
         self.session_dir = Path(session_dir)
@@ -41,6 +44,14 @@ class PlaybackBackend(SensorBackend):
         self._next_host: float = 0.0
         self._seq_base = 0
         self._last_seq = -1
+        # Lockstep: with an epoch, frame times follow the recording's master time, so several playback daemons
+        # started with the same epoch replay the rig as it was recorded (cross-sensor timing kept).
+        self.epoch_host_ns = int(epoch_host_ns)
+        self._model: Any = None
+        self._t0_master = 0
+        self._loop_ns = 0
+        self._loops = 0
+        self._pending: Any = None
 
     def open(self) -> SensorDescription:
         from kinemesh_core.recording import RecordingError, open_session
@@ -64,6 +75,21 @@ class PlaybackBackend(SensorBackend):
         if not path.is_file():
             raise BackendUnavailable(f"{path} does not exist: sensor {self.sensor_id} did not record {self.capture}")
         self._path = path
+        if self.epoch_host_ns:
+            from kinemesh_core.recording import read_frame_index
+
+            try:
+                models = {s: session.clock_model(self.capture, s) for s in session.sensors(self.capture)}
+            except RecordingError as exc:
+                raise BackendUnavailable(f"lockstep playback needs clock models: {exc}") from None
+            spans = []
+            for s, mdl in models.items():
+                idx = read_frame_index(session.recording_path(self.capture, s))
+                if len(idx):
+                    spans.append((int(mdl.to_master(int(idx[0, 1]))), int(mdl.to_master(int(idx[-1, 1])))))
+            self._model = models[self.sensor_id]
+            self._t0_master = min(a for a, _ in spans)
+            self._loop_ns = max(b for _, b in spans) - self._t0_master + 33_000_000
         info = m.sensor(self.sensor_id)
         self._restart()
         return SensorDescription(
@@ -95,15 +121,36 @@ class PlaybackBackend(SensorBackend):
 
     def read(self, timeout_s: float) -> RawFrame | None:
         assert self._frames is not None, "open() first"
-        f = next(self._frames, None)
+        f = self._pending if self._pending is not None else next(self._frames, None)
+        self._pending = None
         if f is None:
             if not self.loop:
                 time.sleep(timeout_s)
                 return None
             self._restart()
+            self._loops += 1
             f = next(self._frames, None)
             if f is None:
                 raise BackendUnavailable(f"{self._path} holds no frames")
+        if self._model is not None:
+            target = (
+                self.epoch_host_ns
+                + self._loops * self._loop_ns
+                + int(self._model.to_master(f.t_sensor_ns))
+                - self._t0_master
+            )
+            wait_s = (target - time.time_ns()) / 1e9
+            if wait_s > timeout_s:  # not yet: keep the frame for the next call
+                time.sleep(timeout_s)
+                self._pending = f
+                return None
+            if wait_s > 0:
+                time.sleep(wait_s)
+            seq = self._seq_base + f.frame_index
+            self._last_seq = seq
+            # Stamped with its scheduled exposure instant on the daemon clock: the content *is* the scene at that
+            # instant, whatever the wake-up latency of this (possibly busy) process.
+            return RawFrame(self.clock.host_to_sensor(target), f.depth_mm, f.ir, f.color_jpeg, seq)
         now = time.monotonic()
         if self._prev_t_rec is None:
             self._next_host = now
