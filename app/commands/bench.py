@@ -106,13 +106,13 @@ def run_benchmark(model: Any, seconds: float = 1.0) -> dict[str, Any]:
     from kinemesh_core.observations import DepthProjector
 
     proj = DepthProjector(kinect_v2_depth(), obs[0].T_world_camera)
-    fake = np.full((424, 512), 2500, np.uint16)
-    t0 = time.perf_counter()
+    fake = np.full((424, 512), 2500, np.uint16)  # worst case: every pixel valid, in the volume
+    t0 = time.process_time()
     for _ in range(20):
         proj(fake)
-    obs_ms = (time.perf_counter() - t0) / 20 * 1000
+    obs_ms = (time.process_time() - t0) / 20 * 1000
     tracker = Tracker(model, states[0])
-    prof = cProfile.Profile()
+    prof = cProfile.Profile(time.process_time)  # CPU time: the machine is shared, wall time is noisy
     errs = []
     t0 = time.perf_counter()
     prof.enable()
@@ -138,9 +138,9 @@ def run_benchmark(model: Any, seconds: float = 1.0) -> dict[str, Any]:
         "depth_frames": n,
         "fits_per_second": n / total,
         "ms_per_frame": 1000 * total / n,
-        "ms_per_frame_profiled_note": "per-stage ms are cumulative under cProfile (overhead included)",
+        "stages_note": "per-stage CPU ms per frame, cumulative under cProfile (its overhead included)",
         "stages_ms": stages,
-        "observation_ms": obs_ms,
+        "observation_ms_worst_case": obs_ms,
         "mpjpe_mm_noiseless": mp,
         "frames_ok": int(sum(f.status == "ok" for f in errs)),
     }
@@ -156,12 +156,16 @@ def run(args: argparse.Namespace) -> int:
     obs, states, _ = synthetic_frames(model, args.seconds)
     tr = Tracker(model, states[0])
     t0 = time.perf_counter()
+    c0 = time.process_time()
     for o in obs:
         tr.integrate(o)
     plain = len(obs) / (time.perf_counter() - t0)
+    cpu = len(obs) / (time.process_time() - c0)
     res = run_benchmark(model, args.seconds)
     res["fits_per_second_profiled"] = res.pop("fits_per_second")
     res["fits_per_second"] = plain
+    res["fits_per_cpu_second"] = cpu
+    res["load_average_1min"] = os.getloadavg()[0]
     if args.json:
         print(json.dumps(res, default=float))
     else:
