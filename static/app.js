@@ -303,11 +303,23 @@ function renderReview(detail) {
   if (!detail.results.length) { box.replaceChildren(el("p", { class: "status" }, "Processed takes appear here.")); return; }
   box.replaceChildren(...detail.results.map((take) => el("div", { class: "review-take", "data-take": take },
     el("h3", {}, take),
+    el("p", {}, el("button", { class: "view-3d", onclick: () => reviewTake(take) }, "View in 3D")),
     el("p", {}, "Export: ", ...FORMATS.map((f) => {
       const j = latestJob(detail, "export", `${take}.${f}`);
       if (j && j.state === "done") return el("a", { href: `/api/v1/sessions/${detail.session.id}/exports/${take}/${take}.${f}`, download: "" }, ` ${f} ⬇ `);
       return el("button", { class: "secondary operator-only", onclick: () => exportTake(take, f), disabled: j && j.state === "running" ? "" : null }, f);
     })))));
+}
+
+// The 3D viewer (viser) runs on its own port; the iframe talks to it directly over its websocket.
+async function reviewTake(take) {
+  $("#viewer-status").textContent = `Loading ${take} into the 3D viewer …`;
+  $("#viewer-box").hidden = false;
+  const r = await guarded(() => api("POST", `/api/v1/sessions/${state.sessionId}/review`, { take }));
+  if (!r) { $("#viewer-status").textContent = ""; return; }
+  $("#viewer-status").textContent = `${r.take}: ${r.n_frames} frames at ${r.rate_hz} Hz · ${r.clouds}`;
+  const frame = $("#viewer-frame");
+  if (frame.getAttribute("src") !== r.embed_url) frame.setAttribute("src", r.embed_url);
 }
 
 async function refreshSession() {

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from app.body_model import model_for_result as _model_for
 from app.cli import CommandError
 
 FORMATS = ("c3d", "trc", "mot", "bvh", "glb", "ply", "obj", "csv", "json", "report")
@@ -37,19 +38,6 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("--json", action="store_true", help="print one JSON object describing what was written")
     p.set_defaults(func=run)
-
-
-def _model_for(result: Any, session_dir: Path) -> Any:
-    from app.commands.process import body_model_for_session, load_body_model
-
-    mid = str(result.body_model_id)
-    if mid.startswith("synthetic"):
-        return load_body_model("synthetic")
-    if mid.startswith("kinemesh-default") or mid in ("", "default"):
-        return load_body_model("default")
-    if Path(mid).expanduser().is_file():
-        return load_body_model(mid)
-    return body_model_for_session(session_dir, None)[0]
 
 
 def _surface(model: Any, result: Any) -> tuple[np.ndarray, np.ndarray]:

@@ -178,7 +178,7 @@ def run_studio(
                 host,
             )
         setup_token = secrets.token_urlsafe(18) if Store(settings.database_path).user_count() == 0 else None
-        app = create_app(settings, setup_token=setup_token)
+        app = create_app(settings, setup_token=setup_token, viewer=True)
         server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning", lifespan="on"))
         url = f"http://{'127.0.0.1' if host in ('0.0.0.0', '::') else host}:{port}/"
         print(f"kinemesh studio: open {url}", file=sys.stderr, flush=True)

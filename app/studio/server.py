@@ -38,12 +38,16 @@ def _validation_message(exc: RequestValidationError) -> str:
     return "invalid request: " + "; ".join(parts)
 
 
-def create_app(settings: StudioSettings, *, setup_token: str | None = None, preview_relay: bool = True) -> FastAPI:
-    """Build the studio app. ``setup_token`` (printed by the launcher) lets the first admin be created."""
+def create_app(
+    settings: StudioSettings, *, setup_token: str | None = None, preview_relay: bool = True, viewer: bool = False
+) -> FastAPI:
+    """Build the studio app. ``setup_token`` (printed by the launcher) lets the first admin be created;
+    ``viewer`` starts the 3D viewer (viser, ``settings.viewer_port``) with the app's lifespan."""
     from app.master.capture import CaptureController
     from app.master.rig import RigConfig
     from app.master.sensors import SensorManager
     from app.studio import routes_auth, routes_sensors, routes_sessions
+    from app.viewer import _routes as routes_viewer
 
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     settings.sessions_dir.mkdir(parents=True, exist_ok=True)
@@ -62,9 +66,19 @@ def create_app(settings: StudioSettings, *, setup_token: str | None = None, prev
         await manager.start()
         if previews is not None:
             previews.start()
+        if viewer:
+            from app.viewer import ViewerServer
+            from app.viewer._routes import preview_source_for
+
+            app.state.viewer = ViewerServer(
+                settings.host, settings.viewer_port, preview_source=preview_source_for(previews)
+            )
         try:
             yield
         finally:
+            if app.state.viewer is not None:
+                app.state.viewer.close()
+                app.state.viewer = None
             jobs.shutdown()
             if previews is not None:
                 await previews.close()
@@ -77,6 +91,7 @@ def create_app(settings: StudioSettings, *, setup_token: str | None = None, prev
     app.state.captures = CaptureController(manager)
     app.state.jobs = jobs
     app.state.previews = previews
+    app.state.viewer = None  # the 3D viewer (app.viewer.ViewerServer) while the app runs with viewer=True
     app.state.setup_token = setup_token
     app.state.recording = {}  # session id -> capture name being recorded
     app.state.background = set()  # transfer tasks in flight
@@ -114,6 +129,7 @@ def create_app(settings: StudioSettings, *, setup_token: str | None = None, prev
     app.include_router(routes_auth.router)
     app.include_router(routes_sensors.router)
     app.include_router(routes_sessions.router)
+    app.include_router(routes_viewer.router)
 
     if STATIC_DIR.is_dir():
         app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")

@@ -1,0 +1,272 @@
+"""The 3D viewer without a browser: skinning maths, residual colours, the review room, live frames, studio routes."""
+
+from __future__ import annotations
+
+import socket
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from _viewer_fixtures import fake_clouds, make_session, write_take
+
+from app.viewer import (
+    RawClouds,
+    ViewerServer,
+    ViewerSettings,
+    bone_transforms,
+    load_review_take,
+    skinned_body,
+    top4_weights,
+    vertex_residuals,
+)
+from kinemesh_core.body_model import forward, synthetic_smpl_like
+from kinemesh_core.camera import kinect_v2_depth
+from kinemesh_core.results import read_result
+from kinemesh_core.transforms import quat_wxyz_to_matrix
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return make_session(tmp_path_factory.mktemp("viewer"))
+
+
+@pytest.fixture(scope="module")
+def viewer(session: Path) -> Iterator[ViewerServer]:
+    v = ViewerServer("127.0.0.1", free_port(), ViewerSettings(live_max_hz=20.0, mesh_update_hz=4.0))
+    v.load_take(session, "take-001", clouds=fake_clouds(read_result(session, "take-001")))
+    yield v
+    v.close()
+
+
+def test_bones_at_T_world_joint_skin_the_rest_mesh_exactly_like_the_model() -> None:
+    m = synthetic_smpl_like()
+    rng = np.random.default_rng(3)
+    poses = 0.4 * rng.normal(size=(3, m.n_joints, 3))
+    transl = rng.normal(size=(3, 3))
+    G = bone_transforms(m, None, poses, transl)
+    body = skinned_body(m)
+    for t in range(3):
+        ref = forward(m, None, poses[t], transl[t])
+        assert np.abs(G[t] - ref.T_world_joint).max() < 1e-12
+        # What the browser computes: Σ_k w_ik · G_k · [I | −J_rest_k] · v_i with the bones' rest poses [I | J_k].
+        A = G[t].copy()
+        A[:, :3, 3] -= np.einsum("kab,kb->ka", G[t][:, :3, :3], body.rest_bone_positions)
+        v = body.rest_vertices.astype(np.float64)
+        skinned = np.einsum("vk,kab,vb->va", m.weights, A[:, :3, :3], v) + m.weights @ A[:, :3, 3]
+        err = np.abs(skinned - ref.vertices).max()
+        assert err < 1e-5, f"full-weight skinning differs from forward() by {err:.2e} m (float32 rest mesh)"
+
+
+def test_top4_weights_keep_the_largest_four_and_sum_to_one() -> None:
+    w = np.random.default_rng(0).random((50, 24))
+    w /= w.sum(axis=1, keepdims=True)
+    t = top4_weights(w)
+    assert ((t > 0).sum(axis=1) <= 4).all()
+    assert np.allclose(t.sum(axis=1), 1.0, atol=1e-6)
+    order = np.argsort(w, axis=1)[:, -4:]
+    assert (np.take_along_axis(t, order, axis=1) > 0).all(), "the four kept are the four largest"
+
+
+def test_residuals_colour_distance_and_grey_out_unobserved_vertices() -> None:
+    v = np.array([[0.0, 0, 0], [1.0, 0, 0], [5.0, 0, 0]])
+    pts = np.array([[0.0, 0, 0.001], [1.0, 0, 0.025]])
+    r = vertex_residuals(v, pts, max_mm=30.0, unseen_mm=60.0)
+    assert np.allclose(r.distance_m[:2], [0.001, 0.025])
+    assert list(r.observed) == [True, True, False]
+    assert r.colors[0, 1] > r.colors[0, 0], "1 mm is green"
+    assert r.colors[1, 0] > r.colors[1, 1], "25 mm of 30 is red-ish"
+    assert tuple(r.colors[2]) == (150, 150, 150), "no point within 60 mm: grey, never a good colour"
+    none = vertex_residuals(v, np.zeros((0, 3)), max_mm=30.0, unseen_mm=60.0)
+    assert not none.observed.any()
+
+
+def test_raw_clouds_pick_the_nearest_frame_within_the_gap() -> None:
+    c = RawClouds(sensors=("k1",))
+    c.times_ns["k1"] = np.array([0, 33_000_000, 66_000_000], dtype=np.int64)
+    c.points["k1"] = [np.full((2, 3), i, dtype=np.float32) for i in range(3)]
+    got = c.nearest("k1", 40_000_000, 20_000_000)
+    assert got is not None and got[0, 0] == 1
+    assert c.nearest("k1", 200_000_000, 20_000_000) is None
+    assert c.nearest("k2", 0, 10) is None
+
+
+def test_review_take_matches_the_result(session: Path) -> None:
+    rt = load_review_take(session, "take-001")
+    r = read_result(session, "take-001")
+    assert rt.n_frames == r.n_frames and rt.rate_hz == 30.0
+    assert np.abs(rt.T_world_joint[:, :, :3, 3] - r.joints).max() < 1e-9, "bone positions are the result's joints"
+    assert "knee_r_flexion" in rt.angle_names and rt.angles_deg.shape == (r.n_frames, len(rt.angle_names))
+    assert np.allclose(rt.frame_rms_mm, r.fit_rms_mm[r.nearest_fit])
+    with pytest.raises(ValueError, match="no result"):
+        load_review_take(session, "take-099")
+
+
+def _bones_equal(viewer: ViewerServer, G: np.ndarray, which: str = "review") -> float:
+    wxyz, pos = viewer.body_bone_state(which)
+    return max(float(np.abs(quat_wxyz_to_matrix(wxyz) - G[:, :3, :3]).max()), float(np.abs(pos - G[:, :3, 3]).max()))
+
+
+def test_timeline_moves_the_mesh_to_that_frames_bones(viewer: ViewerServer) -> None:
+    rt = viewer.review
+    assert rt is not None
+    for k in (0, 17, rt.n_frames - 1):
+        viewer.set_frame(k)
+        assert viewer.frame_index == k and int(viewer.gui_frame.value) == k
+        err = _bones_equal(viewer, rt.T_world_joint[k])
+        assert err < 1e-6, f"frame {k}: server-side bones differ from T_world_joint by {err:.2e}"
+    viewer.set_frame(5)
+    viewer.step(1)
+    assert viewer.frame_index == 6 and _bones_equal(viewer, rt.T_world_joint[6]) < 1e-6
+    viewer.set_frame(10_000)
+    assert viewer.frame_index == rt.n_frames - 1, "clipped to the take"
+
+
+def test_scene_has_every_layer_and_the_clouds_follow_the_cursor(viewer: ViewerServer) -> None:
+    names = set(viewer.scene_node_names())
+    for n in ("/floor", "/review/mesh", "/review/skeleton", "/review/joints", "/review/residuals"):
+        assert n in names, f"{n} missing from {sorted(names)}"
+    assert {f"/clouds/k{i}" for i in range(1, 5)} <= names
+    rt = viewer.review
+    assert rt is not None
+    viewer.set_frame(12)
+    t = int(rt.result.t_master_ns[12])
+    want = viewer.clouds.nearest("k3", t, int(1e9 / 15))
+    assert want is not None
+    assert np.array_equal(np.asarray(viewer._cloud_handles["k3"].points), want), "k3's cloud is its frame nearest t"
+    viewer.gui_residuals.value = True  # type: ignore[misc]
+    viewer.set_frame(12)
+    res = viewer.last_residuals
+    assert res.observed_fraction > 0.5, f"points around the joints cover the body ({res.observed_fraction:.2f})"
+    viewer.gui_residuals.value = False  # type: ignore[misc]
+
+
+def test_calibrated_cameras_become_frusta_and_markers(viewer: ViewerServer) -> None:
+    from kinemesh_core.marker_grid import MarkerGrid
+
+    T = np.eye(4)
+    T[:3, 3] = [3.0, 0.5, 1.6]
+    cal = SimpleNamespace(
+        cameras=(
+            SimpleNamespace(sensor_id="k1", T_world_camera=T, intrinsics=kinect_v2_depth()),
+            SimpleNamespace(sensor_id="k2", T_world_camera=None, intrinsics=kinect_v2_depth()),
+        ),
+        markers=(SimpleNamespace(position_world=(0.5, 0.5, 0.0)), SimpleNamespace(position_world=(1.0, 0.5, 0.0))),
+        grid=MarkerGrid(),
+    )
+    viewer.show_calibration(cal)
+    names = set(viewer.scene_node_names())
+    assert "/cameras/k1" in names and "/cameras/k2" not in names, "a failed camera gets no frustum"
+    assert "/markers" in names
+    f = viewer._frusta["k1"]
+    assert np.allclose(f.position, [3.0, 0.5, 1.6])
+    assert abs(f.fov - 2 * np.arctan2(424 / 2, kinect_v2_depth().fy)) < 1e-9
+
+
+def test_compare_overlays_or_places_a_second_take_beside(viewer: ViewerServer, session: Path) -> None:
+    viewer.load_compare(session, "take-002")
+    rt, cmp = viewer.review, viewer.compare
+    assert rt is not None and cmp is not None
+    viewer.set_frame(9)
+    assert _bones_equal(viewer, cmp.T_world_joint[9], "compare") < 1e-6, "same time from each take's start"
+    viewer.gui_compare_mode.value = "side by side"  # type: ignore[misc]
+    viewer._place_compare()
+    assert viewer._compare_body is not None and np.allclose(viewer._compare_body.frame.position, [0.0, 1.2, 0.0])
+    viewer.clear_compare()
+    assert "/compare/mesh" not in viewer.scene_node_names()
+
+
+def test_playback_advances_at_the_take_rate_and_loops(viewer: ViewerServer) -> None:
+    viewer.set_frame(0)
+    shown = viewer.stats.frames_shown
+    viewer.set_playing(True)
+    time.sleep(0.5)
+    viewer.set_playing(False)
+    n = viewer.stats.frames_shown - shown
+    # 30 Hz take at speed 1 for 0.5 s: ~15 frames; a loaded 2-core CI box may lose some, never gain.
+    assert 5 <= n <= 18, f"{n} frames shown in 0.5 s of 30 Hz playback"
+
+
+def test_export_clip_writes_a_viser_recording(viewer: ViewerServer, tmp_path: Path) -> None:
+    data, path = viewer.export_clip(2, 8, tmp_path / "clip.viser")
+    assert path.is_file() and path.stat().st_size == len(data) > 10_000
+    with pytest.raises(ValueError, match="clip frames"):
+        viewer.export_clip(8, 2)
+    viewer.server.get_scene_serializer().serialize()  # the serializer API is still reusable after an export
+
+
+def test_live_keeps_only_the_newest_pose(viewer: ViewerServer) -> None:
+    m = synthetic_smpl_like()
+    viewer.start_live(m)
+    rng = np.random.default_rng(1)
+    poses = 0.3 * rng.normal(size=(60, m.n_joints, 3))
+    transl = rng.normal(size=(60, 3))
+    for i in range(60):  # far faster than live_max_hz = 20
+        viewer.push_live(poses[i], transl[i], offsets=np.full(m.n_vertices, 0.01))
+    deadline = time.monotonic() + 3.0
+    G = bone_transforms(m, None, poses[-1:], transl[-1:])[0]
+    while time.monotonic() < deadline and _bones_equal(viewer, G, "live") > 1e-6:
+        time.sleep(0.02)
+    s = viewer.stats
+    assert _bones_equal(viewer, G, "live") < 1e-6, "the last pose pushed is the one shown"
+    assert s.live_pushed >= 60 and s.live_replaced >= 40, f"{s}: bursts are replaced, not queued"
+    assert s.live_sent <= 20 and s.mesh_vertex_updates >= 1
+    with pytest.raises(ValueError, match="push_live needs"):
+        viewer.push_live(np.zeros((3, 3)), np.zeros(3))
+    viewer.stop_live()
+
+
+def test_a_client_that_never_reads_does_not_grow_the_server_buffer(viewer: ViewerServer) -> None:
+    """Slow browsers get the newest state, not a backlog: viser replaces pending bone updates by key."""
+    import viser
+    from websockets.sync.client import connect
+
+    m = synthetic_smpl_like()
+    viewer.start_live(m)
+    with connect(
+        f"ws://127.0.0.1:{viewer.get_port()}", subprotocols=[f"viser-v{viser.__version__}"], open_timeout=5
+    ) as ws:  # type: ignore[list-item]
+        ws.recv(timeout=5)
+        buf = viewer.server._websock_server._broadcast_buffer
+        time.sleep(0.2)
+        before = len(buf.message_from_id)
+        for i in range(200):
+            viewer._send_live(viewer._live_body, m, (0.01 * i * np.ones((m.n_joints, 3)), np.zeros(3), None, None))  # type: ignore[arg-type]
+        after = len(buf.message_from_id)
+    viewer.stop_live()
+    # 200 frames × (48 bone + 3 skeleton/axes) messages would be >10k if queued; replaced ones are dropped.
+    assert after - before < 200, f"buffer grew by {after - before} messages for 200 frames"
+
+
+def test_studio_routes_give_the_viewer_url_and_load_a_review(tmp_path: Path) -> None:
+    from fastapi.testclient import TestClient
+
+    from app.studio.server import create_app
+    from app.studio.settings import StudioSettings
+
+    settings = StudioSettings(data_dir=tmp_path / "data", port=0, viewer_port=free_port())
+    app = create_app(settings, setup_token="tok", preview_relay=False, viewer=True)
+    with TestClient(app) as c:
+        r = c.post("/api/v1/auth/setup", json={"setup_token": "tok", "username": "coach", "password": "a-strong-pass"})
+        h = {"X-CSRF-Token": r.json()["csrf_token"]}
+        info = c.get("/api/v1/viewer").json()
+        port = app.state.viewer.get_port()
+        assert info["port"] == port and info["embed_url"].endswith(f"?websocket=ws://testserver:{port}")
+        sid = c.post("/api/v1/sessions", json={"name": "S"}, headers=h).json()["id"]
+        d = Path(app.state.store.get_session(sid)["directory"])
+        r = c.post(f"/api/v1/sessions/{sid}/review", json={"take": "take-001"}, headers=h)
+        assert r.status_code == 409 and "not been processed" in r.json()["detail"]
+        write_take(d, "take-001", 12)
+        r = c.post(f"/api/v1/sessions/{sid}/review", json={"take": "take-001"}, headers=h)
+        assert r.status_code == 200, r.text
+        assert r.json()["n_frames"] == 12 and "no raw point clouds" in r.json()["clouds"]
+        assert c.get("/api/v1/viewer").json()["review"]["take"] == "take-001"
+    assert app.state.viewer is None, "the viewer stops with the studio"
