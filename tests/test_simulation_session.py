@@ -218,3 +218,20 @@ def test_tracking_errors_against_truth(tiny_session: tuple[Path, SimulationSumma
     assert set(res.to_dict()) >= {"mpjpe_mm", "marker_rmse_mm_median", "surface_error_mm_mean"}
     with pytest.raises(ValueError, match="no overlap"):
         tracking_errors(truth, "take-001", t + 10**11, joints)
+
+
+def test_bvh_take_drives_the_body() -> None:
+    bvh = Path(__file__).resolve().parent / "data" / "cmu_style_test.bvh"
+    d = dict(TINY)
+    d["captures"] = {"takes": [{"name": "b", "duration_s": 0.5, "bvh": {"file": str(bvh), "joint_map": "cmu"}}]}
+    sc = parse_scenario(d)
+    body = SimBody.from_scenario(sc)
+    motion = body.take_motion(sc, 0)
+    poses, transl = body.state(motion, np.linspace(0.0, 0.5, 7))
+    verts = body.surface(poses, transl)
+    assert np.all(np.isfinite(verts)) and verts.shape == (7, body.model.n_vertices, 3)
+    assert abs(verts[0, :, 2].min()) < 0.02, "grounded on the floor"
+    centre = verts[0].mean(axis=0)[:2]
+    assert np.linalg.norm(centre - sc.marker_grid.centre_world[:2]) < 0.3, centre  # placed on the grid centre
+    assert not np.allclose(poses[0], poses[1]), "the BVH moves the joints (t = 0.083 s, between frames 2 and 3)"
+    assert np.linalg.norm(transl[-1] - transl[0]) > 0.1, "and the root (20 BVH units over the clip)"

@@ -181,10 +181,11 @@ class MotionSpec:
 
 @dataclass(frozen=True)
 class BvhSpec:
-    """Drive the body from a BVH file; ``joint_map`` maps body-model joint names to BVH joint names."""
+    """Drive the body from a BVH file; ``joint_map`` maps body-model joint names to BVH joint names, or names a
+    map (``cmu``, a YAML file); None = the CMU map."""
 
     file: Path
-    joint_map: Mapping[str, str] | None = None
+    joint_map: Mapping[str, str] | str | None = None
     start_s: float = 0.0
     scale: float | None = None
 
@@ -592,12 +593,18 @@ def _parse_take(v: Any, path: str, base_dir: Path | None) -> TakeSpec:
         if not f.is_absolute() and base_dir is not None:
             f = base_dir / f
         jm_raw = b.raw("joint_map")
-        jm: dict[str, str] | None = None
-        if jm_raw is not None:
+        jm: dict[str, str] | str | None = None
+        if isinstance(jm_raw, str):
+            jm = jm_raw  # a joint-map name (configs/bvh_joint_maps/) or a YAML file
+            if jm.endswith((".yaml", ".yml")) and not Path(jm).is_absolute() and base_dir is not None:
+                jm = str(base_dir / jm)
+        elif jm_raw is not None:
             if not isinstance(jm_raw, Mapping) or not all(
                 isinstance(k, str) and isinstance(x, str) for k, x in jm_raw.items()
             ):
-                raise ScenarioError(b.sub("joint_map"), "expected a mapping of model joint names to BVH joint names")
+                raise ScenarioError(
+                    b.sub("joint_map"), "expected a map name or a mapping of model joint names to BVH joint names"
+                )
             jm = dict(jm_raw)
         sc = b.raw("scale")
         bvh = BvhSpec(

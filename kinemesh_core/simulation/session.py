@@ -431,7 +431,14 @@ def bvh_motion(take: Any, body: SimBody) -> Any:
     from kinemesh_core.simulation.bvh import BvhMotion
 
     spec = take.bvh
-    return BvhMotion.from_file(spec.file, joint_map=spec.joint_map, start_s=spec.start_s, scale=spec.scale)
+    bm = BvhMotion.from_file(
+        spec.file,
+        joint_map=spec.joint_map,
+        start_s=spec.start_s,
+        scale=spec.scale,
+        position=(float(body.grid_centre[0]), float(body.grid_centre[1])),
+    )
+    return bm.motion()
 
 
 # --------------------------------------------------------------------------------------------- rendering
