@@ -16,6 +16,7 @@ whose axis markers are on the wrong lines.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -169,78 +170,110 @@ def match_grid(
     origin_plane = -floor.offset * nrm  # foot of the camera centre on the floor
     c0_3d = origin_plane + c0[0] * e1 + c0[1] * e2
 
-    hyps: list[tuple[float, Array, Array, Array, NDArray[np.int64], NDArray[np.bool_]]] = []
-    scores_proper: list[float] = []
-    scores_mirror: list[float] = []
-    for mirror in (False, True):
-        for k in range(4):
-            ang = k * np.pi / 2.0
-            x_dir = np.cos(ang) * u + np.sin(ang) * np.cross(nrm, u)
-            y_dir = np.cross(nrm, x_dir) * (-1.0 if mirror else 1.0)
-            a = (q2 - c0) @ np.array([x_dir @ e1, x_dir @ e2]) / s
-            b = (q2 - c0) @ np.array([y_dir @ e1, y_dir @ e2]) / s
-            oa0, ob0 = _best_offset(a), _best_offset(b)
-            ia = np.arange(np.floor(a.min() - oa0) - grid.cols, np.ceil(a.max() - oa0) + 2, 0.5)
-            ib = np.arange(np.floor(b.min() - ob0) - grid.rows, np.ceil(b.max() - ob0) + 2, 0.5)
-            OA2, OB2 = np.meshgrid(ia + oa0, ib + ob0, indexing="ij")
-            OA, OB = OA2.ravel(), OB2.ravel()
-            X = (a[None, :] - OA[:, None]) * s
-            Y = (b[None, :] - OB[:, None]) * s
-            dist, idx = model_tree.query(np.stack([X.ravel(), Y.ravel()], axis=1))
-            dist = dist.reshape(X.shape)
-            idx = idx.reshape(X.shape)
-            hit = dist < tol
-            matched_model = np.zeros((len(OA), len(model)), dtype=bool)
-            rows = np.repeat(np.arange(len(OA)), n).reshape(X.shape)
-            matched_model[rows[hit], idx[hit]] = True
-            # Predicted visibility of every model marker under each hypothesis.
-            pc = (
-                c0_3d[None, None, :]
-                + (OA[:, None, None] * s + model[None, :, 0:1]) * x_dir[None, None, :]
-                + (OB[:, None, None] * s + model[None, :, 1:2]) * y_dir[None, None, :]
-            )
-            z = pc[..., 2]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                uv = intrinsics.project(np.where(z[..., None] > 1e-3, pc, np.nan))
-            m = opts.image_margin_px
-            # A marker is detectable where its blob is big enough (it shrinks with distance and grazing view);
-            # IR sees farther than the depth range.
-            rng = np.linalg.norm(pc, axis=-1)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                cos_inc = np.abs(pc @ nrm) / rng
-                area = np.pi / 4.0 * (intrinsics.fx * grid.marker_diameter_m / z) ** 2 * cos_inc
-            # Small far blobs are missed often: their absence is weak evidence (weight ramps 0 -> 1 with area).
-            lo, hi = opts.min_predicted_area_px, opts.full_evidence_area_px
-            weight = np.clip((np.nan_to_num(area) - lo) / (hi - lo), 0.0, 1.0)
-            vis = (
-                (z > intrinsics.min_depth_m)
-                & (z < opts.max_ir_range_m)
-                & (weight > 0)
-                & (uv[..., 0] >= m)
-                & (uv[..., 0] <= intrinsics.width - 1 - m)
-                & (uv[..., 1] >= m)
-                & (uv[..., 1] <= intrinsics.height - 1 - m)
-            )
-            if background_depth_m is not None:
-                uvc = np.where(vis[..., None], uv, 0.0)
-                ui = np.clip(np.round(uvc[..., 0]).astype(np.int64), 0, intrinsics.width - 1)
-                vi = np.clip(np.round(uvc[..., 1]).astype(np.int64), 0, intrinsics.height - 1)
-                bg = background_depth_m[vi, ui]
-                occluded = np.isfinite(bg) & (bg < z - opts.occlusion_m)
-                vis &= ~occluded
-            missing = np.where(vis & ~matched_model, weight, 0.0).sum(axis=1)
-            unexplained = n - hit.sum(axis=1)
-            score = (
-                matched_model[:, :n_grid].sum(axis=1)
-                + opts.axis_weight * matched_model[:, n_grid:].sum(axis=1)
-                - opts.missing_weight * missing
-                - opts.unmatched_weight * unexplained
-            )
-            order = np.argsort(-score)
-            (scores_mirror if mirror else scores_proper).extend(score[order[:2]].tolist())
-            if not mirror:
-                for j in order[: opts.n_candidates]:
-                    hyps.append((float(score[j]), x_dir, y_dir, np.array([OA[j], OB[j]]), idx[j], hit[j]))
+    lo_a, hi_a = opts.min_predicted_area_px, opts.full_evidence_area_px
+    edges = np.array([lo_a, 3.0, 4.0, 6.0, 10.0, np.inf])
+
+    def ramp(area: Array) -> Array:
+        return np.clip((area - lo_a) / (hi_a - lo_a), 0.0, 1.0)
+
+    detect_prob = ramp
+    for pass_ in range(2):
+        best_score = -np.inf
+        best_rows: tuple[Array, NDArray[np.bool_], NDArray[np.bool_]] | None = None
+        hyps: list[tuple[float, Array, Array, Array, NDArray[np.int64], NDArray[np.bool_]]] = []
+        scores_proper: list[float] = []
+        scores_mirror: list[float] = []
+        for mirror in (False, True):
+            for k in range(4):
+                ang = k * np.pi / 2.0
+                x_dir = np.cos(ang) * u + np.sin(ang) * np.cross(nrm, u)
+                y_dir = np.cross(nrm, x_dir) * (-1.0 if mirror else 1.0)
+                a = (q2 - c0) @ np.array([x_dir @ e1, x_dir @ e2]) / s
+                b = (q2 - c0) @ np.array([y_dir @ e1, y_dir @ e2]) / s
+                oa0, ob0 = _best_offset(a), _best_offset(b)
+                ia = np.arange(np.floor(a.min() - oa0) - grid.cols, np.ceil(a.max() - oa0) + 2, 0.5)
+                ib = np.arange(np.floor(b.min() - ob0) - grid.rows, np.ceil(b.max() - ob0) + 2, 0.5)
+                OA2, OB2 = np.meshgrid(ia + oa0, ib + ob0, indexing="ij")
+                OA, OB = OA2.ravel(), OB2.ravel()
+                X = (a[None, :] - OA[:, None]) * s
+                Y = (b[None, :] - OB[:, None]) * s
+                dist, idx = model_tree.query(np.stack([X.ravel(), Y.ravel()], axis=1))
+                dist = dist.reshape(X.shape)
+                idx = idx.reshape(X.shape)
+                hit = dist < tol
+                matched_model = np.zeros((len(OA), len(model)), dtype=bool)
+                rows = np.repeat(np.arange(len(OA)), n).reshape(X.shape)
+                matched_model[rows[hit], idx[hit]] = True
+                # Predicted visibility of every model marker under each hypothesis.
+                pc = (
+                    c0_3d[None, None, :]
+                    + (OA[:, None, None] * s + model[None, :, 0:1]) * x_dir[None, None, :]
+                    + (OB[:, None, None] * s + model[None, :, 1:2]) * y_dir[None, None, :]
+                )
+                z = pc[..., 2]
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    uv = intrinsics.project(np.where(z[..., None] > 1e-3, pc, np.nan))
+                m = opts.image_margin_px
+                # A marker is detectable where its blob is big enough (it shrinks with distance and grazing view);
+                # IR sees farther than the depth range.
+                rng = np.linalg.norm(pc, axis=-1)
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    cos_inc = np.abs(pc @ nrm) / rng
+                    area = np.pi / 4.0 * (intrinsics.fx * grid.marker_diameter_m / z) ** 2 * cos_inc
+                # Small far blobs are missed often: their absence is weak evidence. Weight = the probability of
+                # detecting a blob of that size (first pass: a ramp; second: measured on this camera).
+                weight = detect_prob(np.nan_to_num(area))
+                vis = (
+                    (z > intrinsics.min_depth_m)
+                    & (z < opts.max_ir_range_m)
+                    & (weight > 0)
+                    & (uv[..., 0] >= m)
+                    & (uv[..., 0] <= intrinsics.width - 1 - m)
+                    & (uv[..., 1] >= m)
+                    & (uv[..., 1] <= intrinsics.height - 1 - m)
+                )
+                if background_depth_m is not None:
+                    uvc = np.where(vis[..., None], uv, 0.0)
+                    ui = np.clip(np.round(uvc[..., 0]).astype(np.int64), 0, intrinsics.width - 1)
+                    vi = np.clip(np.round(uvc[..., 1]).astype(np.int64), 0, intrinsics.height - 1)
+                    bg = background_depth_m[vi, ui]
+                    occluded = np.isfinite(bg) & (bg < z - opts.occlusion_m)
+                    vis &= ~occluded
+                missing = np.where(vis & ~matched_model, weight, 0.0).sum(axis=1)
+                unexplained = n - hit.sum(axis=1)
+                score = (
+                    matched_model[:, :n_grid].sum(axis=1)
+                    + opts.axis_weight * matched_model[:, n_grid:].sum(axis=1)
+                    - opts.missing_weight * missing
+                    - opts.unmatched_weight * unexplained
+                )
+                order = np.argsort(-score)
+                (scores_mirror if mirror else scores_proper).extend(score[order[:2]].tolist())
+                if not mirror and score[order[0]] > best_score:
+                    jb = int(order[0])
+                    best_score = float(score[jb])
+                    best_rows = (np.nan_to_num(area[jb]), vis[jb] | matched_model[jb], matched_model[jb])
+                if not mirror:
+                    for j in order[: opts.n_candidates]:
+                        hyps.append((float(score[j]), x_dir, y_dir, np.array([OA[j], OB[j]]), idx[j], hit[j]))
+        if pass_ == 0 and best_rows is not None:
+            # Detection rate of grid markers by predicted blob size under the best placement (any of the
+            # grid's symmetric placements gives the same rates), made non-decreasing with size.
+            ar, vi_, ma = best_rows[0][:n_grid], best_rows[1][:n_grid], best_rows[2][:n_grid]
+            rates = []
+            for lo_e, hi_e in itertools.pairwise(edges):
+                sel = vi_ & (ar >= lo_e) & (ar < hi_e)
+                mid = lo_e + 1.0 if np.isinf(hi_e) else 0.5 * (lo_e + hi_e)
+                rates.append(
+                    (ma[sel].sum() + 0.5) / (sel.sum() + 1.0) if sel.sum() >= 3 else float(ramp(np.array(mid)))
+                )
+            table = np.maximum.accumulate(np.clip(np.array(rates), 0.0, 1.0))
+
+            def measured(area: Array, table: Array = table) -> Array:
+                k = np.clip(np.searchsorted(edges, area, side="right") - 1, 0, len(table) - 1)
+                return np.where(area >= lo_a, table[k], 0.0)
+
+            detect_prob = measured
     scores_proper.sort(reverse=True)
     scores_mirror.sort(reverse=True)
     hyps.sort(key=lambda h: -h[0])
