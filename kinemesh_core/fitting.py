@@ -154,7 +154,8 @@ def clamp_to_limits(pose: ArrayLike, limits: JointLimits | None) -> Array:
 class FitOptions:
     """Options of :func:`fit`. Distances in metres, angles in radians.
 
-    The schedules are indexed by ICP iteration (the last value repeats). ``sigma_*`` are the standard deviations
+    The schedules are indexed by ICP iteration (the last value repeats). ``visibility_iterations``: ICP iterations
+    that recompute the visible set; later ones reuse the last (the pose changes by millimetres by then). ``sigma_*`` are the standard deviations
     that weigh each term against the data term (``sigma_data``); ``None`` switches a prior off.
     """
 
@@ -177,6 +178,7 @@ class FitOptions:
     occlusion_cell_rad: float = 0.012
     occlusion_depth_tol_m: float = 0.05
     min_view_cos: float = 0.3
+    visibility_iterations: int = 1000
 
     def __post_init__(self) -> None:
         if self.max_iterations < 1:
@@ -365,23 +367,29 @@ def _associate(
     prune: float,
     options: FitOptions,
     candidates: IntArray | None,
+    vis_cache: list[IntArray] | None = None,
 ) -> _Assoc:
     ids_all: list[IntArray] = []
     pts_all: list[Array] = []
     nrm_all: list[Array] = []
     n_vis = 0
-    for po in prepared:
+    for k, po in enumerate(prepared):
         o = po.observation
-        vis = visible_vertices(
-            posed.vertices,
-            posed.normals,
-            o.viewpoint_world,
-            po.forward_world,
-            cell_rad=options.occlusion_cell_rad,
-            depth_tol_m=options.occlusion_depth_tol_m,
-            candidates=candidates,
-            min_view_cos=options.min_view_cos,
-        )
+        if vis_cache is not None and len(vis_cache) > k:
+            vis = vis_cache[k]
+        else:
+            vis = visible_vertices(
+                posed.vertices,
+                posed.normals,
+                o.viewpoint_world,
+                po.forward_world,
+                cell_rad=options.occlusion_cell_rad,
+                depth_tol_m=options.occlusion_depth_tol_m,
+                candidates=candidates,
+                min_view_cos=options.min_view_cos,
+            )
+            if vis_cache is not None:
+                vis_cache.append(vis)
         n_vis += vis.shape[0]
         if vis.shape[0] == 0:
             continue
@@ -618,9 +626,12 @@ def fit(
     n_vis = 0
     n_corr = 0
     energy = float("nan")
+    vis_cache: list[IntArray] | None = None
     for it in range(1, opt.max_iterations + 1):
         posed = forward(model, betas, pose, transl)
-        asc = _associate(posed, prepared, opt.prune(it - 1), opt, candidates)
+        if it >= opt.visibility_iterations:  # the last fresh visibility is kept for the later iterations
+            vis_cache = vis_cache if vis_cache is not None else []
+        asc = _associate(posed, prepared, opt.prune(it - 1), opt, candidates, vis_cache)
         n_vis = asc.n_visible
         n_corr = int(asc.ids.shape[0])
         if n_corr < opt.min_correspondences:

@@ -53,7 +53,11 @@ def _tracking_fit_options() -> FitOptions:
     # sigma_rotation 0.1 rad: at ~120 frames/s a joint turns a few hundredths of a radian between frames; a tight
     # pull toward the prediction keeps the limbs this sensor does not see from being dragged by wrong matches.
     return FitOptions(
-        max_iterations=5, tukey_schedule=(0.05, 0.035, 0.025), prune_schedule=(0.10, 0.07, 0.05), sigma_rotation=0.1
+        max_iterations=5,
+        tukey_schedule=(0.05, 0.035, 0.025),
+        prune_schedule=(0.10, 0.07, 0.05),
+        sigma_rotation=0.1,
+        visibility_iterations=2,
     )
 
 
@@ -84,6 +88,7 @@ class TrackingOptions:
     reinit_headings: tuple[float, ...] = (0.0, np.pi / 2, np.pi, -np.pi / 2)
     reinit_accept_inlier_fraction: float = 0.45
     update_deformations: bool = True
+    deformation_every: int = 2
     deformation: DeformationOptions = field(default_factory=DeformationOptions)
 
     def __post_init__(self) -> None:
@@ -132,6 +137,7 @@ class Tracker:
         self.state = start
         self._history: list[tuple[int, BodyState]] = []
         self._box: tuple[Array, Array] | None = None
+        self._n_integrated = 0
         self._t: int | None = t_start_ns
         self._omega = np.zeros((model.n_joints, 3))
         self._vel = np.zeros(3)
@@ -220,7 +226,13 @@ class Tracker:
             self._update_velocity(t, new)
             self.state = new
             self._t = t
-        if self.options.update_deformations and not poor and prepared:
+        self._n_integrated += 1
+        if (
+            self.options.update_deformations
+            and not poor
+            and prepared
+            and (self._n_integrated % self.options.deformation_every == 0 or self._box is None)
+        ):
             self._update_deformation(new, cropped, prepared[0].tree)
         return TrackedFrame(
             t, obs.sensor_id, new, "poor" if poor else "ok", res.rms_residual_m, res.inlier_fraction,

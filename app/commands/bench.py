@@ -19,7 +19,7 @@ _STAGES = (
     ("forward_kinematics_skinning", "_lbs.py", "forward"),
     ("visibility", "fitting.py", "visible_vertices"),
     ("association_kdtree", "fitting.py", "_associate"),
-    ("jacobian", "_jacobian.py", "point_to_plane_jacobian"),
+    ("jacobian", "fitting.py", "fast_point_to_plane_jacobian"),
     ("normal_equations", "fitting.py", "_normal_equations"),
     ("kdtree_build", "fitting.py", "prepare_observations"),
     ("deformation_update", "tracking.py", "_update_deformation"),
