@@ -332,6 +332,7 @@ class Daemon:
             self._recorder = rec
             self._stop_at_sensor_ns = None
             self._state = DaemonState.armed
+            self.backend.on_capture(req.capture, start_at)
             log.info("capture %s armed, starts at sensor %d", req.capture, start_at)
             return CaptureStartResponse(
                 capture=req.capture, state="armed", t_sensor_received_ns=t_recv, start_at_sensor_ns=start_at
@@ -366,6 +367,7 @@ class Daemon:
             self._recorder = None
             self._stop_at_sensor_ns = None
             self._state = DaemonState.idle if not self._error else DaemonState.error
+            self.backend.on_capture(None, None)
             self._dropped_closed += rec.dropped
             self._last_stop_reason = f.reason or reason or f"capture {f.capture} {f.state}"
         log.info("capture %s %s: %d frames, %s", f.capture, f.state, f.frames_written, f.reason)

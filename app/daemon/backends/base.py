@@ -59,5 +59,12 @@ class SensorBackend(ABC):
         if fps is not None or resolution_scale is not None or color is not None:
             raise ValueError(f"the {self.name} backend cannot be reconfigured")
 
+    def on_capture(self, capture: str | None, start_at_sensor_ns: int | None) -> None:  # noqa: B027
+        """A capture named ``capture`` was armed to start at ``start_at_sensor_ns`` (``None``: it finished).
+
+        Real sensors ignore this; the ``sim`` backend's simulated athlete follows the studio's wizard with it
+        (off the floor for ``calibration*``, A-pose for ``init*``, the take's motion from its start otherwise).
+        """
+
     def close(self) -> None:  # noqa: B027 - optional hook: most backends hold nothing to release
         """Release the device."""

@@ -19,6 +19,9 @@ from app.protocol import SensorDescription
 from kinemesh_core.camera import CameraIntrinsics
 
 
+LIVE_SUB_EXPOSURES = 1
+
+
 def _scale(cam: CameraIntrinsics, s: float) -> CameraIntrinsics:
     if s == 1.0:
         return cam
@@ -53,11 +56,18 @@ class ScenarioScene:
         self.scale = resolution_scale
         self.sensor_id = rs.sensor_id
         self.clock = rs.clock
-        self.unit = replace(rs.unit, depth=_scale(rs.unit.depth, resolution_scale))
+        # One sub-exposure (no motion blur): a third of the ray casting, so four live sensors keep up on a
+        # small machine; ``kinemesh simulate`` renders the blur offline.
+        noise = replace(rs.unit.noise, n_sub_exposures=LIVE_SUB_EXPOSURES)
+        self.unit = replace(rs.unit, depth=_scale(rs.unit.depth, resolution_scale), noise=noise)
         self.T_world_camera = np.asarray(rs.T_world_camera, dtype=np.float64)
         self.body = SimBody.from_scenario(scenario)
         self.motion = self.body.take_motion(scenario, 0)
         self.duration_s = float(scenario.takes[0].duration_s)
+        # The wizard's other captures: the calibration floor (empty unless the scenario puts someone on it)
+        # and the init pose, held still.
+        self._init_motion = self.body.static_motion(scenario.init.pose, 3600.0)
+        self._calibration_person = bool(scenario.calibration.person_in_view)
         self._faces = self.body.faces
         self._renderer: Any = FrameRenderer(
             self.unit,
@@ -81,10 +91,16 @@ class ScenarioScene:
             T_depth_color=np.asarray(u.T_depth_color).tolist(),
         )
 
-    def render(self, t_s: float) -> tuple[NDArray[np.uint16], NDArray[np.uint16], bytes | None]:
+    def render(self, t_s: float, phase: str = "take") -> tuple[NDArray[np.uint16], NDArray[np.uint16], bytes | None]:
+        """Depth, IR (and no colour) at scene time ``t_s``; ``phase`` is ``calibration`` (empty floor),
+        ``init`` (the init pose), or ``take``/``idle`` (the take's motion)."""
+        if phase == "calibration" and not self._calibration_person:
+            fr = self._renderer.render(None, None, rng=self._rng, with_color=False)
+            return fr.depth_mm, fr.ir, None
+        motion = self._init_motion if phase in ("init", "calibration") else self.motion
         offs = self.unit.noise.sub_exposure_offsets_s()
         times = np.clip(t_s + offs, 0.0, self.duration_s)
-        poses, transl = self.body.state(self.motion, times)
+        poses, transl = self.body.state(motion, times)
         verts = self.body.surface(poses, transl).astype(np.float32)
         fr = self._renderer.render(verts, self._faces, rng=self._rng, with_color=False)
         return fr.depth_mm, fr.ir, None

@@ -79,6 +79,20 @@ class SimBackend(SensorBackend):
         self._t0_sensor_ns = 0
         self._k = 0
         self._loop_s = 3600.0
+        self._phase = "idle"  # what the simulated athlete does (scenario scenes): see on_capture
+        self._phase_origin_host_ns: int | None = None
+
+    def on_capture(self, capture: str | None, start_at_sensor_ns: int | None) -> None:
+        """The simulated athlete follows the studio's wizard: off the floor while ``calibration*`` records,
+        in the scenario's init pose for ``init*``, the take's motion from its first frame for anything else;
+        back to the looping take between captures (the live preview)."""
+        if capture is None or start_at_sensor_ns is None:
+            self._phase, self._phase_origin_host_ns = "idle", None
+            return
+        self._phase = (
+            "calibration" if capture.startswith("calibration") else "init" if capture.startswith("init") else "take"
+        )
+        self._phase_origin_host_ns = self.clock.sensor_to_host(start_at_sensor_ns)
 
     def _build(self) -> SensorDescription:
         if self.scenario is not None:
@@ -152,5 +166,7 @@ class SimBackend(SensorBackend):
         if self.scenario is None:
             depth, ir = self._scene.render(t_scene)
             return RawFrame(t_sensor_ns=t_sensor, depth_mm=depth, ir=ir, sequence=k)
-        depth, ir, color = self._scene.render(t_scene)
+        if self._phase_origin_host_ns is not None:  # a capture: its motion starts with the capture
+            t_scene = max(0.0, (t_host - self._phase_origin_host_ns) / 1e9) % self._loop_s
+        depth, ir, color = self._scene.render(t_scene, self._phase)
         return RawFrame(t_sensor_ns=t_sensor, depth_mm=depth, ir=ir, color_jpeg=color, sequence=k)
