@@ -26,7 +26,7 @@ class CameraSpec:
 
 def ring_rig(
     grid: MarkerGrid, *, n: int = 4, radius: float = 3.2, height: float = 2.2, phase: float = 0.8, jitter: float = 0.0,
-    seed: int = 0,
+    seed: int = 0, look_at_height: float = 0.0,
 ) -> list[CameraSpec]:  # fmt: skip
     """n cameras on a ring around the grid centre, looking at it (optionally with random aim jitter)."""
     rng = np.random.default_rng(seed)
@@ -35,7 +35,7 @@ def ring_rig(
     for k in range(n):
         a = 2 * np.pi * k / n + phase
         eye = c + np.array([radius * np.cos(a), radius * np.sin(a), height])
-        target = c + np.concatenate([rng.normal(0.0, jitter, 2), [0.0]])
+        target = c + np.concatenate([rng.normal(0.0, jitter, 2), [look_at_height]])
         out.append(CameraSpec(f"k{k}", look_at(eye, target), seed * 10 + k))
     return out
 

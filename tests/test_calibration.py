@@ -37,18 +37,21 @@ def _assert_recovered(result: CalibrationResult, cams: list[CameraSpec]) -> None
 
 
 @pytest.mark.parametrize(
-    ("grid", "radius", "height", "phase", "jitter", "seed"),
+    ("grid", "radius", "height", "phase", "jitter", "look_at", "seed"),
     [
-        (MarkerGrid(), 3.2, 2.2, 0.8, 0.0, 1),
-        (MarkerGrid(), 3.0, 2.5, 0.3, 0.3, 2),
-        (MarkerGrid(spacing_m=0.4, rows=8, cols=6, axis_x_count=2, axis_y_count=4), 2.8, 2.0, 1.2, 0.2, 3),
+        (MarkerGrid(), 3.2, 2.2, 0.8, 0.0, 0.0, 1),
+        (MarkerGrid(), 3.0, 2.5, 0.3, 0.3, 0.0, 2),
+        (MarkerGrid(spacing_m=0.4, rows=8, cols=6, axis_x_count=2, axis_y_count=4), 2.8, 2.0, 1.2, 0.2, 0.0, 3),
+        # The simulator's default studio: cameras on the diagonals aimed at 0.9 m; the one behind the origin
+        # corner does not see the axis markers (they are just below its view) and must still be right.
+        (MarkerGrid(), 2.7, 1.8, np.pi / 4, 0.05, 0.9, 11),
     ],
-    ids=["default-ring", "jittered-aim", "rect-grid"],
+    ids=["ring", "jittered-aim", "rect-grid", "simulator-default-layout"],
 )
 def test_recovers_simulated_kinect_v2_rig(
-    grid: MarkerGrid, radius: float, height: float, phase: float, jitter: float, seed: int
+    grid: MarkerGrid, radius: float, height: float, phase: float, jitter: float, look_at: float, seed: int
 ) -> None:
-    cams = ring_rig(grid, radius=radius, height=height, phase=phase, jitter=jitter, seed=seed)
+    cams = ring_rig(grid, radius=radius, height=height, phase=phase, jitter=jitter, seed=seed, look_at_height=look_at)
     result = calibrate(render_captures(grid, cams, n_frames=4), grid)
     _assert_recovered(result, cams)
 
