@@ -18,10 +18,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from kinemesh_core.calibration import calibrate  # noqa: E402
-from kinemesh_core.calibration.pipeline import observe_camera  # noqa: E402
-from kinemesh_core.marker_grid import MarkerGrid  # noqa: E402
-from tests._calibration_fixtures import pose_errors, render_captures, ring_rig  # noqa: E402
+from kinemesh_core.calibration import calibrate
+from kinemesh_core.calibration.pipeline import observe_camera
+from kinemesh_core.marker_grid import MarkerGrid
+from tests._calibration_fixtures import pose_errors, render_captures, ring_rig
 
 
 def main() -> None:
