@@ -81,7 +81,7 @@ class TrackingOptions:
     max_prediction_s: float = 0.15
     velocity_baseline_s: float = 0.03
     crop_margin_m: float = 0.3
-    n_candidates: int = 3000
+    n_candidates: int = 2000
     lost_inlier_fraction: float = 0.3
     lost_rms_m: float = 0.03
     lost_after: int = 5
