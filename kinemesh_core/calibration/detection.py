@@ -36,6 +36,7 @@ class DetectionOptions:
     max_area_px: int = 600
     max_elongation: float = 4.0
     border_margin_px: int = 2
+    window_margin_px: int = 4
     merge_radius_px: float = 2.5
     min_frame_fraction: float = 0.34
 
@@ -124,8 +125,8 @@ def detect_blobs(ir: ArrayLike, options: DetectionOptions | None = None) -> Fram
         ys, xs = sl
         area = int(np.count_nonzero(labels[sl] == k))
         # Window around the blob, 2 px wider, for the background-subtracted weighted centroid.
-        y0, y1 = max(ys.start - 2, 0), min(ys.stop + 2, h)
-        x0, x1 = max(xs.start - 2, 0), min(xs.stop + 2, w)
+        y0, y1 = max(ys.start - opts.window_margin_px, 0), min(ys.stop + opts.window_margin_px, h)
+        x0, x1 = max(xs.start - opts.window_margin_px, 0), min(xs.stop + opts.window_margin_px, w)
         win = img[y0:y1, x0:x1]
         own = labels[y0:y1, x0:x1]
         # Pixels of other blobs in the window must not pull the centroid.
