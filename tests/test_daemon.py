@@ -440,3 +440,43 @@ def test_sim_backend_renders_a_scenario_with_its_clock(tmp_path: Path) -> None:
     assert min(valid) > 0.2, f"valid depth fractions {valid}"
     assert len({f.t_sensor_ns for f in frames}) == 4
     assert bool(np.all(np.diff([f.sequence for f in frames]) > 0))
+
+
+def test_colour_preview_is_a_small_jpeg() -> None:
+    import io
+
+    from PIL import Image
+
+    from app.daemon.backends.base import RawFrame
+    from app.daemon.server import downsample_preview
+
+    buf = io.BytesIO()
+    Image.fromarray(np.full((108, 192, 3), 200, np.uint8)).save(buf, format="JPEG")
+    frame = RawFrame(123, np.full((42, 51), 1500, np.uint16), None, buf.getvalue(), 7)
+    msgs = downsample_preview(frame, PreviewSettings(max_width=48, channels=("depth", "ir", "color")), "c", 456)
+    assert len(msgs) == 2, "no IR in this frame: depth and colour only"
+    h, payload = decode_preview(msgs[1])
+    assert h.channel == "color" and h.encoding == "jpeg" and (h.full_width, h.full_height) == (192, 108)
+    im = Image.open(io.BytesIO(payload))
+    assert im.size == (h.width, h.height) and max(im.size) <= 48, im.size
+    hd, pd = decode_preview(msgs[0])
+    assert hd.width <= 48 and hd.t_sensor_ns == 123 and hd.frame_index == 7
+    assert np.all(np.frombuffer(pd, "<u2") == 1500)
+
+
+def test_configure_changes_the_stream_and_is_refused_while_recording(daemon: RunningDaemon) -> None:
+    r = httpx.post(url(daemon, "/configure"), headers=HEADERS, json={"fps": 15})
+    assert r.status_code == 200
+    end = time.monotonic() + 10
+    st = daemon.daemon.status()
+    while not (st.nominal_fps == 15.0 and st.state.value == "idle") and time.monotonic() < end:
+        time.sleep(0.05)
+        st = daemon.daemon.status()
+    assert st.nominal_fps == 15.0, st
+    r = httpx.post(url(daemon, "/configure"), headers=HEADERS, json={"color": True})
+    assert r.status_code == 422 and "colour" in r.json()["detail"]
+    httpx.post(url(daemon, "/captures/start"), headers=HEADERS, json={"capture": "busy", "t_master_ns": 1})
+    r = httpx.post(url(daemon, "/configure"), headers=HEADERS, json={"fps": 30})
+    assert r.status_code == 409 and "during a capture" in r.json()["detail"]
+    r = httpx.post(url(daemon, "/captures/start"), headers=HEADERS, json={"capture": "busy2", "t_master_ns": 1})
+    assert r.status_code == 409 and "already running" in r.json()["detail"]
