@@ -276,9 +276,11 @@ def run(args: argparse.Namespace) -> int:
             bar.update(n - last[0])
             last[0] = n
 
+        drop = (args.drop_sensor, args.drop_after_s) if args.drop_sensor else None
         res, summary = process_take(
-            model, session, rig, args.take, init, rate_hz=args.rate, max_frames=args.max_frames, progress=progress
-        )
+            model, session, rig, args.take, init, rate_hz=args.rate, max_frames=args.max_frames, progress=progress,
+            drop=drop,
+        )  # fmt: skip
     out = write_result(args.session, res)
     summary = {"take": args.take, "result_dir": str(out), "body_model": model_name, **summary}
     if args.json:
