@@ -239,7 +239,8 @@ def test_a_client_that_never_reads_does_not_grow_the_server_buffer(viewer: Viewe
         time.sleep(0.2)
         before = len(buf.message_from_id)
         for i in range(200):
-            viewer._send_live(viewer._live_body, m, (0.01 * i * np.ones((m.n_joints, 3)), np.zeros(3), None, None))  # type: ignore[arg-type]
+            viewer.push_live(0.01 * i * np.ones((m.n_joints, 3)), np.zeros(3))
+            viewer._send_live(viewer._live_body, m, viewer._live_slot)  # type: ignore[arg-type]
         after = len(buf.message_from_id)
     viewer.stop_live()
     # 200 frames × (48 bone + 3 skeleton/axes) messages would be >10k if queued; replaced ones are dropped.

@@ -41,6 +41,7 @@ from app.viewer._scene import (
     sensor_color,
     skeleton_segments,
     skinned_body,
+    subsample,
     vertex_residuals,
 )
 from app.viewer._settings import ViewerSettings
@@ -69,6 +70,15 @@ class ReviewInfo:
     clouds_reason: str
 
 
+@dataclass(frozen=True)
+class _LiveFrame:
+    poses: Array
+    transl: Array
+    offsets: Array | None
+    clouds: dict[str, Array] | None
+    t_master_ns: int | None
+
+
 @dataclass
 class ViewerStats:
     """Counters for tests and benchmarks."""
@@ -78,6 +88,8 @@ class ViewerStats:
     live_sent: int = 0
     live_replaced: int = 0
     mesh_vertex_updates: int = 0
+    live_send_s: float = 0.0
+    """Wall time spent preparing and queueing live frames (server-side cost; divide by ``live_sent``)."""
 
 
 class _BodyLayer:
@@ -119,15 +131,21 @@ class _BodyLayer:
         self.T_world_joint: Array | None = None
 
     def show(self, T_world_joint: Array) -> None:
-        """Move the bones, skeleton and joint frames to one frame's ``T_world_joint`` (J, 4, 4)."""
-        wxyz, pos = bone_wxyz_positions(T_world_joint)
-        for i, bone in enumerate(self.mesh.bones):
-            bone.wxyz = wxyz[i]
-            bone.position = pos[i]
-        self.skeleton.points = skeleton_segments(pos, self.body.parents)
-        self.joint_frames.batched_wxyzs = wxyz
-        self.joint_frames.batched_positions = pos
+        """Move the bones, skeleton and joint frames to one frame's ``T_world_joint`` (J, 4, 4).
+
+        Hidden parts are not sent (a skeleton-only view costs no bone messages); they catch up when shown.
+        """
         self.T_world_joint = np.asarray(T_world_joint, dtype=np.float64).copy()
+        wxyz, pos = bone_wxyz_positions(self.T_world_joint)
+        if self.mesh.visible:
+            for i, bone in enumerate(self.mesh.bones):
+                bone.wxyz = wxyz[i]
+                bone.position = pos[i]
+        if self.skeleton.visible:
+            self.skeleton.points = skeleton_segments(pos, self.body.parents)
+        if self.joint_frames.visible:
+            self.joint_frames.batched_wxyzs = wxyz
+            self.joint_frames.batched_positions = pos
 
     def set_rest_vertices(self, vertices: NDArray[np.float32]) -> None:
         self.mesh.vertices = np.asarray(vertices, dtype=np.float32)
@@ -140,10 +158,17 @@ class _BodyLayer:
         )
 
     def set_visible(self, *, mesh: bool, skeleton: bool, joints: bool, residuals: bool) -> None:
+        shown_more = (
+            (mesh and not self.mesh.visible)
+            or (skeleton and not self.skeleton.visible)
+            or (joints and not self.joint_frames.visible)
+        )
         self.mesh.visible = mesh
         self.skeleton.visible = skeleton
         self.joint_frames.visible = joints
         self.residuals.visible = residuals
+        if shown_more and self.T_world_joint is not None:
+            self.show(self.T_world_joint)
 
     def remove(self) -> None:
         for h in (self.mesh, self.skeleton, self.joint_frames, self.residuals, self.frame):
@@ -190,7 +215,7 @@ class ViewerServer:
         self._live_body: _BodyLayer | None = None
         self._live_model: BodyModel | None = None
         self._live_betas: Array | None = None
-        self._live_slot: tuple[Array, Array, Array | None, int | None] | None = None
+        self._live_slot: _LiveFrame | None = None
         self._live_event = threading.Event()
         self._last_offsets_sent = 0.0
         self._last_residual_s = 0.0
@@ -414,10 +439,19 @@ class ViewerServer:
             self.gui_compare.value = "none"  # type: ignore[misc]
             note = f" · {clouds.reason}" if clouds.reason else f" · clouds from {', '.join(clouds.sensors)}"
             self.gui_status.content = f"**{take}** — {n} frames at {rt.rate_hz:g} Hz{note}"
+            self._aim_camera(rt.T_world_joint[:, 0, :3, 3].mean(axis=0))
             self.frame_index = -1
             self.set_frame(0)
             self._apply_layers(refresh=True)
         return ReviewInfo(take, rt.n_frames, rt.rate_hz, clouds.sensors, clouds.reason)
+
+    def _aim_camera(self, centre: Array) -> None:
+        """New browsers look at the take's mean pelvis from 3.5 m away, 1.5 m above it (z up)."""
+        c = np.asarray(centre, dtype=np.float64)
+        cam = self.server.initial_camera
+        cam.up = (0.0, 0.0, 1.0)
+        cam.look_at = (float(c[0]), float(c[1]), 0.9)
+        cam.position = (float(c[0]) - 2.5, float(c[1]) - 2.5, 2.4)
 
     @staticmethod
     def _other_takes(session_dir: Path, take: str) -> tuple[str, ...]:
@@ -508,10 +542,10 @@ class ViewerServer:
             k = int(np.clip(k, 0, rt.n_frames - 1))
             if k == self.frame_index and not force_overlays:
                 return
-            self.frame_index = k
             now = time.monotonic()
             with self.server.atomic():
                 self._body.show(rt.T_world_joint[k])
+                self.frame_index = k
                 if self.gui_quality.value:
                     self._body.mesh.color = quality_color(float(rt.frame_rms_mm[k]), self.settings.residual_max_mm)
                 else:
@@ -700,11 +734,19 @@ class ViewerServer:
             self._live_slot = None
 
     def push_live(
-        self, poses: Array, transl: Array, *, offsets: Array | None = None, t_master_ns: int | None = None
+        self,
+        poses: Array,
+        transl: Array,
+        *,
+        offsets: Array | None = None,
+        clouds: dict[str, Array] | None = None,
+        t_master_ns: int | None = None,
     ) -> None:
-        """Offer the newest live pose (J, 3) + (3,) (+ optional (V,) offsets); never blocks, never queues.
+        """Offer the newest live pose (J, 3) + (3,); never blocks, never queues.
 
-        A pose not yet forwarded when the next arrives is replaced (counted in ``stats.live_replaced``).
+        ``offsets`` (V,) update the mesh's deformation at most ``mesh_update_hz``; ``clouds`` maps sensor ids
+        to (n, 3) world points (subsampled to ``points_per_cloud``). A frame not yet forwarded when the next
+        arrives is replaced (counted in ``stats.live_replaced``).
         """
         model = self._live_model
         if model is None:
@@ -719,7 +761,7 @@ class ViewerServer:
         with self._lock:
             if self._live_slot is not None:
                 self.stats.live_replaced += 1
-            self._live_slot = (p, t, off, t_master_ns)
+            self._live_slot = _LiveFrame(p, t, off, clouds, t_master_ns)
             self.stats.live_pushed += 1
         self._live_event.set()
 
@@ -739,27 +781,39 @@ class ViewerServer:
             last = time.monotonic()
             self._send_live(body, model, slot)
 
-    def _send_live(
-        self, body: _BodyLayer, model: BodyModel, slot: tuple[Array, Array, Array | None, int | None]
-    ) -> None:
-        p, t, off, _ = slot
-        G = bone_transforms(model, self._live_betas, p[None], t[None])[0]
-        with self.server.atomic():
+    def _send_live(self, body: _BodyLayer, model: BodyModel, frame: _LiveFrame) -> None:
+        t_start = time.perf_counter()
+        G = bone_transforms(model, self._live_betas, frame.poses[None], frame.transl[None])[0]
+        with self._lock, self.server.atomic():
             body.show(G)
             now = time.monotonic()
-            if off is not None and now - self._last_offsets_sent >= 1.0 / self.settings.mesh_update_hz:
+            if frame.offsets is not None and now - self._last_offsets_sent >= 1.0 / self.settings.mesh_update_hz:
                 self._last_offsets_sent = now
-                body.set_rest_vertices(rest_offset_vertices(model, self._live_betas, off).astype(np.float32))
+                body.set_rest_vertices(rest_offset_vertices(model, self._live_betas, frame.offsets).astype(np.float32))
                 self.stats.mesh_vertex_updates += 1
+            for sid, pts in (frame.clouds or {}).items():
+                h = self._cloud_handles.get(sid)
+                if h is None:
+                    h = self._cloud_handles[sid] = self.server.scene.add_point_cloud(
+                        f"/clouds/{sid}",
+                        np.zeros((1, 3), dtype=np.float32),
+                        sensor_color(len(self._cloud_handles)),
+                        point_size=0.008,
+                        precision="float32",
+                    )
+                sub = subsample(np.asarray(pts), self.settings.points_per_cloud)
+                h.points = sub if sub.shape[0] else np.zeros((1, 3), dtype=np.float32)
         self.server.flush()
         self.stats.live_sent += 1
+        self.stats.live_send_s += time.perf_counter() - t_start
 
     # ------------------------------------------------------------------ introspection (tests, benchmarks)
     def body_bone_state(self, which: str = "review") -> tuple[Array, Array]:
-        layer = {"review": self._body, "compare": self._compare_body, "live": self._live_body}[which]
-        if layer is None:
-            raise ValueError(f"no {which} body in the scene")
-        return layer.bone_state()
+        with self._lock:
+            layer = {"review": self._body, "compare": self._compare_body, "live": self._live_body}[which]
+            if layer is None:
+                raise ValueError(f"no {which} body in the scene")
+            return layer.bone_state()
 
     def scene_node_names(self) -> list[str]:
         """Names of the scene nodes the server currently holds (what a new browser receives)."""
