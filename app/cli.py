@@ -68,4 +68,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # `python -m app.cli` runs this file as __main__: call the app.cli module's main so that the commands'
+    # `from app.cli import CommandError` is the class caught above (else it escapes as a traceback).
+    from app.cli import main as _main
+
+    raise SystemExit(_main())

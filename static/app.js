@@ -24,6 +24,16 @@ function showMessage(text, isError = false) {
   if (text && !isError) setTimeout(() => { if (m.textContent === text) m.hidden = true; }, 5000);
 }
 
+// What to say when the studio answered without a sentence of its own (never raw JSON or a stack trace).
+function plainStatus(status) {
+  if (status === 401) return "please log in again";
+  if (status === 403) return "your account may only watch: ask an operator to do this";
+  if (status === 404) return "that no longer exists: reload the page";
+  if (status === 413) return "that is too large to send";
+  if (status >= 500) return "something went wrong inside the studio; the details are in the studio log";
+  return `the studio could not do that (error ${status})`;
+}
+
 class ApiError extends Error {
   constructor(status, detail) { super(detail); this.status = status; }
 }
@@ -41,7 +51,7 @@ async function api(method, path, body) {
   let data = null;
   try { data = await r.json(); } catch (e) { data = null; }
   if (!r.ok) {
-    const detail = (data && data.detail) ? (typeof data.detail === "string" ? data.detail : JSON.stringify(data.detail)) : `error ${r.status}`;
+    const detail = (data && typeof data.detail === "string" && data.detail) ? data.detail : plainStatus(r.status);
     if (r.status === 401 && !path.startsWith("/api/v1/auth/")) { showView("login"); }
     throw new ApiError(r.status, detail);
   }
@@ -209,19 +219,33 @@ $("#session-form").addEventListener("submit", async (ev) => {
 function capture(detail, name) { return detail.captures.find((c) => c.name === name); }
 function latestJob(detail, kind, target) { return detail.jobs.find((j) => j.kind === kind && (target === undefined || j.target === target)); }
 
+const STEP_NAMES = { calibrate: "Calibration", process: "Processing", export: "Export" };
 function jobText(j) {
   if (!j) return "";
-  if (j.state === "running" || j.state === "queued") return `${j.kind}: ${j.state} ${Math.round(j.progress * 100)} %`;
-  if (j.state === "failed") return `${j.kind} failed: ${j.message}`;
-  return `${j.kind}: done`;
+  const step = STEP_NAMES[j.kind] || j.kind;
+  if (j.state === "queued") return `${step}: waiting for the previous job`;
+  if (j.state === "running") return `${step}: ${Math.round(j.progress * 100)} %`;
+  if (j.state === "failed") return j.message ? `${j.message.charAt(0).toUpperCase()}${j.message.slice(1)}` : `${step} failed`;
+  return `${step}: done`;
+}
+
+function sensorList(obj) {
+  return Object.entries(obj || {}).map(([sid, why]) => (why ? `${sid} (${why})` : sid)).join(", ");
 }
 
 function captureText(c) {
   if (!c) return "not captured yet";
   const d = c.detail || {};
   if (c.state === "transferred") return `captured and transferred (${Object.values(d.frames || {}).reduce((a, b) => a + b, 0)} frames)`;
-  if (c.state === "transfer_incomplete") return `transferred with problems: ${JSON.stringify(d.failed || d.missing)}`;
-  if (c.state === "transfer_failed") return `transfer failed: ${d.error}`;
+  if (c.state === "transfer_incomplete") {
+    const parts = [];
+    if (d.missing && d.missing.length) parts.push(`nothing came from ${d.missing.join(", ")}`);
+    if (d.failed && Object.keys(d.failed).length) parts.push(`the download failed from ${sensorList(d.failed)}`);
+    return `transferred, but ${parts.join("; ") || "some sensors are missing"}: the other sensors' data is kept`;
+  }
+  if (c.state === "transfer_failed") return `the transfer failed (${d.error || "see the studio log"}): check the sensors, then record again`;
+  if (c.state === "recording") return "recording …";
+  if (c.state === "transferring") return "transferring from the sensors …";
   return c.state;
 }
 
@@ -233,7 +257,7 @@ function renderCalibration(calib) {
     el("td", {}, c.sensor_id), el("td", { class: `verdict ${c.verdict}` }, c.verdict),
     el("td", {}, c.n_markers_used), el("td", {}, fmt(c.residual_rms_mm, 2, " mm")),
     el("td", {}, c.held_out ? fmt(c.held_out.rms_mm, 2, " mm") : "–")));
-  const advice = [...(calib.advice || []), ...calib.cameras.flatMap((c) => c.advice || [])];
+  const advice = [...new Set([...(calib.advice || []), ...calib.cameras.flatMap((c) => c.advice || [])])];
   box.replaceChildren(
     el("p", {}, "Result: ", el("span", { class: `verdict ${calib.verdict}` }, calib.verdict),
       ` · residual ${fmt(calib.residual_rms_mm, 2, " mm")} RMS · held-out markers ${fmt(calib.held_out_rms_mm, 2, " mm")}`),

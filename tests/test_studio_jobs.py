@@ -67,3 +67,21 @@ def test_jobs_run_on_a_dask_cluster_when_configured(setup: tuple[Store, int, Pat
             assert job["state"] == "failed" and "take-404" in job["message"]
         finally:
             runner.shutdown()
+
+
+def test_failure_reasons_are_sentences_not_logs_or_tracebacks() -> None:
+    from app.studio.jobs import failure_reason
+
+    log_then_error = (
+        "2026-12-14 19:06:19,764 INFO app.commands.process: fitting 30 frames\n"
+        " 40%|████      | 12/30 [00:03<00:04]\n"
+        "kinemesh process: no init capture in this session; record one first\n"
+    )
+    assert failure_reason("process", 2, log_then_error, {}) == "no init capture in this session; record one first"
+    crash = "Traceback (most recent call last):\n  File x\nZeroDivisionError: division by zero\n"
+    msg = failure_reason("process", 1, crash, {})
+    assert "studio log" in msg and "ZeroDivision" not in msg and "Traceback" not in msg, msg
+    msg = failure_reason("calibrate", 1, "2026-12-14 19:06:19,764 INFO x: y\n", {"advice": ["move k1", "see k3"]})
+    assert msg.startswith("calibration failed: move k1") and "1 more" in msg, msg
+    assert "shut down" in failure_reason("export", -15, "", {})
+    assert "INFO" not in failure_reason("export", 1, "2026-12-14 19:06:19,764 INFO x: y\n", {})

@@ -7,6 +7,11 @@ from pathlib import Path
 
 from app.cli import CommandError
 
+# Kept in step with app.studio.launcher (not imported here: the CLI imports every command module at start).
+DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "configs" / "scenarios" / "default.yaml"
+SIM_FPS = 10.0
+SIM_RESOLUTION_SCALE = 1.0
+
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("studio", help="run the studio: master, web console and simulated sensors")
@@ -15,9 +20,28 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8600, help="console port (default 8600)")
     p.add_argument("--data-dir", type=Path, default=Path("kinemesh-data"), help="database, sessions and logs")
-    p.add_argument("--scenario", type=Path, default=None, help="scenario the simulated sensors render")
-    p.add_argument("--sim-fps", type=float, default=30.0, help="frame rate of the simulated sensors")
-    p.add_argument("--sim-resolution-scale", type=float, default=1.0, help="render the simulated depth smaller")
+    p.add_argument(
+        "--scenario",
+        default=str(DEFAULT_SCENARIO),
+        metavar="FILE",
+        help="scenario the simulated sensors render live (default configs/scenarios/default.yaml; "
+        "'synthetic' for the NumPy test scene, which has no floor markers or body)",
+    )
+    p.add_argument(
+        "--sim-fps", type=float, default=SIM_FPS, help=f"frame rate of the simulated sensors (default {SIM_FPS:g})"
+    )
+    p.add_argument(
+        "--sim-resolution-scale",
+        type=float,
+        default=SIM_RESOLUTION_SCALE,
+        help=f"fraction of the Kinect v2 depth resolution to render (default {SIM_RESOLUTION_SCALE:g})",
+    )
+    p.add_argument(
+        "--grid",
+        default="default",
+        metavar="FILE",
+        help="floor-marker layout of a real rig: YAML or bundled name (simulated: the scenario's)",
+    )
     p.set_defaults(func=run)
 
 
@@ -31,9 +55,10 @@ def run(args: argparse.Namespace) -> int:
             data_dir=args.data_dir,
             sim=args.sim,
             config=args.config,
-            scenario=args.scenario,
+            scenario=None if args.scenario == "synthetic" else Path(args.scenario),
             sim_fps=args.sim_fps,
             sim_resolution_scale=args.sim_resolution_scale,
+            grid=args.grid,
         )
     except (ValueError, RuntimeError, OSError) as exc:
         raise CommandError(str(exc)) from None

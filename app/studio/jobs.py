@@ -23,6 +23,33 @@ log = logging.getLogger(__name__)
 _PERCENT = re.compile(rb"(\d{1,3})%\|")
 
 
+_LOG_LINE = re.compile(r"^\d{4}-\d\d-\d\d[ T]\d\d:\d\d:\d\d\S*\s+(DEBUG|INFO|WARNING|ERROR|CRITICAL)\s")
+_STEP = {"calibrate": "calibration", "process": "processing", "export": "the export"}
+
+
+def failure_reason(command: str, rc: int, stderr: str, result: dict[str, Any]) -> str:
+    """One sentence a coach can act on, from a failed ``kinemesh <command> --json`` run.
+
+    ``CommandError`` lines (``kinemesh <command>: what happened; what to do``) are shown without the prefix;
+    a calibration that ran but failed gives its first piece of advice; a crash (a traceback) or an unknown
+    failure points to the studio log instead of showing the traceback.
+    """
+    step = _STEP.get(command, command)
+    if rc < 0:
+        return f"{step} was stopped: the studio was shut down while it ran; start it again"
+    advice = result.get("advice")
+    if isinstance(advice, list) and advice and all(isinstance(a, str) for a in advice):
+        return f"{step} failed: {advice[0]}" + (f" (and {len(advice) - 1} more hints below)" if len(advice) > 1 else "")
+    if "Traceback (most recent call last)" in stderr:
+        return f"{step} stopped on an internal error (not something you did); the details are in the studio log"
+    prefix = f"kinemesh {command}: "
+    lines = [ln.strip() for ln in stderr.splitlines() if ln.strip() and "%|" not in ln and not _LOG_LINE.match(ln)]
+    for ln in reversed(lines):
+        if ln.startswith(prefix):
+            return ln[len(prefix) :]
+    return f"{step} did not finish (exit status {rc}); the details are in the studio log"
+
+
 def _log_crash(job_id: int, fut: Future[None]) -> None:
     if not fut.cancelled() and fut.exception() is not None:
         log.error("job %d crashed: %s", job_id, fut.exception())
@@ -91,10 +118,9 @@ class JobRunner:
         if rc == 0:
             self.store.update_job(job_id, state="done", progress=1.0, message="finished", result=result)
             return
-        last = (tail[0] if tail else b"").decode(errors="replace").strip().splitlines()
-        reason = next((ln for ln in reversed(last) if ln.strip() and "%|" not in ln), f"exit status {rc}")
-        if rc < 0:
-            reason = "stopped: the studio was shut down while this job ran; start it again"
+        err = (tail[0] if tail else b"").decode(errors="replace")
+        reason = failure_reason(argv[0], rc, err, result)
+        log.warning("job %d (%s) failed: %s\n%s", job_id, " ".join(argv), reason, err[-4000:])
         self.store.update_job(job_id, state="failed", message=reason[-500:], result=result)
 
     def _run_on_cluster(self, job_id: int, argv: list[str]) -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import json
 import logging
 import os
 import secrets
@@ -16,9 +17,11 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import httpx
 
@@ -28,6 +31,23 @@ from app.studio.settings import StudioSettings, is_loopback
 log = logging.getLogger(__name__)
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "configs" / "scenarios" / "default.yaml"
+
+
+# What four live-rendering simulated sensors sustain on a small (2-core) machine next to the studio and a
+# processing job: the full Kinect v2 depth resolution (512 x 424: calibration must see 4 cm markers 4 m away)
+# at a third of its frame rate, 10 fps. See docs/studio.md.
+SIM_FPS = 10.0
+SIM_RESOLUTION_SCALE = 1.0
+
+
+def _scenario_marker_grid(scenario: Path, sim: int) -> dict[str, Any]:
+    """The floor markers the scenario's sensors render (what calibration must look for)."""
+    from kinemesh_core.simulation.scenario import load_scenario
+
+    sc = load_scenario(scenario)
+    if sim > sc.sensors.count:
+        raise ValueError(f"the scenario {scenario} places {sc.sensors.count} sensors; --sim {sim} is more")
+    return dict(sc.marker_grid.to_dict())
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -54,8 +74,59 @@ class SimulatedRig:
     scenario: Path | None = None
     fps: float = 30.0
     resolution_scale: float = 1.0
+    supervise: bool = True
     procs: list[subprocess.Popen[bytes]] = field(default_factory=list)
     endpoints: list[DaemonEndpoint] = field(default_factory=list)
+    cmds: list[list[str]] = field(default_factory=list)
+    restarts: list[int] = field(default_factory=list)
+    _env: dict[str, str] = field(default_factory=dict)
+    _stopping: threading.Event = field(default_factory=threading.Event)
+    _supervisor: threading.Thread | None = None
+
+    @property
+    def rig_file(self) -> Path:
+        """``DATA_DIR/rig.json``: each simulated sensor's endpoint (no token), process id and restart count."""
+        return self.data_dir / "rig.json"
+
+    def _spawn(self, i: int) -> subprocess.Popen[bytes]:
+        sid = self.endpoints[i].sensor_id
+        log_path = self.data_dir / "logs" / f"daemon-{sid}.log"
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+        with log_path.open("ab") as logf:
+            return subprocess.Popen(
+                self.cmds[i],
+                stdout=logf,
+                stderr=subprocess.STDOUT,
+                env=self._env,
+                preexec_fn=_die_with_parent,  # only prctl: safe between fork and exec
+                start_new_session=True,
+            )
+
+    def _write_rig_file(self) -> None:
+        data = {
+            "sensors": [
+                {"sensor_id": ep.sensor_id, "host": ep.host, "port": ep.port, "pid": p.pid, "restarts": n}
+                for ep, p, n in zip(self.endpoints, self.procs, self.restarts, strict=True)
+            ]
+        }
+        tmp = self.rig_file.with_suffix(".tmp")
+        tmp.write_text(json.dumps(data, indent=1))
+        tmp.replace(self.rig_file)
+
+    def _supervise(self, poll_s: float = 0.5, backoff_s: float = 2.0) -> None:
+        """Restart a simulated sensor that died (same port, token and settings), as a real unit's watchdog
+        would reboot it; the studio sees it offline meanwhile and raises the alert."""
+        while not self._stopping.wait(poll_s):
+            for i, proc in enumerate(self.procs):
+                if proc.poll() is None or self._stopping.is_set():
+                    continue
+                sid = self.endpoints[i].sensor_id
+                log.warning("simulated sensor %s exited (status %s); restarting it", sid, proc.returncode)
+                if self._stopping.wait(backoff_s):
+                    return
+                self.procs[i] = self._spawn(i)
+                self.restarts[i] += 1
+                self._write_rig_file()
 
     def start(self, *, timeout_s: float = 90.0) -> RigConfig:
         token = secrets.token_urlsafe(24)
@@ -94,20 +165,17 @@ class SimulatedRig:
             ]
             if self.scenario is not None:
                 cmd += ["--scenario", str(self.scenario)]
-            log_path = self.data_dir / "logs" / f"daemon-{sid}.log"
-            log_path.parent.mkdir(parents=True, exist_ok=True)
-            with log_path.open("ab") as logf:
-                proc = subprocess.Popen(
-                    cmd,
-                    stdout=logf,
-                    stderr=subprocess.STDOUT,
-                    env={**os.environ, "KINEMESH_DAEMON_TOKEN": token, "OMP_NUM_THREADS": "1"},
-                    preexec_fn=_die_with_parent,  # only prctl: safe between fork and exec
-                    start_new_session=True,
-                )
-            self.procs.append(proc)
+            self._env = {**os.environ, "KINEMESH_DAEMON_TOKEN": token, "OMP_NUM_THREADS": "1"}
+            self.cmds.append(cmd)
             self.endpoints.append(DaemonEndpoint(sensor_id=sid, host="127.0.0.1", port=port, token=token))
+            self.restarts.append(0)
+            self.procs.append(self._spawn(i))
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        self._write_rig_file()
         self._wait_healthy(timeout_s)
+        if self.supervise:
+            self._supervisor = threading.Thread(target=self._supervise, name="sim-rig-supervisor", daemon=True)
+            self._supervisor.start()
         return RigConfig(sensors=tuple(self.endpoints))
 
     def _wait_healthy(self, timeout_s: float) -> None:
@@ -130,6 +198,9 @@ class SimulatedRig:
             raise RuntimeError(f"simulated sensors {sorted(pending)} did not come up within {timeout_s:.0f} s")
 
     def stop(self, grace_s: float = 5.0) -> None:
+        self._stopping.set()
+        if self._supervisor is not None:
+            self._supervisor.join(timeout=5.0)
         for p in self.procs:
             if p.poll() is None:
                 with contextlib.suppress(ProcessLookupError):
@@ -153,8 +224,9 @@ def run_studio(
     sim: int,
     config: Path | None,
     scenario: Path | None,
-    sim_fps: float = 30.0,
-    sim_resolution_scale: float = 1.0,
+    sim_fps: float = SIM_FPS,
+    sim_resolution_scale: float = SIM_RESOLUTION_SCALE,
+    grid: str = "default",
 ) -> int:
     import uvicorn
 
@@ -162,16 +234,25 @@ def run_studio(
     from app.studio.store import Store
 
     rig_sim: SimulatedRig | None = None
+    marker_grid: dict[str, Any] | None = None
     try:
         if config is not None:
             rig = load_rig(config)
         else:
             if sim < 1:
                 raise ValueError("--sim needs at least one simulated sensor (or give --config for a real rig)")
-            print(f"kinemesh studio: starting {sim} simulated sensors …", file=sys.stderr, flush=True)
+            if scenario is not None:
+                marker_grid = _scenario_marker_grid(scenario, sim)
+            where = f"rendering {scenario.name}" if scenario is not None else "synthetic scene"
+            print(
+                f"kinemesh studio: starting {sim} simulated sensors ({where}, {sim_fps:g} fps, "
+                f"resolution x{sim_resolution_scale:g}) …",
+                file=sys.stderr,
+                flush=True,
+            )
             rig_sim = SimulatedRig(sim, data_dir, scenario, fps=sim_fps, resolution_scale=sim_resolution_scale)
             rig = rig_sim.start()
-        settings = StudioSettings(data_dir=data_dir, host=host, port=port, rig=rig)
+        settings = StudioSettings(data_dir=data_dir, host=host, port=port, rig=rig, grid=grid, marker_grid=marker_grid)
         if not is_loopback(host) and not settings.cookie_secure:
             log.warning(
                 "the studio listens on %s, beyond this machine: put HTTPS in front and set KINEMESH_COOKIE_SECURE=true",

@@ -56,6 +56,20 @@ def _session(store: StoreDep, session_id: int) -> tuple[dict[str, Any], Path]:
     return s, Path(s["directory"])
 
 
+def _marker_grid(app: Any) -> Any:
+    """The rig's floor-marker layout (settings ``marker_grid`` or ``grid``), written into every session."""
+    cached = getattr(app.state, "marker_grid_layout", None)
+    if cached is not None:
+        return cached
+    from kinemesh_core.calibration.grids import load_grid
+    from kinemesh_core.marker_grid import MarkerGrid
+
+    settings = app.state.settings
+    grid = MarkerGrid.from_dict(dict(settings.marker_grid)) if settings.marker_grid else load_grid(settings.grid)
+    app.state.marker_grid_layout = grid
+    return grid
+
+
 def _safe_dir_name(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_-]+", "-", name).strip("-")[:40] or "session"
 
@@ -164,7 +178,9 @@ async def _stop_and_transfer(app: Any, store: Any, session_id: RowId, name: str,
 
     async def transfer() -> None:
         try:
-            assembled = await state.captures.assemble(session_dir, name, kind=kind, session_id=str(session_id))
+            assembled = await state.captures.assemble(
+                session_dir, name, kind=kind, session_id=str(session_id), marker_grid=_marker_grid(app)
+            )
         except Exception as exc:
             log.exception("transfer of %s failed", name)
             store.upsert_capture(session_id, name, kind, "transfer_failed", {"error": str(exc)})

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ipaddress
 from pathlib import Path
+from typing import Any
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -41,6 +42,10 @@ class StudioSettings(BaseSettings):
     max_request_bytes: int = Field(default=1 << 20, gt=0)
     job_workers: int = Field(default=1, ge=1, le=16)
     dask_scheduler: str | None = None  # run pipeline jobs on this Dask cluster instead of locally
+    # The floor markers calibration looks for: a grid layout YAML or a bundled name (configs/grids/), or the
+    # layout itself (MarkerGrid.to_dict(): what the launcher passes for a simulated scenario).
+    grid: str = "default"
+    marker_grid: dict[str, Any] | None = None
 
     @property
     def database_path(self) -> Path:

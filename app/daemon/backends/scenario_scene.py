@@ -18,7 +18,6 @@ from numpy.typing import NDArray
 from app.protocol import SensorDescription
 from kinemesh_core.camera import CameraIntrinsics
 
-
 LIVE_SUB_EXPOSURES = 1
 
 

@@ -113,7 +113,7 @@ class SimBackend(SensorBackend):
     def _build_scenario(self) -> SensorDescription:
         assert self.scenario is not None
         if self._scene is not None and getattr(self._scene, "scale", None) == self.scale:
-            d0: SensorDescription = self._scene.description()
+            d0: SensorDescription = self._scene.description().model_copy(update={"fps": self.fps})
             return d0
         try:  # lazy: the body model and the open3d raycaster, only for scenario scenes
             from app.daemon.backends.scenario_scene import ScenarioScene
@@ -125,8 +125,8 @@ class SimBackend(SensorBackend):
             raise BackendUnavailable(f"cannot simulate {self.scenario}: {exc}") from exc
         self._scene = scene
         self._loop_s = scene.duration_s
-        self.fps = scene.description().fps
-        return scene.description()
+        # The daemon's --fps is the frame rate (the scenario's 30 fps is more than a small host renders live).
+        return scene.description().model_copy(update={"fps": self.fps})
 
     def open(self) -> SensorDescription:
         desc = self._build()
