@@ -47,6 +47,7 @@ class MatchOptions:
     max_ir_range_m: float = 8.0
     min_predicted_area_px: float = 2.0
     full_evidence_area_px: float = 5.0
+    second_pass_margin: float = 8.0
     candidate_window: float = 8.0
     image_margin_px: float = 6.0
     occlusion_m: float = 0.08
@@ -256,7 +257,12 @@ def match_grid(
                 if not mirror:
                     for j in order[: opts.n_candidates]:
                         hyps.append((float(score[j]), x_dir, y_dir, np.array([OA[j], OB[j]]), idx[j], hit[j]))
-        if pass_ == 0 and best_rows is not None:
+        if pass_ == 0:
+            # A clear first-pass decision with axis markers in it cannot change: skip the second pass.
+            sp = sorted(scores_proper, reverse=True)
+            best_axis = best_rows is not None and bool(best_rows[2][n_grid:].any())
+            if best_rows is None or (best_axis and len(sp) > 1 and sp[0] - sp[1] >= opts.second_pass_margin):
+                break
             # Detection rate of grid markers by predicted blob size under the best placement (any of the
             # grid's symmetric placements gives the same rates), made non-decreasing with size.
             ar, vi_, ma = best_rows[0][:n_grid], best_rows[1][:n_grid], best_rows[2][:n_grid]
