@@ -271,3 +271,40 @@ def test_studio_routes_give_the_viewer_url_and_load_a_review(tmp_path: Path) -> 
         assert r.json()["n_frames"] == 12 and "no raw point clouds" in r.json()["clouds"]
         assert c.get("/api/v1/viewer").json()["review"]["take"] == "take-001"
     assert app.state.viewer is None, "the viewer stops with the studio"
+
+
+def test_raw_clouds_are_the_projected_depth_frames_of_the_take(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import _recording_fixtures as rf
+    from _recording_fixtures import tiny_intrinsics
+    from _recording_fixtures import write_session as write_recorded_session
+
+    import kinemesh_core.calibration as calibration
+    from app.viewer import load_raw_clouds
+    from kinemesh_core.clock import ClockModel
+    from kinemesh_core.observations import DepthProjector, ObservationOptions
+    from kinemesh_core.recording import Frame, open_session
+
+    def smooth_frame(sensor_id: str, capture: str, i: int, t_ns: int, rng: np.random.Generator) -> Frame:
+        depth = (1800 + 10 * np.arange(rf.W)[None, :] + 0 * np.arange(rf.H)[:, None] + i).astype(np.uint16)
+        return Frame(sensor_id, capture, i, t_ns, depth, None, None)
+
+    monkeypatch.setattr(rf, "make_frame", smooth_frame)  # a tilted plane ~2 m away instead of random depth
+    epoch = 1_765_000_000_000_000_000
+    write_recorded_session(
+        tmp_path, {"k1": ClockModel(1e9, 0.0, epoch), "k2": ClockModel(2e9, 0.0, epoch)}, n_frames=12
+    )
+    T = np.diag([1.0, -1.0, -1.0, 1.0])  # looking straight down from 3 m
+    T[:3, 3] = [0.0, 0.0, 3.0]
+    cal = SimpleNamespace(camera=lambda sid: SimpleNamespace(T_world_camera=T if sid == "k1" else None))
+    monkeypatch.setattr(calibration, "load_calibration", lambda _path: cal)
+    clouds = load_raw_clouds(tmp_path, "take-001", points_per_cloud=50, stride=1)
+    assert clouds.reason == "" and clouds.sensors == ("k1",), "the uncalibrated sensor is left out"
+    assert clouds.times_ns["k1"].shape == (12,) and np.all(np.diff(clouds.times_ns["k1"]) > 0)
+    first = next(f for f in open_session(tmp_path).frames("take-001", ["k1"]))
+    want = DepthProjector(tiny_intrinsics(), T, ObservationOptions(stride=1, compute_normals=False))(first.depth_mm)
+    got = clouds.points["k1"][0]
+    assert want.n_points > 100 and got.shape[0] == 50, f"{want.n_points} valid pixels, subsampled to 50"
+    assert np.all((got[:, 2] > 0.85) & (got[:, 2] < 1.25)), "1.8-2.1 m below a camera 3 m up: z in 0.9-1.2 m"
+    d = np.abs(got[:, None, :] - want.points_world[None].astype(np.float32)).sum(-1).min(axis=1)
+    assert d.max() < 1e-5, "every cloud point is a projected depth pixel of that frame"
+    assert "no raw point clouds" in load_raw_clouds(tmp_path / "nowhere", "take-001", points_per_cloud=5).reason

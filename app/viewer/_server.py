@@ -138,14 +138,42 @@ class _BodyLayer:
         self.T_world_joint = np.asarray(T_world_joint, dtype=np.float64).copy()
         wxyz, pos = bone_wxyz_positions(self.T_world_joint)
         if self.mesh.visible:
-            for i, bone in enumerate(self.mesh.bones):
-                bone.wxyz = wxyz[i]
-                bone.position = pos[i]
+            self._set_bones(wxyz, pos)
         if self.skeleton.visible:
             self.skeleton.points = skeleton_segments(pos, self.body.parents)
         if self.joint_frames.visible:
             self.joint_frames.batched_wxyzs = wxyz
             self.joint_frames.batched_positions = pos
+
+    def _set_bones(self, wxyz: Array, pos: Array) -> None:
+        """All bones at once: one vectorised change test instead of viser's per-setter ``np.allclose``.
+
+        Same messages and server-side state as ``bone.wxyz = …; bone.position = …`` (falls back to those
+        setters if viser's internals differ); about half the server CPU per frame for 24 bones.
+        """
+        bones = self.mesh.bones
+        try:
+            from viser import _messages
+
+            queue = self.mesh._impl.api._queue_scene_message
+            cur_q = np.stack([b._impl.wxyz for b in bones])
+            cur_p = np.stack([b._impl.position for b in bones])
+        except (AttributeError, ImportError):  # pragma: no cover - other viser versions
+            for i, bone in enumerate(bones):
+                bone.wxyz = wxyz[i]
+                bone.position = pos[i]
+            return
+        name = self.mesh.name
+        dq = ~np.isclose(wxyz, cur_q).all(axis=1)
+        dp = ~np.isclose(pos, cur_p).all(axis=1)
+        for iq in np.flatnonzero(dq).tolist():
+            q = tuple(float(x) for x in wxyz[iq])
+            bones[iq]._impl.wxyz[:] = q
+            queue(_messages.SetBoneOrientationMessage(name, iq, q))  # type: ignore[arg-type]
+        for ip in np.flatnonzero(dp).tolist():
+            t = tuple(float(x) for x in pos[ip])
+            bones[ip]._impl.position[:] = t
+            queue(_messages.SetBonePositionMessage(name, ip, t))  # type: ignore[arg-type]
 
     def set_rest_vertices(self, vertices: NDArray[np.float32]) -> None:
         self.mesh.vertices = np.asarray(vertices, dtype=np.float32)
