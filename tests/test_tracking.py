@@ -54,6 +54,7 @@ def _frames(m, duration: float, drop_after: float | None):  # type: ignore[no-un
     return sorted(out, key=lambda o: o.t_master_ns)
 
 
+@pytest.mark.slow
 def test_tracks_a_motion_and_survives_a_sensor_dropping_out(model) -> None:  # type: ignore[no-untyped-def]
     m = model
     frames = _frames(m, 0.5, drop_after=0.25)
