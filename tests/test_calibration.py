@@ -159,10 +159,14 @@ def test_check_mode_detects_a_moved_camera() -> None:
     cams = ring_rig(grid, seed=10)
     stored = calibrate(render_captures(grid, cams, n_frames=3), grid)
     assert stored.verdict == "good", format_report(stored)
-    # Same units (same seeds: intrinsics, bias), new noise draws; only k2 is bumped.
+    # Same units (same seeds: intrinsics, bias), new noise draws; k2 is bumped a little, k0 knocked hard
+    # (its markers move by tens of pixels: check mode must re-identify the grid).
+    bumps = {"k2": (0.6, 8.0), "k0": (4.0, 60.0)}
     moved = [
         CameraSpec(
-            cs.name, perturb(cs.T_world_camera, 0.6, 8.0, seed=3) if cs.name == "k2" else cs.T_world_camera, cs.seed
+            cs.name,
+            perturb(cs.T_world_camera, *bumps[cs.name], seed=3) if cs.name in bumps else cs.T_world_camera,
+            cs.seed,
         )
         for cs in cams
     ]
@@ -171,6 +175,8 @@ def test_check_mode_detects_a_moved_camera() -> None:
     assert res.status == "moved" and by["k2"].status == "moved", res.to_dict()
     assert 0.4 < by["k2"].rotation_change_deg < 0.8, by["k2"]
     assert "has moved since calibration" in by["k2"].advice
-    for k in ("k0", "k1", "k3"):
+    assert by["k0"].status == "moved" and 3.5 < by["k0"].rotation_change_deg < 4.5, by["k0"]
+    assert 50.0 < by["k0"].translation_change_mm < 70.0, by["k0"]
+    for k in ("k1", "k3"):
         assert by[k].status == "ok", by[k]
         assert by[k].rotation_change_deg < 0.1 and by[k].translation_change_mm < 2.0, by[k]

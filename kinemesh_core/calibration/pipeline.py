@@ -429,7 +429,7 @@ def calibrate(
         hull = _coverage(ob.pixels[g[used]], ob.intrinsics)
         R = T[:3, :3]
         tilt = float(np.degrees(np.arcsin(np.clip(-R[2, 2], -1.0, 1.0))))
-        upside = bool(-R[2, 1] < -0.2)
+        upside = _roll_deg(R) > 120.0
         issues: list[str] = []
         advice: list[str] = []
         verdict: Verdict = "good"
@@ -594,9 +594,15 @@ def _axis_hint(obs: CameraObservation, grid: MarkerGrid, T: Array | None) -> str
 
 
 def _roll_deg(R: Array) -> float:
-    """Angle between the image's up direction and the world's up, in degrees."""
-    up_img = -R[:, 1]
-    return float(np.degrees(np.arccos(np.clip(up_img[2] / max(np.linalg.norm(up_img), 1e-12), -1.0, 1.0))))
+    """Roll of the image about the optical axis: angle between the image's up and the world's up seen in it."""
+    z_c = R[:, 2]
+    up = np.array([0.0, 0.0, 1.0])
+    up_p = up - (up @ z_c) * z_c
+    if np.linalg.norm(up_p) < 1e-6:  # looking straight down or up: roll is undefined
+        return 0.0
+    up_p /= np.linalg.norm(up_p)
+    img_up = -R[:, 1]
+    return float(np.degrees(np.arccos(np.clip(img_up @ up_p, -1.0, 1.0))))
 
 
 def _coverage(pixels: Array, cam: CameraIntrinsics) -> float:
