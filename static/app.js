@@ -97,6 +97,7 @@ async function boot() {
 function loggedIn(user, csrf) {
   state.user = user; state.csrf = csrf;
   document.body.classList.toggle("viewer", user.role === "viewer");
+  document.body.classList.toggle("admin", user.role === "admin");
   const who = $("#who"); who.replaceChildren(`${user.username} (${user.role})`,
     el("button", { class: "secondary", onclick: logout }, "Log out"));
   route();
@@ -146,11 +147,22 @@ function renderAlerts(alerts) {
   box.replaceChildren(...alerts.map((a) => el("div", { class: `alert ${a.level}` }, a.message)));
 }
 
+// One line under a sensor's numbers, in words (the alerts above say what to do).
+function sensorNote(s) {
+  const ago = s.last_seen_s === null || s.last_seen_s === undefined ? "" : ` (last heard ${fmt(s.last_seen_s, 0, " s")} ago; the numbers are from then)`;
+  if (s.state === "offline") return `not answering${ago}`;
+  if (s.state === "connecting") return "connecting …";
+  if (s.state === "starting") return "the sensor is starting up …";
+  if (s.state === "error") return `the sensor reports a problem: ${(s.daemon || {}).error || "see its log"}`;
+  return "";
+}
+
 function sensorCard(s) {
   const d = s.daemon || {}, c = s.clock || {};
   const hist = (state.clockHistory[s.sensor_id] = state.clockHistory[s.sensor_id] || []);
   hist.push(c.offset_ms ?? null); if (hist.length > 120) hist.shift();
-  const card = el("div", { class: "card sensor", "data-sensor": s.sensor_id },
+  const healthy = s.state === "online" || s.state === "recording";
+  const card = el("div", { class: `card sensor${healthy ? "" : " stale"}`, "data-sensor": s.sensor_id },
     el("h3", {}, s.sensor_id, el("span", { class: `badge ${s.state}` }, s.state)),
     el("dl", { class: "kv" },
       el("dt", {}, "frame rate"), el("dd", {}, fmt(d.fps, 1, " Hz")),
@@ -159,7 +171,7 @@ function sensorCard(s) {
       el("dt", {}, "clock offset"), el("dd", {}, fmt(c.offset_ms, 3, " ms")),
       el("dt", {}, "jitter / drift"), el("dd", {}, `${fmt(c.jitter_ms === undefined ? null : c.jitter_ms * 1000, 0, " µs")} / ${fmt(c.drift_ppm, 2, " ppm")}`),
       el("dt", {}, "backend"), el("dd", {}, d.backend ?? "–")),
-    s.message ? el("div", { class: "status" }, s.message) : "",
+    sensorNote(s) ? el("div", { class: "status" }, sensorNote(s)) : "",
     el("canvas", { class: "plot" }),
     el("div", { class: "previews" },
       ...["depth", "ir"].map((ch) => el("img", { alt: `${ch} preview of ${s.sensor_id}`, "data-channel": ch }))));
@@ -206,6 +218,14 @@ async function loadSessions() {
 $("#athlete-form").addEventListener("submit", async (ev) => {
   ev.preventDefault();
   if (await guarded(() => api("POST", "/api/v1/athletes", formData(ev.target)))) { ev.target.reset(); loadSessions(); }
+});
+$("#user-form").addEventListener("submit", async (ev) => {
+  ev.preventDefault();
+  const f = formData(ev.target);
+  if (await guarded(() => api("POST", "/api/v1/auth/users", f))) {
+    showMessage(`Account ${f.username} (${f.role}) created: give them the password in person.`);
+    ev.target.reset();
+  }
 });
 $("#session-form").addEventListener("submit", async (ev) => {
   ev.preventDefault();

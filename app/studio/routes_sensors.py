@@ -72,9 +72,18 @@ async def health(request: Request) -> dict[str, Any]:
     }
 
 
+def _with_daemon_state(s: dict[str, Any]) -> dict[str, Any]:
+    """A daemon that answers but whose sensor is not streaming yet (``starting``) or has failed (``error``)
+    is not healthy: show that state instead of ``online`` (it cannot record)."""
+    d = s.get("daemon") or {}
+    if s["state"] == "online" and d.get("state") in ("starting", "error"):
+        return {**s, "state": d["state"]}
+    return s
+
+
 @router.get("/sensors")
 async def sensors(request: Request, user: ViewerDep) -> dict[str, Any]:
-    items = request.app.state.sensor_manager.sensors()
+    items = [_with_daemon_state(s) for s in request.app.state.sensor_manager.sensors()]
     return {"sensors": items, "alerts": sensor_alerts(items)}
 
 

@@ -1,0 +1,227 @@
+"""End to end in a real browser: ``kinemesh studio`` (4 simulated sensors rendering the default scenario) on
+loopback, driven through its console with Debian's chromium and Playwright. Screenshots go to
+``test-artifacts/`` (gitignored).
+
+1. The whole flow: first-run setup → 4 sensors healthy → calibrate (residuals in mm) → initialize → record 3 s
+   → transfer → process → review and export; a viewer account sees no operator buttons.
+2. A sensor daemon killed (SIGKILL) during a take raises the alert on the dashboard; the studio's supervisor
+   restarts it and the studio recovers: the alert clears and the next take records on all four sensors.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from tests._studio_fixtures import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS, PASSWORD, Studio, running_studio, wait_for
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.browser,
+    pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's /usr/bin/chromium"),
+]
+
+
+@pytest.fixture
+def studio(tmp_path: Path) -> Iterator[Studio]:
+    with running_studio(tmp_path / "studio-data") as st:
+        yield st
+
+
+@pytest.fixture
+def browser() -> Iterator[Any]:
+    sync_api = pytest.importorskip("playwright.sync_api")
+    with sync_api.sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS, headless=True)
+        try:
+            yield b
+        finally:
+            b.close()
+
+
+def _shot(page: Any, name: str) -> None:
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / f"studio-{name}.png"), full_page=True)
+
+
+def _setup_admin(page: Any, studio: Studio) -> None:
+    assert studio.setup_token, "a fresh studio prints a one-time setup token"
+    page.goto(studio.url + "/")
+    page.wait_for_selector("#view-setup:not([hidden])")
+    page.fill("#setup-form [name=setup_token]", studio.setup_token)
+    page.fill("#setup-form [name=username]", "coach")
+    page.fill("#setup-form [name=password]", PASSWORD)
+    page.click("#setup-form button[type=submit]")
+    page.wait_for_selector("#view-dashboard:not([hidden])")
+
+
+def _wait_text(page: Any, selector: str, pattern: str, timeout_s: float) -> str:
+    """Wait until the text of ``selector`` matches ``pattern``; fail with what it said last."""
+    rx = re.compile(pattern)
+    deadline = time.monotonic() + timeout_s
+    text = ""
+    while time.monotonic() < deadline:
+        loc = page.locator(selector)
+        text = loc.first.inner_text() if loc.count() else ""
+        if rx.search(text):
+            return text
+        page.wait_for_timeout(300)
+    raise AssertionError(f"{selector} never matched {pattern!r} within {timeout_s:.0f} s; it said {text!r}")
+
+
+def _settled(api: httpx.Client, sid: int, name: str) -> dict[str, Any] | None:
+    """The capture ``name`` once it is neither recording nor transferring."""
+    caps = api.get(f"/api/v1/sessions/{sid}").json()["captures"]
+    return next((c for c in caps if c["name"] == name and c["state"] not in ("recording", "transferring")), None)
+
+
+def _no_raw_errors(page: Any) -> None:
+    body = page.inner_text("body")
+    for bad in ("Traceback", '{"detail"', "[object Object]", "undefined"):
+        assert bad not in body, f"the console shows {bad!r} to the coach:\n{body[:2000]}"
+
+
+def test_whole_session_flow_in_the_browser(studio: Studio, browser: Any) -> None:
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.set_default_timeout(30_000)
+    _setup_admin(page, studio)
+
+    text = _wait_text(page, "#sensor-summary", r"4 of 4 healthy", 60)
+    page.wait_for_function("document.querySelectorAll('.sensor img[data-channel=depth]').length === 4")
+    # Previews arrive and the clock plots have history before the screenshot.
+    page.wait_for_function(
+        "[...document.querySelectorAll('.sensor img[data-channel=depth]')].every(i => i.naturalWidth > 0)",
+        timeout=30_000,
+    )
+    page.wait_for_timeout(3000)
+    _shot(page, "1-dashboard")
+    assert page.locator(".sensor .badge.online").count() == 4, text
+
+    # A session for a new athlete.
+    page.click("nav a[data-view=sessions]")
+    page.fill("#athlete-form [name=name]", "Alex Runner")
+    page.click("#athlete-form button[type=submit]")
+    page.wait_for_selector("#athlete-select option:has-text('Alex Runner')", state="attached")
+    page.fill("#session-form [name=name]", "Monday squats")
+    page.select_option("#athlete-select", label="Alex Runner")
+    page.click("#session-form button[type=submit]")
+    page.wait_for_selector("#view-session:not([hidden])")
+
+    # 1 · calibration: capture (2 s, the floor empty), calibrate, residuals per camera in mm.
+    page.click("#btn-capture-calibration")
+    _wait_text(page, "#calibration-status", r"captured and transferred", 60)
+    page.wait_for_selector("#btn-calibrate:not([disabled])")
+    page.click("#btn-calibrate")
+    page.wait_for_selector("#calibration-table tbody tr", timeout=240_000)
+    rows = page.locator("#calibration-table tbody tr")
+    assert rows.count() == 4, f"residuals for {rows.count()} cameras, expected 4"
+    cells = [rows.nth(i).inner_text() for i in range(4)]
+    residuals = [float(m.group(1)) for c in cells for m in [re.search(r"(\d+\.\d+) mm", c)] if m]
+    assert len(residuals) == 4, f"a residual in mm for every camera: {cells}"
+    assert all(r < 5.0 for r in residuals), f"calibration residuals {residuals} mm, expected < 5 mm each"
+    result = page.inner_text("#calibration-result")
+    assert "good" in result or "poor" in result, result
+    _shot(page, "2-calibration")
+
+    # 2 · initialization (A-pose, 2 s).
+    page.click("#btn-capture-init")
+    _wait_text(page, "#init-status", r"captured and transferred", 60)
+    page.wait_for_selector("#steps li[data-step=init].done")
+
+    # 3 · a 3 s take, then its transfer.
+    page.click("#btn-record")
+    page.wait_for_selector("#btn-stop:not([disabled])")
+    page.wait_for_timeout(3000)
+    page.click("#btn-stop")
+    row = "#take-table tr[data-take=take-001]"
+    _wait_text(page, row, r"captured and transferred", 60)
+    frames = int(page.locator(f"{row} td").nth(2).inner_text())
+    assert frames >= 4 * 15, f"{frames} frames from 4 sensors in a 3 s take at 10 fps, expected >= 60"
+    _shot(page, "3-take")
+
+    # Processing with progress, then the review.
+    page.click(f"{row} button:has-text('Process')")
+    _wait_text(page, f"{row} td:nth-child(4)", r"Processing", 30)
+    page.wait_for_selector("#review-list .review-take[data-take=take-001]", timeout=420_000)
+    _wait_text(page, f"{row} td:nth-child(4)", r"Processing: done", 10)
+    page.click("#review-list button:has-text('bvh')")
+    page.wait_for_selector("#review-list a:has-text('bvh')", timeout=120_000)
+    href = page.get_attribute("#review-list a:has-text('bvh')", "href")
+    assert href
+    cookies = {c["name"]: c["value"] for c in page.context.cookies()}
+    r = httpx.get(studio.url + href, cookies=cookies, timeout=30)
+    assert r.status_code == 200 and r.text.startswith("HIERARCHY"), f"the BVH export: {r.status_code} {r.text[:80]!r}"
+    page.click("#review-list button.view-3d")
+    _wait_text(page, "#viewer-status", r"take-001: \d+ frames", 60)
+    page.wait_for_timeout(3000)  # let the embedded 3D viewer draw
+    _shot(page, "4-review")
+    _no_raw_errors(page)
+    assert page.locator("#steps li.done").count() == 4, page.inner_text("#steps")
+
+    # The admin creates a viewer account (read-only, remote monitoring) from the console.
+    page.click("nav a[data-view=sessions]")
+    page.fill("#user-form [name=username]", "parent")
+    page.fill("#user-form [name=password]", "another-long-passphrase")
+    page.select_option("#user-form [name=role]", "viewer")
+    page.click("#user-form button[type=submit]")
+    _wait_text(page, "#message", r"Account parent \(viewer\) created", 10)
+    viewer = browser.new_page(viewport={"width": 1280, "height": 900})
+    viewer.goto(studio.url + "/")
+    viewer.fill("#login-form [name=username]", "parent")
+    viewer.fill("#login-form [name=password]", "another-long-passphrase")
+    viewer.click("#login-form button[type=submit]")
+    viewer.wait_for_selector("#view-dashboard:not([hidden])")
+    viewer.goto(studio.url + "/#session/1")
+    viewer.wait_for_selector("#calibration-table tbody tr")
+    visible = viewer.locator(".operator-only:visible, button:visible:has-text('Process')").count()
+    assert visible == 0, f"the viewer sees {visible} operator controls"
+    assert viewer.locator("#review-list .review-take").count() == 1
+    viewer.goto(studio.url + "/#sessions")
+    viewer.wait_for_selector("#session-table tbody tr")
+    hidden = viewer.locator("#session-form:visible, #athlete-form:visible, #user-form:visible").count()
+    assert hidden == 0, f"the viewer sees {hidden} forms to change things"
+    _shot(viewer, "5-viewer")
+
+
+def test_a_killed_sensor_raises_the_alert_and_the_studio_recovers(studio: Studio, browser: Any) -> None:
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.set_default_timeout(30_000)
+    _setup_admin(page, studio)
+    _wait_text(page, "#sensor-summary", r"4 of 4 healthy", 60)
+
+    cookies = {c["name"]: c["value"] for c in page.context.cookies()}
+    api = httpx.Client(
+        base_url=studio.url, cookies=cookies, headers={"X-CSRF-Token": page.evaluate("state.csrf")}, timeout=30
+    )
+    sid = api.post("/api/v1/sessions", json={"name": "dropout"}).json()["id"]
+    assert api.post(f"/api/v1/sessions/{sid}/captures", json={"kind": "take"}).status_code == 201
+
+    victim = next(s for s in studio.rig()["sensors"] if s["sensor_id"] == "k2")
+    os.kill(victim["pid"], signal.SIGKILL)  # mid-take, as a power cut would
+    page.wait_for_selector("#alerts .alert:has-text('sensor k2 is not answering')", timeout=30_000)
+    page.wait_for_selector(".sensor[data-sensor=k2] .badge.offline")
+    _shot(page, "6-sensor-lost")
+    assert api.post(f"/api/v1/sessions/{sid}/captures/take-001/stop").status_code == 200
+
+    # The supervisor restarts the daemon (same port and token); the studio reconnects and clears the alert.
+    wait_for(lambda: studio.rig()["sensors"][1]["restarts"] >= 1, 30, "the supervisor restarts k2")
+    _wait_text(page, "#sensor-summary", r"4 of 4 healthy", 90)
+    page.wait_for_function("document.querySelectorAll('#alerts .alert').length === 0", timeout=30_000)
+    _shot(page, "7-sensor-back")
+
+    take = wait_for(lambda: _settled(api, sid, "take-001"), 60, "the interrupted take is settled")
+    assert take["state"] in ("transferred", "transfer_incomplete"), take
+    r = api.post(f"/api/v1/sessions/{sid}/captures", json={"kind": "take", "duration_s": 1.5})
+    assert r.status_code == 201, r.text
+    assert sorted(r.json()["sensors"]) == ["k1", "k2", "k3", "k4"], f"after recovery: {r.json()}"
+    take2 = wait_for(lambda: _settled(api, sid, "take-002"), 60, "take-002 transferred")
+    assert take2["state"] == "transferred", take2
+    assert min(take2["detail"]["frames"].values()) >= 5, f"frames per sensor after recovery: {take2['detail']}"
