@@ -160,18 +160,24 @@ def test_bad_protocol_version_is_refused_with_a_clear_message(daemon: RunningDae
 
 
 def test_sync_responder_stamps_on_the_daemon_clock(daemon: RunningDaemon) -> None:
+    best: tuple[float, float] | None = None  # (delay, offset) of the lowest-delay exchange: the machine is busy
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.settimeout(2.0)
-        t1 = time.time_ns()
-        s.sendto(SyncPacket(SyncKind.SYNC, 1, t1).pack(), ("127.0.0.1", daemon.udp_port))
-        reply = SyncPacket.unpack(s.recvfrom(SYNC_PACKET_BYTES)[0])
-        t4 = time.time_ns()
+        for seq in range(10, 30):
+            t1 = time.time_ns()
+            s.sendto(SyncPacket(SyncKind.SYNC, seq, t1).pack(), ("127.0.0.1", daemon.udp_port))
+            reply = SyncPacket.unpack(s.recvfrom(SYNC_PACKET_BYTES)[0])
+            t4 = time.time_ns()
+            assert reply.kind == SyncKind.REPLY and reply.t1_master_ns == t1 and reply.seq == seq
+            offset = ((reply.t2_sensor_ns - t1) - (t4 - reply.t3_sensor_ns)) / 2
+            delay = ((reply.t2_sensor_ns - t1) + (t4 - reply.t3_sensor_ns)) / 2
+            if best is None or delay < best[0]:
+                best = (delay, offset)
         s.sendto(b"garbage", ("127.0.0.1", daemon.udp_port))  # ignored, the responder survives
         s.sendto(SyncPacket(SyncKind.SYNC, 2, time.time_ns()).pack(), ("127.0.0.1", daemon.udp_port))
         assert SyncPacket.unpack(s.recvfrom(SYNC_PACKET_BYTES)[0]).seq == 2
-    assert reply.kind == SyncKind.REPLY and reply.t1_master_ns == t1
-    offset = ((reply.t2_sensor_ns - t1) - (t4 - reply.t3_sensor_ns)) / 2
-    assert abs(offset - 1.5e9) < 2e6, f"offset {offset / 1e6:.3f} ms, injected 1500 ms"
+    assert best is not None
+    assert abs(best[1] - 1.5e9) < 1e6, f"offset {best[1] / 1e6:.3f} ms, injected 1500 ms"
 
 
 def test_path_traversal_is_refused(daemon: RunningDaemon, tmp_path: Path) -> None:
