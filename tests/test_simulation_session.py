@@ -67,22 +67,25 @@ def test_look_at_points_the_optical_axis() -> None:
 
 @pytest.mark.parametrize("path", SCENARIOS, ids=[p.stem for p in SCENARIOS])
 def test_shipped_rigs_see_markers_and_body(path: Path) -> None:
+    """Every camera of every shipped rig sees >= 12 floor markers and the whole body during every take."""
     sc = load_scenario(path)
-    from kinemesh_core.body_model import synthetic_smpl_like
-
-    # The tiny synthetic model has no phenotype map: mean shape for phenotype subjects.
-    subject = replace(sc.subject, phenotype=None) if sc.subject.phenotype is not None else sc.subject
-    body = SimBody.from_scenario(replace(sc, subject=subject), synthetic_smpl_like())
+    body = SimBody.from_scenario(sc)  # the default model, as `kinemesh simulate` uses
+    rig = build_rig(sc)
+    markers = sc.marker_grid.all_points_world()
     standing = body.surface(*body.state(body.static_motion("a_pose", 1.0), np.zeros(1)))[0]
     assert standing[:, 2].max() > 1.5, standing[:, 2].max()
-    for i, take in enumerate(sc.takes):  # every take's motions build and play for the whole take
-        poses, transl = body.state(body.take_motion(sc, i), np.linspace(0.0, take.duration_s, 20))
-        assert np.all(np.isfinite(poses)) and transl[:, 2].min() > 0.3, transl[:, 2].min()
-    cov = rig_coverage(build_rig(sc), sc.marker_grid.all_points_world(), standing)
+    cov = rig_coverage(rig, markers, standing)
     assert len(cov) == sc.sensors.count
     for c in cov:
         assert c.markers_in_view >= 12, f"{path.stem}/{c.sensor_id} sees only {c.markers_in_view} markers"
         assert c.body_points_in_view == 1.0, f"{path.stem}/{c.sensor_id} sees {c.body_points_in_view:.0%} of the body"
+    for i, take in enumerate(sc.takes):  # every take's motions build and stay in view for the whole take
+        t = np.linspace(0.0, take.duration_s, 40)
+        poses, transl = body.state(body.take_motion(sc, i), t)
+        assert np.all(np.isfinite(poses)) and transl[:, 2].min() > 0.3, transl[:, 2].min()
+        for k, v in enumerate(body.surface(poses, transl)):
+            worst = min(c.body_points_in_view for c in rig_coverage(rig, markers, v))
+            assert worst == 1.0, f"{path.stem}/{take.name} at {t[k]:.2f} s: only {worst:.1%} of the body in view"
 
 
 def test_rig_is_deterministic_and_clocks_differ() -> None:

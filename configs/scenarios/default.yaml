@@ -8,10 +8,10 @@ sensors:
   count: 4
   layout:
     kind: ring
-    radius_m: 2.7          # around the grid centre (1.5, 1.5)
-    height_m: 1.8
+    radius_m: 2.8          # around the grid centre (1.5, 1.5)
+    height_m: 1.9
     start_angle_deg: 45    # cameras on the diagonals: each sees the grid corner-on
-    look_at_height_m: 0.9  # tilted down ~18 deg: floor markers and the whole body in view
+    look_at_height_m: 1.0  # tilted down ~18 deg: >= 30 floor markers, and the whole body even at a jump's apex
     jitter: {angle_deg: 6, radius_m: 0.15, height_m: 0.1, look_at_m: 0.1, roll_deg: 1.5}
   clock:
     offset_s: [-4.0, 4.0]

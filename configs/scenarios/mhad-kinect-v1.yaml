@@ -4,7 +4,7 @@ seed: 5
 sensors:
   model: kinect_v1
   count: 2
-  layout: {kind: ring, radius_m: 2.9, height_m: 1.3, start_angle_deg: 0, look_at_height_m: 0.8,
+  layout: {kind: ring, radius_m: 3.0, height_m: 1.4, start_angle_deg: 0, look_at_height_m: 0.9,
            jitter: {angle_deg: 3, radius_m: 0.05, height_m: 0.05}}
   clock: {offset_s: [-2, 2], drift_ppm: [-30, 30], jitter_ms: 0.5, drop_rate: 0.005}
 subject:
