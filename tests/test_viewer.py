@@ -307,4 +307,36 @@ def test_raw_clouds_are_the_projected_depth_frames_of_the_take(tmp_path: Path, m
     assert np.all((got[:, 2] > 0.85) & (got[:, 2] < 1.25)), "1.8-2.1 m below a camera 3 m up: z in 0.9-1.2 m"
     d = np.abs(got[:, None, :] - want.points_world[None].astype(np.float32)).sum(-1).min(axis=1)
     assert d.max() < 1e-5, "every cloud point is a projected depth pixel of that frame"
+    assert clouds.thumbnails["k1"][0].shape == (6, 8, 3), "a 1/4-size depth image per frame for the frustum"
     assert "no raw point clouds" in load_raw_clouds(tmp_path / "nowhere", "take-001", points_per_cloud=5).reason
+
+
+def test_frusta_show_the_studio_previews_or_the_takes_depth_frames(session: Path) -> None:
+    from kinemesh_core.marker_grid import MarkerGrid
+
+    img = np.zeros((24, 32, 3), dtype=np.uint8)
+    img[:, :, 1] = 200
+    cal = SimpleNamespace(
+        cameras=(SimpleNamespace(sensor_id="k1", T_world_camera=np.eye(4), intrinsics=kinect_v2_depth()),),
+        markers=(),
+        grid=MarkerGrid(),
+    )
+    with ViewerServer(
+        "127.0.0.1", free_port(), ViewerSettings(preview_interval_s=0.05), preview_source=lambda sid: img
+    ) as v:
+        v.show_calibration(cal)
+        deadline = time.monotonic() + 5
+        while v._frusta["k1"].image is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert v._frusta["k1"].image is not None and np.array_equal(v._frusta["k1"].image, img), "live preview"
+        assert "/markers" in v.scene_node_names(), "no estimated markers: the nominal grid is drawn"
+        # In review the take's own depth frames replace the previews, following the cursor.
+        clouds = fake_clouds(read_result(session, "take-001"), n_sensors=1)
+        clouds.thumbnails["k1"] = [np.full((6, 8, 3), i, dtype=np.uint8) for i in range(len(clouds.points["k1"]))]
+        v.load_take(session, "take-001", clouds=clouds)
+        v.show_calibration(cal)  # the fixture session has no calibration.json
+        rt = v.review
+        assert rt is not None
+        v.set_frame(20)
+        j = clouds.nearest_index("k1", int(rt.result.t_master_ns[20]), int(1e9 / 15))
+        assert j is not None and int(np.asarray(v._frusta["k1"].image)[0, 0, 0]) == j

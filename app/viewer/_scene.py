@@ -277,10 +277,12 @@ class RawClouds:
     sensors: tuple[str, ...] = ()
     times_ns: dict[str, NDArray[np.int64]] = field(default_factory=dict)
     points: dict[str, list[NDArray[np.float32]]] = field(default_factory=dict)
+    thumbnails: dict[str, list[NDArray[np.uint8]]] = field(default_factory=dict)
+    """Per frame a small colour-mapped depth image (h, w, 3) for the camera frusta (may be empty)."""
     reason: str = ""
 
-    def nearest(self, sensor: str, t_ns: int, max_gap_ns: int) -> NDArray[np.float32] | None:
-        """The frame of ``sensor`` nearest ``t_ns`` (None when none lies within ``max_gap_ns``)."""
+    def nearest_index(self, sensor: str, t_ns: int, max_gap_ns: int) -> int | None:
+        """Index of the frame of ``sensor`` nearest ``t_ns`` (None when none lies within ``max_gap_ns``)."""
         t = self.times_ns.get(sensor)
         if t is None or t.shape[0] == 0:
             return None
@@ -289,7 +291,25 @@ class RawClouds:
         j = min(cand, key=lambda c: abs(int(t[c]) - t_ns))
         if abs(int(t[j]) - t_ns) > max_gap_ns:
             return None
-        return self.points[sensor][j]
+        return j
+
+    def nearest(self, sensor: str, t_ns: int, max_gap_ns: int) -> NDArray[np.float32] | None:
+        """The points of the frame of ``sensor`` nearest ``t_ns`` (None when none lies within ``max_gap_ns``)."""
+        j = self.nearest_index(sensor, t_ns, max_gap_ns)
+        return None if j is None else self.points[sensor][j]
+
+    def nearest_thumbnail(self, sensor: str, t_ns: int, max_gap_ns: int) -> NDArray[np.uint8] | None:
+        j = self.nearest_index(sensor, t_ns, max_gap_ns)
+        thumbs = self.thumbnails.get(sensor, [])
+        return None if j is None or j >= len(thumbs) else thumbs[j]
+
+
+def depth_thumbnail(depth_mm: NDArray[np.uint16], step: int = 4) -> NDArray[np.uint8]:
+    """A small colour-mapped depth image (near bright orange, far dark blue, invalid black): (H/step, W/step, 3)."""
+    a = np.asarray(depth_mm)[::step, ::step].astype(np.float64)
+    valid = a > 0
+    g = np.where(valid, np.clip(255.0 * (4500.0 - a) / 4000.0, 20, 255), 0)
+    return np.stack([g, 0.6 * g, (255 - g) * valid], axis=-1).astype(np.uint8)
 
 
 def load_raw_clouds(session_dir: str | Path, take: str, *, points_per_cloud: int, stride: int = 2) -> RawClouds:
@@ -323,11 +343,13 @@ def load_raw_clouds(session_dir: str | Path, take: str, *, points_per_cloud: int
     out = RawClouds(sensors=tuple(projectors))
     times: dict[str, list[int]] = {s: [] for s in projectors}
     out.points = {s: [] for s in projectors}
+    out.thumbnails = {s: [] for s in projectors}
     try:
         for fr in session.frames(take, sensors=list(projectors)):
             obs = projectors[fr.sensor_id](fr.depth_mm, int(fr.t_master_ns))
             times[fr.sensor_id].append(int(fr.t_master_ns))
             out.points[fr.sensor_id].append(subsample(obs.points_world, points_per_cloud, seed=len(times)))
+            out.thumbnails[fr.sensor_id].append(depth_thumbnail(fr.depth_mm))
     except (RecordingError, ValueError, OSError) as exc:
         return RawClouds(reason=f"no raw point clouds for {take}: {exc}")
     out.times_ns = {s: np.asarray(v, dtype=np.int64) for s, v in times.items()}

@@ -411,8 +411,8 @@ class ViewerServer:
     def _preview_loop(self) -> None:
         while not self._stop.wait(self.settings.preview_interval_s):
             src = self.preview_source
-            if src is None:
-                continue
+            if src is None or self.clouds.thumbnails:
+                continue  # in review the frusta show the take's own depth frames
             for sid, h in list(self._frusta.items()):
                 try:
                     img = src(sid)
@@ -586,9 +586,11 @@ class ViewerServer:
                     f"t = {rt.t_s[k]:.3f} s · frame {k}/{rt.n_frames - 1} · fit rms {rt.frame_rms_mm[k]:.1f} mm"
                 )
             period = 1.0 / self.settings.mesh_update_hz
-            if self.gui_residuals.value and (not self.playing or now - self._last_residual_s >= period):
+            if not self.playing or now - self._last_residual_s >= period:
                 self._last_residual_s = now
-                self._show_residuals(k)
+                self._show_thumbnails(int(rt.result.t_master_ns[k]))
+                if self.gui_residuals.value:
+                    self._show_residuals(k)
             if not self.playing or now - self._last_plot_s >= 1.0 / self.settings.plot_update_hz:
                 self._last_plot_s = now
                 self._update_plots(k)
@@ -605,6 +607,13 @@ class ViewerServer:
             if pts is None or pts.shape[0] == 0:
                 pts = np.zeros((1, 3), dtype=np.float32)
             h.points = pts
+
+    def _show_thumbnails(self, t_ns: int) -> None:
+        """The raw depth frame at the cursor on each camera's frustum (the review's "preview image")."""
+        for sid, h in self._frusta.items():
+            img = self.clouds.nearest_thumbnail(sid, t_ns, int(1e9 / 15))
+            if img is not None:
+                h.image = img
 
     def _show_residuals(self, k: int) -> None:
         rt = self.review
