@@ -582,7 +582,7 @@ def _parse_take(v: Any, path: str, base_dir: Path | None) -> TakeSpec:
             raise ScenarioError(n.sub("motions"), f"expected a non-empty list of motions, got {_show(motions_raw)}")
         motions = tuple(_parse_motion(m, f"{n.sub('motions')}[{i}]") for i, m in enumerate(motions_raw))
         for i, m in enumerate(motions[:-1]):
-            if m.duration_s is None:
+            if m.duration_s is None and "duration_s" not in m.params:
                 raise ScenarioError(
                     f"{n.sub('motions')}[{i}].duration_s", "is required for every motion but the last one"
                 )

@@ -379,9 +379,9 @@ class SimBody:
         motions = []
         used = 0.0
         for i, m in enumerate(take.motions):
-            dur = m.duration_s if m.duration_s is not None else max(take.duration_s - used, 0.5)
-            if i == len(take.motions) - 1 and m.duration_s is None:
-                dur = max(take.duration_s - used, 0.5)
+            # The spec's duration, else one in its params, else (the last motion) the rest of the take.
+            given = m.duration_s if m.duration_s is not None else m.params.get("duration_s")
+            dur = float(given) if given is not None else max(take.duration_s - used, 0.5)
             params = self.motion_params({**dict(m.params), "duration_s": dur})
             try:
                 motions.append(make_motion(m.name, params))
