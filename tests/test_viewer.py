@@ -115,6 +115,13 @@ def _bones_equal(viewer: ViewerServer, G: np.ndarray, which: str = "review") -> 
     return max(float(np.abs(quat_wxyz_to_matrix(wxyz) - G[:, :3, :3]).max()), float(np.abs(pos - G[:, :3, 3]).max()))
 
 
+def test_no_public_share_links(viewer: ViewerServer) -> None:
+    from viser import _messages
+
+    handlers = viewer.server._websock_server._incoming_handlers
+    assert _messages.ShareUrlRequest not in handlers, "a client cannot ask viser to tunnel the scene outside"
+
+
 def test_timeline_moves_the_mesh_to_that_frames_bones(viewer: ViewerServer) -> None:
     rt = viewer.review
     assert rt is not None

@@ -253,6 +253,14 @@ class ViewerServer:
         self._plots: list[tuple[Any, tuple[int, ...]]] = []
         self._marker_handle: Any = None
 
+        # No public share links: viser's share button opens a tunnel through an outside server. Hide it and
+        # refuse the request message too, so a crafted client cannot publish the studio's scene.
+        self.server.gui.configure_theme(show_share_button=False)
+        from viser import _messages
+
+        for msg in (_messages.ShareUrlRequest, _messages.ShareUrlDisconnect):
+            with contextlib.suppress(AssertionError, KeyError, AttributeError):
+                self.server._websock_server.unregister_handler(msg)
         sc = self.server.scene
         sc.set_up_direction("+z")
         sc.world_axes.visible = True
