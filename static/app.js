@@ -237,6 +237,8 @@ $("#session-form").addEventListener("submit", async (ev) => {
 
 // ---- one session: the wizard -------------------------------------------------------------------------
 function capture(detail, name) { return detail.captures.find((c) => c.name === name); }
+// The most recent capture of a kind (a redone calibration or initialization replaces the earlier one).
+function latestCapture(detail, kind) { return detail.captures.filter((c) => c.kind === kind).pop(); }
 function latestJob(detail, kind, target) { return detail.jobs.find((j) => j.kind === kind && (target === undefined || j.target === target)); }
 
 const STEP_NAMES = { calibrate: "Calibration", process: "Processing", export: "Export" };
@@ -313,7 +315,7 @@ function drawRig(calib) {
 
 function setStep(detail) {
   const cal = detail.calibration && detail.calibration.verdict && detail.calibration.verdict !== "failed";
-  const init = capture(detail, "init") && capture(detail, "init").state === "transferred";
+  const init = latestCapture(detail, "init") && latestCapture(detail, "init").state === "transferred";
   const takes = detail.captures.some((c) => c.kind === "take");
   const done = { calibration: cal, init, takes, review: detail.results.length > 0 };
   let current = null;
@@ -370,10 +372,11 @@ async function refreshSession() {
   const d = await api("GET", `/api/v1/sessions/${state.sessionId}`).catch((e) => { showMessage(e.message, true); return null; });
   if (!d) return;
   $("#session-title").textContent = `Session · ${d.session.name}`;
-  const calCap = capture(d, "calibration"), calJob = latestJob(d, "calibrate");
+  const calCap = latestCapture(d, "calibration"), calJob = latestJob(d, "calibrate");
   $("#calibration-status").textContent = [captureText(calCap), jobText(calJob)].filter(Boolean).join(" · ");
-  $("#btn-calibrate").disabled = !(calCap && calCap.state.startsWith("transferred")) || (calJob && calJob.state === "running");
-  $("#init-status").textContent = captureText(capture(d, "init"));
+  $("#btn-calibrate").disabled = !(calCap && (calCap.state === "transferred" || calCap.state === "transfer_incomplete"))
+    || !!(calJob && (calJob.state === "running" || calJob.state === "queued"));
+  $("#init-status").textContent = captureText(latestCapture(d, "init"));
   renderCalibration(d.calibration);
   renderTakes(d);
   renderReview(d);

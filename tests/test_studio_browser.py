@@ -168,6 +168,8 @@ def test_whole_session_flow_in_the_browser(studio: Studio, browser: Any) -> None
 
     # The admin creates a viewer account (read-only, remote monitoring) from the console.
     page.click("nav a[data-view=sessions]")
+    # The athlete's profile kept the body shape fitted in this session.
+    page.wait_for_selector("#athlete-select option:has-text('Alex Runner · shape known')", state="attached")
     page.fill("#user-form [name=username]", "parent")
     page.fill("#user-form [name=password]", "another-long-passphrase")
     page.select_option("#user-form [name=role]", "viewer")
@@ -184,11 +186,11 @@ def test_whole_session_flow_in_the_browser(studio: Studio, browser: Any) -> None
     visible = viewer.locator(".operator-only:visible, button:visible:has-text('Process')").count()
     assert visible == 0, f"the viewer sees {visible} operator controls"
     assert viewer.locator("#review-list .review-take").count() == 1
+    _shot(viewer, "5-viewer")
     viewer.goto(studio.url + "/#sessions")
     viewer.wait_for_selector("#session-table tbody tr")
     hidden = viewer.locator("#session-form:visible, #athlete-form:visible, #user-form:visible").count()
     assert hidden == 0, f"the viewer sees {hidden} forms to change things"
-    _shot(viewer, "5-viewer")
 
 
 def test_a_killed_sensor_raises_the_alert_and_the_studio_recovers(studio: Studio, browser: Any) -> None:

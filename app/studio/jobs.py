@@ -13,6 +13,7 @@ import re
 import subprocess
 import sys
 import threading
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
@@ -70,14 +71,21 @@ class JobRunner:
         self._lock = threading.Lock()
         self._closed = False
 
-    def submit(self, session_id: int, kind: str, target: str, argv: list[str]) -> int:
-        """Queue ``kinemesh <argv> --json``; returns the job id."""
+    def submit(
+        self,
+        session_id: int,
+        kind: str,
+        target: str,
+        argv: list[str],
+        on_done: Callable[[dict[str, Any]], None] | None = None,
+    ) -> int:
+        """Queue ``kinemesh <argv> --json``; returns the job id. ``on_done(result)`` runs after a success."""
         job_id = self.store.add_job(session_id, kind, target)
-        fut: Future[None] = self._pool.submit(self._run, job_id, argv)
+        fut: Future[None] = self._pool.submit(self._run, job_id, argv, on_done)
         fut.add_done_callback(lambda f: _log_crash(job_id, f))
         return job_id
 
-    def _run(self, job_id: int, argv: list[str]) -> None:
+    def _run(self, job_id: int, argv: list[str], on_done: Callable[[dict[str, Any]], None] | None = None) -> None:
         if self._closed:
             return
         self.store.update_job(job_id, state="running", progress=0.0, message="started")
@@ -117,6 +125,11 @@ class JobRunner:
             result = {}
         if rc == 0:
             self.store.update_job(job_id, state="done", progress=1.0, message="finished", result=result)
+            if on_done is not None:
+                try:
+                    on_done(result)
+                except Exception:
+                    log.exception("job %d: the follow-up after it finished failed", job_id)
             return
         err = (tail[0] if tail else b"").decode(errors="replace")
         reason = failure_reason(argv[0], rc, err, result)

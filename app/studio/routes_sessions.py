@@ -126,10 +126,21 @@ async def session_detail(session_id: RowId, request: Request, store: StoreDep, u
 
 # captures ------------------------------------------------------------------------------------------
 def _next_capture_name(store: StoreDep, session_id: RowId, kind: str) -> str:
-    if kind != "take":
-        return kind
-    takes = [c["name"] for c in store.list_captures(session_id) if c["kind"] == "take"]
-    return f"take-{len(takes) + 1:03d}"
+    """``take-001``, ``take-002`` …; ``calibration``/``init`` then ``calibration-2`` … (a redo after a failed
+    calibration or a moved camera, or a new init: daemons never overwrite a capture)."""
+    n = sum(1 for c in store.list_captures(session_id) if c["kind"] == kind)
+    if kind == "take":
+        return f"take-{n + 1:03d}"
+    return kind if n == 0 else f"{kind}-{n + 1}"
+
+
+def _latest_capture(store: StoreDep, session_id: RowId, kind: str) -> str:
+    """The name of the session's most recent capture of ``kind`` (what calibrate and process use)."""
+    names = [c["name"] for c in store.list_captures(session_id) if c["kind"] == kind]
+    if not names:
+        what = {"calibration": "a calibration", "init": "an initialization"}.get(kind, f"a {kind}")
+        raise HTTPException(409, f"record {what} capture first")
+    return names[-1]
 
 
 @router.post("/sessions/{session_id}/captures", status_code=201)
@@ -233,8 +244,9 @@ def _require_capture(store: StoreDep, session_id: RowId, name: str) -> None:
 @router.post("/sessions/{session_id}/calibrate", status_code=202)
 async def calibrate(session_id: RowId, request: Request, store: StoreDep, user: OperatorDep) -> dict[str, Any]:
     _, d = _session(store, session_id)
-    _require_capture(store, session_id, "calibration")
-    job = request.app.state.jobs.submit(session_id, "calibrate", "calibration", ["calibrate", str(d)])
+    name = _latest_capture(store, session_id, "calibration")
+    _require_capture(store, session_id, name)
+    job = request.app.state.jobs.submit(session_id, "calibrate", name, ["calibrate", str(d), "--capture", name])
     return {"job_id": job}
 
 
@@ -242,12 +254,27 @@ async def calibrate(session_id: RowId, request: Request, store: StoreDep, user: 
 async def process(
     session_id: RowId, body: ProcessRequest, request: Request, store: StoreDep, user: OperatorDep
 ) -> dict[str, Any]:
-    _, d = _session(store, session_id)
+    s, d = _session(store, session_id)
     _require_capture(store, session_id, body.take)
     if not (d / "calibration.json").exists():
         raise HTTPException(409, "calibrate the rig first: processing needs the camera positions")
-    _require_capture(store, session_id, "init")
-    job = request.app.state.jobs.submit(session_id, "process", body.take, ["process", str(d), "--take", body.take])
+    init = _latest_capture(store, session_id, "init")
+    _require_capture(store, session_id, init)
+    athlete_id = s.get("athlete_id")
+
+    def keep_shape(result: dict[str, Any]) -> None:
+        """The athlete's profile keeps the body shape fitted at initialization (for later sessions)."""
+        if not athlete_id:
+            return
+        import numpy as np
+
+        motion = Path(str(result.get("result_dir") or d / "results" / body.take)) / "motion.npz"
+        with np.load(motion) as z:
+            betas = [round(float(b), 6) for b in np.asarray(z["betas"]).ravel()]
+        store.set_athlete_shape(int(athlete_id), betas)
+
+    argv = ["process", str(d), "--take", body.take, "--init", init]
+    job = request.app.state.jobs.submit(session_id, "process", body.take, argv, on_done=keep_shape)
     return {"job_id": job}
 
 
