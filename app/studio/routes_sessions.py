@@ -138,8 +138,8 @@ def _latest_capture(store: StoreDep, session_id: RowId, kind: str) -> str:
     """The name of the session's most recent capture of ``kind`` (what calibrate and process use)."""
     names = [c["name"] for c in store.list_captures(session_id) if c["kind"] == kind]
     if not names:
-        what = {"calibration": "a calibration", "init": "an initialization"}.get(kind, f"a {kind}")
-        raise HTTPException(409, f"record {what} capture first")
+        what = {"calibration": "calibration", "init": "initialization"}.get(kind, kind)
+        raise HTTPException(404, f"this session has no {what} capture: record it first")
     return names[-1]
 
 
