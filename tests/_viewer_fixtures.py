@@ -73,3 +73,50 @@ def fake_clouds(result: TakeResult, n_sensors: int = 4, n_points: int = 3000, ra
             pts.append((j + 0.05 * rng.normal(size=j.shape)).astype(np.float32))
         out.points[s] = pts
     return out
+
+
+def write_calibration(session_dir: Path, n_cameras: int = 4) -> Path:
+    """A ``calibration.json`` (read by the real loader) with a ring of cameras around (1.5, 1.5) looking at the body."""
+    import json
+
+    from kinemesh_core.camera import kinect_v2_depth
+    from kinemesh_core.marker_grid import MarkerGrid
+    from kinemesh_core.transforms import make_transform
+
+    centre = np.array([1.5, 1.5, 1.0])
+    cams = []
+    for i in range(n_cameras):
+        a = 2 * np.pi * i / n_cameras + 0.4
+        eye = centre + np.array([2.6 * np.cos(a), 2.6 * np.sin(a), 0.8])
+        z = (centre - eye) / np.linalg.norm(centre - eye)
+        x = np.cross(z, [0.0, 0.0, 1.0])
+        x /= np.linalg.norm(x)
+        T = make_transform(np.stack([x, np.cross(z, x), z], axis=1), eye)
+        cams.append(
+            {
+                "sensor_id": f"k{i + 1}",
+                "verdict": "good",
+                "T_world_camera": T.tolist(),
+                "intrinsics": kinect_v2_depth().to_dict(),
+                "n_markers_used": 12,
+            }
+        )
+    grid = MarkerGrid()
+    markers = [
+        {"marker": f"m{j}", "index": j, "position_world": [float(v) for v in p], "offset_from_nominal_mm": 0.5,
+         "n_cameras": n_cameras, "residual_rms_mm": 0.6}
+        for j, p in enumerate(grid.all_points_world())
+    ]  # fmt: skip
+    doc = {
+        "format": "kinemesh.calibration",
+        "version": 1,
+        "verdict": "good",
+        "cameras": cams,
+        "markers": markers,
+        "grid": grid.to_dict(),
+        "residual_rms_mm": 0.6,
+        "held_out_rms_mm": 0.8,
+    }
+    path = session_dir / "calibration.json"
+    path.write_text(json.dumps(doc))
+    return path

@@ -17,7 +17,7 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
-from _viewer_fixtures import write_take
+from _viewer_fixtures import fake_clouds, write_calibration, write_take
 
 from kinemesh_core.transforms import quat_wxyz_to_matrix
 
@@ -73,6 +73,7 @@ def studio(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]
     d = Path(app.state.store.get_session(sid)["directory"])
     (d / "session.json").write_text("{}")
     write_take(d, "take-001", n_frames=90, rate_hz=30.0)
+    write_calibration(d)
     yield {"app": app, "base": base, "sid": sid, "cookie": cookie}
     server.should_exit = True
     thread.join(timeout=10)
@@ -117,7 +118,8 @@ def test_studio_review_streams_the_take_to_the_embedded_viewer(studio: dict[str,
 
             # The scene a connecting browser gets: body mesh, skeleton, joint frames, floor.
             names = set(viewer.scene_node_names())
-            for n in ("/review/mesh", "/review/skeleton", "/review/joints", "/floor"):
+            cams = tuple(f"/cameras/k{i}" for i in range(1, 5))
+            for n in ("/review/mesh", "/review/skeleton", "/review/joints", "/floor", "/markers", *cams):
                 assert n in names, f"{n} not in the scene {sorted(names)}"
             frame = page.frame_locator("#viewer-frame")
             frame.get_by_role("button", name="Play / pause").wait_for(timeout=20_000)
@@ -146,6 +148,18 @@ def test_studio_review_streams_the_take_to_the_embedded_viewer(studio: dict[str,
             err = _bone_error(viewer, viewer.review.T_world_joint[k])
             assert err < 1e-6, f"bones differ from T_world_joint[{k}] by {err:.2e}"
             page.screenshot(path=str(ARTIFACTS / "viewer-review-step.png"))
+
+            # Raw point clouds (4 sensors) and per-vertex residuals at the cursor.
+            from kinemesh_core.results import read_result
+
+            d = viewer.review.session_dir
+            viewer.load_take(d, "take-001", clouds=fake_clouds(read_result(d, "take-001")))
+            viewer.gui_residuals.value = True
+            viewer.set_frame(45)
+            n_before = len(received)
+            page.wait_for_timeout(1500)
+            assert len(received) > n_before, "the reloaded scene with clouds reached the browser"
+            page.screenshot(path=str(ARTIFACTS / "viewer-review-clouds.png"))
         finally:
             browser.close()
     assert len(received) > 50, f"only {len(received)} websocket messages received"

@@ -389,7 +389,8 @@ class ViewerServer:
                     f"/cameras/{cam.sensor_id}",
                     fov=float(fov),
                     aspect=float(K.width / K.height),
-                    scale=0.25,
+                    scale=0.2,
+                    thickness=0.008,
                     color=sensor_color(i),
                     wxyz=wxyz[0],
                     position=pos[0],
@@ -454,6 +455,7 @@ class ViewerServer:
             self.clear_compare()
             if self._body is not None:
                 self._body.remove()
+                self._body = None
             self.review = rt
             self.clouds = clouds
             self.show_calibration_file(session_dir)
@@ -482,12 +484,12 @@ class ViewerServer:
         return ReviewInfo(take, rt.n_frames, rt.rate_hz, clouds.sensors, clouds.reason)
 
     def _aim_camera(self, centre: Array) -> None:
-        """New browsers look at the take's mean pelvis from 3.5 m away, 1.5 m above it (z up)."""
+        """New browsers look at the take's mean pelvis from ~6 m away and 3.5 m up: outside a camera ring (z up)."""
         c = np.asarray(centre, dtype=np.float64)
         cam = self.server.initial_camera
         cam.up = (0.0, 0.0, 1.0)
         cam.look_at = (float(c[0]), float(c[1]), 0.9)
-        cam.position = (float(c[0]) - 2.5, float(c[1]) - 2.5, 2.4)
+        cam.position = (float(c[0]) - 4.0, float(c[1]) - 4.0, 3.5)
 
     @staticmethod
     def _other_takes(session_dir: Path, take: str) -> tuple[str, ...]:
