@@ -193,13 +193,21 @@ def test_compare_overlays_or_places_a_second_take_beside(viewer: ViewerServer, s
 
 def test_playback_advances_at_the_take_rate_and_loops(viewer: ViewerServer) -> None:
     viewer.set_frame(0)
-    shown = viewer.stats.frames_shown
     viewer.set_playing(True)
+    t0 = time.monotonic()
     time.sleep(0.5)
+    k, dt = viewer.frame_index, time.monotonic() - t0
     viewer.set_playing(False)
-    n = viewer.stats.frames_shown - shown
-    # 30 Hz take at speed 1 for 0.5 s: ~15 frames; a loaded 2-core CI box may lose some, never gain.
-    assert 5 <= n <= 18, f"{n} frames shown in 0.5 s of 30 Hz playback"
+    # Playback follows the wall clock (frames are skipped, never slowed): 30 Hz × dt, within a few frames.
+    assert abs(k - 30 * dt) <= 4, f"frame {k} after {dt:.2f} s of 30 Hz playback"
+    viewer.gui_range.value = (20, 25)  # type: ignore[misc]
+    viewer.set_frame(24)
+    viewer.set_playing(True)
+    time.sleep(0.4)
+    k = viewer.frame_index
+    viewer.set_playing(False)
+    viewer.gui_range.value = (0, 29)  # type: ignore[misc]
+    assert 20 <= k <= 25, f"looping 20-25 left the range: frame {k}"
 
 
 def test_export_clip_writes_a_viser_recording(viewer: ViewerServer, tmp_path: Path) -> None:

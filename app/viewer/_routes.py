@@ -24,7 +24,7 @@ router = APIRouter(prefix="/api/v1", tags=["viewer"])
 
 class ReviewRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    take: str = Field(pattern=r"^take-\d{3}$")
+    take: str = Field(pattern=r"^(s\d{1,9}-)?take-\d{3}$")  # the studio's take names
 
 
 def _viewer(request: Request) -> Any:

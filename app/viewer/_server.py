@@ -402,7 +402,7 @@ class ViewerServer:
             if pts.shape[0] == 0:
                 pts = np.asarray(calibration.grid.all_points_world(), dtype=np.float32).reshape(-1, 3)
             self._marker_handle = self.server.scene.add_point_cloud(
-                "/markers", pts, (250, 250, 250), point_size=0.04, point_shape="circle", precision="float32"
+                "/markers", pts, (20, 20, 20), point_size=0.05, point_shape="circle", precision="float32"
             )
             self._apply_layers()
 
