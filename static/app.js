@@ -237,6 +237,8 @@ $("#session-form").addEventListener("submit", async (ev) => {
 
 // ---- one session: the wizard -------------------------------------------------------------------------
 function capture(detail, name) { return detail.captures.find((c) => c.name === name); }
+// Capture names carry their session ("s3-take-001": sensors keep every session's captures); show "take-001".
+function shortName(name) { return String(name).replace(/^s\d+-/, ""); }
 // The most recent capture of a kind (a redone calibration or initialization replaces the earlier one).
 function latestCapture(detail, kind) { return detail.captures.filter((c) => c.kind === kind).pop(); }
 function latestJob(detail, kind, target) { return detail.jobs.find((j) => j.kind === kind && (target === undefined || j.target === target)); }
@@ -335,7 +337,7 @@ function renderTakes(detail) {
     const frames = Object.values((c.detail || {}).frames || {}).reduce((a, b) => a + b, 0);
     const canProcess = (c.state === "transferred" || c.state === "transfer_incomplete") && (!j || j.state === "failed");
     return el("tr", { "data-take": c.name },
-      el("td", {}, c.name), el("td", {}, captureText(c)), el("td", {}, frames || "–"),
+      el("td", {}, shortName(c.name)), el("td", {}, captureText(c)), el("td", {}, frames || "–"),
       el("td", {}, j ? jobText(j) : "–"),
       el("td", {}, canProcess ? el("button", { class: "operator-only", onclick: () => processTake(c.name) }, "Process") : ""));
   }));
@@ -348,7 +350,7 @@ function renderReview(detail) {
   const box = $("#review-list");
   if (!detail.results.length) { box.replaceChildren(el("p", { class: "status" }, "Processed takes appear here.")); return; }
   box.replaceChildren(...detail.results.map((take) => el("div", { class: "review-take", "data-take": take },
-    el("h3", {}, take),
+    el("h3", {}, shortName(take)),
     el("p", {}, el("button", { class: "view-3d", onclick: () => reviewTake(take) }, "View in 3D")),
     el("p", {}, "Export: ", ...FORMATS.map((f) => {
       const j = latestJob(detail, "export", `${take}.${f}`);
@@ -359,11 +361,11 @@ function renderReview(detail) {
 
 // The 3D viewer (viser) runs on its own port; the iframe talks to it directly over its websocket.
 async function reviewTake(take) {
-  $("#viewer-status").textContent = `Loading ${take} into the 3D viewer …`;
+  $("#viewer-status").textContent = `Loading ${shortName(take)} into the 3D viewer …`;
   $("#viewer-box").hidden = false;
   const r = await guarded(() => api("POST", `/api/v1/sessions/${state.sessionId}/review`, { take }));
   if (!r) { $("#viewer-status").textContent = ""; return; }
-  $("#viewer-status").textContent = `${r.take}: ${r.n_frames} frames at ${r.rate_hz} Hz · ${r.clouds}`;
+  $("#viewer-status").textContent = `${shortName(r.take)}: ${r.n_frames} frames at ${r.rate_hz} Hz · ${r.clouds}`;
   const frame = $("#viewer-frame");
   if (frame.getAttribute("src") !== r.embed_url) frame.setAttribute("src", r.embed_url);
 }
@@ -398,7 +400,7 @@ async function startCapture(kind, duration_s) {
   const r = await guarded(() => api("POST", `/api/v1/sessions/${state.sessionId}/captures`, duration_s ? { kind, duration_s } : { kind }));
   if (r) {
     const missing = Object.keys(r.not_started || {});
-    showMessage(`Recording ${r.capture} on ${r.sensors.join(", ")}` + (missing.length ? ` (not started: ${missing.join(", ")})` : ""));
+    showMessage(`Recording ${shortName(r.capture)} on ${r.sensors.join(", ")}` + (missing.length ? ` (not started: ${missing.join(", ")})` : ""));
     if (kind === "take") startTimer();
     refreshSession();
   }
@@ -414,12 +416,12 @@ function startTimer() {
 }
 
 async function processTake(take) {
-  if (await guarded(() => api("POST", `/api/v1/sessions/${state.sessionId}/process`, { take }))) showMessage(`Processing ${take} …`);
+  if (await guarded(() => api("POST", `/api/v1/sessions/${state.sessionId}/process`, { take }))) showMessage(`Processing ${shortName(take)} …`);
   refreshSession();
 }
 
 async function exportTake(take, format) {
-  if (await guarded(() => api("POST", `/api/v1/sessions/${state.sessionId}/export`, { take, format }))) showMessage(`Exporting ${take} as ${format} …`);
+  if (await guarded(() => api("POST", `/api/v1/sessions/${state.sessionId}/export`, { take, format }))) showMessage(`Exporting ${shortName(take)} as ${format} …`);
   refreshSession();
 }
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import re
 import signal
+import socket
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -34,6 +35,24 @@ pytestmark = [
 def studio(tmp_path: Path) -> Iterator[Studio]:
     with running_studio(tmp_path / "studio-data") as st:
         yield st
+        daemons = st.rig()["sensors"]
+    # Ctrl-C (SIGINT) stopped everything: no simulated daemon outlives the studio, their ports are free.
+    for d in daemons:
+        assert not _alive(d["pid"]), f"daemon {d['sensor_id']} (pid {d['pid']}) outlived the studio"
+        with socket.socket() as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # TIME_WAIT is fine, a listener is not
+            s.bind(("127.0.0.1", d["port"]))  # raises if still taken
+
+
+def _alive(pid: int) -> bool:
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        time.sleep(0.2)
+    return True
 
 
 @pytest.fixture
@@ -141,7 +160,7 @@ def test_whole_session_flow_in_the_browser(studio: Studio, browser: Any) -> None
     page.wait_for_selector("#btn-stop:not([disabled])")
     page.wait_for_timeout(3000)
     page.click("#btn-stop")
-    row = "#take-table tr[data-take=take-001]"
+    row = "#take-table tr[data-take$=take-001]"
     _wait_text(page, row, r"captured and transferred", 60)
     frames = int(page.locator(f"{row} td").nth(2).inner_text())
     assert frames >= 4 * 15, f"{frames} frames from 4 sensors in a 3 s take at 10 fps, expected >= 60"
@@ -150,7 +169,7 @@ def test_whole_session_flow_in_the_browser(studio: Studio, browser: Any) -> None
     # Processing with progress, then the review.
     page.click(f"{row} button:has-text('Process')")
     _wait_text(page, f"{row} td:nth-child(4)", r"Processing", 30)
-    page.wait_for_selector("#review-list .review-take[data-take=take-001]", timeout=420_000)
+    page.wait_for_selector("#review-list .review-take[data-take$=take-001]", timeout=420_000)
     _wait_text(page, f"{row} td:nth-child(4)", r"Processing: done", 10)
     page.click("#review-list button:has-text('bvh')")
     page.wait_for_selector("#review-list a:has-text('bvh')", timeout=120_000)
@@ -204,14 +223,16 @@ def test_a_killed_sensor_raises_the_alert_and_the_studio_recovers(studio: Studio
         base_url=studio.url, cookies=cookies, headers={"X-CSRF-Token": page.evaluate("state.csrf")}, timeout=30
     )
     sid = api.post("/api/v1/sessions", json={"name": "dropout"}).json()["id"]
-    assert api.post(f"/api/v1/sessions/{sid}/captures", json={"kind": "take"}).status_code == 201
+    r = api.post(f"/api/v1/sessions/{sid}/captures", json={"kind": "take"})
+    assert r.status_code == 201, r.text
+    take1 = r.json()["capture"]
 
     victim = next(s for s in studio.rig()["sensors"] if s["sensor_id"] == "k2")
     os.kill(victim["pid"], signal.SIGKILL)  # mid-take, as a power cut would
     page.wait_for_selector("#alerts .alert:has-text('sensor k2 is not answering')", timeout=30_000)
     page.wait_for_selector(".sensor[data-sensor=k2] .badge.offline")
     _shot(page, "6-sensor-lost")
-    assert api.post(f"/api/v1/sessions/{sid}/captures/take-001/stop").status_code == 200
+    assert api.post(f"/api/v1/sessions/{sid}/captures/{take1}/stop").status_code == 200
 
     # The supervisor restarts the daemon (same port and token); the studio reconnects and clears the alert.
     wait_for(lambda: studio.rig()["sensors"][1]["restarts"] >= 1, 30, "the supervisor restarts k2")
@@ -219,11 +240,20 @@ def test_a_killed_sensor_raises_the_alert_and_the_studio_recovers(studio: Studio
     page.wait_for_function("document.querySelectorAll('#alerts .alert').length === 0", timeout=30_000)
     _shot(page, "7-sensor-back")
 
-    take = wait_for(lambda: _settled(api, sid, "take-001"), 60, "the interrupted take is settled")
+    take = wait_for(lambda: _settled(api, sid, take1), 60, "the interrupted take is settled")
     assert take["state"] in ("transferred", "transfer_incomplete"), take
     r = api.post(f"/api/v1/sessions/{sid}/captures", json={"kind": "take", "duration_s": 1.5})
     assert r.status_code == 201, r.text
     assert sorted(r.json()["sensors"]) == ["k1", "k2", "k3", "k4"], f"after recovery: {r.json()}"
-    take2 = wait_for(lambda: _settled(api, sid, "take-002"), 60, "take-002 transferred")
+    take2 = wait_for(lambda: _settled(api, sid, r.json()["capture"]), 60, "the second take transferred")
     assert take2["state"] == "transferred", take2
     assert min(take2["detail"]["frames"].values()) >= 5, f"frames per sensor after recovery: {take2['detail']}"
+
+    # Every session has its own capture names on the sensors: a second session calibrates as well.
+    sid2 = api.post("/api/v1/sessions", json={"name": "second"}).json()["id"]
+    r = api.post(f"/api/v1/sessions/{sid2}/captures", json={"kind": "calibration", "duration_s": 1.0})
+    assert r.status_code == 201 and len(r.json()["sensors"]) == 4, r.text
+    first = api.post(f"/api/v1/sessions/{sid}/captures", json={"kind": "calibration", "duration_s": 1.0})
+    assert first.status_code == 409 and "another session is recording" in first.json()["detail"], first.text
+    cal = wait_for(lambda: _settled(api, sid2, r.json()["capture"]), 60, "the second session's calibration")
+    assert cal["state"] == "transferred", cal

@@ -19,6 +19,7 @@ log = logging.getLogger(__name__)
 router = APIRouter(prefix="/api/v1", tags=["sessions"])
 
 _NAME = r"^[\w .,'()-]{1,80}$"
+TAKE_NAME = r"^(s\d{1,9}-)?take-\d{3}$"  # s<session id>-take-NNN (see _next_capture_name)
 EXPORT_FORMATS = ("c3d", "trc", "mot", "bvh", "glb", "ply", "csv", "json")
 
 
@@ -42,12 +43,12 @@ class CaptureStart(BaseModel):
 
 class ProcessRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    take: str = Field(pattern=r"^take-\d{3}$")
+    take: str = Field(pattern=TAKE_NAME)
 
 
 class ExportRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    take: str = Field(pattern=r"^take-\d{3}$")
+    take: str = Field(pattern=TAKE_NAME)
     format: Literal["c3d", "trc", "mot", "bvh", "glb", "ply", "csv", "json"]
 
 
@@ -126,12 +127,13 @@ async def session_detail(session_id: RowId, request: Request, store: StoreDep, u
 
 # captures ------------------------------------------------------------------------------------------
 def _next_capture_name(store: StoreDep, session_id: RowId, kind: str) -> str:
-    """``take-001``, ``take-002`` …; ``calibration``/``init`` then ``calibration-2`` … (a redo after a failed
-    calibration or a moved camera, or a new init: daemons never overwrite a capture)."""
+    """``s<session>-take-001``, ``…-take-002``; ``s<session>-calibration`` then ``…-calibration-2`` (a redo after
+    a failed calibration or a moved camera, or a new init: daemons never overwrite a capture)."""
     n = sum(1 for c in store.list_captures(session_id) if c["kind"] == kind)
-    if kind == "take":
-        return f"take-{n + 1:03d}"
-    return kind if n == 0 else f"{kind}-{n + 1}"
+    base = f"take-{n + 1:03d}" if kind == "take" else kind if n == 0 else f"{kind}-{n + 1}"
+    # A sensor keeps every capture it recorded under its name, for every session: the session prefix keeps
+    # the names of different sessions apart on the sensors (and the exported file names too).
+    return f"s{session_id}-{base}"
 
 
 def _latest_capture(store: StoreDep, session_id: RowId, kind: str) -> str:

@@ -14,6 +14,7 @@ Scenes: ``synthetic`` (:mod:`.synthetic`, NumPy only, always available) or a sce
 from __future__ import annotations
 
 import logging
+import re
 import time
 from pathlib import Path
 from typing import Any
@@ -85,13 +86,13 @@ class SimBackend(SensorBackend):
     def on_capture(self, capture: str | None, start_at_sensor_ns: int | None) -> None:
         """The simulated athlete follows the studio's wizard: off the floor while ``calibration*`` records,
         in the scenario's init pose for ``init*``, the take's motion from its first frame for anything else;
-        back to the looping take between captures (the live preview)."""
+        back to the looping take between captures (the live preview). The studio's session prefix
+        (``s12-calibration``) is ignored."""
         if capture is None or start_at_sensor_ns is None:
             self._phase, self._phase_origin_host_ns = "idle", None
             return
-        self._phase = (
-            "calibration" if capture.startswith("calibration") else "init" if capture.startswith("init") else "take"
-        )
+        name = re.sub(r"^s\d+-", "", capture)
+        self._phase = "calibration" if name.startswith("calibration") else "init" if name.startswith("init") else "take"
         self._phase_origin_host_ns = self.clock.sensor_to_host(start_at_sensor_ns)
 
     def _build(self) -> SensorDescription:
