@@ -285,6 +285,14 @@ def test_studio_routes_give_the_viewer_url_and_load_a_review(tmp_path: Path) -> 
         assert r.status_code == 200, r.text
         assert r.json()["n_frames"] == 12 and "no raw point clouds" in r.json()["clouds"]
         assert c.get("/api/v1/viewer").json()["review"]["take"] == "take-001"
+        # Compare with another athlete's session.
+        sid2 = c.post("/api/v1/sessions", json={"name": "Other"}, headers=h).json()["id"]
+        body = {"take": "take-001", "compare_take": "take-001", "compare_session_id": sid2}
+        assert c.post(f"/api/v1/sessions/{sid}/review", json=body, headers=h).status_code == 409, "not processed"
+        write_take(Path(app.state.store.get_session(sid2)["directory"]), "take-001", 10, seed=4)
+        r = c.post(f"/api/v1/sessions/{sid}/review", json=body, headers=h)
+        assert r.status_code == 200 and r.json()["compare"] == "take-001", r.text
+        assert app.state.viewer.compare is not None and app.state.viewer.compare.n_frames == 10
     assert app.state.viewer is None, "the viewer stops with the studio"
 
 

@@ -17,14 +17,21 @@ from fastapi import APIRouter, HTTPException, Request
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
-from app.studio.deps import RowId, StoreDep, ViewerDep
+from app.studio.deps import MAX_ID, RowId, StoreDep, ViewerDep
 
 router = APIRouter(prefix="/api/v1", tags=["viewer"])
 
 
+_TAKE = r"^(s\d{1,9}-)?take-\d{3}$"  # the studio's take names
+
+
 class ReviewRequest(BaseModel):
+    """A take for the review room, optionally with a second take to compare (another athlete's session too)."""
+
     model_config = ConfigDict(extra="forbid")
-    take: str = Field(pattern=r"^(s\d{1,9}-)?take-\d{3}$")  # the studio's take names
+    take: str = Field(pattern=_TAKE)
+    compare_take: str | None = Field(default=None, pattern=_TAKE)
+    compare_session_id: int | None = Field(default=None, ge=1, le=MAX_ID, description="default: the same session")
 
 
 def _viewer(request: Request) -> Any:
@@ -58,12 +65,20 @@ async def review(
     d = Path(store.get_session(session_id)["directory"])
     if not (d / "results" / body.take / "result.json").is_file():
         raise HTTPException(409, f"{body.take} has not been processed yet: process it first")
+    cd: Path | None = None
+    if body.compare_take is not None:
+        cd = d if body.compare_session_id is None else Path(store.get_session(body.compare_session_id)["directory"])
+        if not (cd / "results" / body.compare_take / "result.json").is_file():
+            raise HTTPException(409, f"{body.compare_take} (to compare) has not been processed yet")
     try:
         # Reading the result and projecting the raw frames takes a moment: keep it off the event loop.
         info = await asyncio.to_thread(v.load_take, d, body.take)
+        if cd is not None:
+            await asyncio.to_thread(v.load_compare, cd, body.compare_take)
     except ValueError as exc:
         raise HTTPException(409, str(exc)) from None
     return {
+        "compare": body.compare_take,
         **_urls(request, v),
         "take": info.take,
         "n_frames": info.n_frames,
