@@ -134,6 +134,7 @@ def test_studio_review_streams_the_take_to_the_embedded_viewer(studio: dict[str,
             rate = (len(received) - n0) / (time.monotonic() - t0)
             page.screenshot(path=str(ARTIFACTS / "viewer-review-playing.png"))
             frame.get_by_role("button", name="Play / pause").click()
+            (ARTIFACTS / "viewer-browser.json").write_text(f'{{"ws_messages_per_s_playing_30hz": {rate:.1f}}}\n')
             assert rate >= 20.0, f"{rate:.1f} websocket messages/s during 30 Hz playback (bar: 20 Hz)"
 
             # Frame step from the browser moves the mesh to exactly that frame's bones.
