@@ -125,6 +125,58 @@ def initialize_from_capture(model: Any, session: Any, rig: Rig, capture: str, n_
     return initialize(model, steps)
 
 
+def pose_hypotheses(model: Any, init_pose: Any | None = None) -> list[Any]:
+    """Generic body postures tried at the start of a take (the subject need not stand as at init): the posture
+    found at init, the prescribed A-pose and the T-pose (the motion library's canonical T-pose)."""
+    from kinemesh_core.initialization import prescribed_pose
+
+    out = [] if init_pose is None else [np.asarray(init_pose)]
+    out.append(prescribed_pose(model))
+    try:
+        from kinemesh_core.simulation.motion import make_motion
+
+        poses, _ = make_motion("t_pose").sample(model, np.zeros(model.n_betas), np.array([0.0]))
+        out.append(np.asarray(poses[0]))
+    except Exception as exc:  # the library may not know the name: the other postures still work
+        log.debug("T-pose hypothesis unavailable: %s", exc)
+    return out
+
+
+def _take_start_fit() -> Any:
+    from kinemesh_core.fitting import FitOptions
+
+    # Narrower than the init's rough fit: the shape is known, and 0.3 m correspondences can fold arms onto the torso.
+    return FitOptions(
+        max_iterations=10,
+        tukey_schedule=(0.10, 0.07, 0.05, 0.035, 0.025),
+        prune_schedule=(0.15, 0.12, 0.10, 0.07, 0.05),
+        sigma_rotation=0.5,
+        sigma_translation=None,
+    )
+
+
+def start_of_take(
+    model: Any, first_obs: list[Any], betas: Any, heading: float, init_pose: Any | None = None
+) -> Any | None:
+    """Place the initialized shape on the first frame of every sensor: postures x 4 headings, lowest energy."""
+    from kinemesh_core.fitting import data_energy, prepare_observations
+    from kinemesh_core.initialization import locate_body
+
+    if not first_obs:
+        return None
+    prepared = prepare_observations(first_obs)
+    best, best_e = None, np.inf
+    for base in pose_hypotheses(model, init_pose):
+        heads = [heading + k * np.pi / 2 for k in range(4)]
+        res, _ = locate_body(model, first_obs, betas, base_pose=base, headings=heads, options=_take_start_fit())
+        if res is None:
+            continue
+        e, _ = data_energy(model, prepared, res.state)
+        if e < best_e:
+            best, best_e = res.state, e
+    return best
+
+
 def process_take(
     model: Any,
     session: Any,
@@ -141,7 +193,6 @@ def process_take(
     from kinemesh_core.body_model import forward_batch
     from kinemesh_core.deformation import mesh_neighbours, smooth_offsets
     from kinemesh_core.fitting import BodyState
-    from kinemesh_core.initialization import locate_body
     from kinemesh_core.resampling import resample_poses
     from kinemesh_core.results import TakeResult
     from kinemesh_core.tracking import Tracker
@@ -160,10 +211,9 @@ def process_take(
     first_obs = [o for o in (_observation(rig, f) for f in first.values()) if o is not None]
     betas = init.state.betas
     h0 = init.heading_rad
-    best, _ = locate_body(
-        model, first_obs, betas, headings=[h0 + d for d in np.linspace(-np.pi, np.pi, 8, endpoint=False)]
+    start = start_of_take(model, first_obs, betas, h0, init.state.pose) or BodyState(
+        init.state.pose, init.state.transl, betas
     )
-    start = best.state if best is not None else BodyState(init.state.pose, init.state.transl, betas)
     tracker = Tracker(model, start, deformation=init.deformation)
     fitted = []
     n = 0
