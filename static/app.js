@@ -243,7 +243,7 @@ function shortName(name) { return String(name).replace(/^s\d+-/, ""); }
 function latestCapture(detail, kind) { return detail.captures.filter((c) => c.kind === kind).pop(); }
 function latestJob(detail, kind, target) { return detail.jobs.find((j) => j.kind === kind && (target === undefined || j.target === target)); }
 
-const STEP_NAMES = { calibrate: "Calibration", process: "Processing", export: "Export" };
+const STEP_NAMES = { calibrate: "Calibration", check: "Rig check", process: "Processing", export: "Export" };
 function jobText(j) {
   if (!j) return "";
   const step = STEP_NAMES[j.kind] || j.kind;
@@ -290,6 +290,21 @@ function renderCalibration(calib) {
       el("tbody", {}, ...rows)),
     advice.length ? el("ul", { class: "advice" }, ...advice.map((a) => el("li", {}, a))) : "");
   drawRig(calib);
+}
+
+// The latest re-check of the rig (has a camera moved since calibration?).
+function renderCheck(detail) {
+  const box = $("#check-status"), cap = latestCapture(detail, "check"), j = latestJob(detail, "check");
+  $("#btn-check").disabled = !detail.calibration || !!detail.recording;
+  if (!cap) { box.replaceChildren(); return; }
+  if (!j) { box.replaceChildren(`Rig check: ${captureText(cap)}`); return; }
+  const r = j.result || {};
+  if (j.state === "queued" || j.state === "running") { box.replaceChildren("Rig check: comparing with the calibration …"); return; }
+  if (!Array.isArray(r.cameras)) { box.replaceChildren(el("span", { class: "verdict failed" }, jobText(j))); return; }
+  const moved = r.cameras.filter((c) => c.status !== "ok");
+  const summary = r.status === "ok" ? el("span", { class: "verdict good" }, "Rig check: every camera is where it was calibrated")
+    : el("span", { class: "verdict failed" }, `Rig check: ${moved.map((c) => `${c.sensor_id} ${c.status === "moved" ? `moved (${fmt(c.rotation_change_deg, 2, "°")}, ${fmt(c.translation_change_mm, 0, " mm")})` : "could not be checked"}`).join(", ")}: calibrate again before the next take`);
+  box.replaceChildren(summary, ...(r.advice || []).slice(0, 3).map((a) => el("div", { class: "advice" }, a)));
 }
 
 function drawRig(calib) {
@@ -379,6 +394,7 @@ async function refreshSession() {
   $("#btn-calibrate").disabled = !(calCap && (calCap.state === "transferred" || calCap.state === "transfer_incomplete"))
     || !!(calJob && (calJob.state === "running" || calJob.state === "queued"));
   $("#init-status").textContent = captureText(latestCapture(d, "init"));
+  renderCheck(d);
   renderCalibration(d.calibration);
   renderTakes(d);
   renderReview(d);
@@ -427,6 +443,7 @@ async function exportTake(take, format) {
 
 $("#btn-capture-calibration").addEventListener("click", () => startCapture("calibration", 2));
 $("#btn-capture-init").addEventListener("click", () => startCapture("init", 2));
+$("#btn-check").addEventListener("click", () => startCapture("check", 1.5));
 $("#btn-record").addEventListener("click", () => startCapture("take"));
 $("#btn-stop").addEventListener("click", async () => {
   if (!state.recordingName) return;

@@ -2,8 +2,9 @@
 loopback, driven through its console with Debian's chromium and Playwright. Screenshots go to
 ``test-artifacts/`` (gitignored).
 
-1. The whole flow: first-run setup → 4 sensors healthy → calibrate (residuals in mm) → initialize → record 3 s
-   → transfer → process → review and export; a viewer account sees no operator buttons.
+1. The whole flow: first-run setup → 4 sensors healthy → calibrate (residuals in mm) → re-check the rig
+   → initialize → record 3 s → transfer → process → review and export; the athlete keeps the fitted shape;
+   an admin creates a viewer account, which sees no operator buttons.
 2. A sensor daemon killed (SIGKILL) during a take raises the alert on the dashboard; the studio's supervisor
    restarts it and the studio recovers: the alert clears and the next take records on all four sensors.
 """
@@ -149,6 +150,11 @@ def test_whole_session_flow_in_the_browser(studio: Studio, browser: Any) -> None
     result = page.inner_text("#calibration-result")
     assert "good" in result or "poor" in result, result
     _shot(page, "2-calibration")
+
+    # Re-check during the session: a short capture compared with the calibration (nobody moved a camera).
+    page.wait_for_selector("#btn-check:not([disabled])")
+    page.click("#btn-check")
+    _wait_text(page, "#check-status", r"every camera is where it was calibrated", 240)
 
     # 2 · initialization (A-pose, 2 s).
     page.click("#btn-capture-init")

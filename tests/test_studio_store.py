@@ -77,3 +77,24 @@ def test_athletes_sessions_captures_jobs(tmp_path: Path) -> None:
     assert s.get_job(job)["progress"] == 0.5
     assert s.fail_interrupted_jobs() == 1
     assert "interrupted" in s.get_job(job)["message"] and s.get_job(job)["state"] == "failed"
+
+
+def test_schema_1_databases_migrate_to_check_captures(tmp_path: Path) -> None:
+    import sqlite3
+
+    db = tmp_path / "old.sqlite3"
+    c = sqlite3.connect(db)
+    c.executescript(MIGRATIONS[0])
+    c.execute("CREATE TABLE schema_version (version INTEGER NOT NULL)")
+    c.execute("INSERT INTO schema_version VALUES (1)")
+    c.execute("INSERT INTO sessions (name, directory, created) VALUES ('a', '/x', 1)")
+    c.execute(
+        "INSERT INTO captures (session_id, name, kind, state, created) VALUES (1, 'calibration', 'calibration', 'ok', 1)"
+    )
+    c.commit()
+    c.close()
+    s = Store(db)
+    assert s.schema_version == len(MIGRATIONS) >= 2
+    assert [x["name"] for x in s.list_captures(1)] == ["calibration"], "migration 2 kept the captures"
+    s.upsert_capture(1, "s1-calibration-check-1", "check", "recording", {})
+    assert [x["kind"] for x in s.list_captures(1)] == ["calibration", "check"]

@@ -25,7 +25,7 @@ _PERCENT = re.compile(rb"(\d{1,3})%\|")
 
 
 _LOG_LINE = re.compile(r"^\d{4}-\d\d-\d\d[ T]\d\d:\d\d:\d\d\S*\s+(DEBUG|INFO|WARNING|ERROR|CRITICAL)\s")
-_STEP = {"calibrate": "calibration", "process": "processing", "export": "the export"}
+_STEP = {"calibrate": "calibration", "check": "the rig check", "process": "processing", "export": "the export"}
 
 
 def failure_reason(command: str, rc: int, stderr: str, result: dict[str, Any]) -> str:
@@ -43,7 +43,7 @@ def failure_reason(command: str, rc: int, stderr: str, result: dict[str, Any]) -
         return f"{step} failed: {advice[0]}" + (f" (and {len(advice) - 1} more hints below)" if len(advice) > 1 else "")
     if "Traceback (most recent call last)" in stderr:
         return f"{step} stopped on an internal error (not something you did); the details are in the studio log"
-    prefix = f"kinemesh {command}: "
+    prefix = f"kinemesh {'calibrate' if command == 'check' else command}: "
     lines = [ln.strip() for ln in stderr.splitlines() if ln.strip() and "%|" not in ln and not _LOG_LINE.match(ln)]
     for ln in reversed(lines):
         if ln.startswith(prefix):
@@ -132,7 +132,7 @@ class JobRunner:
                     log.exception("job %d: the follow-up after it finished failed", job_id)
             return
         err = (tail[0] if tail else b"").decode(errors="replace")
-        reason = failure_reason(argv[0], rc, err, result)
+        reason = failure_reason("check" if "--check" in argv else argv[0], rc, err, result)
         log.warning("job %d (%s) failed: %s\n%s", job_id, " ".join(argv), reason, err[-4000:])
         self.store.update_job(job_id, state="failed", message=reason[-500:], result=result)
 

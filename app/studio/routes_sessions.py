@@ -37,7 +37,7 @@ class SessionCreate(BaseModel):
 
 class CaptureStart(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    kind: Literal["calibration", "init", "take"]
+    kind: Literal["calibration", "init", "take", "check"]  # check: has a camera moved since calibration?
     duration_s: float | None = Field(default=None, gt=0, le=600, description="stop automatically after this long")
 
 
@@ -130,7 +130,12 @@ def _next_capture_name(store: StoreDep, session_id: RowId, kind: str) -> str:
     """``s<session>-take-001``, ``…-take-002``; ``s<session>-calibration`` then ``…-calibration-2`` (a redo after
     a failed calibration or a moved camera, or a new init: daemons never overwrite a capture)."""
     n = sum(1 for c in store.list_captures(session_id) if c["kind"] == kind)
-    base = f"take-{n + 1:03d}" if kind == "take" else kind if n == 0 else f"{kind}-{n + 1}"
+    if kind == "take":
+        base = f"take-{n + 1:03d}"
+    elif kind == "check":  # a calibration capture checked against calibration.json
+        base = f"calibration-check-{n + 1}"
+    else:
+        base = kind if n == 0 else f"{kind}-{n + 1}"
     # A sensor keeps every capture it recorded under its name, for every session: the session prefix keeps
     # the names of different sessions apart on the sensors (and the exported file names too).
     return f"s{session_id}-{base}"
@@ -149,8 +154,10 @@ def _latest_capture(store: StoreDep, session_id: RowId, kind: str) -> str:
 async def start_capture(
     session_id: RowId, body: CaptureStart, request: Request, store: StoreDep, user: OperatorDep
 ) -> dict[str, Any]:
-    _session(store, session_id)
+    _, d = _session(store, session_id)
     state = request.app.state
+    if body.kind == "check" and not (d / "calibration.json").exists():
+        raise HTTPException(409, "calibrate the rig first: a re-check compares with the calibration")
     if state.recording.get(session_id):
         raise HTTPException(409, f"{state.recording[session_id]} is still recording: stop it first")
     if any(state.recording.values()):
@@ -192,7 +199,11 @@ async def _stop_and_transfer(app: Any, store: Any, session_id: RowId, name: str,
     async def transfer() -> None:
         try:
             assembled = await state.captures.assemble(
-                session_dir, name, kind=kind, session_id=str(session_id), marker_grid=_marker_grid(app)
+                session_dir,
+                name,
+                kind="calibration" if kind == "check" else kind,
+                session_id=str(session_id),
+                marker_grid=_marker_grid(app),
             )
         except Exception as exc:
             log.exception("transfer of %s failed", name)
@@ -204,6 +215,9 @@ async def _stop_and_transfer(app: Any, store: Any, session_id: RowId, name: str,
             "failed": {t.sensor_id: t.error for t in assembled.transfers if not t.ok},
         }
         store.upsert_capture(session_id, name, kind, "transferred" if assembled.ok else "transfer_incomplete", detail)
+        if kind == "check" and assembled.frames:  # the re-check runs by itself once its capture is in
+            argv = ["calibrate", str(session_dir), "--check", name]
+            state.jobs.submit(session_id, "check", name, argv)
 
     _spawn(app, transfer())
     return {"capture": name, "state": "transferring", "stopped": stopped}

@@ -79,6 +79,22 @@ MIGRATIONS: tuple[str, ...] = (
         updated REAL NOT NULL
     );
     """,
+    # 2: captures of kind 'check' (a calibration capture that re-checks the rig: has a camera moved?)
+    """
+    CREATE TABLE captures_v2 (
+        id INTEGER PRIMARY KEY,
+        session_id INTEGER NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
+        name TEXT NOT NULL,
+        kind TEXT NOT NULL CHECK (kind IN ('calibration', 'init', 'take', 'check')),
+        state TEXT NOT NULL,
+        detail TEXT NOT NULL DEFAULT '{}',
+        created REAL NOT NULL,
+        UNIQUE (session_id, name)
+    );
+    INSERT INTO captures_v2 SELECT id, session_id, name, kind, state, detail, created FROM captures;
+    DROP TABLE captures;
+    ALTER TABLE captures_v2 RENAME TO captures;
+    """,
 )
 
 
