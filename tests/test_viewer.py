@@ -363,3 +363,31 @@ def test_frusta_show_the_studio_previews_or_the_takes_depth_frames(session: Path
         v.set_frame(20)
         j = clouds.nearest_index("k1", int(rt.result.t_master_ns[20]), int(1e9 / 15))
         assert j is not None and int(np.asarray(v._frusta["k1"].image)[0, 0, 0]) == j
+
+
+def test_live_clouds_from_depth_previews_at_the_rig_calibration(tmp_path: Path, session: Path) -> None:
+    from _viewer_fixtures import write_calibration
+
+    from kinemesh_core.calibration import load_calibration
+    from kinemesh_core.transforms import apply_transform, invert_transform
+
+    (tmp_path / "s1").mkdir()
+    cal_path = write_calibration(tmp_path / "s1")
+    small = np.full((106, 128), 2500, dtype=np.uint16)  # a Kinect v2 frame's every 4th pixel, all at 2.5 m
+    settings = ViewerSettings(preview_interval_s=0.05, points_per_cloud=500)
+    with ViewerServer(
+        "127.0.0.1", free_port(), settings, depth_source=lambda sid: small, calibration_source=lambda: cal_path
+    ) as v:
+        deadline = time.monotonic() + 5
+        while len(v._live_cloud_handles) < 4 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert {f"/cameras/k{i}" for i in range(1, 5)} <= set(v.scene_node_names()), "the rig's calibration is shown"
+        assert len(v._live_cloud_handles) == 4, "one live cloud per calibrated sensor"
+        cam = load_calibration(cal_path).camera("k2")
+        pts = np.asarray(v._live_cloud_handles["k2"].points, dtype=np.float64)
+        assert pts.shape == (500, 3), "subsampled to points_per_cloud"
+        z_cam = apply_transform(invert_transform(cam.T_world_camera), pts)[:, 2]
+        assert np.abs(z_cam - 2.5).max() < 1e-4, "each preview pixel lands at its depth along the camera's axis"
+        v.load_take(session, "take-001", clouds=RawClouds())
+        time.sleep(0.3)
+        assert not v._live_cloud_handles["k2"].visible, "in review the take's own clouds replace the live ones"

@@ -68,10 +68,14 @@ def create_app(
             previews.start()
         if viewer:
             from app.viewer import ViewerServer
-            from app.viewer._routes import preview_source_for
+            from app.viewer._routes import depth_source_for, latest_calibration_for, preview_source_for
 
             app.state.viewer = ViewerServer(
-                settings.host, settings.viewer_port, preview_source=preview_source_for(previews)
+                settings.host,
+                settings.viewer_port,
+                preview_source=preview_source_for(previews),
+                depth_source=depth_source_for(previews),
+                calibration_source=latest_calibration_for(settings.sessions_dir),
             )
         try:
             yield

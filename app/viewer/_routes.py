@@ -88,6 +88,32 @@ async def review(
     }
 
 
+def depth_source_for(relay: Any) -> Any:
+    """A ``sensor_id -> depth preview (h, w) uint16`` function over the studio's preview relay, or None."""
+    if relay is None:
+        return None
+
+    def source(sensor_id: str) -> NDArray[np.uint16] | None:
+        img = relay.get(sensor_id, "depth")
+        if img is None or img.encoding != "u16le":
+            return None
+        return np.frombuffer(img.payload, dtype="<u2").reshape(img.height, img.width).astype(np.uint16)
+
+    return source
+
+
+def latest_calibration_for(sessions_dir: Path) -> Any:
+    """The rig's current calibration: the most recently written ``calibration.json`` of any session."""
+
+    def source() -> Path | None:
+        if not sessions_dir.is_dir():
+            return None
+        found = [p for p in sessions_dir.glob("*/calibration.json") if p.is_file()]
+        return max(found, key=lambda p: p.stat().st_mtime) if found else None
+
+    return source
+
+
 def preview_source_for(relay: Any) -> Any:
     """A ``sensor_id -> RGB image`` function over the studio's preview relay (IR, else depth), or None."""
     if relay is None:

@@ -52,6 +52,10 @@ log = logging.getLogger(__name__)
 Array = NDArray[np.float64]
 #: sensor id -> RGB uint8 image (H, W, 3) or None; called from the viewer's preview thread.
 PreviewSource = Callable[[str], "NDArray[np.uint8] | None"]
+#: sensor id -> the latest depth preview (h, w) uint16 mm, every ``step``-th pixel of the full frame, or None.
+DepthSource = Callable[[str], "NDArray[np.uint16] | None"]
+#: -> the rig's current ``calibration.json`` (or None): the live view uses it until a take is loaded.
+CalibrationSource = Callable[[], "Path | None"]
 
 BODY_COLOR = (90, 170, 230)
 COMPARE_COLOR = (240, 160, 60)
@@ -222,6 +226,8 @@ class ViewerServer:
         settings: ViewerSettings | None = None,
         *,
         preview_source: PreviewSource | None = None,
+        depth_source: DepthSource | None = None,
+        calibration_source: CalibrationSource | None = None,
         label: str = "Kinemesh viewer",
     ) -> None:
         import viser
@@ -233,6 +239,11 @@ class ViewerServer:
         self._stop = threading.Event()
         self.stats = ViewerStats()
         self.preview_source = preview_source
+        self.depth_source = depth_source
+        self.calibration_source = calibration_source
+        self.calibration: Any = None
+        self._calibration_key: tuple[str, float] | None = None
+        self._live_cloud_handles: dict[str, Any] = {}
         self.review: ReviewTake | None = None
         self.compare: ReviewTake | None = None
         self.clouds = RawClouds()
@@ -317,6 +328,7 @@ class ViewerServer:
             self.gui_residuals = gui.add_checkbox("Fit residuals (per vertex)", False)
             self.gui_frusta = gui.add_checkbox("Cameras", True)
             self.gui_markers = gui.add_checkbox("Floor markers", True)
+            self.gui_live_clouds = gui.add_checkbox("Live sensor clouds (previews)", True)
             self.gui_clouds_folder = gui.add_folder("Point clouds")
         with gui.add_folder("Compare"):
             self.gui_compare = gui.add_dropdown("Second take", ("none",), initial_value="none")
@@ -375,6 +387,7 @@ class ViewerServer:
     def show_calibration(self, calibration: Any) -> None:
         """Frusta at each calibrated camera and the markers' estimated positions (``CalibrationResult``)."""
         with self._lock:
+            self.calibration = calibration
             for h in self._frusta.values():
                 h.remove()
             self._frusta.clear()
@@ -417,8 +430,54 @@ class ViewerServer:
         self.show_calibration(cal)
         return True
 
+    def _follow_rig_calibration(self) -> None:
+        """Before any take is loaded, show the rig's current calibration (reloaded when the file changes)."""
+        if self.calibration_source is None or self.review is not None:
+            return
+        path = self.calibration_source()
+        if path is None or not path.is_file():
+            return
+        key = (str(path), path.stat().st_mtime)
+        if key != self._calibration_key:
+            self._calibration_key = key
+            self.show_calibration_file(path.parent)
+
+    def _show_live_clouds(self) -> None:
+        """The sensors' latest depth previews as point clouds at the calibrated poses (live monitoring)."""
+        from app.viewer._scene import preview_points
+
+        src, cal = self.depth_source, self.calibration
+        on = bool(self.gui_live_clouds.value) and self.review is None
+        if src is None or cal is None or not on:
+            for h in self._live_cloud_handles.values():
+                h.visible = False
+            return
+        for i, cam in enumerate(cal.cameras):
+            if cam.T_world_camera is None:
+                continue
+            depth = src(cam.sensor_id)
+            if depth is None:
+                continue
+            pts = subsample(preview_points(depth, cam.intrinsics, cam.T_world_camera), self.settings.points_per_cloud)
+            if pts.shape[0] == 0:
+                pts = np.zeros((1, 3), dtype=np.float32)
+            h = self._live_cloud_handles.get(cam.sensor_id)
+            if h is None:
+                h = self._live_cloud_handles[cam.sensor_id] = self.server.scene.add_point_cloud(
+                    f"/live_clouds/{cam.sensor_id}", pts, sensor_color(i), point_size=0.015, precision="float32"
+                )
+            else:
+                h.points = pts
+                h.visible = True
+
     def _preview_loop(self) -> None:
         while not self._stop.wait(self.settings.preview_interval_s):
+            try:
+                self._follow_rig_calibration()
+                with self._lock:
+                    self._show_live_clouds()
+            except Exception as exc:  # live monitoring is a nicety: log, never stop the viewer
+                log.warning("viewer: live clouds: %s", exc)
             src = self.preview_source
             if src is None or self.clouds.thumbnails:
                 continue  # in review the frusta show the take's own depth frames
