@@ -42,7 +42,9 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp, running_studio(Path(tmp) / "data", *a.studio_args) as st:
         t = lap("start", t0)
         c = httpx.Client(base_url=st.url, timeout=30)
-        r = c.post("/api/v1/auth/setup", json={"setup_token": st.setup_token, "username": "b", "password": PASSWORD})
+        r = c.post(
+            "/api/v1/auth/setup", json={"setup_token": st.setup_token, "username": "bench", "password": PASSWORD}
+        )
         c.headers["Authorization"] = "Bearer " + r.json()["access_token"]
         wait_for(lambda: all(s["state"] == "online" for s in c.get("/api/v1/sensors").json()["sensors"]), 60, "up")
         time.sleep(5.0)  # let the frame rate settle
