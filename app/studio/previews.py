@@ -38,6 +38,11 @@ class PreviewImage:
     payload: bytes
     frame_index: int
     received_mono: float
+    t_sensor_ns: int = 0  # capture time on the sensor's clock (the live tracker maps it to master time)
+    full_width: int = 0  # the full frame's size (a preview is every step-th pixel of it)
+    full_height: int = 0
+    received_ns: int = 0  # master wall clock (time.time_ns) at receipt
+    seq: int = 0  # 1, 2, ... per sensor and channel as received (a gap = previews replaced before a reader came)
 
 
 def to_image_bytes(img: PreviewImage) -> tuple[bytes, str]:
@@ -66,6 +71,7 @@ class PreviewRelay:
         self.endpoints = {ep.sensor_id: ep for ep in endpoints}
         self.settings = settings or PreviewSettings(rate_hz=2.0, max_width=160, channels=("depth", "ir"))
         self.latest: dict[tuple[str, str], PreviewImage] = {}
+        self._seq: dict[tuple[str, str], int] = {}
         self._tasks: list[asyncio.Task[None]] = []
 
     def start(self) -> None:
@@ -81,6 +87,17 @@ class PreviewRelay:
             except (asyncio.CancelledError, Exception):
                 pass
         self._tasks.clear()
+
+    def set_settings(self, settings: PreviewSettings) -> None:
+        """Change rate/size/channels (the live tracker raises them during a take): the links resubscribe."""
+        if settings == self.settings:
+            return
+        self.settings = settings
+        if self._tasks:
+            for t in self._tasks:
+                t.cancel()
+            self._tasks.clear()
+            self.start()
 
     def get(self, sensor_id: str, channel: str) -> PreviewImage | None:
         return self.latest.get((sensor_id, channel))
@@ -106,7 +123,9 @@ class PreviewRelay:
                         except ValueError as exc:
                             log.warning("bad preview from %s: %s", ep.sensor_id, exc)
                             continue
-                        self.latest[(ep.sensor_id, head.channel)] = PreviewImage(
+                        key = (ep.sensor_id, head.channel)
+                        self._seq[key] = self._seq.get(key, 0) + 1
+                        self.latest[key] = PreviewImage(
                             head.channel,
                             head.width,
                             head.height,
@@ -114,6 +133,11 @@ class PreviewRelay:
                             payload,
                             head.frame_index,
                             time.monotonic(),
+                            head.t_sensor_ns,
+                            head.full_width,
+                            head.full_height,
+                            time.time_ns(),
+                            self._seq[key],
                         )
             except asyncio.CancelledError:
                 raise

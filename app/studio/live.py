@@ -1,0 +1,519 @@
+"""Live tracking during a take: the sensors' depth previews → a :class:`~kinemesh_core.tracking.Tracker` → the viewer.
+
+When a take starts in a session that has ``calibration.json`` and a transferred ``init`` capture, the
+:class:`LiveTracker`
+
+1. gets the athlete's body once per session: the static initialization of the init capture runs in a
+   worker *process* (a spawned ``ProcessPoolExecutor``: it reads the capture and fits for seconds, which
+   must not hold the server's GIL), and its betas, pose and deformation are cached;
+2. raises the relay's preview rate and size (``LiveOptions.preview_rate_hz`` / ``preview_max_width``),
+   takes the newest depth preview of every calibrated sensor, back-projects it with the intrinsics scaled
+   to the preview (the daemon keeps every ``step``-th pixel, so the pinhole is the full one divided by
+   ``step``) and the calibrated ``T_world_camera``, and integrates the new ones into a tracker in
+   master-time order (sensor clock → master clock with the sensor manager's estimate, else the receipt
+   time). Each fit is offered to ``viewer.push_live`` (the skeleton every fit, mesh offsets every
+   ``mesh_every_s``). A preview that was replaced before the tracker got to it is dropped, never queued;
+3. stops with the take and reports ``state``, ``fits_per_s``, ``last_rms_mm``, latency and drop counts
+   through :meth:`LiveTracker.status` (``GET /api/v1/sessions/{id}`` → ``live``).
+
+The per-frame fit runs in one daemon *thread*: it is NumPy/pykdtree work whose large kernels release the
+GIL; ``benchmarks/bench_live.py`` measures how long the event loop waits meanwhile (see
+``benchmarks/README.md``).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import Future, ProcessPoolExecutor
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+log = logging.getLogger(__name__)
+
+Array = NDArray[np.float64]
+
+#: ``state`` values of :meth:`LiveTracker.status`.
+LIVE_STATES = (
+    "idle",  # no take is being tracked
+    "no_calibration",  # the session has no usable calibration.json
+    "no_init",  # the session has no transferred init capture
+    "initializing",  # the static initialization of the init capture runs (once per session)
+    "waiting",  # waiting for the first depth previews of the take
+    "tracking",
+    "lost",  # the tracker lost the body and tries to find it again
+    "failed",  # something went wrong; ``reason`` says what
+)
+
+
+class PreviewSource(Protocol):
+    """What the live tracker needs from the preview relay (:class:`app.studio.previews.PreviewRelay`)."""
+
+    def get(self, sensor_id: str, channel: str) -> Any: ...
+
+
+class LiveSink(Protocol):
+    """What the live tracker needs from the viewer (:class:`app.viewer.ViewerServer`)."""
+
+    def start_live(self, model: Any, betas: Array | None = None) -> None: ...
+    def push_live(
+        self,
+        poses: Array,
+        transl: Array,
+        *,
+        offsets: Array | None = None,
+        clouds: dict[str, Array] | None = None,
+        t_master_ns: int | None = None,
+    ) -> None: ...
+    def stop_live(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class LiveOptions:
+    """Rates and sizes of the live track.
+
+    ``preview_rate_hz``/``preview_max_width`` are what the relay asks the daemons for during a take (the
+    protocol allows ≤ 15 Hz, ≤ 640 px). ``locate_at_start`` places the initialized body on the first previews
+    (postures × headings, as ``kinemesh process`` does) instead of starting from the init pose.
+    """
+
+    preview_rate_hz: float = 15.0
+    preview_max_width: int = 256
+    mesh_every_s: float = 1.0
+    poll_interval_s: float = 0.003
+    first_preview_timeout_s: float = 5.0
+    locate_at_start: bool = True
+    update_deformations: bool = True
+    deformation_every: int = 6
+    init_in_process: bool = True
+    stats_window_s: float = 3.0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.preview_rate_hz <= 15 or not 16 <= self.preview_max_width <= 640:
+            raise ValueError(
+                f"preview_rate_hz must be in (0, 15] and preview_max_width in [16, 640], "
+                f"got {self.preview_rate_hz}, {self.preview_max_width}"
+            )
+        if self.mesh_every_s <= 0 or self.poll_interval_s <= 0 or self.deformation_every < 1:
+            raise ValueError(
+                f"mesh_every_s, poll_interval_s must be > 0 and deformation_every >= 1, got "
+                f"{self.mesh_every_s}, {self.poll_interval_s}, {self.deformation_every}"
+            )
+
+
+@dataclass(frozen=True)
+class LiveInit:
+    """The athlete's body for live tracking: what the static initialization found (cached per session)."""
+
+    betas: Array
+    pose: Array
+    transl: Array
+    heading_rad: float
+    deformation: Any  # kinemesh_core.deformation.DeformationState
+
+
+@dataclass
+class _Stats:
+    fits: int = 0
+    dropped: int = 0
+    late: int = 0
+    lost: int = 0
+    offered: int = 0
+    last_rms_mm: float | None = None
+    last_status: str = ""
+    fit_times: list[float] = field(default_factory=list)  # monotonic end times of recent fits
+    latencies_s: list[float] = field(default_factory=list)  # preview receipt → push, recent fits
+    fit_s: list[float] = field(default_factory=list)
+
+
+def scaled_intrinsics(K: Any, width: int, height: int, full_width: int = 0) -> Any:
+    """The pinhole of a preview that keeps every ``step``-th pixel of the full frame (centre of pixel 0 at 0)."""
+    from kinemesh_core.camera import CameraIntrinsics
+
+    step = max(1, round((full_width or K.width) / width)) if full_width else max(1, -(-K.width // width))
+    return CameraIntrinsics(
+        width=width,
+        height=height,
+        fx=K.fx / step,
+        fy=K.fy / step,
+        cx=K.cx / step,
+        cy=K.cy / step,
+        min_depth_m=K.min_depth_m,
+        max_depth_m=K.max_depth_m,
+    ), step
+
+
+def _initialize_session(session_dir: str, init_capture: str, model_name: str) -> LiveInit:
+    """Static initialization of ``init_capture`` (runs in a worker process): the same steps as ``kinemesh process``."""
+    from app.cli import CommandError
+    from app.commands.process import initialize_from_capture, load_body_model, load_rig
+    from kinemesh_core.recording import open_session
+
+    model = load_body_model(model_name)
+    session = open_session(Path(session_dir))
+    rig = load_rig(session, None)
+    init = initialize_from_capture(model, session, rig, init_capture)
+    if not init.ok:
+        raise CommandError(f"the initialization of {init_capture} failed: {init.reason}")
+    s = init.state
+    return LiveInit(
+        np.asarray(s.betas), np.asarray(s.pose), np.asarray(s.transl), float(init.heading_rad), init.deformation
+    )
+
+
+def _model_name_for(session_dir: Path) -> str:
+    from app.commands.process import body_model_for_session
+
+    return body_model_for_session(session_dir, None)[1]
+
+
+class LiveTracker:
+    """Track the take being recorded from the depth previews and stream it to the viewer.
+
+    Parameters
+    ----------
+    source : the preview relay (``get(sensor_id, "depth")`` → newest preview or None).
+    viewer : where the poses go (``start_live``/``push_live``/``stop_live``), or None (status only).
+    to_master : ``(sensor_id, t_sensor_ns) -> t_master_ns | None`` (the sensor manager's clock estimate);
+        None or a None answer falls back to the preview's receipt time.
+    set_preview_settings : called with the take's ``PreviewSettings`` at start and the previous ones at stop.
+    options : :class:`LiveOptions`.
+    initializer : ``(session_dir, init_capture, model_name) -> LiveInit``; the default runs the static
+        initialization in a worker process.
+    model_loader : ``session_dir -> (model, model_name)``; the default picks the session's model as
+        ``kinemesh process`` does.
+    """
+
+    def __init__(
+        self,
+        source: PreviewSource,
+        viewer: LiveSink | None = None,
+        *,
+        to_master: Callable[[str, int], int | None] | None = None,
+        set_preview_settings: Callable[[Any], None] | None = None,
+        preview_settings: Callable[[], Any] | None = None,
+        options: LiveOptions | None = None,
+        initializer: Callable[[str, str, str], LiveInit] | None = None,
+        model_loader: Callable[[Path], tuple[Any, str]] | None = None,
+    ) -> None:
+        self.source = source
+        self.viewer = viewer
+        self.to_master = to_master
+        self.set_preview_settings = set_preview_settings
+        self.preview_settings = preview_settings
+        self.options = options or LiveOptions()
+        self.initializer = initializer
+        self.model_loader = model_loader or self._default_model_loader
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._session_id: int | None = None
+        self._take: str | None = None
+        self._state = "idle"
+        self._reason = ""
+        self._stats = _Stats()
+        self._inits: dict[tuple[str, str, float, str], LiveInit] = {}
+        self._pool: ProcessPoolExecutor | None = None
+        self._saved_settings: Any = None
+        self._started_mono = 0.0
+
+    # ------------------------------------------------------------------ control
+    def start(self, session_id: int, session_dir: Path, take: str, init_capture: str | None) -> dict[str, Any]:
+        """Begin tracking ``take`` (stops a previous one). Returns :meth:`status` right away; the work is in a
+        thread. Without a calibration or an init capture the state says so and nothing runs."""
+        self.stop()
+        d = Path(session_dir)
+        with self._lock:
+            self._session_id, self._take = session_id, take
+            self._stats = _Stats()
+            self._started_mono = time.monotonic()
+        cal_path = d / "calibration.json"
+        if not cal_path.is_file():
+            self._set("no_calibration", "calibrate the rig first: the live track needs the camera positions")
+            return self.status(session_id)
+        if not init_capture:
+            self._set("no_init", "record the initialization (the athlete standing still) before the take")
+            return self.status(session_id)
+        try:
+            from kinemesh_core.calibration import load_calibration
+
+            cal = load_calibration(cal_path)
+        except ValueError as exc:
+            self._set("no_calibration", f"calibration.json cannot be used: {exc}")
+            return self.status(session_id)
+        cams = {c.sensor_id: c for c in cal.cameras if c.T_world_camera is not None}
+        if not cams:
+            self._set("no_calibration", "no sensor has a calibrated pose: run the calibration again")
+            return self.status(session_id)
+        self._set("initializing", "")
+        self._stop = threading.Event()
+        if self.set_preview_settings is not None and self.preview_settings is not None:
+            old = self.preview_settings()
+            self._saved_settings = old
+            channels = tuple(old.channels) if "depth" in old.channels else ("depth", *old.channels)
+            self.set_preview_settings(
+                old.model_copy(
+                    update={
+                        "rate_hz": self.options.preview_rate_hz,
+                        "max_width": self.options.preview_max_width,
+                        "channels": channels,
+                    }
+                )
+            )
+        key = (str(d.resolve()), init_capture, cal_path.stat().st_mtime, "")
+        self._thread = threading.Thread(
+            target=self._run, args=(d, init_capture, cams, key, self._stop), name="live-tracker", daemon=True
+        )
+        self._thread.start()
+        return self.status(session_id)
+
+    def stop(self) -> None:
+        """End the live track (the take stopped): the thread ends after its current fit; previews go back."""
+        self._stop.set()
+        t, self._thread = self._thread, None
+        if t is not None:
+            # Do not hold the caller (the event loop) for long: the thread ends after its current fit.
+            t.join(timeout=0.5)
+        if self._saved_settings is not None and self.set_preview_settings is not None:
+            self.set_preview_settings(self._saved_settings)
+            self._saved_settings = None
+        with self._lock:
+            if self._state not in ("no_calibration", "no_init", "failed"):
+                self._state, self._reason = "idle", ""
+
+    def close(self) -> None:
+        self.stop()
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+
+    # ------------------------------------------------------------------ status
+    def status(self, session_id: int | None = None) -> dict[str, Any]:
+        """``{state, reason, take, fits, fits_per_s, last_rms_mm, latency_ms, dropped, ...}`` for the session
+        being tracked; ``{"state": "idle"}`` for any other session."""
+        with self._lock:
+            if session_id is not None and session_id != self._session_id:
+                return {"state": "idle", "reason": "", "take": None}
+            st = self._stats
+            now = time.monotonic()
+            w = self.options.stats_window_s
+            recent = [t for t in st.fit_times if now - t <= w]
+            span = min(w, max(now - self._started_mono, 1e-3))
+            lat = sorted(st.latencies_s)
+            return {
+                "state": self._state,
+                "reason": self._reason,
+                "take": self._take,
+                "fits": st.fits,
+                "fits_per_s": round(len(recent) / span, 2) if recent else 0.0,
+                "last_rms_mm": None if st.last_rms_mm is None else round(st.last_rms_mm, 2),
+                "last_fit_status": st.last_status,
+                "latency_ms": round(1000 * lat[len(lat) // 2], 1) if lat else None,
+                "fit_ms": round(1000 * float(np.median(st.fit_s)), 1) if st.fit_s else None,
+                "previews_offered": st.offered,
+                "previews_dropped": st.dropped,
+                "late_skipped": st.late,
+                "lost_fits": st.lost,
+            }
+
+    def _set(self, state: str, reason: str) -> None:
+        with self._lock:
+            self._state, self._reason = state, reason
+        if state in ("no_calibration", "no_init", "failed"):
+            log.info("live tracking: %s (%s)", state, reason)
+
+    # ------------------------------------------------------------------ body
+    @staticmethod
+    def _default_model_loader(session_dir: Path) -> tuple[Any, str]:
+        from app.commands.process import body_model_for_session
+
+        return body_model_for_session(session_dir, None)
+
+    def _initialize(self, d: Path, init_capture: str, model_name: str, key: tuple[str, str, float, str]) -> LiveInit:
+        key = (*key[:3], model_name)
+        cached = self._inits.get(key)
+        if cached is not None:
+            return cached
+        if self.initializer is not None:
+            init = self.initializer(str(d), init_capture, model_name)
+        elif self.options.init_in_process:
+            import multiprocessing
+
+            if self._pool is None:
+                self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+            fut: Future[LiveInit] = self._pool.submit(_initialize_session, str(d), init_capture, model_name)
+            while not fut.done():
+                if self._stop.wait(0.1):
+                    fut.cancel()
+                    raise _Stopped
+            init = fut.result()
+        else:
+            init = _initialize_session(str(d), init_capture, model_name)
+        self._inits[key] = init
+        return init
+
+    # ------------------------------------------------------------------ the loop
+    def _run(self, d: Path, init_capture: str, cams: dict[str, Any], key: Any, stop: threading.Event) -> None:
+        try:
+            self._track(d, init_capture, cams, key, stop)
+        except _Stopped:
+            pass
+        except Exception as exc:  # live tracking is a nicety: report it, never take the studio down
+            log.exception("live tracking failed")
+            self._set("failed", f"live tracking stopped: {exc}")
+        finally:
+            if self.viewer is not None:
+                try:
+                    self.viewer.stop_live()
+                except Exception as exc:
+                    log.debug("viewer stop_live: %s", exc)
+
+    def _t_master(self, sid: str, img: Any) -> int:
+        t = None
+        if self.to_master is not None and int(getattr(img, "t_sensor_ns", 0)) > 0:
+            try:
+                t = self.to_master(sid, int(img.t_sensor_ns))
+            except Exception as exc:
+                log.debug("clock estimate of %s: %s", sid, exc)
+        if t is None:
+            t = int(getattr(img, "received_ns", 0)) or time.time_ns()
+        return int(t)
+
+    def _observation(self, sid: str, img: Any, t_master_ns: int, projectors: dict[Any, Any], cams: Any) -> Any:
+        from kinemesh_core.observations import DepthProjector, ObservationOptions
+
+        pkey = (sid, img.width, img.height)
+        proj = projectors.get(pkey)
+        if proj is None:
+            cam = cams[sid]
+            Ks, step = scaled_intrinsics(cam.intrinsics, img.width, img.height, getattr(img, "full_width", 0))
+            # Neighbouring preview pixels are ``step`` full pixels apart: the depth-edge threshold grows with it.
+            opts = ObservationOptions(edge_jump_m=0.03 * step)
+            proj = projectors[pkey] = DepthProjector(Ks, cam.T_world_camera, opts, sid)
+        depth = np.frombuffer(img.payload, dtype="<u2").reshape(img.height, img.width)
+        return proj(depth, t_master_ns)
+
+    def _newest(self, cams: Any, seen: dict[str, int]) -> list[tuple[int, str, Any]]:
+        """The new newest depth preview of every sensor (each at most once), in master-time order."""
+        out = []
+        for sid in cams:
+            img = self.source.get(sid, "depth")
+            if img is None or img.encoding != "u16le":
+                continue
+            # The relay numbers what it receives per sensor/channel (``seq``); the daemon's frame index is
+            # full-rate, so it counts replaced previews only where ``seq`` is missing.
+            mark = int(getattr(img, "seq", 0) or img.frame_index)
+            prev = seen.get(sid)
+            if prev == mark:
+                continue
+            seen[sid] = mark
+            with self._lock:
+                self._stats.offered += 1
+                if prev is not None and int(getattr(img, "seq", 0)) > 0 and mark > prev + 1:
+                    self._stats.dropped += mark - prev - 1  # replaced in the relay before the tracker read them
+            out.append((self._t_master(sid, img), sid, img))
+        out.sort(key=lambda x: x[0])
+        return out
+
+    def _track(self, d: Path, init_capture: str, cams: dict[str, Any], key: Any, stop: threading.Event) -> None:
+        from kinemesh_core.deformation import mesh_neighbours, smooth_offsets
+        from kinemesh_core.fitting import BodyState
+        from kinemesh_core.tracking import Tracker, TrackingOptions
+
+        opt = self.options
+        model, model_name = self.model_loader(d)
+        init = self._initialize(d, init_capture, model_name, key)
+        if stop.is_set():
+            return
+        self._set("waiting", "waiting for the sensors' depth previews")
+        projectors: dict[Any, Any] = {}
+        seen: dict[str, int] = {}
+        first: dict[str, Any] = {}
+        deadline = time.monotonic() + opt.first_preview_timeout_s
+        while not stop.is_set():
+            for t, sid, img in self._newest(cams, seen):
+                first[sid] = self._observation(sid, img, t, projectors, cams)
+            if len(first) == len(cams) or (first and time.monotonic() > deadline):
+                break
+            stop.wait(0.02)
+        if stop.is_set():
+            return
+        start = BodyState(init.pose, init.transl, init.betas)
+        if opt.locate_at_start:
+            from app.commands.process import start_of_take
+
+            located = start_of_take(model, list(first.values()), init.betas, init.heading_rad, init.pose)
+            if located is not None:
+                start = located
+        t0 = min(int(o.t_master_ns) for o in first.values())
+        topt = replace(
+            TrackingOptions(), update_deformations=opt.update_deformations, deformation_every=opt.deformation_every
+        )
+        tracker = Tracker(model, start, options=topt, deformation=init.deformation, t_start_ns=t0)
+        neighbours = mesh_neighbours(model.faces, model.n_vertices)
+        if self.viewer is not None:
+            self.viewer.start_live(model, init.betas)
+        last_mesh = 0.0
+        self._set("tracking", "")
+        while not stop.is_set():
+            batch = self._newest(cams, seen)
+            if not batch:
+                stop.wait(opt.poll_interval_s)
+                continue
+            for t, sid, img in batch:
+                if stop.is_set():
+                    return
+                # A newer preview of this sensor came in while the tracker fitted the others: this one is stale.
+                cur = self.source.get(sid, "depth")
+                if cur is not None and cur is not img:
+                    with self._lock:
+                        self._stats.dropped += 1
+                    continue
+                if tracker._t is not None and t <= tracker._t:
+                    with self._lock:
+                        self._stats.late += 1
+                    continue
+                obs = self._observation(sid, img, t, projectors, cams)
+                t1 = time.perf_counter()
+                fr = tracker.integrate(obs)
+                dt = time.perf_counter() - t1
+                offsets = None
+                now = time.monotonic()
+                if now - last_mesh >= opt.mesh_every_s:
+                    last_mesh = now
+                    offsets = smooth_offsets(tracker.deformation, neighbours)
+                if self.viewer is not None and fr.status != "lost":
+                    self.viewer.push_live(fr.state.pose, fr.state.transl, offsets=offsets, t_master_ns=fr.t_master_ns)
+                done = time.monotonic()
+                with self._lock:
+                    st = self._stats
+                    st.fits += 1
+                    st.lost += fr.status == "lost"
+                    st.last_status = fr.status
+                    st.last_rms_mm = float(fr.rms_residual_m * 1000.0)
+                    st.fit_times = [x for x in st.fit_times if done - x <= opt.stats_window_s] + [done]
+                    st.latencies_s = [*st.latencies_s[-99:], done - float(img.received_mono)]
+                    st.fit_s = [*st.fit_s[-99:], dt]
+                    self._state = "lost" if tracker.lost else "tracking"
+                    self._reason = "the body was lost; looking for it again" if tracker.lost else ""
+
+
+class _Stopped(Exception):
+    """The take ended while the live tracker was still preparing."""
+
+
+def clock_for(manager: Any) -> Callable[[str, int], int | None]:
+    """``(sensor_id, t_sensor_ns) -> t_master_ns`` from the sensor manager's clock estimates (None before sync)."""
+
+    def to_master(sensor_id: str, t_sensor_ns: int) -> int | None:
+        link = manager.links.get(sensor_id)
+        model = None if link is None else link.estimator.model()
+        return None if model is None else int(model.to_master(int(t_sensor_ns)))
+
+    return to_master
