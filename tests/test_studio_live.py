@@ -6,6 +6,7 @@ as the daemon downsamples for ``max_width=256``) on a wall-clock schedule; a fak
 
 from __future__ import annotations
 
+import itertools
 import threading
 import time
 from dataclasses import dataclass
@@ -206,7 +207,7 @@ def test_stale_previews_are_dropped_not_queued(model: Any, rendered: Any) -> Non
     assert st["latency_ms"] < 2.5 * st["fit_ms"] + 100.0, f"median preview→push latency vs fit time: {st}"
     # Each pushed pose is newer than the one before it (master-time order, late frames skipped).
     ts = [t for *_, t, _ in viewer.pushed]
-    assert all(b > a for a, b in zip(ts, ts[1:], strict=False)), "pushed poses out of master-time order"
+    assert all(b > a for a, b in itertools.pairwise(ts)), "pushed poses out of master-time order"
 
 
 def test_clear_state_without_calibration_or_init(tmp_path: Path) -> None:
