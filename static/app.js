@@ -359,6 +359,30 @@ function renderTakes(detail) {
   const rec = detail.recording;
   $("#btn-record").disabled = !!rec; $("#btn-stop").disabled = !rec;
   state.recordingName = rec;
+  renderLive(detail.live, rec);
+}
+
+// The live track during a take (app/studio/live.py): state, fits per second, last residual.
+function renderLive(live, rec) {
+  let p = $("#live-status");
+  if (!p) {
+    p = el("p", { id: "live-status", class: "status", "aria-live": "polite" });
+    $("#take-table").before(p);
+  }
+  if (!live || live.state === "off" || (!rec && live.state === "idle")) { p.textContent = ""; return; }
+  const words = {
+    idle: "live track: idle", no_calibration: "no live track", no_init: "no live track",
+    initializing: "live track: fitting the athlete's body …", waiting: "live track: waiting for the sensors …",
+    tracking: "live track", lost: "live track: body lost, searching …", failed: "live track failed",
+  };
+  const parts = [words[live.state] || `live track: ${live.state}`];
+  if (live.state === "tracking" || live.state === "lost") {
+    parts.push(`${live.fits_per_s.toFixed(1)} fits/s`);
+    if (live.last_rms_mm != null) parts.push(`RMS ${live.last_rms_mm.toFixed(1)} mm`);
+    if (live.latency_ms != null) parts.push(`latency ${Math.round(live.latency_ms)} ms`);
+  }
+  p.textContent = parts.join(" · ") + (live.reason ? ` — ${live.reason}` : "");
+  p.dataset.state = live.state;
 }
 
 function renderReview(detail) {

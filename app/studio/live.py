@@ -279,7 +279,7 @@ class LiveTracker:
         t, self._thread = self._thread, None
         if t is not None:
             # Do not hold the caller (the event loop) for long: the thread ends after its current fit.
-            t.join(timeout=0.5)
+            t.join(timeout=0.2)
         if self._saved_settings is not None and self.set_preview_settings is not None:
             self.set_preview_settings(self._saved_settings)
             self._saved_settings = None

@@ -122,7 +122,29 @@ async def session_detail(session_id: RowId, request: Request, store: StoreDep, u
         "calibration": calib,
         "results": results,
         "jobs": store.list_jobs(session_id),
+        "live": _live_status(request.app, session_id),
     }
+
+
+def _live_status(app: Any, session_id: int) -> dict[str, Any]:
+    """The live track of the take being recorded (``app.studio.live``): state, fits/s, last RMS."""
+    live = getattr(app.state, "live", None)
+    if live is None:
+        return {"state": "off", "reason": "live tracking runs with the studio's 3D viewer"}
+    status: dict[str, Any] = live.status(session_id)
+    return status
+
+
+def _start_live(app: Any, store: Any, session_id: int, session_dir: Path, take: str) -> None:
+    live = getattr(app.state, "live", None)
+    if live is None:
+        return
+    inits = [
+        c["name"]
+        for c in store.list_captures(session_id)
+        if c["kind"] == "init" and c["state"] in ("transferred", "transfer_incomplete")
+    ]
+    live.start(session_id, session_dir, take, inits[-1] if inits else None)
 
 
 # captures ------------------------------------------------------------------------------------------
@@ -171,6 +193,8 @@ async def start_capture(
         raise HTTPException(409, f"no sensor could start recording ({detail})")
     state.recording[session_id] = name
     store.upsert_capture(session_id, name, body.kind, "recording", {"sensors": started, "not_started": failed})
+    if body.kind == "take":
+        _start_live(request.app, store, session_id, d, name)
     if body.duration_s:
         asyncio.get_running_loop().call_later(
             body.duration_s,
@@ -191,6 +215,8 @@ async def _stop_and_transfer(app: Any, store: Any, session_id: RowId, name: str,
     if state.recording.get(session_id) != name:
         return {"capture": name, "state": "already stopped"}
     state.recording.pop(session_id, None)
+    if kind == "take" and getattr(state, "live", None) is not None:
+        state.live.stop()
     outcome = await state.captures.stop(name)
     stopped = {o.sensor_id: (o.message or "complete") for o in outcome.sensors}
     store.upsert_capture(session_id, name, kind, "transferring", {"stopped": stopped})

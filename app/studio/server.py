@@ -39,10 +39,16 @@ def _validation_message(exc: RequestValidationError) -> str:
 
 
 def create_app(
-    settings: StudioSettings, *, setup_token: str | None = None, preview_relay: bool = True, viewer: bool = False
+    settings: StudioSettings,
+    *,
+    setup_token: str | None = None,
+    preview_relay: bool = True,
+    viewer: bool = False,
+    live: bool | None = None,
 ) -> FastAPI:
     """Build the studio app. ``setup_token`` (printed by the launcher) lets the first admin be created;
-    ``viewer`` starts the 3D viewer (viser, ``settings.viewer_port``) with the app's lifespan."""
+    ``viewer`` starts the 3D viewer (viser, ``settings.viewer_port``) with the app's lifespan; ``live``
+    (default: with the viewer) tracks each take from the depth previews (:mod:`app.studio.live`)."""
     from app.master.capture import CaptureController
     from app.master.rig import RigConfig
     from app.master.sensors import SensorManager
@@ -77,9 +83,22 @@ def create_app(
                 depth_source=depth_source_for(previews),
                 calibration_source=latest_calibration_for(settings.sessions_dir),
             )
+        if previews is not None and (viewer if live is None else live):
+            from app.studio.live import LiveTracker, clock_for
+
+            app.state.live = LiveTracker(
+                previews,
+                app.state.viewer,
+                to_master=clock_for(manager),
+                set_preview_settings=previews.set_settings,
+                preview_settings=lambda: previews.settings,
+            )
         try:
             yield
         finally:
+            if app.state.live is not None:
+                app.state.live.close()
+                app.state.live = None
             if app.state.viewer is not None:
                 app.state.viewer.close()
                 app.state.viewer = None
@@ -96,6 +115,7 @@ def create_app(
     app.state.jobs = jobs
     app.state.previews = previews
     app.state.viewer = None  # the 3D viewer (app.viewer.ViewerServer) while the app runs with viewer=True
+    app.state.live = None  # app.studio.live.LiveTracker while the app runs with live tracking
     app.state.setup_token = setup_token
     app.state.recording = {}  # session id -> capture name being recorded
     app.state.background = set()  # transfer tasks in flight
