@@ -431,8 +431,26 @@ async function refreshSession() {
   }
 }
 
+// Live depth from every sensor on the session page (position the athlete, watch the take).
+async function refreshTakePreviews() {
+  const box = $("#take-previews");
+  if (!state.sensorIds) {
+    const r = await api("GET", "/api/v1/sensors").catch(() => null);
+    if (!r) return;
+    state.sensorIds = r.sensors.map((s) => s.sensor_id);
+    box.replaceChildren(...state.sensorIds.map((sid) => el("img", { alt: `live depth of ${sid}`, title: sid, "data-sensor": sid })));
+    box.querySelectorAll("img").forEach((img) => {
+      img.onerror = () => { img.style.visibility = "hidden"; };
+      img.onload = () => { img.style.visibility = "visible"; };
+    });
+  }
+  box.querySelectorAll("img").forEach((img) => { img.src = `/api/v1/sensors/${img.dataset.sensor}/preview/depth?t=${Date.now()}`; });
+}
+
 function startSession() {
   refreshSession();
+  refreshTakePreviews();
+  state.timers.push(setInterval(refreshTakePreviews, 1000));
   state.timers.push(setInterval(refreshSession, 1000));
 }
 

@@ -164,7 +164,11 @@ def test_whole_session_flow_in_the_browser(studio: Studio, browser: Any) -> None
     # 3 · a 3 s take, then its transfer.
     page.click("#btn-record")
     page.wait_for_selector("#btn-stop:not([disabled])")
-    page.wait_for_timeout(3000)
+    page.wait_for_function(  # the live depth of all four sensors on the session page during the take
+        "[...document.querySelectorAll('#take-previews img')].filter(i => i.naturalWidth > 0).length === 4",
+        timeout=3000,
+    )
+    page.wait_for_timeout(2500)
     page.click("#btn-stop")
     row = "#take-table tr[data-take$=take-001]"
     _wait_text(page, row, r"captured and transferred", 60)
@@ -184,12 +188,13 @@ def test_whole_session_flow_in_the_browser(studio: Studio, browser: Any) -> None
     cookies = {c["name"]: c["value"] for c in page.context.cookies()}
     r = httpx.get(studio.url + href, cookies=cookies, timeout=30)
     assert r.status_code == 200 and r.text.startswith("HIERARCHY"), f"the BVH export: {r.status_code} {r.text[:80]!r}"
-    page.click("#review-list button.view-3d")
-    _wait_text(page, "#viewer-status", r"take-001: \d+ frames", 60)
-    page.wait_for_timeout(3000)  # let the embedded 3D viewer draw
-    _shot(page, "4-review")
     _no_raw_errors(page)
     assert page.locator("#steps li.done").count() == 4, page.inner_text("#steps")
+    page.click("#review-list button.view-3d")
+    _wait_text(page, "#viewer-status", r"take-001: \d+ frames", 60)
+    page.wait_for_timeout(3000)  # let the embedded 3D viewer draw (software WebGL: slow on a loaded machine)
+    page.screenshot(path=str(ARTIFACTS / "studio-4-review.png"), full_page=True, timeout=120_000)
+    page.evaluate("document.querySelector('#viewer-frame').src = 'about:blank'")  # stop its rendering
 
     # The admin creates a viewer account (read-only, remote monitoring) from the console.
     page.click("nav a[data-view=sessions]")
