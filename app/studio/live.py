@@ -168,9 +168,15 @@ def _initialize_session(session_dir: str, init_capture: str, model_name: str) ->
 
 
 def _model_name_for(session_dir: Path) -> str:
-    from app.commands.process import body_model_for_session
+    """The body model ``kinemesh process`` picks for the session (``synthetic`` for simulated synthetic subjects)."""
+    import json
 
-    return body_model_for_session(session_dir, None)[1]
+    hp = session_dir / "truth" / "truth.json"
+    try:
+        mid = str(json.loads(hp.read_text()).get("body_model_id", "")) if hp.is_file() else ""
+    except (OSError, ValueError):
+        mid = ""
+    return "synthetic" if "synthetic" in mid else "default"
 
 
 class LiveTracker:
@@ -218,7 +224,8 @@ class LiveTracker:
         self._state = "idle"
         self._reason = ""
         self._stats = _Stats()
-        self._inits: dict[tuple[str, str, float, str], LiveInit] = {}
+        self._inits: dict[tuple[str, str, float, str], Future[LiveInit]] = {}
+        self._init_wait_s: float | None = None
         self._pool: ProcessPoolExecutor | None = None
         self._saved_settings: Any = None
         self._started_mono = 0.0
@@ -233,6 +240,7 @@ class LiveTracker:
             self._session_id, self._take = session_id, take
             self._stats = _Stats()
             self._started_mono = time.monotonic()
+            self._init_wait_s = None
         cal_path = d / "calibration.json"
         if not cal_path.is_file():
             self._set("no_calibration", "calibrate the rig first: the live track needs the camera positions")
@@ -320,6 +328,7 @@ class LiveTracker:
                 "previews_dropped": st.dropped,
                 "late_skipped": st.late,
                 "lost_fits": st.lost,
+                "init_wait_s": self._init_wait_s,
             }
 
     def _set(self, state: str, reason: str) -> None:
@@ -331,32 +340,62 @@ class LiveTracker:
     # ------------------------------------------------------------------ body
     @staticmethod
     def _default_model_loader(session_dir: Path) -> tuple[Any, str]:
-        from app.commands.process import body_model_for_session
+        from app.commands.process import load_body_model
 
-        return body_model_for_session(session_dir, None)
+        name = _model_name_for(session_dir)
+        return load_body_model(name), name
 
-    def _initialize(self, d: Path, init_capture: str, model_name: str, key: tuple[str, str, float, str]) -> LiveInit:
-        key = (*key[:3], model_name)
-        cached = self._inits.get(key)
-        if cached is not None:
-            return cached
-        if self.initializer is not None:
-            init = self.initializer(str(d), init_capture, model_name)
-        elif self.options.init_in_process:
-            import multiprocessing
+    def prepare(self, session_dir: Path, init_capture: str) -> bool:
+        """Start the static initialization of ``init_capture`` now (the studio calls this when an init capture
+        has been transferred), so the next take's live track need not wait for it. False when the session has
+        no calibration yet (the take will initialize then)."""
+        d = Path(session_dir)
+        cal_path = d / "calibration.json"
+        if not cal_path.is_file() or self.initializer is not None or not self.options.init_in_process:
+            return False  # only the worker process runs it off the caller's thread
+        key = (str(d.resolve()), init_capture, cal_path.stat().st_mtime, _model_name_for(d))
+        self._future(d, init_capture, key)
+        return True
 
-            if self._pool is None:
-                self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-            fut: Future[LiveInit] = self._pool.submit(_initialize_session, str(d), init_capture, model_name)
-            while not fut.done():
-                if self._stop.wait(0.1):
-                    fut.cancel()
-                    raise _Stopped
-            init = fut.result()
-        else:
-            init = _initialize_session(str(d), init_capture, model_name)
-        self._inits[key] = init
-        return init
+    def _future(self, d: Path, init_capture: str, key: tuple[str, str, float, str]) -> Future[LiveInit]:
+        with self._lock:
+            fut = self._inits.get(key)
+            if fut is not None and not (fut.done() and fut.exception() is not None):
+                return fut
+            if self.initializer is not None:
+                fut = Future()
+                try:
+                    fut.set_result(self.initializer(str(d), init_capture, key[3]))
+                except Exception as exc:
+                    fut.set_exception(exc)
+            elif self.options.init_in_process:
+                import multiprocessing
+
+                if self._pool is None:
+                    ctx = multiprocessing.get_context("spawn")  # never fork a process that runs servers/threads
+                    self._pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx)
+                fut = self._pool.submit(_initialize_session, str(d), init_capture, key[3])
+            else:
+                fut = Future()
+                try:
+                    fut.set_result(_initialize_session(str(d), init_capture, key[3]))
+                except Exception as exc:
+                    fut.set_exception(exc)
+            self._inits[key] = fut
+            return fut
+
+    def _initialize(
+        self, d: Path, init_capture: str, model_name: str, key: tuple[str, str, float, str], stop: threading.Event
+    ) -> LiveInit:
+        # A take that stops during the initialization leaves it running: its result serves the next take.
+        fut = self._future(d, init_capture, (*key[:3], model_name))
+        t0 = time.monotonic()
+        while not fut.done():
+            if stop.wait(0.1):
+                raise _Stopped
+        with self._lock:
+            self._init_wait_s = round(time.monotonic() - t0, 2)
+        return fut.result()
 
     # ------------------------------------------------------------------ the loop
     def _run(self, d: Path, init_capture: str, cams: dict[str, Any], key: Any, stop: threading.Event) -> None:
@@ -428,7 +467,7 @@ class LiveTracker:
 
         opt = self.options
         model, model_name = self.model_loader(d)
-        init = self._initialize(d, init_capture, model_name, key)
+        init = self._initialize(d, init_capture, model_name, key, stop)
         if stop.is_set():
             return
         self._set("waiting", "waiting for the sensors' depth previews")

@@ -241,6 +241,8 @@ async def _stop_and_transfer(app: Any, store: Any, session_id: RowId, name: str,
             "failed": {t.sensor_id: t.error for t in assembled.transfers if not t.ok},
         }
         store.upsert_capture(session_id, name, kind, "transferred" if assembled.ok else "transfer_incomplete", detail)
+        if kind == "init" and assembled.frames and getattr(state, "live", None) is not None:
+            state.live.prepare(session_dir, name)  # the athlete's body for the live track, fitted ahead of the take
         if kind == "check" and assembled.frames:  # the re-check runs by itself once its capture is in
             argv = ["calibrate", str(session_dir), "--check", name]
             state.jobs.submit(session_id, "check", name, argv)
