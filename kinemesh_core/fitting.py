@@ -49,11 +49,13 @@ IntArray = NDArray[np.int64]
 
 __all__ = [
     "BodyState",
+    "Coverage",
     "FitOptions",
     "FitResult",
     "JointLimits",
     "PreparedObservation",
     "clamp_to_limits",
+    "coverage",
     "data_energy",
     "default_joint_limits",
     "fast_point_to_plane_jacobian",
@@ -157,6 +159,11 @@ class FitOptions:
     The schedules are indexed by ICP iteration (the last value repeats). ``visibility_iterations``: ICP iterations
     that recompute the visible set; later ones reuse the last (the pose changes by millimetres by then). ``sigma_*`` are the standard deviations
     that weigh each term against the data term (``sigma_data``); ``None`` switches a prior off.
+
+    ``two_sided`` adds data→model pairs to the data term: up to ``data_to_model_points`` measured points per
+    observation, each paired with its nearest visible model vertex (point-to-plane on that vertex's normal). The
+    one-sided model→data term lets a body shrink or fold its arms onto the torso (every model vertex still finds a
+    point); measured points that the model leaves unexplained pull it back. Used for the initialization's shape fit.
     """
 
     max_iterations: int = 8
@@ -179,6 +186,8 @@ class FitOptions:
     occlusion_depth_tol_m: float = 0.05
     min_view_cos: float = 0.3
     visibility_iterations: int = 1000
+    two_sided: bool = False
+    data_to_model_points: int = 1500
 
     def __post_init__(self) -> None:
         if self.max_iterations < 1:
@@ -359,6 +368,7 @@ class _Assoc:
     points: Array
     normals: Array
     n_visible: int
+    model_side: NDArray[np.bool_] | None = None  # True for model→data pairs (None: all are)
 
 
 def _associate(
@@ -372,6 +382,7 @@ def _associate(
     ids_all: list[IntArray] = []
     pts_all: list[Array] = []
     nrm_all: list[Array] = []
+    side_all: list[NDArray[np.bool_]] = []
     n_vis = 0
     for k, po in enumerate(prepared):
         o = po.observation
@@ -403,8 +414,25 @@ def _associate(
         ids_all.append(vis[ok])
         pts_all.append(o.points_world[idx[ok]])
         nrm_all.append(posed.normals[vis[ok]])
+        side_all.append(np.ones(int(ok.sum()), dtype=bool))
+        if options.two_sided:
+            step = max(1, o.n_points // max(options.data_to_model_points, 1))
+            sub = np.arange(0, o.n_points, step)
+            d2, j2 = _kdtree(posed.vertices[vis]).query(o.points_world[sub], k=1, distance_upper_bound=prune)  # type: ignore[attr-defined]
+            ok2 = np.isfinite(d2) & (j2 < vis.shape[0])
+            if options.normal_agreement > -1.0 and ok2.any():
+                mn = o.normals_world[sub]
+                agree = np.einsum("ij,ij->i", mn, posed.normals[vis[np.where(ok2, j2, 0)]])
+                known = np.einsum("ij,ij->i", mn, mn) > 0.5
+                ok2 &= ~known | (agree > options.normal_agreement)
+            v2 = vis[j2[ok2]]
+            ids_all.append(v2)
+            pts_all.append(o.points_world[sub[ok2]])
+            nrm_all.append(posed.normals[v2])
+            side_all.append(np.zeros(v2.shape[0], dtype=bool))
     if ids_all:
-        return _Assoc(np.concatenate(ids_all), np.concatenate(pts_all), np.concatenate(nrm_all), n_vis)
+        side = np.concatenate(side_all)
+        return _Assoc(np.concatenate(ids_all), np.concatenate(pts_all), np.concatenate(nrm_all), n_vis, side)
     return _Assoc(np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros((0, 3)), n_vis)
 
 
@@ -567,6 +595,58 @@ def data_energy(
     return total / asc.n_visible, int(asc.ids.shape[0])
 
 
+@dataclass(frozen=True)
+class Coverage:
+    """How well a posed model explains the measured points (the data→model side of a fit).
+
+    ``unexplained_fraction``: share of the measured points farther than ``threshold_m`` from every model vertex;
+    ``mean_distance_m``: mean point→nearest-vertex distance, each capped at ``cap_m`` (a one-sided chamfer);
+    ``n_points``: points used (a regular subsample).
+    """
+
+    unexplained_fraction: float
+    mean_distance_m: float
+    n_points: int
+    threshold_m: float
+
+
+def coverage(
+    model: BodyModel,
+    observations: Sequence[Observation] | Sequence[PreparedObservation],
+    state: BodyState,
+    *,
+    threshold_m: float = 0.05,
+    cap_m: float = 0.1,
+    max_points: int = 4000,
+    vertices: Array | None = None,
+) -> Coverage:
+    """Data→model coverage of ``state`` on ``observations`` (see :class:`Coverage`).
+
+    A model→data fit can sit comfortably with its arms folded onto the torso: every model vertex finds a point.
+    The measured points of the real arms are then far from the model, which this measures. ``vertices`` (V, 3)
+    may pass the posed vertices when already computed. Returns ``Coverage`` with fraction 1.0 and 0 points when
+    there is no point.
+    """
+    if threshold_m <= 0 or cap_m <= 0 or max_points < 1:
+        raise ValueError(
+            f"threshold_m, cap_m and max_points must be positive, got {threshold_m}, {cap_m}, {max_points}"
+        )
+    obs = [o.observation if isinstance(o, PreparedObservation) else o for o in observations]
+    pts_l = [o.points_world for o in obs if o.n_points > 0]
+    if not pts_l:
+        return Coverage(1.0, cap_m, 0, threshold_m)
+    pts = np.concatenate(pts_l)
+    pts = pts[:: max(1, pts.shape[0] // max_points)]
+    v = (
+        vertices
+        if vertices is not None
+        else forward(model, state.betas, state.pose, state.transl, compute_normals=False).vertices
+    )
+    d, _ = _kdtree(np.asarray(v, dtype=np.float64)).query(pts, k=1)  # type: ignore[attr-defined]
+    d = np.minimum(np.asarray(d, dtype=np.float64), cap_m)
+    return Coverage(float(np.mean(d > threshold_m)), float(np.mean(d)), int(pts.shape[0]), threshold_m)
+
+
 def fit(
     model: BodyModel,
     observations: Sequence[Observation] | Sequence[PreparedObservation],
@@ -644,6 +724,8 @@ def fit(
             model, posed, asc.ids, asc.points, asc.normals, c, R_cur, betas, prior_state, R_prior, lim, opt, B
         )
         last_r, last_w = r, w
+        if asc.model_side is not None and asc.model_side.shape == w.shape:
+            last_w = np.where(asc.model_side, w, 0.0)
         Hm = H[np.ix_(mask, mask)]
         gm = g[mask]
         Hm[np.diag_indices_from(Hm)] += opt.damping * (1.0 + np.diag(Hm))

@@ -32,9 +32,11 @@ from kinemesh_core.deformation import DeformationOptions, DeformationState, mean
 from kinemesh_core.detection import Keypoints2D
 from kinemesh_core.fitting import (
     BodyState,
+    Coverage,
     FitOptions,
     FitResult,
     JointLimits,
+    coverage,
     data_energy,
     default_joint_limits,
     fit,
@@ -74,8 +76,25 @@ def _shape_fit() -> FitOptions:
         prune_schedule=(0.10, 0.07, 0.05),
         fit_shape=True,
         n_shape=10,
+        sigma_shape=0.5,
         sigma_rotation=None,
         sigma_translation=None,
+        two_sided=True,
+    )
+
+
+def _root_shape_fit() -> FitOptions:
+    # Coarse stage: root + shape only (the limbs held in the prescribed pose), wider correspondences.
+    return FitOptions(
+        max_iterations=10,
+        tukey_schedule=(0.10, 0.07, 0.05, 0.035),
+        prune_schedule=(0.20, 0.15, 0.10, 0.07),
+        fit_shape=True,
+        n_shape=10,
+        sigma_shape=0.5,
+        sigma_rotation=None,
+        sigma_translation=None,
+        two_sided=True,
     )
 
 
@@ -86,7 +105,11 @@ class InitOptions:
     n_headings: int = 8
     rough_fit: FitOptions = field(default_factory=_rough_fit)
     shape_fit: FitOptions = field(default_factory=_shape_fit)
+    root_shape_fit: FitOptions = field(default_factory=_root_shape_fit)
+    root_shape_rounds: int = 2
     shape_rounds: int = 2
+    coverage_threshold_m: float = 0.05
+    max_unexplained_fraction: float = 0.04
     deformation: DeformationOptions = field(default_factory=DeformationOptions)
     min_points: int = 300
     prescribed_heading_rad: float = 0.0
@@ -109,9 +132,16 @@ class InitResult:
     fit: FitResult | None
     heading_rad: float
     hypotheses: tuple[tuple[float, float], ...] = ()  # (heading, energy) per hypothesis
+    coverage: Coverage | None = None  # data→model coverage of the final state on every init observation
+    attempts: tuple[tuple[str, float], ...] = ()  # (start, unexplained fraction) per shape+pose attempt
 
     def __bool__(self) -> bool:
         return self.ok
+
+    @property
+    def poor(self) -> bool:
+        """True when the body was found but leaves measured points unexplained (see ``reason``)."""
+        return self.ok and self.reason.startswith("poor")
 
 
 def prescribed_pose(model: BodyModel, heading_rad: float = 0.0) -> Array:
@@ -313,14 +343,45 @@ def initialize(
             0.0,
             scores,
         )
-    heading = float(np.arctan2(*_facing(model, best.state)[::-1]))
-    state = best.state
-    res = best
     prepared = prepare_observations(all_obs)
-    for _ in range(opt.shape_rounds):
-        res = fit(model, prepared, state, limits=lim, options=opt.shape_fit, candidates=candidates)
-        if res.converged:
-            state = res.state
+    free_root = np.zeros(model.n_joints, dtype=bool)
+    free_root[0] = True
+
+    def shape_and_pose(start: BodyState) -> tuple[BodyState, FitResult, Coverage]:
+        # Coarse to fine: root + shape with the limbs held, then every joint; both two-sided (data→model pairs
+        # keep the arms on the measured arms instead of folding onto the torso).
+        st, last = start, best
+        for _ in range(opt.root_shape_rounds):
+            r = fit(model, prepared, st, limits=lim, options=opt.root_shape_fit, candidates=candidates,
+                    free_joints=free_root)  # fmt: skip
+            if r.converged:
+                st, last = r.state, r
+        for _ in range(opt.shape_rounds):
+            r = fit(model, prepared, st, limits=lim, options=opt.shape_fit, candidates=candidates)
+            if r.converged:
+                st, last = r.state, r
+        return st, last, coverage(model, prepared, st, threshold_m=opt.coverage_threshold_m)
+
+    assert best is not None
+    state, res, cov = shape_and_pose(best.state)
+    attempts = [("rough fit", cov.unexplained_fraction)]
+    if cov.unexplained_fraction > opt.max_unexplained_fraction:
+        # Sanity check failed: retry from the prescribed limbs (the rough fit may have folded them), keeping
+        # the root; keep whichever explains the measured points best.
+        alt_pose = prescribed_pose(model)
+        alt_pose[0] = best.state.pose[0]
+        alt = best.state.with_(pose=alt_pose)
+        s2, r2, c2 = shape_and_pose(alt)
+        attempts.append(("prescribed limbs", c2.unexplained_fraction))
+        if c2.unexplained_fraction < cov.unexplained_fraction:
+            state, res, cov = s2, r2, c2
+    heading = float(np.arctan2(*_facing(model, state)[::-1]))
+    reason = "initialized"
+    if cov.unexplained_fraction > opt.max_unexplained_fraction:
+        reason = (
+            f"poor initialization: {100 * cov.unexplained_fraction:.1f} % of the measured points are farther than "
+            f"{1000 * opt.coverage_threshold_m:.0f} mm from the body (limit {100 * opt.max_unexplained_fraction:.0f} %)"
+        )
     # First deformation estimate from every observation of the static capture.
     posed = forward(model, state.betas, state.pose, state.transl)
     sigma = opt.deformation.sigma_m or mean_edge_length(model.v_template, model.faces)
@@ -340,4 +401,4 @@ def initialize(
             sigma_m=sigma,
             options=opt.deformation,
         )
-    return InitResult(True, "initialized", state, dstate, res, float(heading), scores)
+    return InitResult(True, reason, state, dstate, res, heading, scores, cov, tuple(attempts))

@@ -36,6 +36,7 @@ from kinemesh_core.fitting import (
     FitOptions,
     FitResult,
     JointLimits,
+    coverage,
     default_joint_limits,
     fit,
     prepare_observations,
@@ -85,8 +86,11 @@ class TrackingOptions:
     lost_inlier_fraction: float = 0.3
     lost_rms_m: float = 0.03
     lost_after: int = 5
+    coverage_threshold_m: float = 0.05
+    lost_unexplained_fraction: float = 0.08
     reinit_headings: tuple[float, ...] = (0.0, np.pi / 2, np.pi, -np.pi / 2)
     reinit_accept_inlier_fraction: float = 0.45
+    reinit_postures: tuple[str, ...] = ("last", "prescribed")
     update_deformations: bool = True
     deformation_every: int = 2
     deformation: DeformationOptions = field(default_factory=DeformationOptions)
@@ -115,6 +119,7 @@ class TrackedFrame:
     n_correspondences: int
     iterations: int
     reason: str
+    unexplained_fraction: float = float("nan")  # share of this frame's points > coverage_threshold_m from the body
 
 
 class Tracker:
@@ -192,9 +197,19 @@ class Tracker:
             lo, hi = v.min(axis=0), v.max(axis=0)
         return crop_to_box(obs, lo - m, hi + m)
 
-    def _is_poor(self, res: FitResult) -> bool:
+    def _is_poor(self, res: FitResult, unexplained: float) -> bool:
         o = self.options
-        return (not res.converged) or res.inlier_fraction < o.lost_inlier_fraction or res.rms_residual_m > o.lost_rms_m
+        return (
+            (not res.converged)
+            or res.inlier_fraction < o.lost_inlier_fraction
+            or res.rms_residual_m > o.lost_rms_m
+            or unexplained > o.lost_unexplained_fraction
+        )
+
+    def _unexplained(self, obs: Observation | list[Observation], state: BodyState) -> float:
+        c = coverage(self.model, obs if isinstance(obs, list) else [obs], state,
+                     threshold_m=self.options.coverage_threshold_m, max_points=1500)  # fmt: skip
+        return c.unexplained_fraction if c.n_points else float("nan")
 
     # ---- integration ----
     def integrate(self, obs: Observation) -> TrackedFrame:
@@ -216,7 +231,8 @@ class Tracker:
             options=self.options.fit,
             candidates=self.candidates,
         )
-        poor = self._is_poor(res)
+        unexpl = self._unexplained(cropped, res.state)
+        poor = self._is_poor(res, unexpl)
         self._poor = self._poor + 1 if poor else 0
         if self._poor >= self.options.lost_after:
             self.lost = True
@@ -236,7 +252,7 @@ class Tracker:
             self._update_deformation(new, cropped, prepared[0].tree)
         return TrackedFrame(
             t, obs.sensor_id, new, "poor" if poor else "ok", res.rms_residual_m, res.inlier_fraction,
-            res.n_correspondences, res.iterations, res.reason,
+            res.n_correspondences, res.iterations, res.reason, unexpl,
         )  # fmt: skip
 
     def _update_deformation(self, state: BodyState, obs: Observation, tree: object) -> None:
@@ -264,6 +280,7 @@ class Tracker:
         base = self.state
         pts = np.concatenate([o.points_world for o in recent]) if recent else np.zeros((0, 3))
         best: FitResult | None = None
+        best_u = np.inf
         if pts.shape[0] > 0:
             posed0 = forward(self.model, base.betas, base.pose, base.transl, compute_normals=False)
             pelvis = posed0.joints[0]
@@ -271,17 +288,34 @@ class Tracker:
             near = pts[np.linalg.norm(pts[:, :2] - pelvis[:2], axis=1) < 1.0]
             target = pelvis.copy() if near.shape[0] < 50 else np.array([*near.mean(axis=0)[:2], pelvis[2]])
             prepared = prepare_observations(recent)
-            for h in self.options.reinit_headings:
-                Rz = rotvec_to_matrix(np.array([0.0, 0.0, h]))
-                pose = base.pose.copy()
-                pose[0] = matrix_to_rotvec(Rz @ rotvec_to_matrix(base.pose[0]))
-                start = base.with_(pose=pose)
-                start = start.with_(transl=self._transl_for_pelvis(start, target))
-                res = fit(self.model, prepared, start, limits=self.limits, options=self.options.reinit_fit,
-                          candidates=self.candidates)  # fmt: skip
-                if res.converged and (best is None or res.inlier_fraction > best.inlier_fraction):
-                    best = res
-        if best is not None and best.inlier_fraction >= self.options.reinit_accept_inlier_fraction:
+            postures = []
+            for name in self.options.reinit_postures:
+                if name == "last":
+                    postures.append(base.pose)
+                elif name == "prescribed":
+                    postures.append(np.zeros_like(base.pose))  # the model's rest (A-pose) limbs
+                else:
+                    raise ValueError(f"unknown re-initialization posture {name!r}; valid: 'last', 'prescribed'")
+            for limbs in postures:
+                for h in self.options.reinit_headings:
+                    Rz = rotvec_to_matrix(np.array([0.0, 0.0, h]))
+                    pose = limbs.copy()
+                    pose[0] = matrix_to_rotvec(Rz @ rotvec_to_matrix(base.pose[0]))
+                    start = base.with_(pose=pose)
+                    start = start.with_(transl=self._transl_for_pelvis(start, target))
+                    res = fit(self.model, prepared, start, limits=self.limits, options=self.options.reinit_fit,
+                              candidates=self.candidates)  # fmt: skip
+                    if not res.converged or res.inlier_fraction < self.options.reinit_accept_inlier_fraction:
+                        continue
+                    # Two-sided choice: the hypothesis that leaves the fewest measured points unexplained.
+                    # Judged on this frame alone: the other sensors' latest frames may be up to 0.2 s old.
+                    v = forward(self.model, res.state.betas, res.state.pose, res.state.transl,
+                                compute_normals=False).vertices  # fmt: skip
+                    m = self.options.crop_margin_m
+                    u = self._unexplained(crop_to_box(obs, v.min(axis=0) - m, v.max(axis=0) + m), res.state)
+                    if u < best_u:
+                        best, best_u = res, u
+        if best is not None and best_u <= self.options.lost_unexplained_fraction:
             self.lost = False
             self._poor = 0
             self.state = best.state
@@ -292,7 +326,7 @@ class Tracker:
             self._box = None
             self.n_reinit += 1
             return TrackedFrame(t, obs.sensor_id, best.state, "reinit", best.rms_residual_m, best.inlier_fraction,
-                                best.n_correspondences, best.iterations, "re-initialized")  # fmt: skip
+                                best.n_correspondences, best.iterations, "re-initialized", best_u)  # fmt: skip
         q = best if best is not None else None
         return TrackedFrame(
             t, obs.sensor_id, self.state, "lost",

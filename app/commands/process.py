@@ -265,6 +265,8 @@ def process_take(
         "fits_per_second": len(fitted) / max(fit_time, 1e-9),
         "processing_s": time.perf_counter() - t0,
         "median_rms_mm": float(np.nanmedian([f.rms_residual_m * 1000 for f in fitted])),
+        "median_unexplained_fraction": float(np.nanmedian([f.unexplained_fraction for f in fitted])),
+        "p95_unexplained_fraction": float(np.nanpercentile([f.unexplained_fraction for f in fitted], 95)),
     }
     res = TakeResult(
         take=take,
@@ -316,6 +318,9 @@ def run(args: argparse.Namespace) -> int:
     init = initialize_from_capture(model, session, rig, init_name)
     if not init.ok:
         raise CommandError(f"initialization failed: {init.reason}")
+    if init.poor:
+        log.warning("%s; tracking anyway (the tracker re-initializes lost frames), re-record the init capture "
+                    "with the subject in the A-pose if the result is wrong", init.reason)  # fmt: skip
     log.info("initialized: heading %.0f deg, betas %s", np.degrees(init.heading_rad), np.round(init.state.betas[:4], 2))
     cap = next(c for c in session.captures("take") if c.name == args.take)
     est = int((cap.duration_s or 0) * 30 * len(rig.projectors)) or None
@@ -332,7 +337,13 @@ def run(args: argparse.Namespace) -> int:
             drop=drop,
         )  # fmt: skip
     out = write_result(args.session, res)
-    summary = {"take": args.take, "result_dir": str(out), "body_model": model_name, **summary}
+    cov = init.coverage
+    summary = {
+        "take": args.take, "result_dir": str(out), "body_model": model_name,
+        "init_status": "poor" if init.poor else "ok",
+        "init_unexplained_fraction": None if cov is None else cov.unexplained_fraction,
+        **summary,
+    }  # fmt: skip
     if args.json:
         print(json.dumps(summary, default=float))
     else:

@@ -1,0 +1,76 @@
+"""Robustness of initialization and tracking: the data→model coverage exposes arms folded onto the torso.
+
+A model→data fit with the arms folded onto the torso looks fine by its own residuals (every model vertex finds a
+point); the measured points of the real arms are what the model leaves unexplained.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from _fitting_fixtures import camera_ring, exterior_vertices, kinect, render_depth_mm, subdivided
+
+from kinemesh_core.body_model import forward, synthetic_smpl_like
+from kinemesh_core.fitting import BodyState, coverage
+from kinemesh_core.initialization import InitOptions, _standing_pelvis_height, _transl_for_pelvis, prescribed_pose
+from kinemesh_core.observations import DepthProjector
+from kinemesh_core.tracking import Tracker, TrackingOptions
+
+
+@pytest.fixture(scope="module")
+def scene():  # type: ignore[no-untyped-def]
+    m = subdivided(synthetic_smpl_like(), 2)
+    b = np.zeros(m.n_betas)
+    pose = prescribed_pose(m, 0.0)
+    tr = _transl_for_pelvis(m, b, pose, np.array([0.0, 0.0, _standing_pelvis_height(m, b)]))
+    truth = forward(m, b, pose, tr)
+    K = kinect()
+    obs = [
+        replace(DepthProjector(K, T)(render_depth_mm(truth.vertices, m.faces, K, T)), sensor_id=f"cam{i}")
+        for i, T in enumerate(camera_ring(4))
+    ]
+    folded = pose.copy()
+    n = m.joint_names
+    folded[n.index("left_shoulder"), 2] = -1.2  # both arms across the front of the torso
+    folded[n.index("right_shoulder"), 2] = 1.2
+    return m, BodyState(pose, tr, b), BodyState(folded, tr, b), truth, obs
+
+
+def test_coverage_rejects_a_folded_arms_init(scene) -> None:  # type: ignore[no-untyped-def]
+    m, good, folded, _, obs = scene
+    limit = InitOptions().max_unexplained_fraction
+    c_good = coverage(m, obs, good, threshold_m=InitOptions().coverage_threshold_m)
+    c_bad = coverage(m, obs, folded, threshold_m=InitOptions().coverage_threshold_m)
+    assert c_good.n_points > 1000, c_good
+    assert c_good.unexplained_fraction < 0.25 * limit, f"true pose leaves {c_good.unexplained_fraction:.3f} unexplained"
+    assert c_bad.unexplained_fraction > 2 * limit, f"folded arms leave only {c_bad.unexplained_fraction:.3f} unexplained"
+    assert c_bad.mean_distance_m > c_good.mean_distance_m + 0.005, (c_good, c_bad)
+
+
+def test_coverage_validates_its_inputs(scene) -> None:  # type: ignore[no-untyped-def]
+    m, good, _, _, obs = scene
+    with pytest.raises(ValueError, match="threshold_m"):
+        coverage(m, obs, good, threshold_m=0.0)
+    assert coverage(m, [], good).n_points == 0
+
+
+def test_tracker_flags_a_wrong_pose_that_its_residuals_accept_and_recovers(scene) -> None:  # type: ignore[no-untyped-def]
+    m, _, folded, truth, obs = scene
+    opt = TrackingOptions(lost_after=2)
+    tr = Tracker(m, folded, options=opt, candidates=exterior_vertices(m)[::3])
+    frames = []
+    for k in range(2):
+        for i, o in enumerate(obs):
+            frames.append(tr.integrate(replace(o, t_master_ns=(4 * k + i) * 8_000_000)))
+    first = frames[0]
+    # The old criteria alone (rms, inlier fraction) would have accepted the folded arms.
+    assert first.rms_residual_m < opt.lost_rms_m and first.inlier_fraction > opt.lost_inlier_fraction, first
+    assert first.unexplained_fraction > opt.lost_unexplained_fraction, first
+    assert first.status == "poor", first.status
+    assert any(f.status == "reinit" for f in frames), [f.status for f in frames]
+    assert frames[-1].status == "ok" and frames[-1].unexplained_fraction < 0.02, frames[-1]
+    got = forward(m, tr.state.betas, tr.state.pose, tr.state.transl).joints
+    mpjpe = 1000 * np.linalg.norm(got - truth.joints, axis=1).mean()
+    assert mpjpe < 25.0, f"MPJPE after re-initialization {mpjpe:.1f} mm"
