@@ -2,6 +2,11 @@
 scenario live) → calibrate → init → a take, polling ``GET /api/v1/sessions/{id}`` → ``live`` meanwhile.
 
     .venv/bin/python benchmarks/bench_live.py [--take-s 20] [-- extra kinemesh studio args]
+    .venv/bin/python benchmarks/bench_live.py --offline [--take-s 4]
+
+``--offline`` runs the tracker in this process on pre-rendered synthetic previews (the tests' fake relay, 4 sensors
+at 10 Hz, 256 px) while an asyncio loop measures how late its 10 ms sleeps wake (the GIL held by the fit thread),
+with and without the tracker running.
 
 Prints one JSON object: the live states seen, fits/s, fit time, preview→push latency, previews offered and
 dropped during the take, and the API's response time before and during the take (the fit runs in a thread of
@@ -28,11 +33,78 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from tests._studio_fixtures import PASSWORD, running_studio, wait_for
 
 
+def loop_lag_ms(seconds: float) -> list[float]:
+    """How late an asyncio loop's 10 ms sleeps wake, for ``seconds`` (ms each)."""
+    import asyncio
+
+    async def probe() -> list[float]:
+        out = []
+        end = time.perf_counter() + seconds
+        while time.perf_counter() < end:
+            t = time.perf_counter()
+            await asyncio.sleep(0.01)
+            out.append(1000 * (time.perf_counter() - t - 0.01))
+        return out
+
+    return asyncio.run(probe())
+
+
+def offline(take_s: float) -> int:
+    import threading
+
+    import numpy as np
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from _fitting_fixtures import subdivided
+    from _viewer_fixtures import write_calibration
+    from test_studio_live import FakeRelay, render_previews, truth_init
+
+    from app.studio.live import LiveOptions, LiveTracker
+    from kinemesh_core.body_model import synthetic_smpl_like
+
+    m = subdivided(synthetic_smpl_like(), 2)
+    out: dict[str, Any] = {"load_average_start": os.getloadavg()[0], "cpu_count": os.cpu_count()}
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        write_calibration(d)
+        frames = render_previews(m, d, take_s, 10.0)
+        lag0 = loop_lag_ms(2.0)
+        relay = FakeRelay(frames, (512, 424))
+        live = LiveTracker(
+            relay,
+            None,
+            to_master=lambda sid, t: t,
+            options=LiveOptions(locate_at_start=False),
+            initializer=lambda *_: truth_init(m),
+            model_loader=lambda _: (m, "synthetic"),
+        )
+        player = threading.Thread(target=relay.play, args=(take_s,), daemon=True)
+        live.start(1, d, "take", "init")
+        player.start()
+        lag1 = loop_lag_ms(take_s - 0.5)
+        st = live.status(1)
+        player.join()
+        live.stop()
+    out["live"] = {k: st[k] for k in ("fits", "fits_per_s", "fit_ms", "latency_ms", "last_rms_mm")}
+    out["previews_published"] = relay.published
+    out["previews_dropped"] = st["previews_dropped"]
+    for name, lag in (("loop_lag_ms_idle", lag0), ("loop_lag_ms_tracking", lag1)):
+        a = np.asarray(lag)
+        out[name] = {"median": round(float(np.median(a)), 2), "p99": round(float(np.percentile(a, 99)), 1),
+                     "max": round(float(a.max()), 1)}  # fmt: skip
+    out["load_average_end"] = os.getloadavg()[0]
+    print(json.dumps(out))
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--take-s", type=float, default=20.0)
+    ap.add_argument("--offline", action="store_true")
     ap.add_argument("studio_args", nargs="*")
     a = ap.parse_args()
+    if a.offline:
+        return offline(a.take_s)
     out: dict[str, Any] = {"load_average_start": os.getloadavg()[0], "cpu_count": os.cpu_count()}
     with tempfile.TemporaryDirectory() as tmp, running_studio(Path(tmp) / "data", *a.studio_args) as st:
         c = httpx.Client(base_url=st.url, timeout=30)
@@ -60,6 +132,17 @@ def main() -> int:
         out["calibrate"] = wait_for(lambda: job(jid), 600, "calibrate", 1.0)["state"]
         name = c.post(f"/api/v1/sessions/{sid}/captures", json={"kind": "init", "duration_s": 2}).json()
         wait_for(lambda: settled(name["capture"]), 60, "init")
+        t_body = time.monotonic()
+        body = wait_for(
+            lambda: (lambda b: b if b in ("ready", "failed") else None)(
+                c.get(f"/api/v1/sessions/{sid}").json()["live"].get("body")
+            ),
+            600,
+            "the athlete's body for the live track",
+            1.0,
+        )
+        out["body"] = body
+        out["body_fit_s_after_init_transfer"] = round(time.monotonic() - t_body, 1)
 
         def api_ms(n: int = 10) -> float:
             ts = []

@@ -167,7 +167,7 @@ def run_live(
     during = live.status(7)
     live.stop()
     time.sleep(0.2)  # the thread finishes the fit it was in
-    status = {**live.status(7), "state_during": during["state"]}
+    status = {**live.status(7, session), "state_during": during["state"]}
     return relay, viewer, status
 
 
@@ -177,6 +177,7 @@ def test_live_poses_follow_the_motion(model: Any, rendered: Any) -> None:
     relay, viewer, st = run_live(m, session, frames, duration_s=1.2, slowdown=4.0)
     assert st["state_during"] == "tracking" and st["state"] == "idle", st
     assert viewer.started == 1 and viewer.stopped == 1
+    assert st["body"] == "ready", st
     assert len(viewer.pushed) >= 6, f"only {len(viewer.pushed)} poses pushed ({st})"
     errs = []
     for pose, tr, t_ns, _ in viewer.pushed:
@@ -215,6 +216,7 @@ def test_clear_state_without_calibration_or_init(tmp_path: Path) -> None:
     live = LiveTracker(relay, FakeViewer(), initializer=lambda *a: pytest.fail("must not initialize"))
     st = live.start(3, tmp_path, "s3-take-001", "s3-init")
     assert st["state"] == "no_calibration" and "calibrate" in st["reason"], st
+    assert live.status(3, tmp_path)["body"] == "none"
     write_calibration(tmp_path)
     st = live.start(3, tmp_path, "s3-take-001", None)
     assert st["state"] == "no_init" and "initialization" in st["reason"], st

@@ -302,12 +302,26 @@ class LiveTracker:
             self._pool = None
 
     # ------------------------------------------------------------------ status
-    def status(self, session_id: int | None = None) -> dict[str, Any]:
+    def body_state(self, session_dir: Path) -> str:
+        """The athlete's body for the session's live track: ``none``, ``fitting``, ``ready`` or ``failed``."""
+        d = str(Path(session_dir).resolve())
+        with self._lock:
+            futs = [f for k, f in self._inits.items() if k[0] == d]
+        if not futs:
+            return "none"
+        f = futs[-1]
+        if not f.done():
+            return "fitting"
+        return "failed" if f.exception() is not None else "ready"
+
+    def status(self, session_id: int | None = None, session_dir: Path | None = None) -> dict[str, Any]:
         """``{state, reason, take, fits, fits_per_s, last_rms_mm, latency_ms, dropped, ...}`` for the session
-        being tracked; ``{"state": "idle"}`` for any other session."""
+        being tracked; ``{"state": "idle"}`` for any other session. With ``session_dir``, ``body`` says whether
+        the athlete's body is fitted (:meth:`body_state`)."""
+        extra = {} if session_dir is None else {"body": self.body_state(session_dir)}
         with self._lock:
             if session_id is not None and session_id != self._session_id:
-                return {"state": "idle", "reason": "", "take": None}
+                return {"state": "idle", "reason": "", "take": None, **extra}
             st = self._stats
             now = time.monotonic()
             w = self.options.stats_window_s
@@ -329,6 +343,7 @@ class LiveTracker:
                 "late_skipped": st.late,
                 "lost_fits": st.lost,
                 "init_wait_s": self._init_wait_s,
+                **extra,
             }
 
     def _set(self, state: str, reason: str) -> None:

@@ -122,16 +122,16 @@ async def session_detail(session_id: RowId, request: Request, store: StoreDep, u
         "calibration": calib,
         "results": results,
         "jobs": store.list_jobs(session_id),
-        "live": _live_status(request.app, session_id),
+        "live": _live_status(request.app, session_id, d),
     }
 
 
-def _live_status(app: Any, session_id: int) -> dict[str, Any]:
+def _live_status(app: Any, session_id: int, session_dir: Path) -> dict[str, Any]:
     """The live track of the take being recorded (``app.studio.live``): state, fits/s, last RMS."""
     live = getattr(app.state, "live", None)
     if live is None:
         return {"state": "off", "reason": "live tracking runs with the studio's 3D viewer"}
-    status: dict[str, Any] = live.status(session_id)
+    status: dict[str, Any] = live.status(session_id, session_dir)
     return status
 
 
