@@ -45,7 +45,9 @@ def test_coverage_rejects_a_folded_arms_init(scene) -> None:  # type: ignore[no-
     c_bad = coverage(m, obs, folded, threshold_m=InitOptions().coverage_threshold_m)
     assert c_good.n_points > 1000, c_good
     assert c_good.unexplained_fraction < 0.25 * limit, f"true pose leaves {c_good.unexplained_fraction:.3f} unexplained"
-    assert c_bad.unexplained_fraction > 2 * limit, f"folded arms leave only {c_bad.unexplained_fraction:.3f} unexplained"
+    assert c_bad.unexplained_fraction > 2 * limit, (
+        f"folded arms leave only {c_bad.unexplained_fraction:.3f} unexplained"
+    )
     assert c_bad.mean_distance_m > c_good.mean_distance_m + 0.005, (c_good, c_bad)
 
 
