@@ -27,14 +27,18 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from kinemesh_core.transforms import rotation_angle
 
+if TYPE_CHECKING:
+    from kinemesh_core.body_model import BodyModel
+
 __all__ = [
+    "KEY_ANGLES",
     "CalibrationErrors",
     "MarkerAttachment",
     "MarkerRmse",
@@ -43,6 +47,7 @@ __all__ = [
     "attach_markers",
     "calibration_errors",
     "follow_markers",
+    "joint_angle_errors",
     "marker_rmse",
     "marker_rmse_histogram_png",
     "mpjpe",
@@ -574,3 +579,53 @@ def tracking_errors(
         frames_evaluated=int(sel.sum()),
         span_s=(float(tp[0]), float(tp[-1])),
     )
+
+
+# --------------------------------------------------------------------------------------------- joint angles
+
+#: The angles the exports' acceptance compares with the truth (issue 9).
+KEY_ANGLES: tuple[str, ...] = (
+    "knee_l_flexion",
+    "knee_r_flexion",
+    "hip_l_flexion",
+    "hip_r_flexion",
+    "elbow_l_flexion",
+    "elbow_r_flexion",
+)
+
+
+def joint_angle_errors(
+    model: BodyModel,
+    pred_betas: ArrayLike,
+    pred_poses: ArrayLike,
+    pred_t_s: ArrayLike,
+    true_betas: ArrayLike,
+    true_poses: ArrayLike,
+    true_t_s: ArrayLike,
+    *,
+    names: tuple[str, ...] = KEY_ANGLES,
+) -> dict[str, float]:
+    """RMS difference in degrees between the anatomical angles of a predicted and a true pose sequence.
+
+    Angles (``kinemesh_core.angles``) are computed on each sequence with its own shape, then the true
+    angles are interpolated linearly at the predicted times; predictions outside the truth's span are left
+    out. Returns ``{"<angle>_rms_deg": ...}`` for each requested angle.
+    """
+    from .angles import joint_angles
+
+    tp = np.asarray(pred_t_s, dtype=np.float64)
+    tt = np.asarray(true_t_s, dtype=np.float64)
+    pa = joint_angles(model, pred_betas, pred_poses)
+    ta = joint_angles(model, true_betas, true_poses)
+    if tp.shape[0] != pa.values_deg.shape[0] or tt.shape[0] != ta.values_deg.shape[0]:
+        raise ValueError("joint_angle_errors: times and poses must have the same length")
+    inside = (tp >= tt[0]) & (tp <= tt[-1])
+    if not inside.any():
+        raise ValueError("joint_angle_errors: the prediction does not overlap the truth in time")
+    out: dict[str, float] = {}
+    for name in names:
+        i = pa.names.index(name)
+        truth = np.interp(tp[inside], tt, ta.values_deg[:, i])
+        err = pa.values_deg[inside, i] - truth
+        out[f"{name}_rms_deg"] = float(np.sqrt(np.mean(err * err)))
+    return out

@@ -82,3 +82,22 @@ def test_bad_shape_and_unknown_column(model) -> None:  # type: ignore[no-untyped
     with pytest.raises(KeyError, match="available"):
         joint_angles(model, None, np.zeros((1, model.n_joints, 3))).column("tail_wag")
     assert rotvec_to_matrix(np.zeros(3)).shape == (3, 3)
+
+
+def test_joint_angle_errors_against_truth(model) -> None:  # type: ignore[no-untyped-def]
+    from kinemesh_core.evaluation import joint_angle_errors
+
+    t_true = np.arange(0, 1.0, 1 / 120)
+    poses = np.zeros((t_true.size, model.n_joints, 3))
+    k = model.joint_names.index("right_knee")
+    poses[:, k, 0] = np.radians(60) * (1 - np.cos(2 * np.pi * t_true)) / 2  # a 0-60 deg knee bend
+    t_pred = np.arange(0.01, 0.99, 1 / 60)
+    pred = np.zeros((t_pred.size, model.n_joints, 3))
+    pred[:, k, 0] = np.radians(60) * (1 - np.cos(2 * np.pi * t_pred)) / 2 + np.radians(2.0)  # 2 deg off
+    errs = joint_angle_errors(model, None, pred, t_pred, None, poses, t_true)
+    assert abs(errs["knee_r_flexion_rms_deg"] - 2.0) < 0.05, errs
+    assert errs["knee_l_flexion_rms_deg"] < 1e-6 and set(errs) == {
+        f"{j}_{s}_flexion_rms_deg" for j in ("knee", "hip", "elbow") for s in "lr"
+    }
+    with pytest.raises(ValueError, match="overlap"):
+        joint_angle_errors(model, None, pred, t_pred + 5, None, poses, t_true)
