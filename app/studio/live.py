@@ -346,8 +346,10 @@ class LiveTracker:
                 **extra,
             }
 
-    def _set(self, state: str, reason: str) -> None:
+    def _set(self, state: str, reason: str, stop: threading.Event | None = None) -> None:
         with self._lock:
+            if stop is not None and stop.is_set():
+                return
             self._state, self._reason = state, reason
         if state in ("no_calibration", "no_init", "failed"):
             log.info("live tracking: %s (%s)", state, reason)
@@ -420,7 +422,7 @@ class LiveTracker:
             pass
         except Exception as exc:  # live tracking is a nicety: report it, never take the studio down
             log.exception("live tracking failed")
-            self._set("failed", f"live tracking stopped: {exc}")
+            self._set("failed", f"live tracking stopped: {exc}", stop)
         finally:
             if self.viewer is not None:
                 try:
@@ -485,7 +487,7 @@ class LiveTracker:
         init = self._initialize(d, init_capture, model_name, key, stop)
         if stop.is_set():
             return
-        self._set("waiting", "waiting for the sensors' depth previews")
+        self._set("waiting", "waiting for the sensors' depth previews", stop)
         projectors: dict[Any, Any] = {}
         seen: dict[str, int] = {}
         first: dict[str, Any] = {}
@@ -502,6 +504,8 @@ class LiveTracker:
         if opt.locate_at_start:
             from app.commands.process import start_of_take
 
+            self._set("waiting", "placing the athlete's body on the first previews", stop)
+
             located = start_of_take(model, list(first.values()), init.betas, init.heading_rad, init.pose)
             if located is not None:
                 start = located
@@ -514,7 +518,7 @@ class LiveTracker:
         if self.viewer is not None:
             self.viewer.start_live(model, init.betas)
         last_mesh = 0.0
-        self._set("tracking", "")
+        self._set("tracking", "", stop)
         while not stop.is_set():
             batch = self._newest(cams, seen)
             if not batch:
@@ -554,8 +558,9 @@ class LiveTracker:
                     st.fit_times = [x for x in st.fit_times if done - x <= opt.stats_window_s] + [done]
                     st.latencies_s = [*st.latencies_s[-99:], done - float(img.received_mono)]
                     st.fit_s = [*st.fit_s[-99:], dt]
-                    self._state = "lost" if tracker.lost else "tracking"
-                    self._reason = "the body was lost; looking for it again" if tracker.lost else ""
+                    if not stop.is_set():  # after stop() the state stays idle
+                        self._state = "lost" if tracker.lost else "tracking"
+                        self._reason = "the body was lost; looking for it again" if tracker.lost else ""
 
 
 class _Stopped(Exception):
