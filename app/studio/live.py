@@ -92,6 +92,8 @@ class LiveOptions:
     update_deformations: bool = True
     deformation_every: int = 6
     init_in_process: bool = True
+    catch_up_s: float = 0.4
+    catch_up_passes: int = 3
     stats_window_s: float = 3.0
 
     def __post_init__(self) -> None:
@@ -165,6 +167,13 @@ def _initialize_session(session_dir: str, init_capture: str, model_name: str) ->
     return LiveInit(
         np.asarray(s.betas), np.asarray(s.pose), np.asarray(s.transl), float(init.heading_rad), init.deformation
     )
+
+
+def _ignore_sigint() -> None:
+    """Worker processes leave Ctrl-C to the studio (which shuts the pool down), instead of each printing a traceback."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _model_name_for(session_dir: Path) -> str:
@@ -390,7 +399,7 @@ class LiveTracker:
 
                 if self._pool is None:
                     ctx = multiprocessing.get_context("spawn")  # never fork a process that runs servers/threads
-                    self._pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx)
+                    self._pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx, initializer=_ignore_sigint)
                 fut = self._pool.submit(_initialize_session, str(d), init_capture, key[3])
             else:
                 fut = Future()
@@ -477,6 +486,36 @@ class LiveTracker:
         out.sort(key=lambda x: x[0])
         return out
 
+    def _catch_up(
+        self, model: Any, start: Any, first: dict[str, Any], cams: Any, seen: dict[str, int], projectors: Any, stop: Any
+    ) -> tuple[Any, dict[str, Any]]:
+        """Placing the body on the first previews takes seconds, and the athlete moves meanwhile: fit the placed
+        posture again (one heading, its own) on the newest previews until that is fresh (≤ ``catch_up_s`` old)."""
+        from app.commands.process import _take_start_fit
+        from kinemesh_core.body_model import forward
+        from kinemesh_core.initialization import locate_body
+
+        names = model.joint_names
+        for _ in range(self.options.catch_up_passes):
+            age_s = (time.time_ns() - max(int(o.t_master_ns) for o in first.values())) * 1e-9
+            if age_s <= self.options.catch_up_s or stop.is_set():
+                break
+            fresh = {sid: self._observation(sid, img, t, projectors, cams) for t, sid, img in self._newest(cams, seen)}
+            if not fresh:
+                break
+            j = forward(model, start.betas, start.pose, start.transl, compute_normals=False).joints
+            left = j[names.index("left_hip")] - j[names.index("right_hip")] if "left_hip" in names else np.ones(3)
+            f = np.cross(left, [0.0, 0.0, 1.0])
+            heading = float(np.arctan2(f[1], f[0]))
+            res, _ = locate_body(
+                model, list(fresh.values()), start.betas, base_pose=start.pose, headings=[heading],
+                options=_take_start_fit(),
+            )  # fmt: skip
+            if res is None:
+                break
+            start, first = res.state, fresh
+        return start, first
+
     def _track(self, d: Path, init_capture: str, cams: dict[str, Any], key: Any, stop: threading.Event) -> None:
         from kinemesh_core.deformation import mesh_neighbours, smooth_offsets
         from kinemesh_core.fitting import BodyState
@@ -509,6 +548,7 @@ class LiveTracker:
             located = start_of_take(model, list(first.values()), init.betas, init.heading_rad, init.pose)
             if located is not None:
                 start = located
+                start, first = self._catch_up(model, start, first, cams, seen, projectors, stop)
         t0 = min(int(o.t_master_ns) for o in first.values())
         topt = replace(
             TrackingOptions(), update_deformations=opt.update_deformations, deformation_every=opt.deformation_every
