@@ -124,6 +124,20 @@ def process_task(job: TakeJob, force: bool = False) -> TaskOutcome:
                     evaluation=prev.get("evaluation"),
                     summary=prev.get("summary"),
                 )
+        if not (d / "calibration.json").is_file():
+            # A session straight from the sensors (or the simulator) is calibrated first, once.
+            rc, _, err = run_cli(["calibrate", str(d), "--json"])
+            if rc != 0 or not (d / "calibration.json").is_file():
+                reason = _last_line(err) or "see calibration.failed.json"
+                return TaskOutcome(
+                    job.session,
+                    job.take,
+                    "process",
+                    False,
+                    reason=f"calibration failed: {reason}",
+                    seconds=time.perf_counter() - t0,
+                )
+            digest = input_hash(job)
         argv = ["process", str(d), "--take", job.take, "--json"]
         if job.init:
             argv += ["--init", job.init]
