@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import atexit
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -14,6 +16,7 @@ from app.studio.settings import StudioSettings
 from app.studio.store import Store
 
 _DATA = Path(tempfile.mkdtemp(prefix="kinemesh-fuzz-"))
+atexit.register(shutil.rmtree, _DATA, ignore_errors=True)
 _SETTINGS = StudioSettings(data_dir=_DATA)
 APP = create_app(_SETTINGS, setup_token="fuzz-setup-token", preview_relay=False)
 _store = Store(_SETTINGS.database_path)
