@@ -91,6 +91,7 @@ class TrackingOptions:
     reinit_headings: tuple[float, ...] = (0.0, np.pi / 2, np.pi, -np.pi / 2)
     reinit_accept_inlier_fraction: float = 0.45
     reinit_postures: tuple[str, ...] = ("last", "prescribed")
+    reinit_every: int = 3  # while lost, every n-th frame tries to re-initialize (each try is ~8 full fits)
     update_deformations: bool = True
     deformation_every: int = 2
     deformation: DeformationOptions = field(default_factory=DeformationOptions)
@@ -98,8 +99,11 @@ class TrackingOptions:
     def __post_init__(self) -> None:
         if not 0.0 <= self.velocity_damping <= 1.0:
             raise ValueError(f"velocity_damping must be in [0, 1], got {self.velocity_damping}")
-        if self.lost_after < 1 or self.n_candidates < 10:
-            raise ValueError("lost_after must be >= 1 and n_candidates >= 10")
+        if self.lost_after < 1 or self.n_candidates < 10 or self.reinit_every < 1:
+            raise ValueError(
+                f"lost_after and reinit_every must be >= 1 and n_candidates >= 10, got {self.lost_after}, "
+                f"{self.reinit_every}, {self.n_candidates}"
+            )
 
 
 @dataclass(frozen=True)
@@ -148,6 +152,7 @@ class Tracker:
         self._vel = np.zeros(3)
         self._poor = 0
         self.lost = False
+        self._lost_frames = 0
         self._last_by_sensor: dict[str, Observation] = {}
         self.deformation = deformation if deformation is not None else DeformationState.zeros(model.n_vertices)
         self._sigma_def = self.options.deformation.sigma_m or mean_edge_length(model.v_template, model.faces)
@@ -217,6 +222,10 @@ class Tracker:
         t = int(obs.t_master_ns)
         self._last_by_sensor[obs.sensor_id] = obs
         if self.lost:
+            self._lost_frames += 1
+            if self._lost_frames % self.options.reinit_every != 0:
+                return TrackedFrame(t, obs.sensor_id, self.state, "lost", float("nan"), 0.0, 0, 0,
+                                    "track lost; waiting for the next re-initialization attempt")  # fmt: skip
             return self._try_reinit(obs)
         late = self._t is not None and t < self._t
         pred = self.predict(t)
@@ -236,6 +245,7 @@ class Tracker:
         self._poor = self._poor + 1 if poor else 0
         if self._poor >= self.options.lost_after:
             self.lost = True
+            self._lost_frames = 0
             return self._try_reinit(obs)
         new = res.state if res.converged else pred
         if not late:
