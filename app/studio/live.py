@@ -146,6 +146,7 @@ def scaled_intrinsics(K: Any, width: int, height: int, full_width: int = 0) -> A
         fy=K.fy / step,
         cx=K.cx / step,
         cy=K.cy / step,
+        distortion=K.distortion,  # acts on normalised coordinates: the same for every pixel size
         min_depth_m=K.min_depth_m,
         max_depth_m=K.max_depth_m,
     ), step
