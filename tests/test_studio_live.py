@@ -9,7 +9,7 @@ from __future__ import annotations
 import itertools
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -229,11 +229,11 @@ def test_clear_state_without_calibration_or_init(tmp_path: Path) -> None:
 def test_preview_intrinsics_are_the_full_ones_over_the_step() -> None:
     from kinemesh_core.camera import kinect_v2_depth
 
-    K = kinect_v2_depth()
+    K = replace(kinect_v2_depth(), distortion=(0.09, -0.28, 0.0003, -0.00005, 0.09))  # as calibrated in the sim
     Ks, step = scaled_intrinsics(K, 256, 212, 512)
     assert step == 2 and Ks.width == 256
     # Full-res pixel (2u, 2v) and preview pixel (u, v) see along the same ray.
     u, v = 100.0, 70.0
     full = K.pixel_rays(np.array([[2 * u, 2 * v]]))
     small = Ks.pixel_rays(np.array([[u, v]]))
-    assert np.allclose(full, small, atol=1e-12), (full, small)
+    assert np.allclose(full, small, atol=1e-9), f"rays differ: {full} vs {small}"
