@@ -83,6 +83,19 @@ def _shape_fit() -> FitOptions:
     )
 
 
+def _one_sided_shape_fit() -> FitOptions:
+    # The plain model→data shape fit: a second hypothesis (better on some bodies, folds arms on others).
+    return FitOptions(
+        max_iterations=10,
+        tukey_schedule=(0.05, 0.035, 0.025),
+        prune_schedule=(0.10, 0.07, 0.05),
+        fit_shape=True,
+        n_shape=10,
+        sigma_rotation=None,
+        sigma_translation=None,
+    )
+
+
 def _root_shape_fit() -> FitOptions:
     # Coarse stage: root + shape only (the limbs held in the prescribed pose), wider correspondences.
     return FitOptions(
@@ -107,6 +120,7 @@ class InitOptions:
     shape_fit: FitOptions = field(default_factory=_shape_fit)
     root_shape_fit: FitOptions = field(default_factory=_root_shape_fit)
     root_shape_rounds: int = 2
+    one_sided_shape_fit: FitOptions | None = field(default_factory=_one_sided_shape_fit)
     shape_rounds: int = 2
     coverage_threshold_m: float = 0.05
     max_unexplained_fraction: float = 0.04
@@ -133,7 +147,7 @@ class InitResult:
     heading_rad: float
     hypotheses: tuple[tuple[float, float], ...] = ()  # (heading, energy) per hypothesis
     coverage: Coverage | None = None  # data→model coverage of the final state on every init observation
-    attempts: tuple[tuple[str, float], ...] = ()  # (start, unexplained fraction) per shape+pose attempt
+    attempts: tuple[tuple[str, float], ...] = ()  # (hypothesis, mean point→model distance m) per shape+pose fit
 
     def __bool__(self) -> bool:
         return self.ok
@@ -347,33 +361,38 @@ def initialize(
     free_root = np.zeros(model.n_joints, dtype=bool)
     free_root[0] = True
 
-    def shape_and_pose(start: BodyState) -> tuple[BodyState, FitResult, Coverage]:
+    def shape_and_pose(start: BodyState, fine: FitOptions, coarse: bool) -> tuple[BodyState, FitResult, Coverage]:
         # Coarse to fine: root + shape with the limbs held, then every joint; both two-sided (data→model pairs
         # keep the arms on the measured arms instead of folding onto the torso).
         st, last = start, best
-        for _ in range(opt.root_shape_rounds):
+        for _ in range(opt.root_shape_rounds if coarse else 0):
             r = fit(model, prepared, st, limits=lim, options=opt.root_shape_fit, candidates=candidates,
                     free_joints=free_root)  # fmt: skip
             if r.converged:
                 st, last = r.state, r
         for _ in range(opt.shape_rounds):
-            r = fit(model, prepared, st, limits=lim, options=opt.shape_fit, candidates=candidates)
+            r = fit(model, prepared, st, limits=lim, options=fine, candidates=candidates)
             if r.converged:
                 st, last = r.state, r
         return st, last, coverage(model, prepared, st, threshold_m=opt.coverage_threshold_m)
 
     assert best is not None
-    state, res, cov = shape_and_pose(best.state)
-    attempts = [("rough fit", cov.unexplained_fraction)]
+    # Hypotheses scored by the data→model side (mean point→model distance): the model→data energy cannot
+    # tell a body that explains all the points from one that folded its arms onto the torso.
+    state, res, cov = shape_and_pose(best.state, opt.shape_fit, True)
+    attempts = [("two-sided, coarse to fine", cov.mean_distance_m)]
+    if opt.one_sided_shape_fit is not None:
+        s1, r1, c1 = shape_and_pose(best.state, opt.one_sided_shape_fit, False)
+        attempts.append(("one-sided", c1.mean_distance_m))
+        if c1.mean_distance_m < cov.mean_distance_m:
+            state, res, cov = s1, r1, c1
     if cov.unexplained_fraction > opt.max_unexplained_fraction:
-        # Sanity check failed: retry from the prescribed limbs (the rough fit may have folded them), keeping
-        # the root; keep whichever explains the measured points best.
+        # Sanity check failed: retry from the prescribed (A-pose) limbs, keeping the root; keep the better.
         alt_pose = prescribed_pose(model)
         alt_pose[0] = best.state.pose[0]
-        alt = best.state.with_(pose=alt_pose)
-        s2, r2, c2 = shape_and_pose(alt)
-        attempts.append(("prescribed limbs", c2.unexplained_fraction))
-        if c2.unexplained_fraction < cov.unexplained_fraction:
+        s2, r2, c2 = shape_and_pose(best.state.with_(pose=alt_pose), opt.shape_fit, True)
+        attempts.append(("prescribed limbs", c2.mean_distance_m))
+        if c2.mean_distance_m < cov.mean_distance_m:
             state, res, cov = s2, r2, c2
     heading = float(np.arctan2(*_facing(model, state)[::-1]))
     reason = "initialized"
