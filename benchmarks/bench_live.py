@@ -3,6 +3,11 @@ scenario live) → calibrate → init → a take, polling ``GET /api/v1/sessions
 
     .venv/bin/python benchmarks/bench_live.py [--take-s 20] [-- extra kinemesh studio args]
     .venv/bin/python benchmarks/bench_live.py --offline [--take-s 4]
+    .venv/bin/python benchmarks/bench_live.py --replay SESSION [--take-s 2]
+
+``--replay`` plays a processed session's take (``kinemesh simulate`` + ``kinemesh process``) as 256 px, 15 Hz
+previews in real time through the tracker, started from the processed track's first pose, and compares each pushed pose
+with the processed (full-resolution, every frame) track at the same instant.
 
 ``--offline`` runs the tracker in this process on pre-rendered synthetic previews (the tests' fake relay, 4 sensors
 at 10 Hz, 256 px) while an asyncio loop measures how late its 10 ms sleeps wake (the GIL held by the fit thread),
@@ -97,14 +102,91 @@ def offline(take_s: float) -> int:
     return 0
 
 
+def replay(session_dir: Path, take_s: float, locate: bool = False) -> int:
+    import threading
+
+    import numpy as np
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from test_studio_live import FakeRelay
+
+    from app.commands.process import body_model_for_session
+    from app.studio.live import LiveInit, LiveOptions, LiveTracker
+    from kinemesh_core.body_model import forward
+    from kinemesh_core.deformation import DeformationState
+    from kinemesh_core.recording import open_session
+
+    model, name = body_model_for_session(session_dir, None)
+    take = sorted(p.name for p in (session_dir / "results").iterdir())[0]
+    z = np.load(session_dir / "results" / take / "motion.npz")
+    frames: dict[str, list[Any]] = {}
+    t0 = None
+    for fr in open_session(session_dir).frames(take):
+        t = int(fr.t_master_ns)
+        t0 = t if t0 is None else t0
+        if (t - t0) * 1e-9 > take_s:
+            break
+        frames.setdefault(fr.sensor_id, []).append(((t - t0) * 1e-9, np.ascontiguousarray(fr.depth_mm[::2, ::2])))
+    assert t0 is not None
+    frames = {sid: lst[::2] for sid, lst in frames.items()}  # the relay's previews: at most 15 Hz per sensor
+    betas = z["betas"]
+    init = LiveInit(betas, z["fit_poses"][0], z["fit_transl"][0], 0.0, DeformationState.zeros(model.n_vertices))
+    pushed: list[tuple[Any, Any, int]] = []
+
+    class Sink:
+        def start_live(self, *a: Any, **k: Any) -> None: ...
+        def stop_live(self) -> None: ...
+        def push_live(self, p: Any, t: Any, **k: Any) -> None:
+            pushed.append((p, t, k["t_master_ns"]))
+
+    out: dict[str, Any] = {"load_average_start": os.getloadavg()[0], "cpu_count": os.cpu_count(), "take": take}
+    out["locate_at_start"] = locate
+    relay = FakeRelay(frames, (512, 424))
+    live = LiveTracker(
+        relay,
+        Sink(),  # type: ignore[arg-type]
+        to_master=lambda sid, t: t,
+        options=LiveOptions(locate_at_start=locate),
+        initializer=lambda *_: init,
+        model_loader=lambda _: (model, name),
+    )
+    player = threading.Thread(target=relay.play, args=(take_s,), daemon=True)
+    live.start(1, session_dir, take, "init")
+    player.start()
+    player.join()
+    time.sleep(0.2)
+    st = live.status(1)
+    live.stop()
+    ft = z["fit_t_master_ns"]
+    errs = []
+    for p, tr, tn in pushed:
+        k = int(np.argmin(np.abs(ft - (tn - relay.t0_ns + t0))))
+        a = forward(model, betas, p, tr).joints
+        b = forward(model, betas, z["fit_poses"][k], z["fit_transl"][k]).joints
+        errs.append(1000 * float(np.linalg.norm(a - b, axis=1).mean()))
+    keys = ("state", "fits", "fits_per_s", "fit_ms", "latency_ms", "last_rms_mm", "previews_dropped", "lost_fits")
+    out["live"] = {k: st[k] for k in keys}
+    out["previews_published"] = relay.published
+    e = np.asarray(errs)
+    out["mpjpe_vs_processed_mm"] = {"median": round(float(np.median(e)), 1), "p90": round(float(np.percentile(e, 90)), 1),
+                                    "max": round(float(e.max()), 1)}  # fmt: skip
+    out["load_average_end"] = os.getloadavg()[0]
+    print(json.dumps(out))
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--take-s", type=float, default=20.0)
     ap.add_argument("--offline", action="store_true")
+    ap.add_argument("--replay", type=Path, default=None, metavar="SESSION")
+    ap.add_argument("--locate", action="store_true", help="with --replay: place the body as at a take's start")
     ap.add_argument("studio_args", nargs="*")
     a = ap.parse_args()
     if a.offline:
         return offline(a.take_s)
+    if a.replay is not None:
+        return replay(a.replay, a.take_s, a.locate)
     out: dict[str, Any] = {"load_average_start": os.getloadavg()[0], "cpu_count": os.cpu_count()}
     with tempfile.TemporaryDirectory() as tmp, running_studio(Path(tmp) / "data", *a.studio_args) as st:
         c = httpx.Client(base_url=st.url, timeout=30)
