@@ -52,6 +52,13 @@ def test_initialization_finds_the_body_shape_and_heading(model) -> None:  # type
     assert abs(np.angle(np.exp(1j * (res.heading_rad - 0.15)))) < 0.15, f"heading {res.heading_rad:.2f} rad, true 0.15"
     assert mpjpe < 15.0 and v_err < 15.0, f"init MPJPE {mpjpe:.1f} mm, vertex error {v_err:.1f} mm"
     assert (res.deformation.W > 0).mean() > 0.3, "no first deformation estimate"
+    # The sanity check: the chosen hypothesis explains the measured points (data→model side).
+    assert res.coverage is not None and not res.poor, res.reason
+    assert res.coverage.unexplained_fraction < 0.01, (
+        f"{res.coverage.unexplained_fraction:.3f} of the points unexplained"
+    )
+    assert len(res.attempts) >= 2, res.attempts
+    assert res.coverage.mean_distance_m == pytest.approx(min(d for _, d in res.attempts)), res.attempts
 
 
 def test_too_few_points_is_a_typed_failure() -> None:
