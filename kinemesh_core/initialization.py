@@ -394,7 +394,7 @@ def initialize(
         attempts.append(("prescribed limbs", c2.mean_distance_m))
         if c2.mean_distance_m < cov.mean_distance_m:
             state, res, cov = s2, r2, c2
-    heading = float(np.arctan2(*_facing(model, state)[::-1]))
+    heading = float(np.arctan2(*_facing(model, best.state)[::-1]))  # the rough fit's heading (start-of-take hypotheses)
     reason = "initialized"
     if cov.unexplained_fraction > opt.max_unexplained_fraction:
         reason = (
