@@ -409,6 +409,36 @@ async function reviewTake(take) {
   if (frame.getAttribute("src") !== r.embed_url) frame.setAttribute("src", r.embed_url);
 }
 
+// The initialization's fitted body: shown, then accepted into the athlete's profile or redone.
+async function renderInitBody(d) {
+  const box = $("#init-body");
+  const init = latestCapture(d, "init");
+  if (!init || init.state !== "transferred" || !d.calibration || d.calibration.verdict === "failed") { box.replaceChildren(); return; }
+  const b = await api("GET", `/api/v1/sessions/${state.sessionId}/body`).catch((e) => ({ state: "unavailable", reason: e.message }));
+  if (b.state === "fitting") { box.replaceChildren("Fitting the athlete's body …"); return; }
+  if (b.state !== "ready") { box.replaceChildren(el("span", { class: "verdict failed" }, `The body could not be fitted: ${b.reason || b.state}. Capture the initialization again.`)); return; }
+  const athlete = d.session.athlete_id;
+  box.replaceChildren(
+    el("span", { class: "verdict good" }, `Body fitted: ${b.height_m.toFixed(2)} m tall, facing ${Math.round(b.heading_deg)}°. `),
+    el("button", { class: "secondary", onclick: viewInitBody }, "Show in 3D"), " ",
+    athlete ? el("button", { class: "operator-only", onclick: acceptInitBody }, "Accept shape for the athlete") : "", " ",
+    el("button", { class: "secondary operator-only", onclick: () => startCapture("init", 2) }, "Redo"));
+}
+
+async function viewInitBody() {
+  if (!(await guarded(() => api("POST", `/api/v1/sessions/${state.sessionId}/body/view`)))) return;
+  const v = await guarded(() => api("GET", "/api/v1/viewer"));
+  if (!v) return;
+  $("#viewer-box").hidden = false;
+  $("#viewer-status").textContent = "the fitted body in the pose the athlete held";
+  const frame = $("#viewer-frame");
+  if (frame.getAttribute("src") !== v.embed_url) frame.setAttribute("src", v.embed_url);
+}
+
+async function acceptInitBody() {
+  if (await guarded(() => api("POST", `/api/v1/sessions/${state.sessionId}/body/accept`))) showMessage("Shape kept in the athlete's profile.");
+}
+
 async function refreshSession() {
   const d = await api("GET", `/api/v1/sessions/${state.sessionId}`).catch((e) => { showMessage(e.message, true); return null; });
   if (!d) return;
@@ -418,6 +448,7 @@ async function refreshSession() {
   $("#btn-calibrate").disabled = !(calCap && (calCap.state === "transferred" || calCap.state === "transfer_incomplete"))
     || !!(calJob && (calJob.state === "running" || calJob.state === "queued"));
   $("#init-status").textContent = captureText(latestCapture(d, "init"));
+  renderInitBody(d);
   renderCheck(d);
   renderCalibration(d.calibration);
   renderTakes(d);

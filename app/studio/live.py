@@ -324,6 +324,22 @@ class LiveTracker:
             return "fitting"
         return "failed" if f.exception() is not None else "ready"
 
+    def body_result(self, session_dir: Path) -> tuple[str, LiveInit | None, str]:
+        """(state, the fitted body when ready, the failure reason when failed) of the session's latest
+        static initialization — what the initialization wizard shows."""
+        d = str(Path(session_dir).resolve())
+        with self._lock:
+            futs = [f for k, f in self._inits.items() if k[0] == d]
+        if not futs:
+            return "none", None, ""
+        f = futs[-1]
+        if not f.done():
+            return "fitting", None, ""
+        exc = f.exception()
+        if exc is not None:
+            return "failed", None, str(exc) or type(exc).__name__
+        return "ready", f.result(), ""
+
     def status(self, session_id: int | None = None, session_dir: Path | None = None) -> dict[str, Any]:
         """``{state, reason, take, fits, fits_per_s, last_rms_mm, latency_ms, dropped, ...}`` for the session
         being tracked; ``{"state": "idle"}`` for any other session. With ``session_dir``, ``body`` says whether

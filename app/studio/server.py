@@ -52,7 +52,7 @@ def create_app(
     from app.master.capture import CaptureController
     from app.master.rig import RigConfig
     from app.master.sensors import SensorManager
-    from app.studio import routes_auth, routes_sensors, routes_sessions
+    from app.studio import routes_auth, routes_body, routes_sensors, routes_sessions
     from app.viewer import _routes as routes_viewer
 
     settings.data_dir.mkdir(parents=True, exist_ok=True)
@@ -153,6 +153,7 @@ def create_app(
     app.include_router(routes_auth.router)
     app.include_router(routes_sensors.router)
     app.include_router(routes_sessions.router)
+    app.include_router(routes_body.router)
     app.include_router(routes_viewer.router)
 
     if STATIC_DIR.is_dir():
