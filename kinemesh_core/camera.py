@@ -73,6 +73,26 @@ class CameraIntrinsics:
         except KeyError as exc:
             raise ValueError(f"camera intrinsics are missing the field {exc.args[0]!r}") from None
 
+    def subsampled(self, step: int, width: int, height: int) -> CameraIntrinsics:
+        """The camera of an image that keeps every ``step``-th pixel (rows and columns) of this one.
+
+        Pixel (u, v) of the small image is pixel (step·u, step·v) here: the focal lengths and principal
+        point divide by ``step``; the distortion acts on normalised coordinates and stays the same.
+        """
+        if step < 1:
+            raise ValueError(f"step must be >= 1, got {step}")
+        return CameraIntrinsics(
+            width=width,
+            height=height,
+            fx=self.fx / step,
+            fy=self.fy / step,
+            cx=self.cx / step,
+            cy=self.cy / step,
+            distortion=self.distortion,
+            min_depth_m=self.min_depth_m,
+            max_depth_m=self.max_depth_m,
+        )
+
     def _distort(self, xn: Array, yn: Array) -> tuple[Array, Array]:
         k1, k2, p1, p2, k3 = self.distortion
         r2 = xn * xn + yn * yn

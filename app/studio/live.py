@@ -136,20 +136,8 @@ class _Stats:
 
 def scaled_intrinsics(K: Any, width: int, height: int, full_width: int = 0) -> Any:
     """The pinhole of a preview that keeps every ``step``-th pixel of the full frame (centre of pixel 0 at 0)."""
-    from kinemesh_core.camera import CameraIntrinsics
-
     step = max(1, round((full_width or K.width) / width)) if full_width else max(1, -(-K.width // width))
-    return CameraIntrinsics(
-        width=width,
-        height=height,
-        fx=K.fx / step,
-        fy=K.fy / step,
-        cx=K.cx / step,
-        cy=K.cy / step,
-        distortion=K.distortion,  # acts on normalised coordinates: the same for every pixel size
-        min_depth_m=K.min_depth_m,
-        max_depth_m=K.max_depth_m,
-    ), step
+    return K.subsampled(step, width, height), step
 
 
 def _initialize_session(session_dir: str, init_capture: str, model_name: str) -> LiveInit:

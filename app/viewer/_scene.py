@@ -307,7 +307,6 @@ class RawClouds:
 def preview_points(depth_small: NDArray[np.uint16], intrinsics: Any, T_world_camera: Array) -> Array:
     """World points (n, 3) of a depth preview: every ``step``-th pixel of the full frame (the daemon's
     ``downsample_preview``), so the pinhole model is the full one divided by ``step``."""
-    from kinemesh_core.camera import CameraIntrinsics
     from kinemesh_core.observations import DepthProjector, ObservationOptions
 
     d = np.asarray(depth_small)
@@ -315,16 +314,7 @@ def preview_points(depth_small: NDArray[np.uint16], intrinsics: Any, T_world_cam
         raise ValueError(f"depth preview must be (h, w), got {d.shape}")
     K = intrinsics
     step = max(1, round(K.width / d.shape[1]))
-    Ks = CameraIntrinsics(
-        width=d.shape[1],
-        height=d.shape[0],
-        fx=K.fx / step,
-        fy=K.fy / step,
-        cx=K.cx / step,
-        cy=K.cy / step,
-        min_depth_m=K.min_depth_m,
-        max_depth_m=K.max_depth_m,
-    )
+    Ks = K.subsampled(step, d.shape[1], d.shape[0])  # keeps the lens distortion
     opts = ObservationOptions(compute_normals=False, edge_jump_m=0.03 * step)
     return DepthProjector(Ks, T_world_camera, opts)(d).points_world
 
