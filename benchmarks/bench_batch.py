@@ -15,8 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from app.batch import run_batch
-from app.cli import main
+from app.batch import run_batch, run_cli
 from kinemesh_core.simulation import parse_scenario, simulate_session
 
 SCENARIO = {
@@ -41,7 +40,7 @@ def main_(argv: list[str] | None = None) -> int:
     try:
         src = root / "src"
         simulate_session(parse_scenario(SCENARIO), src, workers=1)
-        if main(["calibrate", str(src), "--json"]) != 0:
+        if run_cli(["calibrate", str(src), "--json"])[0] != 0:
             raise SystemExit("calibration of the benchmark session failed")
         sessions = []
         for i in range(args.sessions):
