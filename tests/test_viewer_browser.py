@@ -17,21 +17,11 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
+from _studio_fixtures import CHROMIUM, CHROMIUM_ARGS
 from _viewer_fixtures import fake_clouds, write_calibration, write_take
 
 from kinemesh_core.transforms import quat_wxyz_to_matrix
 
-CHROMIUM = "/usr/bin/chromium"
-FLAGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--enable-unsafe-swiftshader",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
 ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
 
 pytestmark = [
@@ -90,7 +80,7 @@ def test_studio_review_streams_the_take_to_the_embedded_viewer(studio: dict[str,
     ARTIFACTS.mkdir(exist_ok=True)
     received: list[float] = []
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS, headless=True)
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS, headless=True)
         try:
             ctx = browser.new_context(viewport={"width": 1280, "height": 900})
             ctx.add_cookies([{"name": "kinemesh_session", "value": studio["cookie"], "url": studio["base"]}])
