@@ -89,6 +89,18 @@ class SensorLink:
         }
 
 
+async def cancel_all(tasks: list[asyncio.Task[None]]) -> None:
+    """Cancel background tasks, wait until each has finished (whatever it raised) and empty the list."""
+    for t in tasks:
+        t.cancel()
+    for t in tasks:
+        try:
+            await t
+        except (asyncio.CancelledError, Exception):
+            pass
+    tasks.clear()
+
+
 class SensorManager:
     """Links to every daemon of a rig. Use as ``async with SensorManager(rig) as m: ...``."""
 
@@ -138,14 +150,7 @@ class SensorManager:
             self._tasks.append(asyncio.create_task(self._poll_forever(link), name=f"poll-{link.sensor_id}"))
 
     async def close(self) -> None:
-        for t in self._tasks:
-            t.cancel()
-        for t in self._tasks:
-            try:
-                await t
-            except (asyncio.CancelledError, Exception):
-                pass
-        self._tasks.clear()
+        await cancel_all(self._tasks)
         for link in self.links.values():
             if link.sync is not None:
                 await asyncio.to_thread(link.sync.stop)

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.master.rig import DaemonEndpoint
+from app.master.sensors import cancel_all
 from app.protocol import (
     API_PREFIX,
     PROTOCOL_HEADER,
@@ -79,14 +80,7 @@ class PreviewRelay:
             self._tasks.append(asyncio.create_task(self._follow(ep), name=f"preview-{ep.sensor_id}"))
 
     async def close(self) -> None:
-        for t in self._tasks:
-            t.cancel()
-        for t in self._tasks:
-            try:
-                await t
-            except (asyncio.CancelledError, Exception):
-                pass
-        self._tasks.clear()
+        await cancel_all(self._tasks)
 
     def set_settings(self, settings: PreviewSettings) -> None:
         """Change rate/size/channels (the live tracker raises them during a take): the links resubscribe."""
