@@ -105,6 +105,10 @@ def evaluate_take(session: Path, take: str, model: Any, *, surface_frames: int =
             png = marker_rmse_histogram_png(mr, session / "results" / take / "marker_rmse_histogram.png")
             out["marker_histogram_png"] = str(png)
     out.setdefault("marker_rmse_mm_median", float("nan"))
+    # Anatomical joint angles (knee/hip/elbow flexion) against the truth's, RMS in degrees.
+    from kinemesh_core.evaluation import joint_angle_errors
+
+    out["joint_angles_rms_deg"] = joint_angle_errors(model, res.betas, res.poses, t_out, truth.betas, ct.poses, ct.t_s)
     out["output_rate_hz"] = float(res.rate_hz)
     out["frames_fitted"] = int(res.fit_t_master_ns.shape[0])
     out["frames_lost"] = int(np.sum(res.fit_status == "lost"))
