@@ -1,7 +1,7 @@
 """Live rendering of one sensor of a scenario with :mod:`kinemesh_core.simulation` (the studio simulator).
 
 Imported only by the ``sim`` backend when ``--scenario`` is given: it pulls the body model and the open3d
-raycaster, which a real ARM daemon never needs. The scene is the scenario's first take (looped), seen by rig
+raycaster, which a real ARM daemon never needs. The scene is the scenario's first take (the backend plays it forward and backward), seen by rig
 sensor ``index`` with its unit's noise, lens and sub-exposure blur, rendered frame by frame as the daemon's clock
 reaches each exposure.
 """
@@ -38,7 +38,7 @@ def _scale(cam: CameraIntrinsics, s: float) -> CameraIntrinsics:
 
 
 class ScenarioScene:
-    """Renders sensor ``index`` of ``scenario_path`` at scene time ``t`` (seconds, looped over the take)."""
+    """Renders sensor ``index`` of ``scenario_path`` at scene time ``t`` (seconds, clipped to the take)."""
 
     def __init__(self, scenario_path: Path, index: int, *, resolution_scale: float = 1.0, seed: int = 0) -> None:
         from kinemesh_core.simulation.render import FrameRenderer, RenderOptions, StaticScene

@@ -8,7 +8,10 @@ counted as dropped) and the achieved rate is what ``status.fps`` reports: timest
 
 Scenes: ``synthetic`` (:mod:`.synthetic`, NumPy only, always available) or a scenario file rendered with
 :mod:`kinemesh_core.simulation` (imported lazily, only when a scenario is given). Scene time is
-``(t_host − epoch) mod loop``, so every daemon of one host sees the same scene at the same instant.
+:func:`ping_pong` of ``t_host − epoch`` (or of the time since a capture began) over the loop: the scenario's take
+plays forward, then backward, then forward again, so the simulated athlete never jumps back to the first pose
+(a live tracker follows a continuous motion; ``kinemesh simulate`` renders the take once, unchanged). Every
+daemon of one host sees the same scene at the same instant.
 """
 
 from __future__ import annotations
@@ -27,6 +30,17 @@ from app.daemon.clock import DaemonClock
 from app.protocol import SensorDescription
 
 log = logging.getLogger(__name__)
+
+
+def ping_pong(t_s: float, loop_s: float) -> float:
+    """Scene time of elapsed time ``t_s`` when a ``loop_s`` scene plays forward, backward, forward, …
+
+    Continuous in ``t_s`` (``|Δscene| <= |Δt|``), in ``[0, loop_s]``; ``t_s < 0`` gives 0.
+    """
+    if loop_s <= 0:
+        raise ValueError(f"loop_s must be > 0, got {loop_s}")
+    u = max(0.0, float(t_s)) % (2.0 * loop_s)
+    return u if u <= loop_s else 2.0 * loop_s - u
 
 
 class SimBackend(SensorBackend):
@@ -85,8 +99,9 @@ class SimBackend(SensorBackend):
 
     def on_capture(self, capture: str | None, start_at_sensor_ns: int | None) -> None:
         """The simulated athlete follows the studio's wizard: off the floor while ``calibration*`` records,
-        in the scenario's init pose for ``init*``, the take's motion from its first frame for anything else;
-        back to the looping take between captures (the live preview). The studio's session prefix
+        in the scenario's init pose for ``init*``, the take's motion from its first frame for anything else
+        (played forward and backward, :func:`ping_pong`); back to the take's motion between captures (the live
+        preview). The studio's session prefix
         (``s12-calibration``) is ignored."""
         if capture is None or start_at_sensor_ns is None:
             self._phase, self._phase_origin_host_ns = "idle", None
@@ -163,11 +178,11 @@ class SimBackend(SensorBackend):
             time.sleep(wait_s)
         self._k = k + 1
         t_host = self.clock.sensor_to_host(t_sensor)
-        t_scene = ((t_host - self.epoch_host_ns) / 1e9) % self._loop_s
+        t_scene = ping_pong((t_host - self.epoch_host_ns) / 1e9, self._loop_s)
         if self.scenario is None:
             depth, ir = self._scene.render(t_scene)
             return RawFrame(t_sensor_ns=t_sensor, depth_mm=depth, ir=ir, sequence=k)
         if self._phase_origin_host_ns is not None:  # a capture: its motion starts with the capture
-            t_scene = max(0.0, (t_host - self._phase_origin_host_ns) / 1e9) % self._loop_s
+            t_scene = ping_pong((t_host - self._phase_origin_host_ns) / 1e9, self._loop_s)
         depth, ir, color = self._scene.render(t_scene, self._phase)
         return RawFrame(t_sensor_ns=t_sensor, depth_mm=depth, ir=ir, color_jpeg=color, sequence=k)
