@@ -3,11 +3,15 @@ scenario live) → calibrate → init → a take, polling ``GET /api/v1/sessions
 
     .venv/bin/python benchmarks/bench_live.py [--take-s 20] [-- extra kinemesh studio args]
     .venv/bin/python benchmarks/bench_live.py --offline [--take-s 4]
-    .venv/bin/python benchmarks/bench_live.py --replay SESSION [--take-s 2]
+    .venv/bin/python benchmarks/bench_live.py --replay SESSION [--take-s 5] [--locate] [--preview-hz 15]
+        [--process-options]
 
-``--replay`` plays a processed session's take (``kinemesh simulate`` + ``kinemesh process``) as 256 px, 15 Hz
-previews in real time through the tracker, started from the processed track's first pose, and compares each pushed pose
-with the processed (full-resolution, every frame) track at the same instant.
+``--replay`` plays a processed session's take (``kinemesh simulate`` + ``kinemesh process``) as 256 px previews
+(every 2nd pixel; ``--preview-hz`` per sensor, 15 by default, the protocol's most) in real time through the
+tracker, started from the processed track's first pose (``--locate``: placed on the first previews as at a take's
+start), and compares each pushed pose with the processed (full-resolution, every frame) track and with the
+simulator's truth at the same instant (MPJPE over the pushed fits). ``--process-options`` uses the tracker options
+of ``kinemesh process`` (``TrackingOptions()``) instead of the live ones, for comparison.
 
 ``--offline`` runs the tracker in this process on pre-rendered synthetic previews (the tests' fake relay, 4 sensors
 at 10 Hz, 256 px) while an asyncio loop measures how late its 10 ms sleeps wake (the GIL held by the fit thread),
@@ -102,7 +106,9 @@ def offline(take_s: float) -> int:
     return 0
 
 
-def replay(session_dir: Path, take_s: float, locate: bool = False) -> int:
+def replay(
+    session_dir: Path, take_s: float, locate: bool = False, preview_hz: float = 15.0, process_options: bool = False
+) -> int:
     import threading
 
     import numpy as np
@@ -128,7 +134,8 @@ def replay(session_dir: Path, take_s: float, locate: bool = False) -> int:
             break
         frames.setdefault(fr.sensor_id, []).append(((t - t0) * 1e-9, np.ascontiguousarray(fr.depth_mm[::2, ::2])))
     assert t0 is not None
-    frames = {sid: lst[::2] for sid, lst in frames.items()}  # the relay's previews: at most 15 Hz per sensor
+    step = max(1, round(30.0 / preview_hz))
+    frames = {sid: lst[::step] for sid, lst in frames.items()}  # the relay's previews, ``preview_hz`` per sensor
     betas = z["betas"]
     init = LiveInit(betas, z["fit_poses"][0], z["fit_transl"][0], 0.0, DeformationState.zeros(model.n_vertices))
     pushed: list[tuple[Any, Any, int]] = []
@@ -141,12 +148,16 @@ def replay(session_dir: Path, take_s: float, locate: bool = False) -> int:
 
     out: dict[str, Any] = {"load_average_start": os.getloadavg()[0], "cpu_count": os.cpu_count(), "take": take}
     out["locate_at_start"] = locate
+    out["preview_hz"] = 30.0 / step
+    out["tracking_options"] = "process" if process_options else "live"
     relay = FakeRelay(frames, (512, 424))
+    from kinemesh_core.tracking import TrackingOptions
+
     live = LiveTracker(
         relay,
         Sink(),  # type: ignore[arg-type]
         to_master=lambda sid, t: t,
-        options=LiveOptions(locate_at_start=locate),
+        options=LiveOptions(locate_at_start=locate, tracking=TrackingOptions() if process_options else None),
         initializer=lambda *_: init,
         model_loader=lambda _: (model, name),
     )
@@ -158,18 +169,50 @@ def replay(session_dir: Path, take_s: float, locate: bool = False) -> int:
     st = live.status(1)
     live.stop()
     ft = z["fit_t_master_ns"]
-    errs = []
+    errs, errs_truth, errs_proc_truth = [], [], []
+    truth = None
+    if (session_dir / "truth").is_dir():
+        from kinemesh_core.simulation.truth import read_truth
+
+        tr_all = read_truth(session_dir)
+        ct = tr_all.capture(take)
+        truth = (tr_all, ct)
+
+    def true_joints(t_ns: int) -> Any:
+        assert truth is not None
+        ts = float(truth[0].master_ns_to_s(t_ns))
+        ct = truth[1]
+        k = int(np.clip(np.searchsorted(ct.t_s, ts), 1, ct.t_s.size - 1))
+        w = (ts - ct.t_s[k - 1]) / (ct.t_s[k] - ct.t_s[k - 1])
+        return (1 - w) * ct.joints[k - 1] + w * ct.joints[k]
+
     for p, tr, tn in pushed:
-        k = int(np.argmin(np.abs(ft - (tn - relay.t0_ns + t0))))
+        t_rec = tn - relay.t0_ns + t0  # the pushed fit's time on the recording's master clock
+        k = int(np.argmin(np.abs(ft - t_rec)))
         a = forward(model, betas, p, tr).joints
         b = forward(model, betas, z["fit_poses"][k], z["fit_transl"][k]).joints
         errs.append(1000 * float(np.linalg.norm(a - b, axis=1).mean()))
-    keys = ("state", "fits", "fits_per_s", "fit_ms", "latency_ms", "last_rms_mm", "previews_dropped", "lost_fits")
+        if truth is not None:
+            tj = true_joints(t_rec)
+            errs_truth.append(1000 * float(np.linalg.norm(a - tj, axis=1).mean()))
+            errs_proc_truth.append(1000 * float(np.linalg.norm(b - true_joints(int(ft[k])), axis=1).mean()))
+    keys = ("state", "fits", "fits_per_s", "fit_ms", "latency_ms", "last_rms_mm", "previews_dropped", "late_skipped",
+            "lost_fits", "fits_by_sensor")  # fmt: skip
     out["live"] = {k: st[k] for k in keys}
     out["previews_published"] = relay.published
-    e = np.asarray(errs)
-    out["mpjpe_vs_processed_mm"] = {"median": round(float(np.median(e)), 1), "p90": round(float(np.percentile(e, 90)), 1),
-                                    "max": round(float(e.max()), 1)}  # fmt: skip
+    content_s = max(lst[-1][0] for lst in frames.values())
+    out["content_s"] = round(content_s, 2)
+    out["fits_per_s_take"] = round(st["fits"] / max(content_s, 1e-3), 1)  # the take's recorded frames may end early
+
+    def summary(x: list[float]) -> dict[str, float]:
+        e = np.asarray(x)
+        return {"median": round(float(np.median(e)), 1), "p90": round(float(np.percentile(e, 90)), 1),
+                "max": round(float(e.max()), 1)}  # fmt: skip
+
+    out["mpjpe_vs_processed_mm"] = summary(errs)
+    if errs_truth:
+        out["mpjpe_vs_truth_mm"] = summary(errs_truth)
+        out["processed_vs_truth_mm"] = summary(errs_proc_truth)
     out["load_average_end"] = os.getloadavg()[0]
     print(json.dumps(out))
     return 0
@@ -181,12 +224,14 @@ def main() -> int:
     ap.add_argument("--offline", action="store_true")
     ap.add_argument("--replay", type=Path, default=None, metavar="SESSION")
     ap.add_argument("--locate", action="store_true", help="with --replay: place the body as at a take's start")
+    ap.add_argument("--preview-hz", type=float, default=15.0, help="with --replay: previews per second per sensor")
+    ap.add_argument("--process-options", action="store_true", help="with --replay: kinemesh process's tracker options")
     ap.add_argument("studio_args", nargs="*")
     a = ap.parse_args()
     if a.offline:
         return offline(a.take_s)
     if a.replay is not None:
-        return replay(a.replay, a.take_s, a.locate)
+        return replay(a.replay, a.take_s, a.locate, a.preview_hz, a.process_options)
     out: dict[str, Any] = {"load_average_start": os.getloadavg()[0], "cpu_count": os.cpu_count()}
     with tempfile.TemporaryDirectory() as tmp, running_studio(Path(tmp) / "data", *a.studio_args) as st:
         c = httpx.Client(base_url=st.url, timeout=30)

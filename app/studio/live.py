@@ -80,7 +80,8 @@ class LiveOptions:
 
     ``preview_rate_hz``/``preview_max_width`` are what the relay asks the daemons for during a take (the
     protocol allows ≤ 15 Hz, ≤ 640 px). ``locate_at_start`` places the initialized body on the first previews
-    (postures × headings, as ``kinemesh process`` does) instead of starting from the init pose.
+    (postures × headings, as ``kinemesh process`` does) instead of starting from the init pose. ``tracking``
+    replaces the tracker's options (default :func:`live_tracking_options`, made for preview rates).
     """
 
     preview_rate_hz: float = 15.0
@@ -95,6 +96,7 @@ class LiveOptions:
     catch_up_s: float = 0.4
     catch_up_passes: int = 3
     stats_window_s: float = 3.0
+    tracking: Any = None  # kinemesh_core.tracking.TrackingOptions; None: live_tracking_options()
 
     def __post_init__(self) -> None:
         if not 0 < self.preview_rate_hz <= 15 or not 16 <= self.preview_max_width <= 640:
@@ -132,12 +134,38 @@ class _Stats:
     fit_times: list[float] = field(default_factory=list)  # monotonic end times of recent fits
     latencies_s: list[float] = field(default_factory=list)  # preview receipt → push, recent fits
     fit_s: list[float] = field(default_factory=list)
+    by_sensor: dict[str, int] = field(default_factory=dict)  # fits per sensor
+    ages_s: list[float] = field(default_factory=list)  # receipt (master wall clock) − mapped exposure time
+
+
+def live_tracking_options(**changes: Any) -> Any:
+    """The tracker's options for previews (a :class:`~kinemesh_core.tracking.TrackingOptions`).
+
+    ``kinemesh process`` integrates every frame (4 sensors × 30 Hz: a fit every ~8 ms); the live track gets
+    ~20-40 previews a second, so the body moves 3-5 times farther between two fits, each from one sensor. The
+    constant-velocity prediction is damped more (``velocity_damping`` 0.5 instead of 0.9): a limb that one
+    sensor barely sees gets a wrong velocity from its fit, and the next predictions — which the next fits are
+    pulled toward — carry it on, flinging the limb away (measured in ``benchmarks/README.md``, live section).
+    ``changes`` replace fields of the result.
+    """
+    from kinemesh_core.tracking import TrackingOptions
+
+    return replace(TrackingOptions(), **{"velocity_damping": 0.5, **changes})
 
 
 def scaled_intrinsics(K: Any, width: int, height: int, full_width: int = 0) -> Any:
     """The pinhole of a preview that keeps every ``step``-th pixel of the full frame (centre of pixel 0 at 0)."""
     step = max(1, round((full_width or K.width) / width)) if full_width else max(1, -(-K.width // width))
     return K.subsampled(step, width, height), step
+
+
+def next_sensor(pending: dict[str, tuple[int, Any]], turn: dict[str, int]) -> str:
+    """The sensor whose preview the live tracker fits next: of ``pending`` (sensor → (master time, preview),
+    each newer than the track), the sensor fitted longest ago (``turn``: sensor → the fit count at its last
+    fit; missing = never), the oldest preview on a tie."""
+    if not pending:
+        raise ValueError("next_sensor: no pending preview")
+    return min(pending, key=lambda k: (turn.get(k, 0), pending[k][0]))
 
 
 def _initialize_session(session_dir: str, init_capture: str, model_name: str) -> LiveInit:
@@ -356,6 +384,8 @@ class LiveTracker:
                 "previews_dropped": st.dropped,
                 "late_skipped": st.late,
                 "lost_fits": st.lost,
+                "fits_by_sensor": dict(st.by_sensor),
+                "preview_age_ms": round(1000 * float(np.median(st.ages_s)), 1) if st.ages_s else None,
                 "init_wait_s": self._init_wait_s,
                 **extra,
             }
@@ -524,7 +554,7 @@ class LiveTracker:
     def _track(self, d: Path, init_capture: str, cams: dict[str, Any], key: Any, stop: threading.Event) -> None:
         from kinemesh_core.deformation import mesh_neighbours, smooth_offsets
         from kinemesh_core.fitting import BodyState
-        from kinemesh_core.tracking import Tracker, TrackingOptions
+        from kinemesh_core.tracking import Tracker
 
         opt = self.options
         model, model_name = self.model_loader(d)
@@ -555,57 +585,65 @@ class LiveTracker:
                 start = located
                 start, first = self._catch_up(model, start, first, cams, seen, projectors, stop)
         t0 = min(int(o.t_master_ns) for o in first.values())
-        topt = replace(
-            TrackingOptions(), update_deformations=opt.update_deformations, deformation_every=opt.deformation_every
-        )
+        topt = opt.tracking if opt.tracking is not None else live_tracking_options()
+        topt = replace(topt, update_deformations=opt.update_deformations, deformation_every=opt.deformation_every)
         tracker = Tracker(model, start, options=topt, deformation=init.deformation, t_start_ns=t0)
         neighbours = mesh_neighbours(model.faces, model.n_vertices)
         if self.viewer is not None:
             self.viewer.start_live(model, init.betas)
         last_mesh = 0.0
         self._set("tracking", "", stop)
+        # The newest not yet fitted preview of every sensor. Each fit takes the one of the sensor fitted longest
+        # ago (the oldest preview on a tie) among those newer than the track, then looks again: the sensors take
+        # turns, so no sensor's view carries the track (each sees other limbs; oldest- or newest-first alone
+        # lets the sensors' phases pick the same sensor again and again), and a preview replaced meanwhile is
+        # dropped for its replacement, never queued.
+        pending: dict[str, tuple[int, Any]] = {}
+        turn: dict[str, int] = dict.fromkeys(cams, 0)  # the fit count when each sensor was last fitted
         while not stop.is_set():
-            batch = self._newest(cams, seen)
-            if not batch:
+            for t, sid, img in self._newest(cams, seen):
+                if sid in pending:
+                    with self._lock:
+                        self._stats.dropped += 1  # replaced before the tracker got to it
+                pending[sid] = (t, img)
+            for sid in [k for k, (t, _) in pending.items() if tracker._t is not None and t <= tracker._t]:
+                del pending[sid]
+                with self._lock:
+                    self._stats.late += 1
+            if not pending:
                 stop.wait(opt.poll_interval_s)
                 continue
-            for t, sid, img in batch:
-                if stop.is_set():
-                    return
-                # A newer preview of this sensor came in while the tracker fitted the others: this one is stale.
-                cur = self.source.get(sid, "depth")
-                if cur is not None and cur is not img:
-                    with self._lock:
-                        self._stats.dropped += 1
-                    continue
-                if tracker._t is not None and t <= tracker._t:
-                    with self._lock:
-                        self._stats.late += 1
-                    continue
-                obs = self._observation(sid, img, t, projectors, cams)
-                t1 = time.perf_counter()
-                fr = tracker.integrate(obs)
-                dt = time.perf_counter() - t1
-                offsets = None
-                now = time.monotonic()
-                if now - last_mesh >= opt.mesh_every_s:
-                    last_mesh = now
-                    offsets = smooth_offsets(tracker.deformation, neighbours)
-                if self.viewer is not None and fr.status != "lost":
-                    self.viewer.push_live(fr.state.pose, fr.state.transl, offsets=offsets, t_master_ns=fr.t_master_ns)
-                done = time.monotonic()
-                with self._lock:
-                    st = self._stats
-                    st.fits += 1
-                    st.lost += fr.status == "lost"
-                    st.last_status = fr.status
-                    st.last_rms_mm = float(fr.rms_residual_m * 1000.0)
-                    st.fit_times = [x for x in st.fit_times if done - x <= opt.stats_window_s] + [done]
-                    st.latencies_s = [*st.latencies_s[-99:], done - float(img.received_mono)]
-                    st.fit_s = [*st.fit_s[-99:], dt]
-                    if not stop.is_set():  # after stop() the state stays idle
-                        self._state = "lost" if tracker.lost else "tracking"
-                        self._reason = "the body was lost; looking for it again" if tracker.lost else ""
+            sid = next_sensor(pending, turn)
+            t, img = pending.pop(sid)
+            turn[sid] = self._stats.fits + 1
+            obs = self._observation(sid, img, t, projectors, cams)
+            t1 = time.perf_counter()
+            fr = tracker.integrate(obs)
+            dt = time.perf_counter() - t1
+            offsets = None
+            now = time.monotonic()
+            if now - last_mesh >= opt.mesh_every_s:
+                last_mesh = now
+                offsets = smooth_offsets(tracker.deformation, neighbours)
+            if self.viewer is not None and fr.status != "lost":
+                self.viewer.push_live(fr.state.pose, fr.state.transl, offsets=offsets, t_master_ns=fr.t_master_ns)
+            done = time.monotonic()
+            with self._lock:
+                st = self._stats
+                st.fits += 1
+                st.lost += fr.status == "lost"
+                st.last_status = fr.status
+                st.last_rms_mm = float(fr.rms_residual_m * 1000.0)
+                st.by_sensor[sid] = st.by_sensor.get(sid, 0) + 1
+                st.fit_times = [x for x in st.fit_times if done - x <= opt.stats_window_s] + [done]
+                st.latencies_s = [*st.latencies_s[-99:], done - float(img.received_mono)]
+                rec_ns = int(getattr(img, "received_ns", 0))
+                if rec_ns:
+                    st.ages_s = [*st.ages_s[-99:], (rec_ns - t) * 1e-9]
+                st.fit_s = [*st.fit_s[-99:], dt]
+                if not stop.is_set():  # after stop() the state stays idle
+                    self._state = "lost" if tracker.lost else "tracking"
+                    self._reason = "the body was lost; looking for it again" if tracker.lost else ""
 
 
 class _Stopped(Exception):

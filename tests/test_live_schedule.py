@@ -1,0 +1,63 @@
+"""Which preview the live tracker fits next, and the tracker options it uses for previews."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from app.studio.live import LiveOptions, live_tracking_options, next_sensor
+
+
+def _simulate(phases_ms: dict[str, float], period_ms: float, fit_ms: float, n_fits: int) -> dict[str, int]:
+    """Fit ``n_fits`` previews of sensors publishing every ``period_ms`` at ``phases_ms``, one fit taking
+    ``fit_ms``: each fit picks ``next_sensor`` of the newest unfitted preview of each sensor newer than the track."""
+    now, t_track = 0.0, -1.0
+    fitted: dict[str, float] = {}
+    turn: dict[str, int] = {}
+    counts = dict.fromkeys(phases_ms, 0)
+    for i in range(n_fits):
+        pending: dict[str, tuple[int, Any]] = {}
+        for sid, ph in phases_ms.items():
+            k = (now - ph) // period_ms
+            t = ph + k * period_ms  # the newest preview of this sensor at ``now``
+            if k >= 0 and t > t_track and fitted.get(sid) != t:
+                pending[sid] = (round(t * 1e6), None)
+        if not pending:
+            now += 1.0
+            continue
+        sid = next_sensor(pending, turn)
+        t_track = pending[sid][0] / 1e6
+        fitted[sid] = t_track
+        turn[sid] = i + 1
+        counts[sid] += 1
+        now += fit_ms
+    return counts
+
+
+@pytest.mark.parametrize("fit_ms", [20.0, 33.0, 45.0, 70.0])
+def test_sensors_take_turns(fit_ms: float) -> None:
+    # 4 sensors at 15 Hz with fixed phases: picking the oldest (or the newest) preview alone lets the phases
+    # choose the same sensors again and again when a fit is slower than the preview interval.
+    counts = _simulate({"a": 0.0, "b": 5.0, "c": 31.0, "d": 50.0}, 1000 / 15, fit_ms, 200)
+    lo, hi = min(counts.values()), max(counts.values())
+    assert lo >= 0.2 * 200 / 4 and hi <= 1.6 * 200 / 4, f"fits per sensor at {fit_ms} ms a fit: {counts}"
+
+
+def test_next_sensor_prefers_the_longest_waiting_then_the_oldest() -> None:
+    pending = {"a": (300, None), "b": (100, None), "c": (200, None)}
+    assert next_sensor(pending, {"a": 1, "b": 5, "c": 3}) == "a"
+    assert next_sensor(pending, {}) == "b", "never fitted sensors tie: the oldest preview first"
+    with pytest.raises(ValueError, match="no pending"):
+        next_sensor({}, {})
+
+
+def test_live_tracking_options_damp_the_prediction_more() -> None:
+    from kinemesh_core.tracking import TrackingOptions
+
+    base, live = TrackingOptions(), live_tracking_options()
+    assert live.velocity_damping <= 0.6 < base.velocity_damping, (live.velocity_damping, base.velocity_damping)
+    assert live.fit == base.fit, "the per-fit options stay those of kinemesh process (the fit cost too)"
+    assert live_tracking_options(lost_after=9).lost_after == 9
+    assert live_tracking_options(velocity_damping=0.7).velocity_damping == 0.7
+    assert LiveOptions().tracking is None and LiveOptions(tracking=base).tracking is base
