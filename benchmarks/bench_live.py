@@ -310,6 +310,10 @@ def main() -> int:
             "previews_offered": last.get("previews_offered"),
             "previews_dropped": last.get("previews_dropped"),
             "lost_fits": last.get("lost_fits"),
+            "late_skipped": last.get("late_skipped"),
+            "fits_by_sensor": last.get("fits_by_sensor"),
+            "preview_age_ms": last.get("preview_age_ms"),  # receipt − exposure mapped to master time (clock check)
+            "series": [(s["t_s"], s["state"], s.get("fits"), s.get("lost_fits")) for s in samples[::4]],
         }
         out["api_ms_during_take_median"] = round(statistics.median(api_during), 1)
         out["api_ms_during_take_max"] = round(max(api_during), 1)

@@ -61,3 +61,27 @@ def test_live_tracking_options_damp_the_prediction_more() -> None:
     assert live_tracking_options(lost_after=9).lost_after == 9
     assert live_tracking_options(velocity_damping=0.7).velocity_damping == 0.7
     assert LiveOptions().tracking is None and LiveOptions(tracking=base).tracking is base
+
+
+def test_clock_for_maps_sensor_time_with_the_managers_estimate() -> None:
+    from types import SimpleNamespace
+
+    from app.master.clock_sync import ClockSyncEstimator
+    from app.studio.live import clock_for
+    from kinemesh_core.clock import ClockExchange
+
+    est = ClockSyncEstimator()
+    offset, delay = 7_000_000, 200_000  # the sensor clock is 7 ms ahead; 0.2 ms each way
+    m0 = 1_800_000_000_000_000_000
+    for k in range(60):  # 3 s of exchanges every 50 ms
+        t1 = m0 + k * 50_000_000
+        t2 = t1 + delay + offset
+        est.add(ClockExchange(t1, t2, t2 + 10_000, t2 + 10_000 - offset + delay))
+    manager = SimpleNamespace(links={"k1": SimpleNamespace(estimator=est)})
+    to_master = clock_for(manager)
+    t_sensor = m0 + 2_000_000_000 + offset
+    got = to_master("k1", t_sensor)
+    assert got is not None, "an estimate exists: the preview must be timed with it, not by its receipt"
+    assert abs(got - (t_sensor - offset)) < 100_000, f"master time off by {(got - t_sensor + offset) / 1e6:.3f} ms"
+    assert to_master("k9", t_sensor) is None, "an unknown sensor has no estimate"
+    assert clock_for(SimpleNamespace(links={"k1": SimpleNamespace(estimator=ClockSyncEstimator())}))("k1", 5) is None

@@ -135,6 +135,8 @@ class _Stats:
     latencies_s: list[float] = field(default_factory=list)  # preview receipt → push, recent fits
     fit_s: list[float] = field(default_factory=list)
     by_sensor: dict[str, int] = field(default_factory=dict)  # fits per sensor
+    clock_timed: int = 0  # previews timed with the sensor manager's clock estimate
+    receipt_timed: int = 0  # previews timed by their receipt (no estimate yet)
     ages_s: list[float] = field(default_factory=list)  # receipt (master wall clock) − mapped exposure time
 
 
@@ -255,6 +257,7 @@ class LiveTracker:
         self._pool: ProcessPoolExecutor | None = None
         self._saved_settings: Any = None
         self._started_mono = 0.0
+        self._clock_warned: set[str] = set()
 
     # ------------------------------------------------------------------ control
     def start(self, session_id: int, session_dir: Path, take: str, init_capture: str | None) -> dict[str, Any]:
@@ -385,6 +388,8 @@ class LiveTracker:
                 "late_skipped": st.late,
                 "lost_fits": st.lost,
                 "fits_by_sensor": dict(st.by_sensor),
+                "previews_timed_by_clock": st.clock_timed,
+                "previews_timed_by_receipt": st.receipt_timed,
                 "preview_age_ms": round(1000 * float(np.median(st.ages_s)), 1) if st.ages_s else None,
                 "init_wait_s": self._init_wait_s,
                 **extra,
@@ -479,8 +484,15 @@ class LiveTracker:
         if self.to_master is not None and int(getattr(img, "t_sensor_ns", 0)) > 0:
             try:
                 t = self.to_master(sid, int(img.t_sensor_ns))
-            except Exception as exc:
-                log.debug("clock estimate of %s: %s", sid, exc)
+            except Exception as exc:  # never silently: the receipt time is a poor time base
+                if sid not in self._clock_warned:
+                    self._clock_warned.add(sid)
+                    log.warning("live tracking: no clock estimate for %s (%s); using receipt times", sid, exc)
+        with self._lock:
+            if t is None:
+                self._stats.receipt_timed += 1
+            else:
+                self._stats.clock_timed += 1
         if t is None:
             t = int(getattr(img, "received_ns", 0)) or time.time_ns()
         return int(t)
@@ -655,7 +667,9 @@ def clock_for(manager: Any) -> Callable[[str, int], int | None]:
 
     def to_master(sensor_id: str, t_sensor_ns: int) -> int | None:
         link = manager.links.get(sensor_id)
-        model = None if link is None else link.estimator.model()
+        # ``ClockSyncEstimator.model`` is a property (calling it raised, and every preview fell back to its
+        # receipt time: network and event-loop jitter of tens of ms in the tracker's time base).
+        model = None if link is None else link.estimator.model
         return None if model is None else int(model.to_master(int(t_sensor_ns)))
 
     return to_master
