@@ -226,6 +226,7 @@ def main() -> int:
     ap.add_argument("--locate", action="store_true", help="with --replay: place the body as at a take's start")
     ap.add_argument("--preview-hz", type=float, default=15.0, help="with --replay: previews per second per sensor")
     ap.add_argument("--process-options", action="store_true", help="with --replay: kinemesh process's tracker options")
+    ap.add_argument("--keep", type=Path, default=None, metavar="DIR", help="studio flow: keep the data dir here")
     ap.add_argument("studio_args", nargs="*")
     a = ap.parse_args()
     if a.offline:
@@ -233,7 +234,7 @@ def main() -> int:
     if a.replay is not None:
         return replay(a.replay, a.take_s, a.locate, a.preview_hz, a.process_options)
     out: dict[str, Any] = {"load_average_start": os.getloadavg()[0], "cpu_count": os.cpu_count()}
-    with tempfile.TemporaryDirectory() as tmp, running_studio(Path(tmp) / "data", *a.studio_args) as st:
+    with tempfile.TemporaryDirectory() as tmp, running_studio(a.keep or Path(tmp) / "data", *a.studio_args) as st:
         c = httpx.Client(base_url=st.url, timeout=30)
         r = c.post(
             "/api/v1/auth/setup", json={"setup_token": st.setup_token, "username": "bench", "password": PASSWORD}
@@ -312,6 +313,9 @@ def main() -> int:
             "lost_fits": last.get("lost_fits"),
             "late_skipped": last.get("late_skipped"),
             "fits_by_sensor": last.get("fits_by_sensor"),
+            "fit_statuses": last.get("fit_statuses"),
+            "last_fits": [s.get("last_fit") for s in samples[::4] if s.get("last_fit")],
+            "timed_by_clock_receipt": (last.get("previews_timed_by_clock"), last.get("previews_timed_by_receipt")),
             "preview_age_ms": last.get("preview_age_ms"),  # receipt − exposure mapped to master time (clock check)
             "series": [(s["t_s"], s["state"], s.get("fits"), s.get("lost_fits")) for s in samples[::4]],
         }

@@ -58,6 +58,9 @@ def test_live_tracking_options_damp_the_prediction_more() -> None:
     base, live = TrackingOptions(), live_tracking_options()
     assert live.velocity_damping <= 0.6 < base.velocity_damping, (live.velocity_damping, base.velocity_damping)
     assert live.fit == base.fit, "the per-fit options stay those of kinemesh process (the fit cost too)"
+    n_live = len(live.reinit_headings) * len(live.reinit_postures)
+    n_base = len(base.reinit_headings) * len(base.reinit_postures)
+    assert n_live <= 2 < n_base, f"a lost live track tries {n_live} hypotheses (offline: {n_base})"
     assert live_tracking_options(lost_after=9).lost_after == 9
     assert live_tracking_options(velocity_damping=0.7).velocity_damping == 0.7
     assert LiveOptions().tracking is None and LiveOptions(tracking=base).tracking is base

@@ -85,3 +85,25 @@ def test_sim_backend_scene_time_is_continuous_across_the_loop(capture: str | Non
     assert (s > 0.12).any() and (s < 0.03).any(), f"the read spans the loop: scene times {s.round(3)}"
     # Each read is one 1/60 s slot (a slow machine may skip slots: allow 3); the modulo loop jumped 0.15 s.
     assert steps.max() < 3.5 / 60.0, f"consecutive scene times differ by < 3 frame periods, got {steps.max():.3f} s"
+
+
+def test_sim_nice_from_env_and_the_child_setup(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    from app.studio.launcher import SIM_NICE_ENV, SimulatedRig, sim_nice_from_env
+
+    monkeypatch.delenv(SIM_NICE_ENV, raising=False)
+    assert sim_nice_from_env() == 0
+    monkeypatch.setenv(SIM_NICE_ENV, "10")
+    assert sim_nice_from_env() == 10
+    for bad in ("x", "25", "-1"):
+        monkeypatch.setenv(SIM_NICE_ENV, bad)
+        with pytest.raises(ValueError, match=SIM_NICE_ENV):
+            sim_nice_from_env()
+    rig = SimulatedRig(1, tmp_path, nice=7)
+    before = int(subprocess.run([sys.executable, "-c", "import os; print(os.nice(0))"], capture_output=True,
+                                text=True, check=True).stdout)  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", "import os; print(os.nice(0))"], capture_output=True, text=True,
+                         check=True, preexec_fn=rig._child_setup).stdout  # fmt: skip
+    assert int(out) == min(19, before + 7), f"the simulated sensor runs at niceness +7: {before} -> {out.strip()}"

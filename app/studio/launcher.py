@@ -38,6 +38,24 @@ DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "configs" / "scenarios"
 # at a third of its frame rate, 10 fps. See docs/studio.md.
 SIM_FPS = 10.0
 SIM_RESOLUTION_SCALE = 1.0
+# Niceness of the simulated sensors (``KINEMESH_SIM_NICE``, 0-19): on a real rig each daemon runs on its own
+# board; on one small machine a positive value lets the studio (and its live tracker) go first, and the
+# simulated sensors drop the frames they cannot render in time (counted, never re-stamped).
+SIM_NICE_ENV = "KINEMESH_SIM_NICE"
+
+
+def sim_nice_from_env() -> int:
+    """``KINEMESH_SIM_NICE`` as an int in [0, 19] (0 when unset)."""
+    raw = os.environ.get(SIM_NICE_ENV, "").strip()
+    if not raw:
+        return 0
+    try:
+        n = int(raw)
+    except ValueError:
+        raise ValueError(f"{SIM_NICE_ENV} must be an integer in [0, 19], got {raw!r}") from None
+    if not 0 <= n <= 19:
+        raise ValueError(f"{SIM_NICE_ENV} must be an integer in [0, 19], got {n}")
+    return n
 
 
 def _scenario_marker_grid(scenario: Path, sim: int) -> dict[str, Any]:
@@ -74,6 +92,7 @@ class SimulatedRig:
     scenario: Path | None = None
     fps: float = 30.0
     resolution_scale: float = 1.0
+    nice: int = 0  # added to the children's niceness (see SIM_NICE_ENV)
     supervise: bool = True
     procs: list[subprocess.Popen[bytes]] = field(default_factory=list)
     endpoints: list[DaemonEndpoint] = field(default_factory=list)
@@ -98,9 +117,14 @@ class SimulatedRig:
                 stdout=logf,
                 stderr=subprocess.STDOUT,
                 env=self._env,
-                preexec_fn=_die_with_parent,  # only prctl: safe between fork and exec
+                preexec_fn=_die_with_parent if not self.nice else self._child_setup,  # prctl (+ nice) only
                 start_new_session=True,
             )
+
+    def _child_setup(self) -> None:
+        """Child-side, between fork and exec: die with the parent, then lower the priority."""
+        _die_with_parent()
+        os.nice(self.nice)
 
     def _write_rig_file(self) -> None:
         data = {
@@ -250,7 +274,12 @@ def run_studio(
                 file=sys.stderr,
                 flush=True,
             )
-            rig_sim = SimulatedRig(sim, data_dir, scenario, fps=sim_fps, resolution_scale=sim_resolution_scale)
+            nice = sim_nice_from_env()
+            if nice:
+                print(f"kinemesh studio: simulated sensors at niceness +{nice} ({SIM_NICE_ENV})", file=sys.stderr)
+            rig_sim = SimulatedRig(
+                sim, data_dir, scenario, fps=sim_fps, resolution_scale=sim_resolution_scale, nice=nice
+            )
             rig = rig_sim.start()
         settings = StudioSettings(data_dir=data_dir, host=host, port=port, rig=rig, grid=grid, marker_grid=marker_grid)
         if not is_loopback(host) and not settings.cookie_secure:

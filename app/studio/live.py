@@ -95,6 +95,8 @@ class LiveOptions:
     init_in_process: bool = True
     catch_up_s: float = 0.4
     catch_up_passes: int = 3
+    start_heading_offsets: tuple[float, ...] = (0.0,)  # headings tried at the take's start, about the init's
+    warmup_fits: int = 4  # the first fits use the take-start fit options (the placed body may be stale)
     stats_window_s: float = 3.0
     tracking: Any = None  # kinemesh_core.tracking.TrackingOptions; None: live_tracking_options()
 
@@ -135,6 +137,8 @@ class _Stats:
     latencies_s: list[float] = field(default_factory=list)  # preview receipt → push, recent fits
     fit_s: list[float] = field(default_factory=list)
     by_sensor: dict[str, int] = field(default_factory=dict)  # fits per sensor
+    last_fit: dict[str, Any] = field(default_factory=dict)  # the last fit that was not ``lost``: its quality
+    statuses: dict[str, int] = field(default_factory=dict)  # fits per TrackedFrame.status (ok/poor/lost/reinit)
     clock_timed: int = 0  # previews timed with the sensor manager's clock estimate
     receipt_timed: int = 0  # previews timed by their receipt (no estimate yet)
     ages_s: list[float] = field(default_factory=list)  # receipt (master wall clock) − mapped exposure time
@@ -148,11 +152,14 @@ def live_tracking_options(**changes: Any) -> Any:
     constant-velocity prediction is damped more (``velocity_damping`` 0.5 instead of 0.9): a limb that one
     sensor barely sees gets a wrong velocity from its fit, and the next predictions — which the next fits are
     pulled toward — carry it on, flinging the limb away (measured in ``benchmarks/README.md``, live section).
-    ``changes`` replace fields of the result.
+    A lost track is searched for around the last heading only (``reinit_headings`` (0,): two hypotheses, the
+    last posture and the rest posture, instead of eight): the athlete does not turn 90° within the few tenths
+    of a second a live track is lost for, and eight multi-sensor fits stall the live track for seconds on a
+    loaded machine. ``changes`` replace fields of the result.
     """
     from kinemesh_core.tracking import TrackingOptions
 
-    return replace(TrackingOptions(), **{"velocity_damping": 0.5, **changes})
+    return replace(TrackingOptions(), **{"velocity_damping": 0.5, "reinit_headings": (0.0,), **changes})
 
 
 def scaled_intrinsics(K: Any, width: int, height: int, full_width: int = 0) -> Any:
@@ -168,6 +175,38 @@ def next_sensor(pending: dict[str, tuple[int, Any]], turn: dict[str, int]) -> st
     if not pending:
         raise ValueError("next_sensor: no pending preview")
     return min(pending, key=lambda k: (turn.get(k, 0), pending[k][0]))
+
+
+def place_body(
+    model: Any,
+    first_obs: list[Any],
+    betas: Array,
+    heading: float,
+    init_pose: Array | None = None,
+    heading_offsets: tuple[float, ...] = (0.0,),
+) -> Any | None:
+    """Place the initialized body on the first previews: ``kinemesh process``'s start of a take (the postures
+    of :func:`~app.commands.process.pose_hypotheses`, lowest data energy), with only the headings
+    ``heading + heading_offsets`` (process tries four: a live start has no time for them — each hypothesis is
+    a multi-sensor fit of a second or more on a loaded machine, and the athlete moves meanwhile; the athlete
+    starts a take facing about as at the init). Returns a ``BodyState`` or None."""
+    from app.commands.process import _take_start_fit, pose_hypotheses
+    from kinemesh_core.fitting import data_energy, prepare_observations
+    from kinemesh_core.initialization import locate_body
+
+    if not first_obs:
+        return None
+    prepared = prepare_observations(first_obs)
+    heads = [heading + d for d in heading_offsets]
+    best, best_e = None, np.inf
+    for base in pose_hypotheses(model, init_pose):
+        res, _ = locate_body(model, first_obs, betas, base_pose=base, headings=heads, options=_take_start_fit())
+        if res is None:
+            continue
+        e, _ = data_energy(model, prepared, res.state)
+        if e < best_e:
+            best, best_e = res.state, e
+    return best
 
 
 def _initialize_session(session_dir: str, init_capture: str, model_name: str) -> LiveInit:
@@ -388,6 +427,8 @@ class LiveTracker:
                 "late_skipped": st.late,
                 "lost_fits": st.lost,
                 "fits_by_sensor": dict(st.by_sensor),
+                "fit_statuses": dict(st.statuses),
+                "last_fit": dict(st.last_fit),
                 "previews_timed_by_clock": st.clock_timed,
                 "previews_timed_by_receipt": st.receipt_timed,
                 "preview_age_ms": round(1000 * float(np.median(st.ages_s)), 1) if st.ages_s else None,
@@ -588,18 +629,25 @@ class LiveTracker:
             return
         start = BodyState(init.pose, init.transl, init.betas)
         if opt.locate_at_start:
-            from app.commands.process import start_of_take
-
             self._set("waiting", "placing the athlete's body on the first previews", stop)
 
-            located = start_of_take(model, list(first.values()), init.betas, init.heading_rad, init.pose)
+            located = place_body(
+                model, list(first.values()), init.betas, init.heading_rad, init.pose, opt.start_heading_offsets
+            )
             if located is not None:
                 start = located
                 start, first = self._catch_up(model, start, first, cams, seen, projectors, stop)
         t0 = min(int(o.t_master_ns) for o in first.values())
         topt = opt.tracking if opt.tracking is not None else live_tracking_options()
         topt = replace(topt, update_deformations=opt.update_deformations, deformation_every=opt.deformation_every)
-        tracker = Tracker(model, start, options=topt, deformation=init.deformation, t_start_ns=t0)
+        # The placed body is as old as the placing took (seconds on a loaded machine): the first fits start
+        # from it with the take-start options (wide correspondences, no pull toward the stale pose), then
+        # the tracker's own.
+        from app.commands.process import _take_start_fit
+
+        warm = replace(topt, fit=_take_start_fit())
+        tracker = Tracker(model, start, options=warm if opt.warmup_fits > 0 else topt,
+                          deformation=init.deformation, t_start_ns=t0)  # fmt: skip
         neighbours = mesh_neighbours(model.faces, model.n_vertices)
         if self.viewer is not None:
             self.viewer.start_live(model, init.betas)
@@ -632,6 +680,12 @@ class LiveTracker:
             t1 = time.perf_counter()
             fr = tracker.integrate(obs)
             dt = time.perf_counter() - t1
+            if self._stats.fits + 1 >= opt.warmup_fits and tracker.options is not topt:
+                tracker.options = topt
+            log.debug(
+                "live fit %s t=%.3f s: %s rms %.1f mm, inliers %.2f, %.0f ms",
+                sid, (t - t0) * 1e-9, fr.status, 1000 * fr.rms_residual_m, fr.inlier_fraction, 1000 * dt,
+            )  # fmt: skip
             offsets = None
             now = time.monotonic()
             if now - last_mesh >= opt.mesh_every_s:
@@ -647,6 +701,16 @@ class LiveTracker:
                 st.last_status = fr.status
                 st.last_rms_mm = float(fr.rms_residual_m * 1000.0)
                 st.by_sensor[sid] = st.by_sensor.get(sid, 0) + 1
+                st.statuses[fr.status] = st.statuses.get(fr.status, 0) + 1
+                if fr.status != "lost" or fr.iterations > 0:  # a fit, or a failed re-initialization
+                    st.last_fit = {
+                        "status": fr.status,
+                        "sensor": sid,
+                        "rms_mm": round(1000 * fr.rms_residual_m, 1),
+                        "inliers": round(fr.inlier_fraction, 3),
+                        "unexplained": round(fr.unexplained_fraction, 3),
+                        "reason": fr.reason,
+                    }
                 st.fit_times = [x for x in st.fit_times if done - x <= opt.stats_window_s] + [done]
                 st.latencies_s = [*st.latencies_s[-99:], done - float(img.received_mono)]
                 rec_ns = int(getattr(img, "received_ns", 0))
