@@ -3,6 +3,7 @@ scenario live) → calibrate → init → a take, polling ``GET /api/v1/sessions
 
     .venv/bin/python benchmarks/bench_live.py [--take-s 20] [-- extra kinemesh studio args]
     .venv/bin/python benchmarks/bench_live.py --offline [--take-s 4]
+    .venv/bin/python benchmarks/bench_live.py --sync SESSION [--take-s 5] [--step 2] [--every 2] [--process-options]
     .venv/bin/python benchmarks/bench_live.py --replay SESSION [--take-s 5] [--locate] [--preview-hz 15]
         [--process-options]
 
@@ -12,6 +13,9 @@ tracker, started from the processed track's first pose (``--locate``: placed on 
 start), and compares each pushed pose with the processed (full-resolution, every frame) track and with the
 simulator's truth at the same instant (MPJPE over the pushed fits). ``--process-options`` uses the tracker options
 of ``kinemesh process`` (``TrackingOptions()``) instead of the live ones, for comparison.
+
+``--sync`` tracks the processed session's recorded frames one by one without real time (``sync``): what the
+frame rate and the preview size do to the accuracy, apart from the machine's speed.
 
 ``--offline`` runs the tracker in this process on pre-rendered synthetic previews (the tests' fake relay, 4 sensors
 at 10 Hz, 256 px) while an asyncio loop measures how late its 10 ms sleeps wake (the GIL held by the fit thread),
@@ -32,6 +36,7 @@ import statistics
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -218,6 +223,84 @@ def replay(
     return 0
 
 
+def sync(
+    session_dir: Path, take_s: float, step: int, every: int, process_options: bool = False, damping: float | None = None
+) -> int:
+    """Track a processed session's recorded frames *without* real time: every ``every``-th frame of each sensor
+    (30 Hz recordings: 1 = all, 2 = 15 Hz, 3 = 10 Hz), subsampled by ``step`` (2 = the 256 px previews), one
+    fit each in master-time order, from the processed first pose. Separates what the frame rate and the
+    resolution do to the live tracker's accuracy from what the machine's speed does."""
+    import numpy as np
+
+    from app.commands.process import body_model_for_session
+    from app.studio.live import live_tracking_options, scaled_intrinsics
+    from kinemesh_core.body_model import forward_batch
+    from kinemesh_core.calibration import load_calibration
+    from kinemesh_core.deformation import DeformationState
+    from kinemesh_core.fitting import BodyState
+    from kinemesh_core.observations import DepthProjector, ObservationOptions
+    from kinemesh_core.recording import open_session
+    from kinemesh_core.simulation.truth import read_truth
+    from kinemesh_core.tracking import Tracker, TrackingOptions
+
+    model, _ = body_model_for_session(session_dir, None)
+    take = sorted(p.name for p in (session_dir / "results").iterdir())[0]
+    z = np.load(session_dir / "results" / take / "motion.npz")
+    cal = load_calibration(session_dir / "calibration.json")
+    cams = {c.sensor_id: c for c in cal.cameras if c.T_world_camera is not None}
+    opts = TrackingOptions() if process_options else live_tracking_options()
+    if damping is not None:
+        opts = replace(opts, velocity_damping=damping)
+    projs: dict[str, Any] = {}
+    counts: dict[str, int] = {}
+    t0 = None
+    tracker = None
+    out = []
+    t_start = time.perf_counter()
+    for fr in open_session(session_dir).frames(take):
+        t = int(fr.t_master_ns)
+        t0 = t if t0 is None else t0
+        if (t - t0) * 1e-9 > take_s:
+            break
+        sid = fr.sensor_id
+        if sid not in cams:
+            continue
+        counts[sid] = counts.get(sid, 0) + 1
+        if (counts[sid] - 1) % every:
+            continue
+        d = np.ascontiguousarray(fr.depth_mm[::step, ::step])
+        if sid not in projs:
+            K, st = scaled_intrinsics(cams[sid].intrinsics, d.shape[1], d.shape[0], fr.depth_mm.shape[1])
+            projs[sid] = DepthProjector(K, cams[sid].T_world_camera, ObservationOptions(edge_jump_m=0.03 * st), sid)
+        if tracker is None:
+            start = BodyState(z["fit_poses"][0], z["fit_transl"][0], z["betas"])
+            tracker = Tracker(model, start, options=opts, deformation=DeformationState.zeros(model.n_vertices),
+                              t_start_ns=t)  # fmt: skip
+        out.append(tracker.integrate(projs[sid](d, t)))
+    elapsed = time.perf_counter() - t_start
+    truth = read_truth(session_dir)
+    ct = truth.capture(take)
+    ts = truth.master_ns_to_s(np.array([f.t_master_ns for f in out], dtype=np.int64))
+    _, joints = forward_batch(model, z["betas"], np.stack([f.state.pose for f in out]),
+                              np.stack([f.state.transl for f in out]))  # fmt: skip
+    true = np.stack([np.stack([np.interp(ts, ct.t_s, ct.joints[:, j, k]) for k in range(3)], -1)
+                     for j in range(ct.joints.shape[1])], 1)  # fmt: skip
+    e = 1000 * np.linalg.norm(joints - true, axis=2).mean(axis=1)
+    statuses = [f.status for f in out]
+    res = {
+        "session": str(session_dir), "take_s": take_s, "step": step, "every": every,
+        "tracking_options": "process" if process_options else "live", "velocity_damping": opts.velocity_damping,
+        "fits": len(out), "fits_per_content_s": round(len(out) / take_s, 1),
+        "ms_per_fit": round(1000 * elapsed / max(1, len(out)), 1),
+        "mpjpe_vs_truth_mm": {"median": round(float(np.median(e)), 1), "p90": round(float(np.percentile(e, 90)), 1),
+                              "max": round(float(e.max()), 1)},
+        "poor": statuses.count("poor"), "lost": statuses.count("lost"),
+        "load_average": os.getloadavg()[0],
+    }  # fmt: skip
+    print(json.dumps(res))
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--take-s", type=float, default=20.0)
@@ -226,11 +309,17 @@ def main() -> int:
     ap.add_argument("--locate", action="store_true", help="with --replay: place the body as at a take's start")
     ap.add_argument("--preview-hz", type=float, default=15.0, help="with --replay: previews per second per sensor")
     ap.add_argument("--process-options", action="store_true", help="with --replay: kinemesh process's tracker options")
+    ap.add_argument("--sync", type=Path, default=None, metavar="SESSION", help="track recorded frames, no real time")
+    ap.add_argument("--step", type=int, default=2, help="with --sync: keep every step-th pixel (2: 256 px)")
+    ap.add_argument("--every", type=int, default=1, help="with --sync: every n-th frame of each 30 Hz sensor")
+    ap.add_argument("--damping", type=float, default=None, help="with --sync: the tracker's velocity_damping")
     ap.add_argument("--keep", type=Path, default=None, metavar="DIR", help="studio flow: keep the data dir here")
     ap.add_argument("studio_args", nargs="*")
     a = ap.parse_args()
     if a.offline:
         return offline(a.take_s)
+    if a.sync is not None:
+        return sync(a.sync, a.take_s, a.step, a.every, a.process_options, a.damping)
     if a.replay is not None:
         return replay(a.replay, a.take_s, a.locate, a.preview_hz, a.process_options)
     out: dict[str, Any] = {"load_average_start": os.getloadavg()[0], "cpu_count": os.cpu_count()}
