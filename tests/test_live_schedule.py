@@ -88,3 +88,41 @@ def test_clock_for_maps_sensor_time_with_the_managers_estimate() -> None:
     assert abs(got - (t_sensor - offset)) < 100_000, f"master time off by {(got - t_sensor + offset) / 1e6:.3f} ms"
     assert to_master("k9", t_sensor) is None, "an unknown sensor has no estimate"
     assert clock_for(SimpleNamespace(links={"k1": SimpleNamespace(estimator=ClockSyncEstimator())}))("k1", 5) is None
+
+
+def test_place_body_finds_the_athlete_on_the_first_previews(tmp_path: Any) -> None:
+    import numpy as np
+    from _fitting_fixtures import subdivided
+    from _viewer_fixtures import write_calibration
+    from test_studio_live import motion, render_previews
+
+    from app.studio.live import place_body, scaled_intrinsics
+    from kinemesh_core.body_model import forward, synthetic_smpl_like
+    from kinemesh_core.calibration import load_calibration
+    from kinemesh_core.observations import DepthProjector, ObservationOptions
+
+    m = subdivided(synthetic_smpl_like(), 2)
+    write_calibration(tmp_path)
+    frames = render_previews(m, tmp_path, 0.05, 10.0)  # the first preview of each sensor (256 px)
+    cams = {c.sensor_id: c for c in load_calibration(tmp_path / "calibration.json").cameras}
+    obs = []
+    for sid, [(t, d)] in frames.items():
+        K, step = scaled_intrinsics(cams[sid].intrinsics, d.shape[1], d.shape[0], 512)
+        proj = DepthProjector(K, cams[sid].T_world_camera, ObservationOptions(edge_jump_m=0.03 * step), sid)
+        obs.append(proj(d, round(t * 1e9)))
+    pose, tr = motion(m, 0.0)
+    true = forward(m, None, pose, tr).joints
+    # The init's heading (as the catch-up measures it: forward = left-hip axis x up), 0.2 rad off; the arms in
+    # the rest posture: the take's start is placed anew.
+    names = m.joint_names
+    left = true[names.index("left_hip")] - true[names.index("right_hip")]
+    f = np.cross(left, [0.0, 0.0, 1.0])
+    heading = float(np.arctan2(f[1], f[0]))
+    init_pose = np.zeros_like(pose)
+    init_pose[0] = pose[0]
+    state = place_body(m, obs, np.zeros(m.n_betas), heading + 0.2, init_pose)
+    assert state is not None, "no posture hypothesis converged"
+    got = forward(m, None, state.pose, state.transl).joints
+    err = 1000 * float(np.linalg.norm(got - true, axis=1).mean())
+    assert err < 40.0, f"placed body MPJPE {err:.1f} mm"
+    assert place_body(m, [], np.zeros(m.n_betas), 0.0) is None

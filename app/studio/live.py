@@ -7,12 +7,14 @@ When a take starts in a session that has ``calibration.json`` and a transferred 
    worker *process* (a spawned ``ProcessPoolExecutor``: it reads the capture and fits for seconds, which
    must not hold the server's GIL), and its betas, pose and deformation are cached;
 2. raises the relay's preview rate and size (``LiveOptions.preview_rate_hz`` / ``preview_max_width``),
-   takes the newest depth preview of every calibrated sensor, back-projects it with the intrinsics scaled
-   to the preview (the daemon keeps every ``step``-th pixel, so the pinhole is the full one divided by
-   ``step``) and the calibrated ``T_world_camera``, and integrates the new ones into a tracker in
-   master-time order (sensor clock → master clock with the sensor manager's estimate, else the receipt
-   time). Each fit is offered to ``viewer.push_live`` (the skeleton every fit, mesh offsets every
-   ``mesh_every_s``). A preview that was replaced before the tracker got to it is dropped, never queued;
+   places the body on the first depth preview of every calibrated sensor (:func:`place_body`), then keeps the
+   newest unfitted preview of each sensor and fits the one of the sensor fitted longest ago
+   (:func:`next_sensor`), back-projected with the intrinsics scaled to the preview (the daemon keeps every
+   ``step``-th pixel, so the pinhole is the full one divided by ``step``) and the calibrated
+   ``T_world_camera``, at its exposure time on the master clock (:func:`clock_for`: the sensor manager's clock
+   estimate, else the receipt time), with :func:`live_tracking_options`. Each fit is offered to
+   ``viewer.push_live`` (the skeleton every fit, mesh offsets every ``mesh_every_s``). A preview that was
+   replaced before the tracker got to it is dropped, never queued;
 3. stops with the take and reports ``state``, ``fits_per_s``, ``last_rms_mm``, latency and drop counts
    through :meth:`LiveTracker.status` (``GET /api/v1/sessions/{id}`` → ``live``).
 
