@@ -14,7 +14,7 @@ Conventions (documented in ``docs/joint_angles.md``):
   segment's long axis y (internal/external rotation). Signs are chosen per joint so that flexion,
   abduction and internal rotation are positive on both sides (knee flexion positive when the heel moves
   back, hip/shoulder/elbow flexion positive when the distal segment moves forward, ankle dorsiflexion
-  positive when the toes rise).
+  positive when the toes rise, spine and neck flexion positive when the head moves forward).
 """
 
 from __future__ import annotations
@@ -45,9 +45,9 @@ ANGLE_JOINTS: tuple[tuple[str, str, int, float], ...] = (
     ("shoulder_r", "right_shoulder", -1, -1.0),
     ("elbow_l", "left_elbow", +1, -1.0),
     ("elbow_r", "right_elbow", -1, -1.0),
-    ("lumbar", "spine1", 0, -1.0),
-    ("thorax", "spine3", 0, -1.0),
-    ("neck", "neck", 0, -1.0),
+    ("lumbar", "spine1", 0, +1.0),
+    ("thorax", "spine3", 0, +1.0),
+    ("neck", "neck", 0, +1.0),
 )
 
 # Segments that hang straight down in the anatomical neutral: joint -> child joint that ends the segment.

@@ -48,6 +48,17 @@ def test_hip_flexion_moves_thigh_forward(model) -> None:  # type: ignore[no-unty
     assert body.joints[k, 2] > body.joints[h, 2] + 0.1
 
 
+@pytest.mark.parametrize(("joint", "label"), [("spine1", "lumbar"), ("spine3", "thorax"), ("neck", "neck")])
+def test_trunk_flexion_moves_the_head_forward_and_reads_positive(model, joint: str, label: str) -> None:  # type: ignore[no-untyped-def]
+    pose = _pose(model, **{joint: [np.radians(25), 0, 0]})
+    a = joint_angles(model, None, pose[None])
+    got = np.degrees(a.column(f"{label}_flexion")[0])
+    assert abs(got - 25.0) < 0.5, f"{label} flexion {got:.2f} deg, expected +25"
+    body, rest = forward(model, None, pose), forward(model, None, np.zeros((model.n_joints, 3)))
+    head = model.joint_names.index("head")
+    assert body.joints[head, 2] > rest.joints[head, 2] + 0.01, "flexion must move the head forward (+z)"
+
+
 def test_a_pose_shoulders_read_as_abducted_symmetrically(model) -> None:  # type: ignore[no-untyped-def]
     a = joint_angles(model, None, np.zeros((1, model.n_joints, 3)))
     left, right = a.column("shoulder_l_abduction")[0], a.column("shoulder_r_abduction")[0]
