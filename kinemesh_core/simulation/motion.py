@@ -604,6 +604,29 @@ def _squat(p: Mapping[str, Any]) -> DriveFn:
     return drive
 
 
+def _forward_bend(p: Mapping[str, Any]) -> DriveFn:
+    def drive(rig: _Rig, t: FloatArray) -> _Drive:
+        start, period = _reps_period(p, 0.3)
+        n = int(p["repetitions"])
+        u = np.mod(np.clip(t - start, 0.0, period * n - 1e-12), period) / period
+        # Down in 40 % of a repetition, 20 % hold at the bottom, up in 40 %.
+        s = np.where(u < 0.5, smootherstep(u / 0.4), smootherstep((1.0 - u) / 0.4))
+        s = np.where((t < start) | (t > start + period * n), 0.0, s)
+        pose = _Pose(rig, t)
+        # Legs straight and vertical: the pelvis tips forward over the hips (hip flexion = pelvis lean), the
+        # spine rounds on top of it, the head follows.
+        lean = _rad(p["pelvis_deg"]) * s
+        pose.pitch = pose.pitch + lean
+        z = pose.zeros()
+        for side in ("left", "right"):
+            pose.set_leg(side, lean, z, z)
+        pose.set_spine(_rad(p["spine_deg"]) * s)
+        pose.set_head(_rad(p["head_deg"]) * s)
+        return pose.drive(_heading(p, t))
+
+    return drive
+
+
 def _cmj(p: Mapping[str, Any]) -> DriveFn:
     jump_h = float(p["jump_height_m"])
     if not 0.02 <= jump_h <= 0.8:
@@ -921,6 +944,16 @@ MOTIONS: dict[str, MotionFactory] = {
             repetitions=1,
             jump_height_m=0.25,
             depth=0.6,
+        ),
+        _f(
+            "forward_bend",
+            "forward bend toward the toes: pelvis over straight legs, rounded spine",
+            _forward_bend,
+            duration_s=4.0,
+            repetitions=2,
+            pelvis_deg=55.0,
+            spine_deg=40.0,
+            head_deg=10.0,
         ),
         _f("running_in_place", "jogging on the spot with arm swing", _running, cadence_hz=2.8, knee_lift_deg=55.0),
         _f(
