@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -164,6 +164,11 @@ class FitOptions:
     observation, each paired with its nearest visible model vertex (point-to-plane on that vertex's normal). The
     one-sided model→data term lets a body shrink or fold its arms onto the torso (every model vertex still finds a
     point); measured points that the model leaves unexplained pull it back. Used for the initialization's shape fit.
+
+    ``sigma_posture`` (radians) pulls the local rotations of ``posture_joints`` (by name; the model's missing ones
+    are skipped) toward the rest pose, ``‖log R_k‖² / σ_p²``. The torso's surface barely tells a tilted pelvis
+    with a bent lumbar spine from an upright pelvis with a straight one, least of all while the shape is free;
+    a weak pull toward a straight spine settles that null space without overriding what the data does show.
     """
 
     max_iterations: int = 8
@@ -188,6 +193,8 @@ class FitOptions:
     visibility_iterations: int = 1000
     two_sided: bool = False
     data_to_model_points: int = 1500
+    sigma_posture: float | None = None
+    posture_joints: tuple[str, ...] = ("spine1", "spine2", "spine3", "neck")
 
     def __post_init__(self) -> None:
         if self.max_iterations < 1:
@@ -198,6 +205,8 @@ class FitOptions:
             raise ValueError("schedule values must be positive")
         if self.sigma_data <= 0 or self.sigma_shape <= 0 or self.sigma_limits <= 0:
             raise ValueError("sigma_data, sigma_shape and sigma_limits must be positive")
+        if self.sigma_posture is not None and self.sigma_posture <= 0:
+            raise ValueError(f"sigma_posture must be positive or None, got {self.sigma_posture}")
 
     def tukey_c(self, it: int) -> float:
         return self.tukey_schedule[min(it, len(self.tukey_schedule) - 1)]
@@ -350,6 +359,29 @@ def fast_point_to_plane_jacobian(model: BodyModel, posed: PosedBody, vertex_ids:
     for m in range(3):
         blk[:, :, m] = ex * R[:, 0, m] + ey * R[:, 1, m] + ez * R[:, 2, m]
     return out
+
+
+def _posed(
+    model: BodyModel, betas: Array, pose: Array, transl: Array, offsets: Array | None, *, normals: bool = True
+) -> PosedBody:
+    """``forward`` with the per-vertex normal offsets applied (``v'_i = v_i + d_i n_i``, DESIGN 4.4).
+
+    The offsets ride on the skinned surface, so the Jacobian of the bare vertex (its lever arm is off by the
+    offset, a centimetre against the tens of centimetres to the joint) is kept for the displaced one.
+    """
+    posed = forward(model, betas, pose, transl, compute_normals=normals or offsets is not None)
+    if offsets is None:
+        return posed
+    return replace(posed, vertices=posed.vertices + offsets[:, None] * posed.normals)
+
+
+def _check_offsets(model: BodyModel, offsets: ArrayLike | None) -> Array | None:
+    if offsets is None:
+        return None
+    d = np.asarray(offsets, dtype=np.float64)
+    if d.shape != (model.n_vertices,) or not np.all(np.isfinite(d)):
+        raise ValueError(f"offsets must be ({model.n_vertices},) finite metres, got shape {d.shape}")
+    return d
 
 
 def _inv_right_jacobian(phi: Array) -> Array:
@@ -512,6 +544,19 @@ def _normal_equations(
             H[sl, sl] += wl * Jk.T @ Jk
             g[sl] += wl * Jk.T @ ev[k, rows]
             energy += wl * float(ev[k, rows] @ ev[k, rows])
+    # Posture prior: the torso joints toward the rest pose (a straight spine).
+    if opt.sigma_posture is not None:
+        wp = 1.0 / opt.sigma_posture**2
+        names = model.joint_names
+        for name in opt.posture_joints:
+            if name not in names:
+                continue
+            k = names.index(name)
+            Jk = _inv_right_jacobian(pose[k][None])[0]
+            sl = slice(3 + 3 * k, 6 + 3 * k)
+            H[sl, sl] += wp * Jk.T @ Jk
+            g[sl] += wp * Jk.T @ pose[k]
+            energy += wp * float(pose[k] @ pose[k])
     if B:
         ws = 1.0 / opt.sigma_shape**2
         sb = slice(3 + 3 * J, P)
@@ -576,13 +621,14 @@ def data_energy(
     *,
     options: FitOptions | None = None,
     candidates: IntArray | None = None,
+    offsets: ArrayLike | None = None,
 ) -> tuple[float, int]:
     """Robust data energy (mean Tukey loss over visible vertices, unmatched counted at the cap) and matches.
 
-    Used to score initialization hypotheses: lower is better.
+    Used to score initialization hypotheses: lower is better. ``offsets`` as in :func:`fit`.
     """
     opt = options or FitOptions()
-    posed = forward(model, state.betas, state.pose, state.transl)
+    posed = _posed(model, state.betas, state.pose, state.transl, _check_offsets(model, offsets))
     c = opt.tukey_c(len(opt.tukey_schedule) - 1)
     prune = opt.prune(0)
     asc = _associate(posed, prepared, prune, opt, candidates)
@@ -657,6 +703,7 @@ def fit(
     options: FitOptions | None = None,
     candidates: IntArray | None = None,
     free_joints: NDArray[np.bool_] | None = None,
+    offsets: ArrayLike | None = None,
 ) -> FitResult:
     """Fit pose (and shape when ``options.fit_shape``) to one or several observations by ICP + Gauss-Newton.
 
@@ -671,6 +718,8 @@ def fit(
     options : :class:`FitOptions`.
     candidates : (m,) vertex ids taking part in the data term (default: all). A subsample speeds up tracking.
     free_joints : (J,) bool, joints whose rotation is optimised (default: all).
+    offsets : (V,) per-vertex normal offsets (clothes, hair; :mod:`kinemesh_core.deformation`) the data term
+        fits with, so that clothing is explained by the offsets instead of pulling the pose.
 
     Returns
     -------
@@ -679,6 +728,7 @@ def fit(
     opt = options or FitOptions()
     if start.pose.shape != (model.n_joints, 3):
         raise ValueError(f"start.pose must be ({model.n_joints}, 3), got {start.pose.shape}")
+    d_off = _check_offsets(model, offsets)
     lim = limits if limits is not None else default_joint_limits(model)
     if any(isinstance(o, Observation) for o in observations):
         prepared = prepare_observations([o for o in observations if isinstance(o, Observation)])
@@ -708,7 +758,7 @@ def fit(
     energy = float("nan")
     vis_cache: list[IntArray] | None = None
     for it in range(1, opt.max_iterations + 1):
-        posed = forward(model, betas, pose, transl)
+        posed = _posed(model, betas, pose, transl, d_off)
         if it >= opt.visibility_iterations:  # the last fresh visibility is kept for the later iterations
             vis_cache = vis_cache if vis_cache is not None else []
         asc = _associate(posed, prepared, opt.prune(it - 1), opt, candidates, vis_cache)

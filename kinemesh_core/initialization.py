@@ -21,7 +21,7 @@ shape wherever the subject stands when the take begins.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -127,12 +127,18 @@ class InitOptions:
     deformation: DeformationOptions = field(default_factory=DeformationOptions)
     min_points: int = 300
     prescribed_heading_rad: float = 0.0
+    # The athlete stands straight at init: a prior (radians) holding the spine and neck near the rest pose in the
+    # shape fits, so that clothing goes into the shape rather than into a bent lumbar spine and a tilted pelvis.
+    # None (default): no prior. Measured in docs/tracking.md ("Joint angles and clothing").
+    posture_sigma_rad: float | None = None
 
     def __post_init__(self) -> None:
         if self.n_headings < 1 or self.shape_rounds < 0:
             raise ValueError(
                 f"n_headings must be >= 1 and shape_rounds >= 0, got {self.n_headings}, {self.shape_rounds}"
             )
+        if self.posture_sigma_rad is not None and not self.posture_sigma_rad > 0:
+            raise ValueError(f"posture_sigma_rad must be positive or None, got {self.posture_sigma_rad}")
 
 
 @dataclass(frozen=True)
@@ -361,12 +367,16 @@ def initialize(
     free_root = np.zeros(model.n_joints, dtype=bool)
     free_root[0] = True
 
+    def postured(o: FitOptions) -> FitOptions:
+        return o if opt.posture_sigma_rad is None else replace(o, sigma_posture=opt.posture_sigma_rad)
+
     def shape_and_pose(start: BodyState, fine: FitOptions, coarse: bool) -> tuple[BodyState, FitResult, Coverage]:
+        fine = postured(fine)
         # Coarse to fine: root + shape with the limbs held, then every joint; both two-sided (data→model pairs
         # keep the arms on the measured arms instead of folding onto the torso).
         st, last = start, best
         for _ in range(opt.root_shape_rounds if coarse else 0):
-            r = fit(model, prepared, st, limits=lim, options=opt.root_shape_fit, candidates=candidates,
+            r = fit(model, prepared, st, limits=lim, options=postured(opt.root_shape_fit), candidates=candidates,
                     free_joints=free_root)  # fmt: skip
             if r.converged:
                 st, last = r.state, r

@@ -30,7 +30,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinemesh_core.body_model import BodyModel, forward
-from kinemesh_core.deformation import DeformationOptions, DeformationState, mean_edge_length, update_deformation
+from kinemesh_core.deformation import (
+    DeformationOptions,
+    DeformationState,
+    mean_edge_length,
+    mesh_neighbours,
+    smooth_offsets,
+    update_deformation,
+)
 from kinemesh_core.fitting import (
     BodyState,
     FitOptions,
@@ -95,6 +102,9 @@ class TrackingOptions:
     update_deformations: bool = True
     deformation_every: int = 2
     deformation: DeformationOptions = field(default_factory=DeformationOptions)
+    # Fit the dressed body: the data term uses the running clothing offsets, kept to [0, this] (clothes only add
+    # thickness). None (default) fits the bare body, as the paper does; see docs/tracking.md for the measurements.
+    fit_offsets_max_m: float | None = None
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.velocity_damping <= 1.0:
@@ -104,6 +114,8 @@ class TrackingOptions:
                 f"lost_after and reinit_every must be >= 1 and n_candidates >= 10, got {self.lost_after}, "
                 f"{self.reinit_every}, {self.n_candidates}"
             )
+        if self.fit_offsets_max_m is not None and not self.fit_offsets_max_m > 0:
+            raise ValueError(f"fit_offsets_max_m must be positive or None, got {self.fit_offsets_max_m}")
 
 
 @dataclass(frozen=True)
@@ -156,11 +168,24 @@ class Tracker:
         self._last_by_sensor: dict[str, Observation] = {}
         self.deformation = deformation if deformation is not None else DeformationState.zeros(model.n_vertices)
         self._sigma_def = self.options.deformation.sigma_m or mean_edge_length(model.v_template, model.faces)
+        dressed = self.options.fit_offsets_max_m is not None
+        self._neighbours = mesh_neighbours(model.faces, model.n_vertices) if dressed else None
+        self._fit_offsets: Array | None = None
+        self._refresh_fit_offsets()
         if candidates is None:
             step = max(1, model.n_vertices // self.options.n_candidates)
             candidates = np.arange(0, model.n_vertices, step, dtype=np.int64)
         self.candidates = candidates
         self.n_reinit = 0
+
+    def _refresh_fit_offsets(self) -> None:
+        # The surface the data term fits (``fit_offsets_max_m``): the body plus its clothing offsets, smoothed as
+        # for display; negative offsets (measured points inside the body) are pose errors, not clothes.
+        hi = self.options.fit_offsets_max_m
+        if hi is None or self._neighbours is None or not np.any(self.deformation.W > 0):
+            self._fit_offsets = None
+            return
+        self._fit_offsets = np.clip(smooth_offsets(self.deformation, self._neighbours), 0.0, hi)
 
     # ---- prediction ----
     def predict(self, t_ns: int) -> BodyState:
@@ -239,6 +264,7 @@ class Tracker:
             limits=self.limits,
             options=self.options.fit,
             candidates=self.candidates,
+            offsets=self._fit_offsets,
         )
         unexpl = self._unexplained(cropped, res.state)
         poor = self._is_poor(res, unexpl)
@@ -282,6 +308,7 @@ class Tracker:
             sigma_m=self._sigma_def,
             options=self.options.deformation,
         )
+        self._refresh_fit_offsets()
 
     def _try_reinit(self, obs: Observation) -> TrackedFrame:
         """Re-initialize from the latest frame of every sensor around the last good pose and heading hypotheses."""

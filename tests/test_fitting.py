@@ -173,3 +173,72 @@ def test_fast_jacobian_equals_the_body_model_jacobian() -> None:
     ref = point_to_plane_jacobian(m, posed, ids, posed.normals[ids])
     got = fast_point_to_plane_jacobian(m, posed, ids, posed.normals[ids])
     assert np.abs(got - ref).max() < 1e-12, f"max difference {np.abs(got - ref).max():.2e}"
+
+
+def test_posture_prior_step_matches_finite_differences() -> None:
+    # The posture term ‖log R_k‖²/σ² for the spine joints, linearised in the right-multiplied increment.
+    m = synthetic_smpl_like()
+    rng = np.random.default_rng(3)
+    pose, tr = _truth_pose(m)
+    truth = forward(m, None, pose, tr)
+    st = BodyState(pose + 0.05 * rng.standard_normal(pose.shape), tr, np.zeros(m.n_betas))
+    ids = np.arange(0, m.n_vertices, 2)
+    pts = truth.vertices[ids]
+    sigma = 0.05
+    opt = FitOptions(sigma_rotation=None, sigma_translation=None, tukey_schedule=(10.0,), sigma_posture=sigma)
+    step = gauss_newton_step(m, st, ids, pts, options=opt)
+    n0 = forward(m, None, st.pose, st.transl).normals[ids]
+    P = 3 + 3 * m.n_joints
+    spine = [m.joint_names.index(n) for n in opt.posture_joints if n in m.joint_names]
+    assert spine, "the synthetic model has SMPL spine joints"
+
+    def resid(x: np.ndarray) -> np.ndarray:
+        R = rotvec_to_matrix(st.pose) @ rotvec_to_matrix(x[3:].reshape(-1, 3))
+        p = forward(m, None, matrix_to_rotvec(R), st.transl + x[:3])
+        data = np.einsum("ij,ij->i", n0, p.vertices[ids] - pts) / opt.sigma_data
+        prior = matrix_to_rotvec(R[spine]).ravel() / sigma
+        return np.concatenate([data, prior])
+
+    Jn = np.zeros((ids.size + 3 * len(spine), P))
+    h = 1e-6
+    for i in range(P):
+        e = np.zeros(P)
+        e[i] = h
+        Jn[:, i] = (resid(e) - resid(-e)) / (2 * h)
+    r0 = resid(np.zeros(P))
+    w = np.ones(r0.size)
+    w[: ids.size] = (1 - (r0[: ids.size] * opt.sigma_data / 10.0) ** 2) ** 2
+    ref = -np.linalg.solve((Jn * w[:, None]).T @ Jn, (Jn * w[:, None]).T @ r0)
+    err = float(np.abs(step - ref).max())
+    assert err < 1e-4 * max(1.0, float(np.abs(ref).max())), f"GN step with the posture prior differs by {err:.2e}"
+    plain = gauss_newton_step(m, st, ids, pts, options=FitOptions(sigma_rotation=None, sigma_translation=None,
+                                                                    tukey_schedule=(10.0,)))  # fmt: skip
+    assert float(np.abs(step - plain).max()) > 1e-6, "the posture prior must change the step"
+
+
+def test_clothing_offsets_in_the_data_term_keep_the_pose(fine_model) -> None:  # type: ignore[no-untyped-def]
+    # A 'jacket' 25 mm thick on the front of the body only: fitted bare, the body leans into it; fitted with the
+    # offsets the data term explains the jacket and the joints stay where they are.
+    m = fine_model
+    pose, tr = _truth_pose(m)
+    truth = forward(m, None, pose, tr)
+    rest = forward(m, None, np.zeros_like(pose), np.zeros(3))
+    offsets = np.where(rest.vertices[:, 2] > 0.02, 0.025, 0.0)
+    clothed = truth.vertices + offsets[:, None] * truth.normals
+    K = kinect()
+    obs = [DepthProjector(K, T)(render_depth_mm(clothed, m.faces, K, T)) for T in camera_ring(4)]
+    prepared = prepare_observations(obs)
+    start = BodyState(pose, tr, np.zeros(m.n_betas))
+    opt = FitOptions(max_iterations=12, sigma_rotation=None, sigma_translation=None)
+
+    def mpjpe(res) -> float:  # type: ignore[no-untyped-def]
+        return float(1000 * np.linalg.norm(forward(m, None, res.pose, res.transl).joints - truth.joints, axis=1).mean())
+
+    bare = fit(m, prepared, start, candidates=exterior_vertices(m), options=opt)
+    dressed = fit(m, prepared, start, candidates=exterior_vertices(m), options=opt, offsets=offsets)
+    assert dressed.converged, dressed.reason
+    assert mpjpe(dressed) < 3.0, f"with the offsets: MPJPE {mpjpe(dressed):.2f} mm (bare {mpjpe(bare):.2f})"
+    assert mpjpe(bare) > 2 * mpjpe(dressed), f"bare {mpjpe(bare):.2f} mm vs dressed {mpjpe(dressed):.2f} mm"
+    assert dressed.rms_residual_m < bare.rms_residual_m
+    with pytest.raises(ValueError, match="offsets"):
+        fit(m, prepared, start, offsets=np.zeros(3))

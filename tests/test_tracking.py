@@ -111,3 +111,43 @@ def test_resampled_tracking_output_is_60_hz(model) -> None:  # type: ignore[no-u
     seq = resample_poses((t * 1e9).astype(np.int64), poses, transl, rate_hz=60.0)
     rate = 1e9 / np.diff(seq.t_master_ns).mean()
     assert abs(rate - 60.0) < 0.01, f"output rate {rate:.3f} Hz"
+
+
+def test_dressed_tracking_fits_the_clothes_with_the_offsets(model) -> None:  # type: ignore[no-untyped-def]
+    # A 25 mm 'jacket' on the front only, known from the init (as a deformation state): fitted bare, the body
+    # leans into it; with ``fit_offsets_max_m`` the data term explains it and the joints stay right.
+    from kinemesh_core.deformation import DeformationState
+
+    m = model
+    rest = forward(m, None, np.zeros((m.n_joints, 3)), np.zeros(3))
+    jacket = np.where(rest.vertices[:, 2] > 0.02, 0.025, 0.0)
+    K = kinect()
+    cams = camera_ring(4)
+    frames = []
+    for i, t in enumerate(np.arange(0.0, 0.1, 1 / 120)):
+        pose, tr = _motion(m, float(t))
+        body = forward(m, None, pose, tr)
+        dressed = body.vertices + jacket[:, None] * body.normals
+        T = cams[i % 4]
+        frames.append(
+            DepthProjector(K, T, sensor_id=f"cam{i % 4}")(render_depth_mm(dressed, m.faces, K, T), round(t * 1e9))
+        )
+    init = DeformationState(jacket.copy(), np.ones(m.n_vertices), jacket**2)
+    p0, t0 = _motion(m, 0.0)
+
+    def run(max_m: float | None) -> float:
+        opt = TrackingOptions(fit_offsets_max_m=max_m, update_deformations=False)
+        tr = Tracker(m, BodyState(p0, t0, np.zeros(m.n_betas)), options=opt, deformation=init,
+                     candidates=exterior_vertices(m)[::3])  # fmt: skip
+        errs = []
+        for o in frames:
+            f = tr.integrate(o)
+            pose, transl = _motion(m, o.t_master_ns * 1e-9)
+            got = forward(m, None, f.state.pose, f.state.transl).joints
+            errs.append(1000 * np.linalg.norm(got - forward(m, None, pose, transl).joints, axis=1).mean())
+        return float(np.mean(errs[len(errs) // 2 :]))
+
+    bare, dressed = run(None), run(0.03)
+    assert dressed < 5.0 and bare > 2.0 * dressed, f"MPJPE dressed {dressed:.1f} mm, bare {bare:.1f} mm"
+    with pytest.raises(ValueError, match="fit_offsets_max_m"):
+        TrackingOptions(fit_offsets_max_m=0.0)

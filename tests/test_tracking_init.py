@@ -99,3 +99,31 @@ def test_result_round_trip(tmp_path) -> None:  # type: ignore[no-untyped-def]
     assert np.array_equal(back.poses, r.poses) and back.joint_names == r.joint_names and back.summary == r.summary
     with pytest.raises(ValueError, match="kinemesh process"):
         read_result(tmp_path, "other")
+
+
+def test_posture_prior_keeps_the_spine_straight_under_a_jacket(model) -> None:  # type: ignore[no-untyped-def]
+    # 30 mm of clothing on the front of the torso: the free shape + pose fit bends the spine into it; the
+    # "stand straight" prior of InitOptions.posture_sigma_rad keeps the spine near the rest pose.
+    m = model
+    betas = np.zeros(m.n_betas)
+    betas[:2] = [0.8, -0.5]
+    pose = prescribed_pose(m, 0.15)
+    tr = _transl_for_pelvis(m, betas, pose, np.array([0.3, -0.2, _standing_pelvis_height(m, betas)]))
+    truth = forward(m, betas, pose, tr)
+    rest = forward(m, betas, np.zeros_like(pose), np.zeros(3))
+    jacket = np.where((rest.vertices[:, 2] > 0.02) & (rest.vertices[:, 1] > rest.joints[0, 1]), 0.03, 0.0)
+    dressed = truth.vertices + jacket[:, None] * truth.normals
+    K = kinect()
+    frames = [[DepthProjector(K, T)(render_depth_mm(dressed, m.faces, K, T)) for T in camera_ring(4)]]
+    spine = [m.joint_names.index(n) for n in ("spine1", "spine2", "spine3", "neck")]
+    bend = {}
+    for sigma in (None, 0.02):
+        opt = InitOptions(n_headings=4, shape_rounds=1, posture_sigma_rad=sigma)
+        res = initialize(m, frames, options=opt, candidates=exterior_vertices(m)[::2])
+        assert res.ok, res.reason
+        bend[sigma] = float(np.degrees(np.linalg.norm(res.state.pose[spine], axis=1)).max())
+    assert bend[0.02] < 0.6 * bend[None], (
+        f"largest spine/neck rotation: {bend[0.02]:.1f} deg with the prior, {bend[None]:.1f} without"
+    )
+    with pytest.raises(ValueError, match="posture_sigma_rad"):
+        InitOptions(posture_sigma_rad=-1.0)
