@@ -71,7 +71,16 @@ def shaped_vertices(model: BodyModel, betas: ArrayLike | None) -> FloatArray:
     betas : (B,) (fewer than the model's B are zero-padded) -> (V, 3) float64
     """
     b = _betas(model, betas)
-    return model.v_template + (model._derived("shapedirs_flat") @ b).reshape(-1, 3)
+    # A take is fitted with one shape, thousands of times: keep the last shape's rest mesh (read-only, so a
+    # caller cannot change the cached copy; one entry, replaced whole, so threads see one or the other).
+    key = b.tobytes()
+    last = model._cache.get("shaped_last")
+    if last is not None and last[0] == key:
+        return last[1]
+    v = model.v_template + (model._derived("shapedirs_flat") @ b).reshape(-1, 3)
+    v.setflags(write=False)
+    model._cache["shaped_last"] = (key, v)
+    return v
 
 
 def rest_joints(model: BodyModel, betas: ArrayLike | None) -> FloatArray:
