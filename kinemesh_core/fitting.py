@@ -40,7 +40,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from kinemesh_core.body_model import BodyModel, PosedBody, forward, shape_jacobian
+from kinemesh_core.body_model import BodyModel, PosedBody, forward, rest_joints, shape_jacobian
 from kinemesh_core.observations import Observation
 from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix, skew
 
@@ -91,16 +91,33 @@ class BodyState:
 
 @dataclass(frozen=True)
 class JointLimits:
-    """Box limits on the local rotation vector of each joint (model frame), radians: lo, hi : (J, 3)."""
+    """Limits on the local rotation vector of each joint (model frame), radians.
+
+    lo, hi : (J, 3) a box on the components. max_angle : (J,) an optional cap on the rotation angle ``‖θ_k‖``
+    (inf: none): a hinge such as the elbow cannot fold past ~150°, which no box on the components can say
+    (the elbow's hinge axis is oblique in the model frame).
+    """
 
     lo: Array
     hi: Array
+    max_angle: Array | None = None
 
     def __post_init__(self) -> None:
         if self.lo.shape != self.hi.shape or self.lo.ndim != 2 or self.lo.shape[1] != 3:
             raise ValueError(f"JointLimits lo/hi must both be (J, 3), got {self.lo.shape}, {self.hi.shape}")
         if np.any(self.lo > self.hi):
             raise ValueError("JointLimits needs lo <= hi everywhere")
+        if self.max_angle is not None and (
+            self.max_angle.shape != (self.lo.shape[0],) or np.any(~(self.max_angle > 0))
+        ):
+            raise ValueError(f"JointLimits max_angle must be ({self.lo.shape[0]},) positive, got {self.max_angle}")
+
+
+# Full active elbow flexion, ~150° between the upper arm and the forearm: a fit past it has folded the forearm
+# onto the upper arm (its vertices then match the upper arm's points and the fit never leaves). The cap on the
+# elbow's local rotation is this minus the rest mesh's own bend (41° for the default model's A-pose, 0° for a
+# straight-armed T-pose model).
+ELBOW_MAX_FLEXION_RAD = np.radians(150.0)
 
 
 def default_joint_limits(model: BodyModel) -> JointLimits:
@@ -135,11 +152,21 @@ def default_joint_limits(model: BodyModel) -> JointLimits:
         "left_hand": ((-0.5, 0.5), (-0.5, 0.5), (-0.5, 0.5)),
         "right_hand": ((-0.5, 0.5), (-0.5, 0.5), (-0.5, 0.5)),
     }
-    for k, name in enumerate(model.joint_names):
+    max_angle = np.full(J, np.inf)
+    names = model.joint_names
+    for k, name in enumerate(names):
         if name in table:
             for a in range(3):
                 lo[k, a], hi[k, a] = table[name][a]
-    return JointLimits(lo=lo, hi=hi)
+    rest = rest_joints(model, None)
+    for side in ("left", "right"):
+        chain = [f"{side}_shoulder", f"{side}_elbow", f"{side}_wrist"]
+        if all(n in names for n in chain):
+            s_, e_, w_ = (rest[names.index(n)] for n in chain)
+            u, f = e_ - s_, w_ - e_
+            bend = float(np.arccos(np.clip(u @ f / (np.linalg.norm(u) * np.linalg.norm(f)), -1.0, 1.0)))
+            max_angle[names.index(chain[1])] = max(ELBOW_MAX_FLEXION_RAD - bend, np.radians(60.0))
+    return JointLimits(lo=lo, hi=hi, max_angle=max_angle)
 
 
 def clamp_to_limits(pose: ArrayLike, limits: JointLimits | None) -> Array:
@@ -149,7 +176,13 @@ def clamp_to_limits(pose: ArrayLike, limits: JointLimits | None) -> Array:
         return p.copy()
     if p.shape != limits.lo.shape:
         raise ValueError(f"pose must be {limits.lo.shape} to match the limits, got {p.shape}")
-    return np.clip(p, limits.lo, limits.hi)
+    out = np.clip(p, limits.lo, limits.hi)
+    if limits.max_angle is not None:
+        ang = np.linalg.norm(out, axis=1)
+        over = ang > limits.max_angle
+        if np.any(over):
+            out[over] *= (limits.max_angle[over] / ang[over])[:, None]
+    return out
 
 
 @dataclass(frozen=True)

@@ -127,7 +127,32 @@ def test_fit_never_leaves_the_joint_limits() -> None:
     obs = [DepthProjector(K, T)(render_depth_mm(truth.vertices, m.faces, K, T)) for T in camera_ring(3)]
     res = fit(m, obs, BodyState(pose, tr, np.zeros(m.n_betas)), options=FitOptions(max_iterations=6))
     assert np.all(res.pose >= lim.lo - 1e-9) and np.all(res.pose <= lim.hi + 1e-9), "fit left the joint limits"
+    assert lim.max_angle is not None and np.all(np.linalg.norm(res.pose, axis=1) <= lim.max_angle + 1e-9)
     assert res.pose[k, 0] >= -0.1 - 1e-9, f"knee hyper-extended to {res.pose[k, 0]:.2f} rad"
+
+
+def test_an_elbow_cannot_fold_past_its_angle_limit() -> None:
+    from kinemesh_core.fitting import ELBOW_MAX_FLEXION_RAD, JointLimits
+
+    m = synthetic_smpl_like()  # straight rest arms: the cap is the whole 150°
+    lim = default_joint_limits(m)
+    k = m.joint_names.index("left_elbow")
+    assert lim.max_angle is not None and lim.max_angle[k] == pytest.approx(ELBOW_MAX_FLEXION_RAD, abs=1e-6)
+    ELBOW_MAX_ANGLE_RAD = float(lim.max_angle[k])
+    # The forearm folded onto the upper arm (170°, inside the component box): clamped back to the angle cap,
+    # along the same axis; a pose within the cap is untouched.
+    axis = np.array([-0.74, -0.67, 0.0]) / np.linalg.norm([-0.74, -0.67, 0.0])
+    pose = np.zeros((m.n_joints, 3))
+    pose[k] = np.radians(170.0) * axis
+    pose = np.clip(pose, lim.lo, lim.hi)
+    got = clamp_to_limits(pose, lim)
+    assert np.linalg.norm(got[k]) <= ELBOW_MAX_ANGLE_RAD + 1e-12, np.linalg.norm(got[k])
+    assert np.allclose(got[k] / np.linalg.norm(got[k]), pose[k] / np.linalg.norm(pose[k]))
+    ok = np.zeros_like(pose)
+    ok[k] = np.radians(120.0) * axis
+    assert np.array_equal(clamp_to_limits(ok, lim), np.clip(ok, lim.lo, lim.hi))
+    with pytest.raises(ValueError, match="max_angle"):
+        JointLimits(lim.lo, lim.hi, max_angle=np.zeros(m.n_joints))
 
 
 def test_too_few_correspondences_is_a_typed_failure() -> None:
