@@ -200,8 +200,8 @@ class FitOptions:
 
     ``sigma_posture`` (radians) pulls the local rotations of ``posture_joints`` (by name; the model's missing ones
     are skipped) toward the rest pose, ``‖log R_k‖² / σ_p²``. The torso's surface barely tells a tilted pelvis
-    with a bent lumbar spine from an upright pelvis with a straight one, least of all while the shape is free;
-    a weak pull toward a straight spine settles that null space without overriding what the data does show.
+    with a bent lumbar spine from an upright pelvis with a straight one, least of all while the shape is free
+    and the body is clothed. Off by default: measured in ``docs/tracking.md`` ("Joint angles and clothing").
     """
 
     max_iterations: int = 8
@@ -394,15 +394,13 @@ def fast_point_to_plane_jacobian(model: BodyModel, posed: PosedBody, vertex_ids:
     return out
 
 
-def _posed(
-    model: BodyModel, betas: Array, pose: Array, transl: Array, offsets: Array | None, *, normals: bool = True
-) -> PosedBody:
+def _posed(model: BodyModel, betas: Array, pose: Array, transl: Array, offsets: Array | None) -> PosedBody:
     """``forward`` with the per-vertex normal offsets applied (``v'_i = v_i + d_i n_i``, DESIGN 4.4).
 
     The offsets ride on the skinned surface, so the Jacobian of the bare vertex (its lever arm is off by the
     offset, a centimetre against the tens of centimetres to the joint) is kept for the displaced one.
     """
-    posed = forward(model, betas, pose, transl, compute_normals=normals or offsets is not None)
+    posed = forward(model, betas, pose, transl)
     if offsets is None:
         return posed
     return replace(posed, vertices=posed.vertices + offsets[:, None] * posed.normals)
