@@ -155,19 +155,28 @@ def _take_start_fit() -> Any:
     )
 
 
+TAKE_START_HEADINGS = tuple(k * np.pi / 2 for k in range(4))
+
+
 def start_of_take(
-    model: Any, first_obs: list[Any], betas: Any, heading: float, init_pose: Any | None = None
+    model: Any,
+    first_obs: list[Any],
+    betas: Any,
+    heading: float,
+    init_pose: Any | None = None,
+    heading_offsets: tuple[float, ...] = TAKE_START_HEADINGS,
 ) -> Any | None:
-    """Place the initialized shape on the first frame of every sensor: postures x 4 headings, lowest energy."""
+    """Place the initialized shape on the first frame of every sensor: postures x headings
+    (``heading + heading_offsets``, default the four quarter turns), lowest data energy."""
     from kinemesh_core.fitting import data_energy, prepare_observations
     from kinemesh_core.initialization import locate_body
 
     if not first_obs:
         return None
     prepared = prepare_observations(first_obs)
+    heads = [heading + d for d in heading_offsets]
     best, best_e = None, np.inf
     for base in pose_hypotheses(model, init_pose):
-        heads = [heading + k * np.pi / 2 for k in range(4)]
         res, _ = locate_body(model, first_obs, betas, base_pose=base, headings=heads, options=_take_start_fit())
         if res is None:
             continue

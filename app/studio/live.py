@@ -192,23 +192,9 @@ def place_body(
     ``heading + heading_offsets`` (process tries four: a live start has no time for them — each hypothesis is
     a multi-sensor fit of a second or more on a loaded machine, and the athlete moves meanwhile; the athlete
     starts a take facing about as at the init). Returns a ``BodyState`` or None."""
-    from app.commands.process import _take_start_fit, pose_hypotheses
-    from kinemesh_core.fitting import data_energy, prepare_observations
-    from kinemesh_core.initialization import locate_body
+    from app.commands.process import start_of_take
 
-    if not first_obs:
-        return None
-    prepared = prepare_observations(first_obs)
-    heads = [heading + d for d in heading_offsets]
-    best, best_e = None, np.inf
-    for base in pose_hypotheses(model, init_pose):
-        res, _ = locate_body(model, first_obs, betas, base_pose=base, headings=heads, options=_take_start_fit())
-        if res is None:
-            continue
-        e, _ = data_energy(model, prepared, res.state)
-        if e < best_e:
-            best, best_e = res.state, e
-    return best
+    return start_of_take(model, first_obs, betas, heading, init_pose, heading_offsets)
 
 
 def _initialize_session(session_dir: str, init_capture: str, model_name: str) -> LiveInit:
