@@ -50,6 +50,23 @@ def test_take_poses_are_close_across_the_loop_boundary() -> None:
     assert jumped > 0.15, f"this test can fail: a jump from 0 to 0.6 s moves a joint {jumped:.3f} m"
 
 
+def test_tabulated_take_renders_the_exact_motion_within_a_tenth_of_a_millimetre() -> None:
+    """The live sensors interpolate a 250 Hz table of the take instead of running the motion library per frame."""
+    from app.daemon.backends.scenario_scene import MotionTable, ScenarioScene
+
+    scene = ScenarioScene(SCENARIO, 0, resolution_scale=0.1)
+    times = np.random.default_rng(3).uniform(-0.5, scene.duration_s + 0.5, 24)  # outside: clipped to the take
+    exact = scene.body.surface(*scene.body.state(scene.motion, np.clip(times, 0.0, scene.duration_s)))
+    table = scene.body.surface(*scene._take(times))
+    err = float(np.linalg.norm(table - exact, axis=2).max())
+    assert err < 2e-4, f"tabulated vertices within 0.2 mm of the exact motion, got {1000 * err:.3f} mm"
+    coarse = MotionTable(scene.body.state, scene.motion, scene.duration_s, rate_hz=5.0)
+    err5 = float(np.linalg.norm(scene.body.surface(*coarse(times)) - exact, axis=2).max())
+    assert err5 > 10 * err, f"this test can fail: a 5 Hz table is {1000 * err5:.1f} mm off"
+    with pytest.raises(ValueError, match="duration_s > 0"):
+        MotionTable(scene.body.state, scene.motion, 0.0)
+
+
 class _Recorder:
     """Stands in for a scenario scene: records the scene times the backend asks for."""
 
@@ -85,6 +102,29 @@ def test_sim_backend_scene_time_is_continuous_across_the_loop(capture: str | Non
     assert (s > 0.12).any() and (s < 0.03).any(), f"the read spans the loop: scene times {s.round(3)}"
     # Each read is one 1/60 s slot (a slow machine may skip slots: allow 3); the modulo loop jumped 0.15 s.
     assert steps.max() < 3.5 / 60.0, f"consecutive scene times differ by < 3 frame periods, got {steps.max():.3f} s"
+
+
+def test_simulated_sensors_of_one_host_expose_a_quarter_period_apart() -> None:
+    from app.daemon.backends.sim import first_exposure_host_ns
+
+    now = 1_765_000_000_123_456_789  # an epoch time beyond float64's exact integers
+    period = round(1e9 / 10.0)
+    firsts = [first_exposure_host_ns(now, 10.0, i, 4) for i in range(4)]
+    assert all(now + period <= f < now + 2 * period + period for f in firsts), "the first exposure is 1-2 periods on"
+    phases = sorted(f % period for f in firsts)
+    gaps = np.diff([*phases, phases[0] + period])
+    assert np.all(gaps == period // 4), f"four sensors 25 ms apart at 10 fps, got gaps {gaps / 1e6} ms"
+    with pytest.raises(ValueError, match="fps"):
+        first_exposure_host_ns(now, 0.0, 0, 4)
+    # The backends' own stamps, on clocks with different offsets and drifts: still a quarter period apart.
+    t0 = []
+    for i, (off, ppm) in enumerate([(0, 0.0), (3_700_000_000, 40.0), (-12_000_000, -25.0), (5, 10.0)]):
+        clock = DaemonClock(offset_ns=off, drift_ppm=ppm)
+        b = SimBackend(clock, index=i, count=4, fps=10.0, resolution_scale=0.05, frame_jitter_ns=0.0)
+        b.open()
+        t0.append(clock.sensor_to_host(b._t0_sensor_ns) % period)
+    spread = np.diff(sorted(t0))
+    assert np.allclose(spread, period / 4, atol=2_000), f"host-time phases 25 ms apart, got {spread / 1e6} ms"
 
 
 def test_sim_nice_from_env_and_the_child_setup(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:

@@ -138,6 +138,9 @@ def build(
         log_level="warning",
         access_log=False,
         ws_max_size=1 << 16,
+        # Previews are raw depth: permessage-deflate costs ~2.5 ms of CPU per 256 px preview (108 -> 29 KB) on
+        # the sensor's board, to save 0.8 MB/s of a wired link at 10 Hz; the live tracker needs the CPU more.
+        ws_per_message_deflate=False,
         limit_concurrency=64,
         timeout_keep_alive=30,
     )

@@ -104,7 +104,9 @@ class PreviewRelay:
         backoff = 0.5
         while True:
             try:
-                async with websockets.connect(url, additional_headers=headers, max_size=4 << 20, open_timeout=3) as ws:
+                async with websockets.connect(
+                    url, additional_headers=headers, max_size=4 << 20, open_timeout=3, compression=None
+                ) as ws:
                     sub = PreviewSubscribe(protocol_version=PROTOCOL_VERSION, settings=self.settings)
                     await ws.send(json.dumps(sub.model_dump(mode="json")))
                     backoff = 0.5

@@ -19,6 +19,36 @@ from app.protocol import SensorDescription
 from kinemesh_core.camera import CameraIntrinsics
 
 LIVE_SUB_EXPOSURES = 1
+# The take's motion is sampled once at this rate when the sensor starts and interpolated per frame (SLERP of the
+# joint rotations, linear translation): the motion library costs ~2.5 ms a sample, a third of a live frame,
+# and the table's vertices are within 0.1 mm of the exact ones (measured on the default scenario).
+MOTION_TABLE_HZ = 250.0
+
+
+class MotionTable:
+    """A motion sampled at ``rate_hz`` over ``[0, duration_s]``, interpolated in between (clipped outside)."""
+
+    def __init__(self, state: Any, motion: Any, duration_s: float, rate_hz: float = MOTION_TABLE_HZ) -> None:
+        from kinemesh_core.transforms import rotvec_to_quat_wxyz
+
+        if duration_s <= 0 or rate_hz <= 0:
+            raise ValueError(f"MotionTable needs duration_s > 0 and rate_hz > 0, got {duration_s}, {rate_hz}")
+        n = max(2, int(np.ceil(duration_s * rate_hz)) + 1)
+        self.rate_hz = (n - 1) / duration_s  # the grid ends exactly at duration_s
+        self.duration_s = float(duration_s)
+        poses, self._transl = state(motion, np.linspace(0.0, duration_s, n))
+        self._quats = rotvec_to_quat_wxyz(poses)
+
+    def __call__(self, times_s: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Poses (T, J, 3) and translations (T, 3) at ``times_s``."""
+        from kinemesh_core.transforms import quat_slerp, quat_wxyz_to_rotvec
+
+        u = np.clip(np.asarray(times_s, dtype=np.float64), 0.0, self.duration_s) * self.rate_hz
+        k = np.minimum(u.astype(np.int64), len(self._transl) - 2)
+        a = u - k
+        q = quat_slerp(self._quats[k], self._quats[k + 1], a[:, None])
+        tr = (1.0 - a)[:, None] * self._transl[k] + a[:, None] * self._transl[k + 1]
+        return quat_wxyz_to_rotvec(q), tr
 
 
 def _scale(cam: CameraIntrinsics, s: float) -> CameraIntrinsics:
@@ -63,9 +93,11 @@ class ScenarioScene:
         self.body = SimBody.from_scenario(scenario)
         self.motion = self.body.take_motion(scenario, 0)
         self.duration_s = float(scenario.takes[0].duration_s)
+        self._take = MotionTable(self.body.state, self.motion, self.duration_s)
         # The wizard's other captures: the calibration floor (empty unless the scenario puts someone on it)
-        # and the init pose, held still.
+        # and the init pose, held still (a static motion: one sample).
         self._init_motion = self.body.static_motion(scenario.init.pose, 3600.0)
+        self._init_state = self.body.state(self._init_motion, np.zeros(1))
         self._calibration_person = bool(scenario.calibration.person_in_view)
         self._faces = self.body.faces
         self._renderer: Any = FrameRenderer(
@@ -96,10 +128,12 @@ class ScenarioScene:
         if phase == "calibration" and not self._calibration_person:
             fr = self._renderer.render(None, None, rng=self._rng, with_color=False)
             return fr.depth_mm, fr.ir, None
-        motion = self._init_motion if phase in ("init", "calibration") else self.motion
         offs = self.unit.noise.sub_exposure_offsets_s()
-        times = np.clip(t_s + offs, 0.0, self.duration_s)
-        poses, transl = self.body.state(motion, times)
+        if phase in ("init", "calibration"):
+            p0, t0 = self._init_state
+            poses, transl = np.repeat(p0, len(offs), axis=0), np.repeat(t0, len(offs), axis=0)
+        else:
+            poses, transl = self._take(t_s + np.asarray(offs, dtype=np.float64))
         verts = self.body.surface(poses, transl).astype(np.float32)
         fr = self._renderer.render(verts, self._faces, rng=self._rng, with_color=False)
         return fr.depth_mm, fr.ir, None

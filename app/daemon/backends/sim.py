@@ -43,6 +43,23 @@ def ping_pong(t_s: float, loop_s: float) -> float:
     return u if u <= loop_s else 2.0 * loop_s - u
 
 
+def first_exposure_host_ns(now_host_ns: int, fps: float, index: int, count: int) -> int:
+    """Host time of sensor ``index``'s first exposure after ``now_host_ns``: the sensors of one host expose
+    ``index / count`` of a period apart.
+
+    Free-running sensors have arbitrary phases; simulated ones started together would all expose at the same
+    instant, which gives a tracker four views of one instant and nothing in between — a real rig never runs so
+    (Azure Kinect's sync delay staggers its units on purpose). The phase is set on the host's clock, which all
+    simulated sensors share.
+    """
+    if fps <= 0:
+        raise ValueError(f"fps must be > 0, got {fps}")
+    period = round(1e9 / fps)  # integer ns: epoch times (~1.8e18) are beyond float64's exact integers
+    n = max(int(count), 1)
+    phase = period * (int(index) % n) // n
+    return ((int(now_host_ns) - phase) // period + 2) * period + phase
+
+
 class SimBackend(SensorBackend):
     """Simulated sensor ``index`` of ``count``.
 
@@ -145,9 +162,11 @@ class SimBackend(SensorBackend):
         return scene.description().model_copy(update={"fps": self.fps})
 
     def open(self) -> SensorDescription:
+        """Start free-running: the first exposure is in the next period, at this sensor's phase."""
         desc = self._build()
-        period = round(1e9 / self.fps)
-        self._t0_sensor_ns = self.clock.now_ns() + period
+        self._t0_sensor_ns = self.clock.host_to_sensor(
+            first_exposure_host_ns(self.clock.host_ns(), self.fps, self.index, self.count)
+        )
         self._k = 0
         return desc
 
