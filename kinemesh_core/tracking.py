@@ -43,6 +43,7 @@ from kinemesh_core.fitting import (
     FitOptions,
     FitResult,
     JointLimits,
+    _kdtree,
     coverage,
     default_joint_limits,
     fit,
@@ -79,6 +80,10 @@ def _reinit_fit_options() -> FitOptions:
     )
 
 
+#: Re-initialization postures: the last good state, the model's rest limbs at its heading, the tracker's anchor.
+REINIT_POSTURES = ("last", "prescribed", "anchor")
+
+
 @dataclass(frozen=True)
 class TrackingOptions:
     """Options of :class:`Tracker` (seconds, metres)."""
@@ -97,7 +102,7 @@ class TrackingOptions:
     lost_unexplained_fraction: float = 0.08
     reinit_headings: tuple[float, ...] = (0.0, np.pi / 2, np.pi, -np.pi / 2)
     reinit_accept_inlier_fraction: float = 0.45
-    reinit_postures: tuple[str, ...] = ("last", "prescribed")
+    reinit_postures: tuple[str, ...] = ("last", "prescribed")  # and/or "anchor" (see Tracker)
     reinit_every: int = 3  # while lost, every n-th frame tries to re-initialize (each try is ~8 full fits)
     update_deformations: bool = True
     deformation_every: int = 2
@@ -116,6 +121,11 @@ class TrackingOptions:
             )
         if self.fit_offsets_max_m is not None and not self.fit_offsets_max_m > 0:
             raise ValueError(f"fit_offsets_max_m must be positive or None, got {self.fit_offsets_max_m}")
+        bad = [p for p in self.reinit_postures if p not in REINIT_POSTURES]
+        if bad or not self.reinit_postures:
+            raise ValueError(
+                f"reinit_postures must be a non-empty subset of {REINIT_POSTURES}, got {self.reinit_postures}"
+            )
 
 
 @dataclass(frozen=True)
@@ -151,11 +161,16 @@ class Tracker:
         deformation: DeformationState | None = None,
         candidates: NDArray[np.int64] | None = None,
         t_start_ns: int | None = None,
+        anchor: BodyState | None = None,
     ) -> None:
         self.model = model
         self.options = options or TrackingOptions()
         self.limits = limits if limits is not None else default_joint_limits(model)
         self.state = start
+        self._good = start  # the last state fitted "ok" (or re-initialized): what a lost track restarts from
+        # A posture known to be right (default: the start), tried by the "anchor" re-initialization posture with
+        # its own heading and height: a way back when the track was lost long ago or began wrong.
+        self.anchor = anchor if anchor is not None else start
         self._history: list[tuple[int, BodyState]] = []
         self._box: tuple[Array, Array] | None = None
         self._n_integrated = 0
@@ -278,6 +293,8 @@ class Tracker:
             self._update_velocity(t, new)
             self.state = new
             self._t = t
+            if not poor:
+                self._good = new
         self._n_integrated += 1
         if (
             self.options.update_deformations
@@ -314,31 +331,22 @@ class Tracker:
         """Re-initialize from the latest frame of every sensor around the last good pose and heading hypotheses."""
         t = int(obs.t_master_ns)
         recent = [o for o in self._last_by_sensor.values() if abs(o.t_master_ns - t) < 200_000_000]
-        base = self.state
+        # The last good state, not the current one: the poor fits before the loss may have dragged it anywhere
+        # (a twisted heading, the pelvis in the floor), and every hypothesis takes its heading and height.
+        base = self._good
         pts = np.concatenate([o.points_world for o in recent]) if recent else np.zeros((0, 3))
         best: FitResult | None = None
         best_u = np.inf
         if pts.shape[0] > 0:
-            posed0 = forward(self.model, base.betas, base.pose, base.transl, compute_normals=False)
-            pelvis = posed0.joints[0]
-            # Centre the hypotheses on the measured points near the last position (the body may have moved).
-            near = pts[np.linalg.norm(pts[:, :2] - pelvis[:2], axis=1) < 1.0]
-            target = pelvis.copy() if near.shape[0] < 50 else np.array([*near.mean(axis=0)[:2], pelvis[2]])
             prepared = prepare_observations(recent)
-            postures = []
-            for name in self.options.reinit_postures:
-                if name == "last":
-                    postures.append(base.pose)
-                elif name == "prescribed":
-                    postures.append(np.zeros_like(base.pose))  # the model's rest (A-pose) limbs
-                else:
-                    raise ValueError(f"unknown re-initialization posture {name!r}; valid: 'last', 'prescribed'")
-            for limbs in postures:
+            for source, limbs in self._reinit_postures(base):
+                posed0 = forward(self.model, source.betas, source.pose, source.transl, compute_normals=False)
+                target = _moved_pelvis(posed0.vertices, posed0.joints[0], pts)
                 for h in self.options.reinit_headings:
                     Rz = rotvec_to_matrix(np.array([0.0, 0.0, h]))
                     pose = limbs.copy()
-                    pose[0] = matrix_to_rotvec(Rz @ rotvec_to_matrix(base.pose[0]))
-                    start = base.with_(pose=pose)
+                    pose[0] = matrix_to_rotvec(Rz @ rotvec_to_matrix(source.pose[0]))
+                    start = source.with_(pose=pose)
                     start = start.with_(transl=self._transl_for_pelvis(start, target))
                     res = fit(self.model, prepared, start, limits=self.limits, options=self.options.reinit_fit,
                               candidates=self.candidates)  # fmt: skip
@@ -355,7 +363,7 @@ class Tracker:
         if best is not None and best_u <= self.options.lost_unexplained_fraction:
             self.lost = False
             self._poor = 0
-            self.state = best.state
+            self.state = self._good = best.state
             self._t = t
             self._omega[:] = 0.0
             self._vel[:] = 0.0
@@ -371,9 +379,46 @@ class Tracker:
             q.n_correspondences if q else 0, q.iterations if q else 0, "track lost; re-initialization failed",
         )  # fmt: skip
 
+    def _reinit_postures(self, base: BodyState) -> list[tuple[BodyState, Array]]:
+        """(state whose root, heading and height a hypothesis takes, its limbs) per ``reinit_postures`` name."""
+        out = []
+        for name in self.options.reinit_postures:
+            if name == "last":
+                out.append((base, base.pose))
+            elif name == "prescribed":
+                out.append((base, np.zeros_like(base.pose)))  # the model's rest (A-pose) limbs
+            else:  # "anchor" (the options checked the names)
+                out.append((self.anchor, self.anchor.pose))
+        return out
+
     def _transl_for_pelvis(self, s: BodyState, target: Array) -> Array:
         j0 = forward(self.model, s.betas, s.pose, s.transl, compute_normals=False).joints[0]
         return np.asarray(s.transl + (target - j0))
+
+
+def _moved_pelvis(vertices: Array, pelvis: Array, points: Array, iterations: int = 12) -> Array:
+    """Where a body's pelvis goes when the body moves by as much as the measured ``points`` near it (1 m
+    around the pelvis, horizontally) are off its ``vertices``: a horizontal translation-only ICP (the median
+    offset of each point from its nearest vertex, repeated) — zero when the body is where the points are. The
+    height is kept.
+
+    (Centring the pelvis on the points' centre, as before, put the body 20-25 cm too far forward in a squat,
+    where the knees and arms are in front of the pelvis; no re-initialization of a 10 Hz take found it again.)
+    """
+    target = np.array(pelvis, dtype=np.float64)
+    near = points[np.linalg.norm(points[:, :2] - target[:2], axis=1) < 1.0]
+    if near.shape[0] < 50:
+        return target
+    tree = _kdtree(vertices)
+    shift = np.zeros(3)
+    for _ in range(iterations):  # translation-only ICP: nearest vertices are not the moved ones at first
+        _, idx = tree.query(near - shift, k=1)  # type: ignore[attr-defined]
+        step = np.median(near[:, :2] - shift[:2] - vertices[np.asarray(idx, dtype=np.int64), :2], axis=0)
+        shift[:2] += step
+        if np.linalg.norm(step) < 0.002:
+            break
+    target[:2] += shift[:2]
+    return target
 
 
 def track(

@@ -76,3 +76,58 @@ def test_tracker_flags_a_wrong_pose_that_its_residuals_accept_and_recovers(scene
     got = forward(m, tr.state.betas, tr.state.pose, tr.state.transl).joints
     mpjpe = 1000 * np.linalg.norm(got - truth.joints, axis=1).mean()
     assert mpjpe < 25.0, f"MPJPE after re-initialization {mpjpe:.1f} mm"
+
+
+def test_moved_pelvis_follows_the_points_not_their_centre(scene) -> None:  # type: ignore[no-untyped-def]
+    from kinemesh_core.tracking import _moved_pelvis
+
+    m, good, _, truth, obs = scene
+    pts = np.concatenate([o.points_world for o in obs])
+    pelvis = truth.joints[0]
+    centre_off = float(np.linalg.norm(np.median(pts[:, :2], axis=0) - pelvis[:2]))
+    stay = _moved_pelvis(truth.vertices, pelvis, pts)
+    assert np.linalg.norm(stay - pelvis) < 0.01, f"a body where its points are stays: moved {stay - pelvis}"
+    shift = np.array([0.3, -0.2, 0.0])
+    moved = _moved_pelvis(truth.vertices, pelvis, pts + shift)
+    assert np.linalg.norm(moved - pelvis - shift) < 0.03, f"follows a 36 cm move within 3 cm: {moved - pelvis}"
+    assert moved[2] == pelvis[2], "the height is kept"
+    assert np.array_equal(_moved_pelvis(truth.vertices, pelvis, pts[:10]), pelvis), "too few points: no move"
+    # With the arms in front, the points' centre is off the pelvis; the nearest-vertex offset is not fooled.
+    arms = m.joint_names
+    pose = good.pose.copy()
+    pose[arms.index("left_shoulder"), 2] = pose[arms.index("right_shoulder"), 2] = 0.0
+    pose[arms.index("left_shoulder"), 1] = -1.4  # both arms forward
+    pose[arms.index("right_shoulder"), 1] = 1.4
+    fwd = forward(m, good.betas, pose, good.transl)
+    centre_fwd = float(np.linalg.norm(np.median(fwd.vertices[:, :2], axis=0) - fwd.joints[0, :2]))
+    stay2 = _moved_pelvis(fwd.vertices, fwd.joints[0], fwd.vertices[::3])
+    assert np.linalg.norm(stay2 - fwd.joints[0]) < 0.005, stay2 - fwd.joints[0]
+    assert centre_fwd > 0.005 or centre_off > 0.005, "this test can fail: the centre differs from the pelvis"
+
+
+def test_a_track_that_began_wrong_comes_back_through_its_anchor(scene) -> None:  # type: ignore[no-untyped-def]
+    from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
+
+    m, good, _, truth, obs = scene
+    # Started facing 100 degrees off and 25 cm away: "last" and "prescribed" keep that heading.
+    wrong_pose = good.pose.copy()
+    wrong_pose[0] = matrix_to_rotvec(rotvec_to_matrix(np.array([0.0, 0.0, 1.75])) @ rotvec_to_matrix(good.pose[0]))
+    wrong = BodyState(wrong_pose, good.transl + np.array([0.25, 0.0, 0.0]), good.betas)
+
+    def run(postures: tuple[str, ...]) -> tuple[list[str], float]:
+        opt = TrackingOptions(lost_after=2, reinit_every=1, reinit_headings=(0.0,), reinit_postures=postures)
+        tr = Tracker(m, wrong, options=opt, candidates=exterior_vertices(m)[::3], anchor=good)
+        st = [tr.integrate(replace(o, t_master_ns=(4 * k + i) * 8_000_000)).status
+              for k in range(3) for i, o in enumerate(obs)]  # fmt: skip
+        got = forward(m, tr.state.betas, tr.state.pose, tr.state.transl).joints
+        return st, float(1000 * np.linalg.norm(got - truth.joints, axis=1).mean())
+
+    st_anchor, e_anchor = run(("last", "anchor"))
+    assert "reinit" in st_anchor and st_anchor[-1] == "ok", st_anchor
+    assert e_anchor < 25.0, f"MPJPE after coming back through the anchor {e_anchor:.1f} mm"
+    st_last, e_last = run(("last", "prescribed"))
+    assert e_last > 3 * e_anchor, f"this test can fail: without the anchor {e_last:.1f} mm ({st_last})"
+    with pytest.raises(ValueError, match="reinit_postures"):
+        TrackingOptions(reinit_postures=("last", "standing"))
+    with pytest.raises(ValueError, match="reinit_postures"):
+        TrackingOptions(reinit_postures=())

@@ -95,8 +95,9 @@ class LiveOptions:
     update_deformations: bool = True
     deformation_every: int = 6
     init_in_process: bool = True
-    catch_up_s: float = 0.4
-    catch_up_passes: int = 3
+    catch_up_s: float = 0.15
+    catch_up_passes: int = 8
+    relocate_s: float = 0.4
     start_heading_offsets: tuple[float, ...] = (0.0,)  # headings tried at the take's start, about the init's
     warmup_fits: int = 4  # the first fits use the take-start fit options (the placed body may be stale)
     stats_window_s: float = 3.0
@@ -154,14 +155,34 @@ def live_tracking_options(**changes: Any) -> Any:
     constant-velocity prediction is damped more (``velocity_damping`` 0.5 instead of 0.9): a limb that one
     sensor barely sees gets a wrong velocity from its fit, and the next predictions — which the next fits are
     pulled toward — carry it on, flinging the limb away (measured in ``benchmarks/README.md``, live section).
-    A lost track is searched for around the last heading only (``reinit_headings`` (0,): two hypotheses, the
-    last posture and the rest posture, instead of eight): the athlete does not turn 90° within the few tenths
-    of a second a live track is lost for, and eight multi-sensor fits stall the live track for seconds on a
-    loaded machine. ``changes`` replace fields of the result.
+    A lost track is searched for around the last heading only (``reinit_headings`` (0,): two hypotheses instead
+    of eight): the athlete does not turn 90° within the few tenths of a second a live track is lost for, and
+    eight multi-sensor fits stall the live track for seconds on a loaded machine. The two are the last good
+    posture and the *anchor* — the body as placed at the take's start, with its own heading and height — not
+    the model's rest posture at the last heading: a track that began wrong (the placing is seconds old by the
+    time the first preview is fitted, and a squat moves the pelvis 40 cm in 0.3 s) has no right heading to
+    keep, and in the studio flow such takes stayed lost to the end. ``changes`` replace fields of the result.
     """
     from kinemesh_core.tracking import TrackingOptions
 
-    return replace(TrackingOptions(), **{"velocity_damping": 0.5, "reinit_headings": (0.0,), **changes})
+    return replace(
+        TrackingOptions(),
+        **{"velocity_damping": 0.5, "reinit_headings": (0.0,), "reinit_postures": ("last", "anchor"), **changes},
+    )
+
+
+def catch_up_fit_options() -> Any:
+    """Fit options of a catch-up pass (:meth:`LiveTracker._catch_up`): a few iterations with correspondences as
+    wide as a take start's first ones, a loose pull toward the previous pass (the body moved since)."""
+    from kinemesh_core.fitting import FitOptions
+
+    return FitOptions(
+        max_iterations=5,
+        tukey_schedule=(0.10, 0.07, 0.05, 0.035),
+        prune_schedule=(0.15, 0.10, 0.07, 0.05),
+        sigma_rotation=0.5,
+        sigma_translation=None,
+    )
 
 
 def scaled_intrinsics(K: Any, width: int, height: int, full_width: int = 0) -> Any:
@@ -565,31 +586,43 @@ class LiveTracker:
     def _catch_up(
         self, model: Any, start: Any, first: dict[str, Any], cams: Any, seen: dict[str, int], projectors: Any, stop: Any
     ) -> tuple[Any, dict[str, Any]]:
-        """Placing the body on the first previews takes seconds, and the athlete moves meanwhile: fit the placed
-        posture again (one heading, its own) on the newest previews until that is fresh (≤ ``catch_up_s`` old)."""
+        """Placing the body on the first previews takes seconds, and the athlete moves meanwhile: fit it again on
+        the newest preview of every sensor together until that fit is fresh (≤ ``catch_up_s`` old).
+
+        While the body is more than ``relocate_s`` old, a pass places its posture again at its own heading
+        (:func:`~kinemesh_core.initialization.locate_body`: standing height, the points' centre, wide
+        correspondences — seconds of motion apart); after that a pass is a few iterations from where the body
+        is (the pelvis may be low in a squat or high in a jump), so the gap shrinks pass by pass and a single
+        sensor's fit starts at most ``catch_up_s`` behind: a 0.3 s gap in a jump lost every replayed start."""
         from app.commands.process import _take_start_fit
         from kinemesh_core.body_model import forward
+        from kinemesh_core.fitting import fit, prepare_observations
         from kinemesh_core.initialization import locate_body
 
         names = model.joint_names
+        bridge = catch_up_fit_options()
         for _ in range(self.options.catch_up_passes):
             age_s = (time.time_ns() - max(int(o.t_master_ns) for o in first.values())) * 1e-9
             if age_s <= self.options.catch_up_s or stop.is_set():
                 break
             fresh = {sid: self._observation(sid, img, t, projectors, cams) for t, sid, img in self._newest(cams, seen)}
             if not fresh:
+                stop.wait(0.01)
+                continue
+            merged = {**first, **fresh}  # a sensor without a new preview keeps its last one
+            if age_s > self.options.relocate_s:
+                j = forward(model, start.betas, start.pose, start.transl, compute_normals=False).joints
+                left = j[names.index("left_hip")] - j[names.index("right_hip")] if "left_hip" in names else np.ones(3)
+                f = np.cross(left, [0.0, 0.0, 1.0])
+                res, _ = locate_body(
+                    model, list(merged.values()), start.betas, base_pose=start.pose,
+                    headings=[float(np.arctan2(f[1], f[0]))], options=_take_start_fit(),
+                )  # fmt: skip
+            else:
+                res = fit(model, prepare_observations(list(merged.values())), start, options=bridge)
+            if res is None or res.inlier_fraction < 0.3:
                 break
-            j = forward(model, start.betas, start.pose, start.transl, compute_normals=False).joints
-            left = j[names.index("left_hip")] - j[names.index("right_hip")] if "left_hip" in names else np.ones(3)
-            f = np.cross(left, [0.0, 0.0, 1.0])
-            heading = float(np.arctan2(f[1], f[0]))
-            res, _ = locate_body(
-                model, list(fresh.values()), start.betas, base_pose=start.pose, headings=[heading],
-                options=_take_start_fit(),
-            )  # fmt: skip
-            if res is None:
-                break
-            start, first = res.state, fresh
+            start, first = res.state, merged
         return start, first
 
     def _track(self, d: Path, init_capture: str, cams: dict[str, Any], key: Any, stop: threading.Event) -> None:
@@ -616,6 +649,7 @@ class LiveTracker:
         if stop.is_set():
             return
         start = BodyState(init.pose, init.transl, init.betas)
+        anchor = start
         if opt.locate_at_start:
             self._set("waiting", "placing the athlete's body on the first previews", stop)
 
@@ -623,7 +657,7 @@ class LiveTracker:
                 model, list(first.values()), init.betas, init.heading_rad, init.pose, opt.start_heading_offsets
             )
             if located is not None:
-                start = located
+                start = anchor = located
                 start, first = self._catch_up(model, start, first, cams, seen, projectors, stop)
         t0 = min(int(o.t_master_ns) for o in first.values())
         topt = opt.tracking if opt.tracking is not None else live_tracking_options()
@@ -635,7 +669,7 @@ class LiveTracker:
 
         warm = replace(topt, fit=_take_start_fit())
         tracker = Tracker(model, start, options=warm if opt.warmup_fits > 0 else topt,
-                          deformation=init.deformation, t_start_ns=t0)  # fmt: skip
+                          deformation=init.deformation, t_start_ns=t0, anchor=anchor)  # fmt: skip
         neighbours = mesh_neighbours(model.faces, model.n_vertices)
         if self.viewer is not None:
             self.viewer.start_live(model, init.betas)
