@@ -224,7 +224,13 @@ def replay(
 
 
 def sync(
-    session_dir: Path, take_s: float, step: int, every: int, process_options: bool = False, damping: float | None = None
+    session_dir: Path,
+    take_s: float,
+    step: int,
+    every: int,
+    process_options: bool = False,
+    damping: float | None = None,
+    rate_hz: float | None = None,
 ) -> int:
     """Track a processed session's recorded frames *without* real time: every ``every``-th frame of each sensor
     (30 Hz recordings: 1 = all, 2 = 15 Hz, 3 = 10 Hz), subsampled by ``step`` (2 = the 256 px previews), one
@@ -266,7 +272,10 @@ def sync(
         if sid not in cams:
             continue
         counts[sid] = counts.get(sid, 0) + 1
-        if (counts[sid] - 1) % every:
+        if rate_hz is not None:
+            if out and (t - int(out[-1].t_master_ns)) * 1e-9 < 0.95 / rate_hz:
+                continue
+        elif (counts[sid] - 1) % every:
             continue
         d = np.ascontiguousarray(fr.depth_mm[::step, ::step])
         if sid not in projs:
@@ -278,21 +287,28 @@ def sync(
                               t_start_ns=t)  # fmt: skip
         out.append(tracker.integrate(projs[sid](d, t)))
     elapsed = time.perf_counter() - t_start
-    truth = read_truth(session_dir)
-    ct = truth.capture(take)
-    ts = truth.master_ns_to_s(np.array([f.t_master_ns for f in out], dtype=np.int64))
     _, joints = forward_batch(model, z["betas"], np.stack([f.state.pose for f in out]),
                               np.stack([f.state.transl for f in out]))  # fmt: skip
-    true = np.stack([np.stack([np.interp(ts, ct.t_s, ct.joints[:, j, k]) for k in range(3)], -1)
-                     for j in range(ct.joints.shape[1])], 1)  # fmt: skip
+    tn = np.array([f.t_master_ns for f in out], dtype=np.int64)
+    if (session_dir / "truth").is_dir():
+        truth = read_truth(session_dir)
+        ct = truth.capture(take)
+        ref_t, ref_j, ref = truth.master_ns_to_s(tn), ct.joints, "truth"
+        ref_ts = ct.t_s
+    else:  # a studio session (no truth): against the processed track (full resolution, every frame)
+        _, ref_j = forward_batch(model, z["betas"], z["fit_poses"], z["fit_transl"])
+        ref_t, ref_ts, ref = (tn - tn[0]) * 1e-9, (z["fit_t_master_ns"] - tn[0]) * 1e-9, "processed"
+    true = np.stack([np.stack([np.interp(ref_t, ref_ts, ref_j[:, j, k]) for k in range(3)], -1)
+                     for j in range(ref_j.shape[1])], 1)  # fmt: skip
     e = 1000 * np.linalg.norm(joints - true, axis=2).mean(axis=1)
     statuses = [f.status for f in out]
     res = {
-        "session": str(session_dir), "take_s": take_s, "step": step, "every": every,
+        "session": str(session_dir), "take_s": take_s, "step": step, "every": every, "rate_hz": rate_hz,
         "tracking_options": "process" if process_options else "live", "velocity_damping": opts.velocity_damping,
         "fits": len(out), "fits_per_content_s": round(len(out) / take_s, 1),
         "ms_per_fit": round(1000 * elapsed / max(1, len(out)), 1),
-        "mpjpe_vs_truth_mm": {"median": round(float(np.median(e)), 1), "p90": round(float(np.percentile(e, 90)), 1),
+        "against": ref,
+        "mpjpe_mm": {"median": round(float(np.median(e)), 1), "p90": round(float(np.percentile(e, 90)), 1),
                               "max": round(float(e.max()), 1)},
         "poor": statuses.count("poor"), "lost": statuses.count("lost"),
         "load_average": os.getloadavg()[0],
@@ -313,13 +329,14 @@ def main() -> int:
     ap.add_argument("--step", type=int, default=2, help="with --sync: keep every step-th pixel (2: 256 px)")
     ap.add_argument("--every", type=int, default=1, help="with --sync: every n-th frame of each 30 Hz sensor")
     ap.add_argument("--damping", type=float, default=None, help="with --sync: the tracker's velocity_damping")
+    ap.add_argument("--rate", type=float, default=None, help="with --sync: fit a frame at most every 1/RATE s")
     ap.add_argument("--keep", type=Path, default=None, metavar="DIR", help="studio flow: keep the data dir here")
     ap.add_argument("studio_args", nargs="*")
     a = ap.parse_args()
     if a.offline:
         return offline(a.take_s)
     if a.sync is not None:
-        return sync(a.sync, a.take_s, a.step, a.every, a.process_options, a.damping)
+        return sync(a.sync, a.take_s, a.step, a.every, a.process_options, a.damping, a.rate)
     if a.replay is not None:
         return replay(a.replay, a.take_s, a.locate, a.preview_hz, a.process_options)
     out: dict[str, Any] = {"load_average_start": os.getloadavg()[0], "cpu_count": os.cpu_count()}
