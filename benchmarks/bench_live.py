@@ -3,7 +3,8 @@ scenario live) → calibrate → init → a take, polling ``GET /api/v1/sessions
 
     .venv/bin/python benchmarks/bench_live.py [--take-s 20] [-- extra kinemesh studio args]
     .venv/bin/python benchmarks/bench_live.py --offline [--take-s 4]
-    .venv/bin/python benchmarks/bench_live.py --sync SESSION [--take-s 5] [--step 2] [--every 2] [--process-options]
+    .venv/bin/python benchmarks/bench_live.py --sync SESSION [--take-s 5] [--step 2] [--every 2 | --rate 20]
+        [--process-options]
     .venv/bin/python benchmarks/bench_live.py --replay SESSION [--take-s 5] [--locate] [--preview-hz 15]
         [--process-options]
 
@@ -235,7 +236,10 @@ def sync(
     """Track a processed session's recorded frames *without* real time: every ``every``-th frame of each sensor
     (30 Hz recordings: 1 = all, 2 = 15 Hz, 3 = 10 Hz), subsampled by ``step`` (2 = the 256 px previews), one
     fit each in master-time order, from the processed first pose. Separates what the frame rate and the
-    resolution do to the live tracker's accuracy from what the machine's speed does."""
+    resolution do to the live tracker's accuracy from what the machine's speed does. ``rate_hz`` instead keeps a
+    frame (of any sensor) only when it is at least ``1 / rate_hz`` after the last one kept, as a live tracker that
+    manages ``rate_hz`` fits a second. Against the truth, or the processed track when the session has none (a
+    studio session)."""
     import numpy as np
 
     from app.commands.process import body_model_for_session
