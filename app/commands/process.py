@@ -332,7 +332,8 @@ def run(args: argparse.Namespace) -> int:
                     "with the subject in the A-pose if the result is wrong", init.reason)  # fmt: skip
     log.info("initialized: heading %.0f deg, betas %s", np.degrees(init.heading_rad), np.round(init.state.betas[:4], 2))
     cap = next(c for c in session.captures("take") if c.name == args.take)
-    est = int((cap.duration_s or 0) * 30 * len(rig.projectors)) or None
+    rates = {s.sensor_id: float(s.nominal_rate_hz or 30.0) for s in session.manifest.sensors}
+    est = int((cap.duration_s or 0) * sum(rates.get(sid, 30.0) for sid in rig.projectors)) or None
     with tqdm(total=est, desc=f"tracking {args.take}", unit="frame", file=sys.stderr, mininterval=1.0) as bar:
         last = [0]
 
