@@ -361,14 +361,7 @@ class Tracker:
                     if u < best_u:
                         best, best_u = res, u
         if best is not None and best_u <= self.options.lost_unexplained_fraction:
-            self.lost = False
-            self._poor = 0
-            self.state = self._good = best.state
-            self._t = t
-            self._omega[:] = 0.0
-            self._vel[:] = 0.0
-            self._history = [(t, best.state)]
-            self._box = None
+            self.restart(best.state, t)
             self.n_reinit += 1
             return TrackedFrame(t, obs.sensor_id, best.state, "reinit", best.rms_residual_m, best.inlier_fraction,
                                 best.n_correspondences, best.iterations, "re-initialized", best_u)  # fmt: skip
@@ -378,6 +371,22 @@ class Tracker:
             q.rms_residual_m if q else float("nan"), q.inlier_fraction if q else 0.0,
             q.n_correspondences if q else 0, q.iterations if q else 0, "track lost; re-initialization failed",
         )  # fmt: skip
+
+    def restart(self, state: BodyState, t_ns: int) -> None:
+        """Continue from ``state`` at ``t_ns`` (found by the caller, e.g. placed again on all sensors): not lost,
+        no velocity, no history."""
+        self.lost = False
+        self._poor = 0
+        self.state = self._good = state
+        self._t = int(t_ns)
+        self._omega[:] = 0.0
+        self._vel[:] = 0.0
+        self._history = [(int(t_ns), state)]
+        self._box = None
+
+    def latest_observations(self) -> list[Observation]:
+        """The last frame integrated from every sensor (what a re-initialization fits)."""
+        return list(self._last_by_sensor.values())
 
     def _reinit_postures(self, base: BodyState) -> list[tuple[BodyState, Array]]:
         """(state whose root, heading and height a hypothesis takes, its limbs) per ``reinit_postures`` name."""

@@ -148,7 +148,13 @@ def rendered(model: Any, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path
 
 
 def run_live(
-    m: Any, session: Path, frames: dict[str, list[Any]], duration_s: float, slowdown: float = 1.0
+    m: Any,
+    session: Path,
+    frames: dict[str, list[Any]],
+    duration_s: float,
+    slowdown: float = 1.0,
+    options: LiveOptions | None = None,
+    init: LiveInit | None = None,
 ) -> tuple[FakeRelay, FakeViewer, dict]:  # type: ignore[type-arg]
     relay = FakeRelay(frames, (512, 424))
     viewer = FakeViewer()
@@ -156,8 +162,8 @@ def run_live(
         relay,
         viewer,
         to_master=lambda sid, t: t,  # the fake sensors share the master clock
-        options=LiveOptions(locate_at_start=False, mesh_every_s=0.2),
-        initializer=lambda d, cap, name: truth_init(m),
+        options=options or LiveOptions(locate_at_start=False, mesh_every_s=0.2),
+        initializer=lambda d, cap, name: init or truth_init(m),
         model_loader=lambda d: (m, "synthetic"),
     )
     player = threading.Thread(target=relay.play, args=(duration_s + 0.1, slowdown), daemon=True)
@@ -189,6 +195,29 @@ def test_live_poses_follow_the_motion(model: Any, rendered: Any) -> None:
     assert np.median(e) < 30.0 and e.max() < 60.0, f"MPJPE median {np.median(e):.1f} mm, max {e.max():.1f} mm"
     assert any(off for *_, off in viewer.pushed), "mesh offsets were never pushed"
     assert st["fits"] == len(viewer.pushed) and st["last_rms_mm"] is not None and st["last_rms_mm"] < 30.0, st
+
+
+def test_a_track_lost_for_long_is_placed_again(model: Any, rendered: Any) -> None:
+    """A track that began 60 cm off, with re-initializations that never accept: after ``replace_after_s`` lost,
+    the body is placed on every sensor's last preview as at a take's start, and the track goes on."""
+    from app.studio.live import live_tracking_options
+
+    m = model
+    session, frames = rendered
+    good = truth_init(m)
+    off = LiveInit(good.betas, good.pose, good.transl + np.array([0.6, 0.0, 0.0]), good.heading_rad, good.deformation)
+    opts = LiveOptions(
+        locate_at_start=False, mesh_every_s=0.2, replace_after_s=0.2, warmup_fits=0, catch_up_passes=1,
+        tracking=live_tracking_options(reinit_accept_inlier_fraction=1.01, lost_after=2),
+    )  # fmt: skip
+    relay, viewer, st = run_live(m, session, frames, duration_s=1.2, slowdown=5.0, options=opts, init=off)
+    assert st["body_replaced"] >= 1, st
+    assert st["fit_statuses"].get("lost", 0) >= 1 and st["fit_statuses"].get("ok", 0) >= 3, st
+    pose, tr, t_ns, _ = viewer.pushed[-1]
+    assert t_ns is not None
+    tp, tt = motion(m, (t_ns - relay.t0_ns) * 1e-9)
+    err = 1000 * np.linalg.norm(forward(m, None, pose, tr).joints - forward(m, None, tp, tt).joints, axis=1).mean()
+    assert err < 40.0, f"last pushed pose {err:.1f} mm from the truth after placing the body again ({st})"
 
 
 def test_stale_previews_are_dropped_not_queued(model: Any, rendered: Any) -> None:

@@ -98,6 +98,7 @@ class LiveOptions:
     catch_up_s: float = 0.15
     catch_up_passes: int = 8
     relocate_s: float = 0.4
+    replace_after_s: float = 1.5  # lost this long: place the body again as at the take's start
     start_heading_offsets: tuple[float, ...] = (0.0,)  # headings tried at the take's start, about the init's
     warmup_fits: int = 4  # the first fits use the take-start fit options (the placed body may be stale)
     stats_window_s: float = 3.0
@@ -133,6 +134,7 @@ class _Stats:
     dropped: int = 0
     late: int = 0
     lost: int = 0
+    replaced: int = 0  # times the body was placed again after a long loss
     offered: int = 0
     last_rms_mm: float | None = None
     last_status: str = ""
@@ -216,6 +218,17 @@ def place_body(
     from app.commands.process import start_of_take
 
     return start_of_take(model, first_obs, betas, heading, init_pose, heading_offsets)
+
+
+def _heading_of(model: Any, state: Any) -> float:
+    """The direction a body faces (rad about z): the horizontal normal of its left-to-right hip axis."""
+    from kinemesh_core.body_model import forward
+
+    names = model.joint_names
+    j = forward(model, state.betas, state.pose, state.transl, compute_normals=False).joints
+    left = j[names.index("left_hip")] - j[names.index("right_hip")] if "left_hip" in names else np.ones(3)
+    f = np.cross(left, [0.0, 0.0, 1.0])
+    return float(np.arctan2(f[1], f[0]))
 
 
 def _initialize_session(session_dir: str, init_capture: str, model_name: str) -> LiveInit:
@@ -435,6 +448,7 @@ class LiveTracker:
                 "previews_dropped": st.dropped,
                 "late_skipped": st.late,
                 "lost_fits": st.lost,
+                "body_replaced": st.replaced,
                 "fits_by_sensor": dict(st.by_sensor),
                 "fit_statuses": dict(st.statuses),
                 "last_fit": dict(st.last_fit),
@@ -595,11 +609,9 @@ class LiveTracker:
         is (the pelvis may be low in a squat or high in a jump), so the gap shrinks pass by pass and a single
         sensor's fit starts at most ``catch_up_s`` behind: a 0.3 s gap in a jump lost every replayed start."""
         from app.commands.process import _take_start_fit
-        from kinemesh_core.body_model import forward
         from kinemesh_core.fitting import fit, prepare_observations
         from kinemesh_core.initialization import locate_body
 
-        names = model.joint_names
         bridge = catch_up_fit_options()
         for _ in range(self.options.catch_up_passes):
             age_s = (time.time_ns() - max(int(o.t_master_ns) for o in first.values())) * 1e-9
@@ -611,12 +623,9 @@ class LiveTracker:
                 continue
             merged = {**first, **fresh}  # a sensor without a new preview keeps its last one
             if age_s > self.options.relocate_s:
-                j = forward(model, start.betas, start.pose, start.transl, compute_normals=False).joints
-                left = j[names.index("left_hip")] - j[names.index("right_hip")] if "left_hip" in names else np.ones(3)
-                f = np.cross(left, [0.0, 0.0, 1.0])
                 res, _ = locate_body(
                     model, list(merged.values()), start.betas, base_pose=start.pose,
-                    headings=[float(np.arctan2(f[1], f[0]))], options=_take_start_fit(),
+                    headings=[_heading_of(model, start)], options=_take_start_fit(),
                 )  # fmt: skip
             else:
                 res = fit(model, prepare_observations(list(merged.values())), start, options=bridge)
@@ -681,6 +690,7 @@ class LiveTracker:
         # lets the sensors' phases pick the same sensor again and again), and a preview replaced meanwhile is
         # dropped for its replacement, never queued.
         pending: dict[str, tuple[int, Any]] = {}
+        lost_since: float | None = None  # monotonic time the track was lost at
         turn: dict[str, int] = dict.fromkeys(cams, 0)  # the fit count when each sensor was last fitted
         while not stop.is_set():
             for t, sid, img in self._newest(cams, seen):
@@ -704,6 +714,19 @@ class LiveTracker:
             dt = time.perf_counter() - t1
             if self._stats.fits + 1 >= opt.warmup_fits and tracker.options is not topt:
                 tracker.options = topt
+            lost_since = (lost_since or time.monotonic()) if tracker.lost else None
+            if lost_since is not None and time.monotonic() - lost_since > opt.replace_after_s:
+                # Lost for a while: the athlete is in none of the re-initialization's postures. Start again as at
+                # the take's start (every sensor's last preview, the postures of `kinemesh process`, catch-up).
+                lost_since = None
+                latest = {o.sensor_id: o for o in tracker.latest_observations()}
+                placed = place_body(model, list(latest.values()), init.betas, _heading_of(model, anchor),
+                                    init.pose, opt.start_heading_offsets)  # fmt: skip
+                if placed is not None:
+                    placed, latest = self._catch_up(model, placed, latest, cams, seen, projectors, stop)
+                    tracker.restart(placed, max(int(o.t_master_ns) for o in latest.values()))
+                    with self._lock:
+                        self._stats.replaced += 1
             log.debug(
                 "live fit %s t=%.3f s: %s rms %.1f mm, inliers %.2f, %.0f ms",
                 sid, (t - t0) * 1e-9, fr.status, 1000 * fr.rms_residual_m, fr.inlier_fraction, 1000 * dt,
