@@ -47,9 +47,9 @@ def first_exposure_host_ns(now_host_ns: int, fps: float, index: int, count: int)
     """Host time of sensor ``index``'s first exposure after ``now_host_ns``: the sensors of one host expose
     ``index / count`` of a period apart.
 
-    Free-running sensors have arbitrary phases; simulated ones started together would all expose at the same
-    instant, which gives a tracker four views of one instant and nothing in between — a real rig never runs so
-    (Azure Kinect's sync delay staggers its units on purpose). The phase is set on the host's clock, which all
+    Free-running sensors have arbitrary phases. Simulated ones started together all exposed within a few ms,
+    the worst case for a tracker (four views of one instant, then nothing for a period); an even stagger is
+    the best case, and a real rig's phases fall in between. The phase is set on the host's clock, which all
     simulated sensors share.
     """
     if fps <= 0:
