@@ -425,6 +425,7 @@ def main() -> int:
             "fits_by_sensor": last.get("fits_by_sensor"),
             "fit_statuses": last.get("fit_statuses"),
             "body_replaced": last.get("body_replaced"),
+            "starts": last.get("starts"),
             "last_fits": [s.get("last_fit") for s in samples[::4] if s.get("last_fit")],
             "timed_by_clock_receipt": (last.get("previews_timed_by_clock"), last.get("previews_timed_by_receipt")),
             "preview_age_ms": last.get("preview_age_ms"),  # receipt − exposure mapped to master time (clock check)

@@ -135,6 +135,7 @@ class _Stats:
     late: int = 0
     lost: int = 0
     replaced: int = 0  # times the body was placed again after a long loss
+    starts: list[dict[str, Any]] = field(default_factory=list)  # each placing: how it went (status "starts")
     offered: int = 0
     last_rms_mm: float | None = None
     last_status: str = ""
@@ -449,6 +450,7 @@ class LiveTracker:
                 "late_skipped": st.late,
                 "lost_fits": st.lost,
                 "body_replaced": st.replaced,
+                "starts": [dict(x) for x in st.starts[-5:]],
                 "fits_by_sensor": dict(st.by_sensor),
                 "fit_statuses": dict(st.statuses),
                 "last_fit": dict(st.last_fit),
@@ -613,6 +615,8 @@ class LiveTracker:
         from kinemesh_core.initialization import locate_body
 
         bridge = catch_up_fit_options()
+        report: dict[str, Any] = {"relocated": 0, "bridged": 0, "failed": 0}
+        age_s = float("nan")
         for _ in range(self.options.catch_up_passes):
             age_s = (time.time_ns() - max(int(o.t_master_ns) for o in first.values())) * 1e-9
             if age_s <= self.options.catch_up_s or stop.is_set():
@@ -627,11 +631,21 @@ class LiveTracker:
                     model, list(merged.values()), start.betas, base_pose=start.pose,
                     headings=[_heading_of(model, start)], options=_take_start_fit(),
                 )  # fmt: skip
+                report["relocated"] += 1
             else:
                 res = fit(model, prepare_observations(list(merged.values())), start, options=bridge)
+                report["bridged"] += 1
             if res is None or res.inlier_fraction < 0.3:
-                break
+                # Keep the last good placing and try the next previews: a kick or a stride is a bad instant for
+                # a standing posture, the next one may not be (stopping here started the track 0.6-0.8 s stale,
+                # and it was lost at once: 4 of 4 such starts).
+                report["failed"] += 1
+                continue
             start, first = res.state, merged
+        else:
+            age_s = (time.time_ns() - max(int(o.t_master_ns) for o in first.values())) * 1e-9
+        with self._lock:
+            self._stats.starts.append({**report, "age_ms": round(1000 * age_s, 1)})
         return start, first
 
     def _track(self, d: Path, init_capture: str, cams: dict[str, Any], key: Any, stop: threading.Event) -> None:
@@ -668,6 +682,9 @@ class LiveTracker:
             if located is not None:
                 start = anchor = located
                 start, first = self._catch_up(model, start, first, cams, seen, projectors, stop)
+            else:
+                with self._lock:
+                    self._stats.starts.append({"placed": False})
         t0 = min(int(o.t_master_ns) for o in first.values())
         topt = opt.tracking if opt.tracking is not None else live_tracking_options()
         topt = replace(topt, update_deformations=opt.update_deformations, deformation_every=opt.deformation_every)
@@ -722,11 +739,14 @@ class LiveTracker:
                 latest = {o.sensor_id: o for o in tracker.latest_observations()}
                 placed = place_body(model, list(latest.values()), init.betas, _heading_of(model, anchor),
                                     init.pose, opt.start_heading_offsets)  # fmt: skip
+                with self._lock:
+                    self._stats.replaced += 1
                 if placed is not None:
                     placed, latest = self._catch_up(model, placed, latest, cams, seen, projectors, stop)
                     tracker.restart(placed, max(int(o.t_master_ns) for o in latest.values()))
+                else:
                     with self._lock:
-                        self._stats.replaced += 1
+                        self._stats.starts.append({"placed": False})
             log.debug(
                 "live fit %s t=%.3f s: %s rms %.1f mm, inliers %.2f, %.0f ms",
                 sid, (t - t0) * 1e-9, fr.status, 1000 * fr.rms_residual_m, fr.inlier_fraction, 1000 * dt,
