@@ -212,6 +212,7 @@ def test_a_track_lost_for_long_is_placed_again(model: Any, rendered: Any) -> Non
     )  # fmt: skip
     relay, viewer, st = run_live(m, session, frames, duration_s=1.2, slowdown=5.0, options=opts, init=off)
     assert st["body_replaced"] >= 1, st
+    assert st["starts"] and {"relocated", "bridged", "failed", "age_ms"} <= set(st["starts"][-1]), st["starts"]
     assert st["fit_statuses"].get("lost", 0) >= 1 and st["fit_statuses"].get("ok", 0) >= 3, st
     pose, tr, t_ns, _ = viewer.pushed[-1]
     assert t_ns is not None
