@@ -609,7 +609,7 @@ class LiveTracker:
         (:func:`~kinemesh_core.initialization.locate_body`: standing height, the points' centre, wide
         correspondences — seconds of motion apart); after that a pass is a few iterations from where the body
         is (the pelvis may be low in a squat or high in a jump), so the gap shrinks pass by pass and a single
-        sensor's fit starts at most ``catch_up_s`` behind: a 0.3 s gap in a jump lost every replayed start."""
+        sensor's fit starts at most ``catch_up_s`` behind (from a 0.3 s gap, in a squat, the replayed starts were lost)."""
         from app.commands.process import _take_start_fit
         from kinemesh_core.fitting import fit, prepare_observations
         from kinemesh_core.initialization import locate_body
