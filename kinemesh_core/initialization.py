@@ -249,6 +249,12 @@ def _facing(model: BodyModel, state: BodyState) -> Array:
     return np.asarray(f[:2] / max(float(np.linalg.norm(f[:2])), 1e-9))
 
 
+def facing_heading(model: BodyModel, state: BodyState) -> float:
+    """Heading (rad about z, 0 = facing +x) of a posed body, from :func:`_facing`."""
+    f = _facing(model, state)
+    return float(np.arctan2(f[1], f[0]))
+
+
 def locate_body(
     model: BodyModel,
     observations: Sequence[Observation],

@@ -40,6 +40,16 @@ def _truth_pose(model, seed: int = 0):  # type: ignore[no-untyped-def]
     return clamp_to_limits(pose, default_joint_limits(model)), standing_transl(model, 0.1, -0.05)
 
 
+def _central_differences(resid, n: int, h: float = 1e-6) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """Jacobian (rows of ``resid``, n) of ``resid`` at 0 by central differences."""
+    cols = []
+    for i in range(n):
+        e = np.zeros(n)
+        e[i] = h
+        cols.append((resid(e) - resid(-e)) / (2 * h))
+    return np.stack(cols, axis=1)
+
+
 def test_gauss_newton_step_matches_finite_difference_step() -> None:
     m = synthetic_smpl_like()
     rng = np.random.default_rng(1)
@@ -60,12 +70,7 @@ def test_gauss_newton_step_matches_finite_difference_step() -> None:
         return np.einsum("ij,ij->i", n0, p.vertices[ids] - pts)
 
     P = 3 + 3 * m.n_joints
-    Jn = np.zeros((ids.size, P))
-    h = 1e-6
-    for i in range(P):
-        e = np.zeros(P)
-        e[i] = h
-        Jn[:, i] = (resid(e) - resid(-e)) / (2 * h)
+    Jn = _central_differences(resid, P)
     # Tukey weights with a huge c are ~1 but not exactly: use the same weights in the reference solve.
     r0 = resid(np.zeros(P))
     w = (1 - (r0 / 10.0) ** 2) ** 2
@@ -224,12 +229,7 @@ def test_posture_prior_step_matches_finite_differences() -> None:
         prior = matrix_to_rotvec(R[spine]).ravel() / sigma
         return np.concatenate([data, prior])
 
-    Jn = np.zeros((ids.size + 3 * len(spine), P))
-    h = 1e-6
-    for i in range(P):
-        e = np.zeros(P)
-        e[i] = h
-        Jn[:, i] = (resid(e) - resid(-e)) / (2 * h)
+    Jn = _central_differences(resid, P)
     r0 = resid(np.zeros(P))
     w = np.ones(r0.size)
     w[: ids.size] = (1 - (r0[: ids.size] * opt.sigma_data / 10.0) ** 2) ** 2

@@ -54,6 +54,13 @@ def _frames(m, duration: float, drop_after: float | None):  # type: ignore[no-un
     return sorted(out, key=lambda o: o.t_master_ns)
 
 
+def _error_mm(m, f) -> float:  # type: ignore[no-untyped-def]
+    """MPJPE (mm) of a tracked frame against :func:`_motion` at its time."""
+    pose, transl = _motion(m, f.t_master_ns * 1e-9)
+    got = forward(m, None, f.state.pose, f.state.transl).joints
+    return float(1000 * np.linalg.norm(got - forward(m, None, pose, transl).joints, axis=1).mean())
+
+
 @pytest.mark.slow
 def test_tracks_a_motion_and_survives_a_sensor_dropping_out(model) -> None:  # type: ignore[no-untyped-def]
     m = model
@@ -64,9 +71,7 @@ def test_tracks_a_motion_and_survives_a_sensor_dropping_out(model) -> None:  # t
     errs = []
     for o in frames:
         f = tr.integrate(o)
-        pose, transl = _motion(m, o.t_master_ns * 1e-9)
-        got = forward(m, None, f.state.pose, f.state.transl).joints
-        errs.append(1000 * np.linalg.norm(got - forward(m, None, pose, transl).joints, axis=1).mean())
+        errs.append(_error_mm(m, f))
         assert f.status in ("ok", "poor"), f"frame at {o.t_master_ns} ns: {f.status} ({f.reason})"
     errs_a = np.array(errs)
     late = errs_a[len(errs_a) // 2 :]
@@ -139,12 +144,7 @@ def test_dressed_tracking_fits_the_clothes_with_the_offsets(model) -> None:  # t
         opt = TrackingOptions(fit_offsets_max_m=max_m, update_deformations=False)
         tr = Tracker(m, BodyState(p0, t0, np.zeros(m.n_betas)), options=opt, deformation=init,
                      candidates=exterior_vertices(m)[::3])  # fmt: skip
-        errs = []
-        for o in frames:
-            f = tr.integrate(o)
-            pose, transl = _motion(m, o.t_master_ns * 1e-9)
-            got = forward(m, None, f.state.pose, f.state.transl).joints
-            errs.append(1000 * np.linalg.norm(got - forward(m, None, pose, transl).joints, axis=1).mean())
+        errs = [_error_mm(m, tr.integrate(o)) for o in frames]
         return float(np.mean(errs[len(errs) // 2 :]))
 
     bare, dressed = run(None), run(0.03)

@@ -221,17 +221,6 @@ def place_body(
     return start_of_take(model, first_obs, betas, heading, init_pose, heading_offsets)
 
 
-def _heading_of(model: Any, state: Any) -> float:
-    """The direction a body faces (rad about z): the horizontal normal of its left-to-right hip axis."""
-    from kinemesh_core.body_model import forward
-
-    names = model.joint_names
-    j = forward(model, state.betas, state.pose, state.transl, compute_normals=False).joints
-    left = j[names.index("left_hip")] - j[names.index("right_hip")] if "left_hip" in names else np.ones(3)
-    f = np.cross(left, [0.0, 0.0, 1.0])
-    return float(np.arctan2(f[1], f[0]))
-
-
 def _initialize_session(session_dir: str, init_capture: str, model_name: str) -> LiveInit:
     """Static initialization of ``init_capture`` (runs in a worker process): the same steps as ``kinemesh process``."""
     from app.cli import CommandError
@@ -612,7 +601,7 @@ class LiveTracker:
         sensor's fit starts at most ``catch_up_s`` behind (from a 0.3 s gap, in a squat, the replayed starts were lost)."""
         from app.commands.process import _take_start_fit
         from kinemesh_core.fitting import fit, prepare_observations
-        from kinemesh_core.initialization import locate_body
+        from kinemesh_core.initialization import facing_heading, locate_body
 
         bridge = catch_up_fit_options()
         report: dict[str, Any] = {"relocated": 0, "bridged": 0, "failed": 0}
@@ -629,7 +618,7 @@ class LiveTracker:
             if age_s > self.options.relocate_s:
                 res, _ = locate_body(
                     model, list(merged.values()), start.betas, base_pose=start.pose,
-                    headings=[_heading_of(model, start)], options=_take_start_fit(),
+                    headings=[facing_heading(model, start)], options=_take_start_fit(),
                 )  # fmt: skip
                 report["relocated"] += 1
             else:
@@ -651,6 +640,7 @@ class LiveTracker:
     def _track(self, d: Path, init_capture: str, cams: dict[str, Any], key: Any, stop: threading.Event) -> None:
         from kinemesh_core.deformation import mesh_neighbours, smooth_offsets
         from kinemesh_core.fitting import BodyState
+        from kinemesh_core.initialization import facing_heading
         from kinemesh_core.tracking import Tracker
 
         opt = self.options
@@ -737,7 +727,7 @@ class LiveTracker:
                 # the take's start (every sensor's last preview, the postures of `kinemesh process`, catch-up).
                 lost_since = None
                 latest = {o.sensor_id: o for o in tracker.latest_observations()}
-                placed = place_body(model, list(latest.values()), init.betas, _heading_of(model, anchor),
+                placed = place_body(model, list(latest.values()), init.betas, facing_heading(model, anchor),
                                     init.pose, opt.start_heading_offsets)  # fmt: skip
                 with self._lock:
                     self._stats.replaced += 1
