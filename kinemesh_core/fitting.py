@@ -55,6 +55,7 @@ __all__ = [
     "JointLimits",
     "PreparedObservation",
     "clamp_to_limits",
+    "clothing_offsets",
     "coverage",
     "data_energy",
     "default_joint_limits",
@@ -202,6 +203,11 @@ class FitOptions:
     are skipped) toward the rest pose, ``‖log R_k‖² / σ_p²``. The torso's surface barely tells a tilted pelvis
     with a bent lumbar spine from an upright pelvis with a straight one, least of all while the shape is free
     and the body is clothed. Off by default: measured in ``docs/tracking.md`` ("Joint angles and clothing").
+
+    ``fit_clothing`` estimates a clothing layer with the pose (and shape): one outward thickness ``c_k`` per body
+    part, spread over the surface by the skinning weights, ``d_i = Σ_k W_ik c_k`` along the vertex normals
+    (:func:`clothing_offsets`). Its prior ``‖c‖² / σ_c²`` (``sigma_clothing_m``) and the box
+    ``[0, max_clothing_m]`` keep it a garment; without it the shape and the posture absorb the clothes.
     """
 
     max_iterations: int = 8
@@ -228,6 +234,9 @@ class FitOptions:
     data_to_model_points: int = 1500
     sigma_posture: float | None = None
     posture_joints: tuple[str, ...] = ("spine1", "spine2", "spine3", "neck")
+    fit_clothing: bool = False
+    sigma_clothing_m: float = 0.02
+    max_clothing_m: float = 0.05
 
     def __post_init__(self) -> None:
         if self.max_iterations < 1:
@@ -240,6 +249,11 @@ class FitOptions:
             raise ValueError("sigma_data, sigma_shape and sigma_limits must be positive")
         if self.sigma_posture is not None and self.sigma_posture <= 0:
             raise ValueError(f"sigma_posture must be positive or None, got {self.sigma_posture}")
+        if not self.sigma_clothing_m > 0 or not self.max_clothing_m > 0:
+            raise ValueError(
+                f"sigma_clothing_m and max_clothing_m must be positive, got {self.sigma_clothing_m}, "
+                f"{self.max_clothing_m}"
+            )
 
     def tukey_c(self, it: int) -> float:
         return self.tukey_schedule[min(it, len(self.tukey_schedule) - 1)]
@@ -268,6 +282,7 @@ class FitResult:
     median_abs_residual_m: float
     inlier_fraction: float
     energy: float
+    clothing: Array | None = None  # (J,) per-part thickness, metres, when ``options.fit_clothing``
 
     @property
     def pose(self) -> Array:
@@ -406,6 +421,14 @@ def _posed(model: BodyModel, betas: Array, pose: Array, transl: Array, offsets: 
     return replace(posed, vertices=posed.vertices + offsets[:, None] * posed.normals)
 
 
+def clothing_offsets(model: BodyModel, clothing: ArrayLike) -> Array:
+    """Per-vertex normal offsets (V,) of a per-part clothing layer (J,): ``d_i = Σ_k W_ik c_k``."""
+    c = np.asarray(clothing, dtype=np.float64)
+    if c.shape != (model.n_joints,):
+        raise ValueError(f"clothing must be ({model.n_joints},) metres, got shape {c.shape}")
+    return np.asarray(model.weights @ c, dtype=np.float64)
+
+
 def _check_offsets(model: BodyModel, offsets: ArrayLike | None) -> Array | None:
     if offsets is None:
         return None
@@ -523,10 +546,14 @@ def _normal_equations(
     lim: JointLimits,
     opt: FitOptions,
     B: int,
+    clothing: Array | None = None,
 ) -> tuple[Array, Array, float, Array, Array]:
-    """Gauss-Newton normal equations (H, g), energy, residuals r and IRLS weights w at ``posed``."""
+    """Gauss-Newton normal equations (H, g), energy, residuals r and IRLS weights w at ``posed``.
+
+    Parameters are laid out ``[transl, rotations, betas[:B], clothing]``, the clothing layer (J,) only when given.
+    """
     J = model.n_joints
-    P = 3 + 3 * J + B
+    P = 3 + 3 * J + B + (J if clothing is not None else 0)
     pose = posed.pose
     transl = posed.transl
     inv_sd2 = 1.0 / opt.sigma_data**2
@@ -536,6 +563,8 @@ def _normal_equations(
     if B:
         Js = shape_jacobian(model, posed, ids)[:, :, :B]
         Jd = np.concatenate([Jd, np.einsum("nab,na->nb", Js, normals)], axis=1)
+    if clothing is not None:
+        Jd = np.concatenate([Jd, model.weights[ids]], axis=1)  # ∂(nᵀ(v + d n − p))/∂c_k = W_ik
     Jw = Jd * (w * inv_sd2)[:, None]
     H = Jw.T @ Jd
     g = Jw.T @ r
@@ -588,9 +617,15 @@ def _normal_equations(
             H[sl, sl] += wp * Jk.T @ Jk
             g[sl] += wp * Jk.T @ pose[k]
             energy += wp * float(pose[k] @ pose[k])
+    if clothing is not None:
+        wc = 1.0 / opt.sigma_clothing_m**2
+        sc = slice(3 + 3 * J + B, P)
+        H[sc, sc] += wc * np.eye(J)
+        g[sc] += wc * clothing
+        energy += wc * float(clothing @ clothing)
     if B:
         ws = 1.0 / opt.sigma_shape**2
-        sb = slice(3 + 3 * J, P)
+        sb = slice(3 + 3 * J, 3 + 3 * J + B)
         H[sb, sb] += ws * np.eye(B)
         g[sb] += ws * betas[:B]
         energy += ws * float(betas[:B] @ betas[:B])
@@ -607,12 +642,14 @@ def gauss_newton_step(
     limits: JointLimits | None = None,
     options: FitOptions | None = None,
     iteration: int = 0,
+    clothing: ArrayLike | None = None,
 ) -> Array:
     """One undamped Gauss-Newton step for fixed correspondences (``vertex_ids[i]`` ↔ ``points[i]``).
 
-    The model normals at ``state`` are the residual planes. Returns the step (3 + 3J [+ n_shape],) in the layout
-    of :func:`kinemesh_core.body_model.point_to_plane_jacobian` (shape last when ``options.fit_shape``); apply
-    it as ``transl += step[:3]``, ``R_k ← R_k exp([step_k]×)``, ``betas[:n] += step[3+3J:]``.
+    The model normals at ``state`` are the residual planes. Returns the step (3 + 3J [+ n_shape] [+ J],) in the
+    layout of :func:`kinemesh_core.body_model.point_to_plane_jacobian` (shape next when ``options.fit_shape``, the
+    clothing layer last when ``options.fit_clothing``, starting from ``clothing`` or zeros); apply it as
+    ``transl += step[:3]``, ``R_k ← R_k exp([step_k]×)``, ``betas[:n] += step[3+3J:3+3J+n]``, ``c += step[-J:]``.
     """
     opt = options or FitOptions()
     lim = (
@@ -620,8 +657,13 @@ def gauss_newton_step(
         if limits is not None
         else JointLimits(np.full(state.pose.shape, -np.inf), np.full(state.pose.shape, np.inf))
     )
-    posed = forward(model, state.betas, state.pose, state.transl)
     B = min(opt.n_shape, model.n_betas) if opt.fit_shape else 0
+    cloth = None
+    if opt.fit_clothing:
+        cloth = np.zeros(model.n_joints) if clothing is None else np.asarray(clothing, dtype=np.float64)
+    posed = _posed(
+        model, state.betas, state.pose, state.transl, None if cloth is None else clothing_offsets(model, cloth)
+    )
     ids = np.asarray(vertex_ids, dtype=np.int64)
     pts = np.asarray(points, dtype=np.float64)
     if pts.shape != (ids.shape[0], 3):
@@ -641,6 +683,7 @@ def gauss_newton_step(
         lim,
         opt,
         B,
+        cloth,
     )
     return np.asarray(-np.linalg.solve(H, g))
 
@@ -735,6 +778,7 @@ def fit(
     candidates: IntArray | None = None,
     free_joints: NDArray[np.bool_] | None = None,
     offsets: ArrayLike | None = None,
+    clothing: ArrayLike | None = None,
 ) -> FitResult:
     """Fit pose (and shape when ``options.fit_shape``) to one or several observations by ICP + Gauss-Newton.
 
@@ -751,6 +795,8 @@ def fit(
     free_joints : (J,) bool, joints whose rotation is optimised (default: all).
     offsets : (V,) per-vertex normal offsets (clothes, hair; :mod:`kinemesh_core.deformation`) the data term
         fits with, so that clothing is explained by the offsets instead of pulling the pose.
+    clothing : (J,) the clothing layer to start from when ``options.fit_clothing`` (default: none), added to
+        ``offsets``; the fitted layer is ``FitResult.clothing``.
 
     Returns
     -------
@@ -768,7 +814,12 @@ def fit(
     prior_state = prior if prior is not None else start
     J = model.n_joints
     B = min(opt.n_shape, model.n_betas) if opt.fit_shape else 0
-    P = 3 + 3 * J + B
+    cloth: Array | None = None
+    if opt.fit_clothing:
+        cloth = np.zeros(J) if clothing is None else np.clip(np.asarray(clothing, dtype=np.float64), 0.0, None)
+        if cloth.shape != (J,) or not np.all(np.isfinite(cloth)):
+            raise ValueError(f"clothing must be ({J},) finite metres, got shape {cloth.shape}")
+    P = 3 + 3 * J + B + (J if cloth is not None else 0)
     free = np.ones(J, dtype=bool) if free_joints is None else np.asarray(free_joints, dtype=bool)
     pose = clamp_to_limits(start.pose, lim)
     transl = start.transl.copy()
@@ -789,7 +840,11 @@ def fit(
     energy = float("nan")
     vis_cache: list[IntArray] | None = None
     for it in range(1, opt.max_iterations + 1):
-        posed = _posed(model, betas, pose, transl, d_off)
+        d_it = d_off
+        if cloth is not None:
+            layer = clothing_offsets(model, cloth)
+            d_it = layer if d_off is None else d_off + layer
+        posed = _posed(model, betas, pose, transl, d_it)
         if it >= opt.visibility_iterations:  # the last fresh visibility is kept for the later iterations
             vis_cache = vis_cache if vis_cache is not None else []
         asc = _associate(posed, prepared, opt.prune(it - 1), opt, candidates, vis_cache)
@@ -802,7 +857,7 @@ def fit(
         c = opt.tukey_c(it - 1)
         R_cur = rotvec_to_matrix(pose)
         H, g, energy, r, w = _normal_equations(
-            model, posed, asc.ids, asc.points, asc.normals, c, R_cur, betas, prior_state, R_prior, lim, opt, B
+            model, posed, asc.ids, asc.points, asc.normals, c, R_cur, betas, prior_state, R_prior, lim, opt, B, cloth
         )
         last_r, last_w = r, w
         if asc.model_side is not None and asc.model_side.shape == w.shape:
@@ -832,7 +887,9 @@ def fit(
         R_new = R_cur @ rotvec_to_matrix(step[3 : 3 + 3 * J].reshape(J, 3))
         pose = clamp_to_limits(matrix_to_rotvec(R_new), lim)
         if B:
-            betas[:B] += step[3 + 3 * J :]
+            betas[:B] += step[3 + 3 * J : 3 + 3 * J + B]
+        if cloth is not None:
+            cloth = np.clip(cloth + step[3 + 3 * J + B :], 0.0, opt.max_clothing_m)
         size = max(float(np.abs(step[:3]).max()), float(ang.max() * scale) * 0.1)
         if size < opt.converge_step and it >= min(len(opt.tukey_schedule), opt.max_iterations):
             converged = True
@@ -854,4 +911,5 @@ def fit(
         median_abs_residual_m=float(np.median(np.abs(last_r))) if last_r.size else float("nan"),
         inlier_fraction=inl,
         energy=energy,
+        clothing=cloth,
     )

@@ -36,6 +36,7 @@ from kinemesh_core.fitting import (
     FitOptions,
     FitResult,
     JointLimits,
+    clothing_offsets,
     coverage,
     data_energy,
     default_joint_limits,
@@ -131,6 +132,15 @@ class InitOptions:
     # shape fits, so that clothing goes into the shape rather than into a bent lumbar spine and a tilted pelvis.
     # None (default): no prior. Measured in docs/tracking.md ("Joint angles and clothing").
     posture_sigma_rad: float | None = None
+    # Clothing layer (FitOptions.fit_clothing): the shape fits estimate one outward thickness per body part with
+    # the shape and pose, and weigh the data by ``clothing_sigma_data_m`` instead of the fits' ``sigma_data``. At
+    # the usual 1 cm the data term, tens of thousands of pairs, outweighs every prior, so the shape and posture
+    # soak up each detail of the garments the layer cannot draw (hems, folds) and the betas grow to dress the
+    # body; at 10 cm the priors (betas small, clothing thin but free) decide what the data cannot. None: no layer.
+    clothing_sigma_data_m: float | None = 0.1
+    # A later shape+pose hypothesis (one-sided, prescribed limbs) replaces the first only when its mean
+    # point→model distance is lower by more than this: a tenth of a millimetre is noise, not a better body.
+    hypothesis_margin_m: float = 0.0005
 
     def __post_init__(self) -> None:
         if self.n_headings < 1 or self.shape_rounds < 0:
@@ -139,6 +149,8 @@ class InitOptions:
             )
         if self.posture_sigma_rad is not None and not self.posture_sigma_rad > 0:
             raise ValueError(f"posture_sigma_rad must be positive or None, got {self.posture_sigma_rad}")
+        if self.clothing_sigma_data_m is not None and not self.clothing_sigma_data_m > 0:
+            raise ValueError(f"clothing_sigma_data_m must be positive or None, got {self.clothing_sigma_data_m}")
 
 
 @dataclass(frozen=True)
@@ -154,6 +166,7 @@ class InitResult:
     hypotheses: tuple[tuple[float, float], ...] = ()  # (heading, energy) per hypothesis
     coverage: Coverage | None = None  # data→model coverage of the final state on every init observation
     attempts: tuple[tuple[str, float], ...] = ()  # (hypothesis, mean point→model distance m) per shape+pose fit
+    clothing: Array | None = None  # (J,) the clothing layer (metres per body part), see InitOptions
 
     def __bool__(self) -> bool:
         return self.ok
@@ -268,6 +281,7 @@ def locate_body(
     candidates: NDArray[np.int64] | None = None,
     prefer_heading: float | None = None,
     prefer_factor: float = 0.75,
+    offsets: Array | None = None,
 ) -> tuple[FitResult | None, tuple[tuple[float, float], ...]]:
     """Rough pose by heading hypotheses: fit each to all observations together, keep the lowest energy.
 
@@ -275,7 +289,8 @@ def locate_body(
     multiplied by ``prefer_factor``: a near front/back-symmetric body (noise, loose clothes) must clearly fit
     better facing another way before the protocol is overruled.
 
-    ``base_pose`` (J, 3) gives the non-root joints (default: the prescribed pose). Returns the best fit (None when
+    ``base_pose`` (J, 3) gives the non-root joints (default: the prescribed pose); ``offsets`` (V,) dress the body
+    (the clothing layer, :func:`kinemesh_core.fitting.clothing_offsets`). Returns the best fit (None when
     no hypothesis converged) and the (heading, energy) of each hypothesis.
     """
     opt = options or _rough_fit()
@@ -300,8 +315,8 @@ def locate_body(
             pose[1:] = base_pose[1:]
         target = np.array([centre_xy[0], centre_xy[1], h_pelvis])
         start = BodyState(pose, _transl_for_pelvis(model, betas, pose, target), betas)
-        res = fit(model, prepared, start, limits=lim, options=opt, candidates=candidates)
-        e, _ = data_energy(model, prepared, res.state, options=opt, candidates=candidates)
+        res = fit(model, prepared, start, limits=lim, options=opt, candidates=candidates, offsets=offsets)
+        e, _ = data_energy(model, prepared, res.state, options=opt, candidates=candidates, offsets=offsets)
         scores.append((float(h), float(e)))
         if prefer_heading is not None and abs(np.angle(np.exp(1j * (h - prefer_heading)))) < 0.4:
             e *= prefer_factor
@@ -373,24 +388,40 @@ def initialize(
     free_root = np.zeros(model.n_joints, dtype=bool)
     free_root[0] = True
 
-    def postured(o: FitOptions) -> FitOptions:
-        return o if opt.posture_sigma_rad is None else replace(o, sigma_posture=opt.posture_sigma_rad)
+    def postured(o: FitOptions, dressed: bool) -> FitOptions:
+        if opt.posture_sigma_rad is not None:
+            o = replace(o, sigma_posture=opt.posture_sigma_rad)
+        if dressed and opt.clothing_sigma_data_m is not None:
+            o = replace(o, fit_clothing=True, sigma_data=opt.clothing_sigma_data_m)
+        return o
 
-    def shape_and_pose(start: BodyState, fine: FitOptions, coarse: bool) -> tuple[BodyState, FitResult, Coverage]:
-        fine = postured(fine)
+    def shape_and_pose(
+        start: BodyState, fine: FitOptions, coarse: bool, dressed: bool = True
+    ) -> tuple[BodyState, FitResult, Coverage]:
+        fine = postured(fine, dressed)
         # Coarse to fine: root + shape with the limbs held, then every joint; both two-sided (data→model pairs
         # keep the arms on the measured arms instead of folding onto the torso).
         st, last = start, best
+        cloth: Array | None = None
         for _ in range(opt.root_shape_rounds if coarse else 0):
-            r = fit(model, prepared, st, limits=lim, options=postured(opt.root_shape_fit), candidates=candidates,
-                    free_joints=free_root)  # fmt: skip
+            r = fit(model, prepared, st, limits=lim, options=postured(opt.root_shape_fit, dressed), candidates=candidates,
+                    free_joints=free_root, clothing=cloth)  # fmt: skip
             if r.converged:
-                st, last = r.state, r
+                st, last, cloth = r.state, r, r.clothing
         for _ in range(opt.shape_rounds):
-            r = fit(model, prepared, st, limits=lim, options=fine, candidates=candidates)
+            r = fit(model, prepared, st, limits=lim, options=fine, candidates=candidates, clothing=cloth)
             if r.converged:
-                st, last = r.state, r
-        return st, last, coverage(model, prepared, st, threshold_m=opt.coverage_threshold_m)
+                st, last, cloth = r.state, r, r.clothing
+        return st, last, dressed_coverage(st, last.clothing if last is not best else None)
+
+    def dressed_coverage(st: BodyState, cloth: Array | None) -> Coverage:
+        posed = forward(model, st.betas, st.pose, st.transl)
+        v = (
+            posed.vertices
+            if cloth is None
+            else posed.vertices + clothing_offsets(model, cloth)[:, None] * posed.normals
+        )
+        return coverage(model, prepared, st, threshold_m=opt.coverage_threshold_m, vertices=v)
 
     assert best is not None
     # Hypotheses scored by the data→model side (mean point→model distance): the model→data energy cannot
@@ -398,9 +429,10 @@ def initialize(
     state, res, cov = shape_and_pose(best.state, opt.shape_fit, True)
     attempts = [("two-sided, coarse to fine", cov.mean_distance_m)]
     if opt.one_sided_shape_fit is not None:
-        s1, r1, c1 = shape_and_pose(best.state, opt.one_sided_shape_fit, False)
+        # Bare: a one-sided fit under a free clothing layer may shrink the body inside it.
+        s1, r1, c1 = shape_and_pose(best.state, opt.one_sided_shape_fit, False, dressed=False)
         attempts.append(("one-sided", c1.mean_distance_m))
-        if c1.mean_distance_m < cov.mean_distance_m:
+        if c1.mean_distance_m < cov.mean_distance_m - opt.hypothesis_margin_m:
             state, res, cov = s1, r1, c1
     if cov.unexplained_fraction > opt.max_unexplained_fraction:
         # Sanity check failed: retry from the prescribed (A-pose) limbs, keeping the root; keep the better.
@@ -408,7 +440,7 @@ def initialize(
         alt_pose[0] = best.state.pose[0]
         s2, r2, c2 = shape_and_pose(best.state.with_(pose=alt_pose), opt.shape_fit, True)
         attempts.append(("prescribed limbs", c2.mean_distance_m))
-        if c2.mean_distance_m < cov.mean_distance_m:
+        if c2.mean_distance_m < cov.mean_distance_m - opt.hypothesis_margin_m:
             state, res, cov = s2, r2, c2
     heading = float(np.arctan2(*_facing(model, best.state)[::-1]))  # the rough fit's heading (start-of-take hypotheses)
     reason = "initialized"
@@ -436,4 +468,4 @@ def initialize(
             sigma_m=sigma,
             options=opt.deformation,
         )
-    return InitResult(True, reason, state, dstate, res, heading, scores, cov, tuple(attempts))
+    return InitResult(True, reason, state, dstate, res, heading, scores, cov, tuple(attempts), res.clothing)

@@ -44,6 +44,7 @@ from kinemesh_core.fitting import (
     FitResult,
     JointLimits,
     _kdtree,
+    clothing_offsets,
     coverage,
     default_joint_limits,
     fit,
@@ -162,6 +163,7 @@ class Tracker:
         candidates: NDArray[np.int64] | None = None,
         t_start_ns: int | None = None,
         anchor: BodyState | None = None,
+        clothing: Array | None = None,
     ) -> None:
         self.model = model
         self.options = options or TrackingOptions()
@@ -185,7 +187,11 @@ class Tracker:
         self._sigma_def = self.options.deformation.sigma_m or mean_edge_length(model.v_template, model.faces)
         dressed = self.options.fit_offsets_max_m is not None
         self._neighbours = mesh_neighbours(model.faces, model.n_vertices) if dressed else None
-        self._fit_offsets: Array | None = None
+        # The clothing layer found at init (J,): every fit is of the dressed body, or the posture soaks up the
+        # garments (a pelvis tilted by 5-10° under a loose shirt, docs/tracking.md).
+        self.clothing = None if clothing is None else np.asarray(clothing, dtype=np.float64)
+        self._layer = None if self.clothing is None else clothing_offsets(model, self.clothing)
+        self._fit_offsets: Array | None = self._layer
         self._refresh_fit_offsets()
         if candidates is None:
             step = max(1, model.n_vertices // self.options.n_candidates)
@@ -198,9 +204,10 @@ class Tracker:
         # for display; negative offsets (measured points inside the body) are pose errors, not clothes.
         hi = self.options.fit_offsets_max_m
         if hi is None or self._neighbours is None or not np.any(self.deformation.W > 0):
-            self._fit_offsets = None
+            self._fit_offsets = self._layer
             return
-        self._fit_offsets = np.clip(smooth_offsets(self.deformation, self._neighbours), 0.0, hi)
+        running = np.clip(smooth_offsets(self.deformation, self._neighbours), 0.0, hi)
+        self._fit_offsets = running if self._layer is None else np.maximum(running, self._layer)
 
     # ---- prediction ----
     def predict(self, t_ns: int) -> BodyState:
@@ -349,7 +356,7 @@ class Tracker:
                     start = source.with_(pose=pose)
                     start = start.with_(transl=self._transl_for_pelvis(start, target))
                     res = fit(self.model, prepared, start, limits=self.limits, options=self.options.reinit_fit,
-                              candidates=self.candidates)  # fmt: skip
+                              candidates=self.candidates, offsets=self._fit_offsets)  # fmt: skip
                     if not res.converged or res.inlier_fraction < self.options.reinit_accept_inlier_fraction:
                         continue
                     # Two-sided choice: the hypothesis that leaves the fewest measured points unexplained.
@@ -438,10 +445,11 @@ def track(
     options: TrackingOptions | None = None,
     deformation: DeformationState | None = None,
     progress: Callable[[int], None] | None = None,
+    clothing: Array | None = None,
 ) -> tuple[list[TrackedFrame], Tracker]:
     """Track through ``observations`` (sorted here by master time, stable). Returns the frames and the tracker."""
     obs = sorted(observations, key=lambda o: o.t_master_ns)
-    tr = Tracker(model, start, options=options, deformation=deformation)
+    tr = Tracker(model, start, options=options, deformation=deformation, clothing=clothing)
     out = []
     for i, o in enumerate(obs):
         out.append(tr.integrate(o))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from _fitting_fixtures import (
@@ -267,3 +269,84 @@ def test_clothing_offsets_in_the_data_term_keep_the_pose(fine_model) -> None:  #
     assert dressed.rms_residual_m < bare.rms_residual_m
     with pytest.raises(ValueError, match="offsets"):
         fit(m, prepared, start, offsets=np.zeros(3))
+
+
+def _layer(m, mm: dict[str, float]) -> np.ndarray:  # type: ignore[no-untyped-def]
+    c = np.zeros(m.n_joints)
+    for name, v in mm.items():
+        c[m.joint_names.index(name)] = v / 1000
+    return c
+
+
+SHIRT_AND_SHORTS = {"pelvis": 18, "spine1": 15, "spine2": 12, "spine3": 12, "left_hip": 10, "right_hip": 10}
+
+
+def test_clothing_layer_step_matches_finite_differences() -> None:
+    # The layer's columns ∂r/∂c_k = W_ik and its prior ‖c‖²/σ_c², linearised with the pose (normals held).
+    from kinemesh_core.fitting import clothing_offsets
+
+    m = synthetic_smpl_like()
+    rng = np.random.default_rng(7)
+    pose, tr = _truth_pose(m)
+    c_true = _layer(m, SHIRT_AND_SHORTS)
+    truth = forward(m, None, pose, tr)
+    ids = np.arange(0, m.n_vertices, 2)
+    pts = (truth.vertices + clothing_offsets(m, c_true)[:, None] * truth.normals)[ids]
+    st = BodyState(pose + 0.03 * rng.standard_normal(pose.shape), tr, np.zeros(m.n_betas))
+    c0 = np.full(m.n_joints, 0.004)
+    opt = FitOptions(sigma_rotation=None, sigma_translation=None, tukey_schedule=(10.0,), fit_clothing=True)
+    step = gauss_newton_step(m, st, ids, pts, options=opt, clothing=c0)
+    n0 = forward(m, None, st.pose, st.transl).normals[ids]
+    P = 3 + 3 * m.n_joints
+
+    def resid(x: np.ndarray) -> np.ndarray:
+        R = rotvec_to_matrix(st.pose) @ rotvec_to_matrix(x[3:P].reshape(-1, 3))
+        p = forward(m, None, matrix_to_rotvec(R), st.transl + x[:3])
+        c = c0 + x[P:]
+        data = (np.einsum("ij,ij->i", n0, p.vertices[ids] - pts) + clothing_offsets(m, c)[ids]) / opt.sigma_data
+        return np.concatenate([data, c / opt.sigma_clothing_m])
+
+    Jn = _central_differences(resid, P + m.n_joints)
+    r0 = resid(np.zeros(P + m.n_joints))
+    w = np.ones(r0.size)
+    w[: ids.size] = (1 - (r0[: ids.size] * opt.sigma_data / 10.0) ** 2) ** 2
+    ref = -np.linalg.solve((Jn * w[:, None]).T @ Jn, (Jn * w[:, None]).T @ r0)
+    assert step.shape == ref.shape
+    err = float(np.abs(step - ref).max())
+    assert err < 1e-4 * max(1.0, float(np.abs(ref).max())), f"GN step with the clothing layer differs by {err:.2e}"
+
+
+def test_clothing_layer_is_recovered_and_keeps_the_pose(fine_model) -> None:  # type: ignore[no-untyped-def]
+    from kinemesh_core.fitting import clothing_offsets
+
+    m = fine_model
+    pose, tr = _truth_pose(m, seed=5)
+    c_true = _layer(m, SHIRT_AND_SHORTS)
+    truth = forward(m, None, pose, tr)
+    dressed = truth.vertices + clothing_offsets(m, c_true)[:, None] * truth.normals
+    K = kinect()
+    prepared = prepare_observations(
+        [DepthProjector(K, T)(render_depth_mm(dressed, m.faces, K, T)) for T in camera_ring(4)]
+    )
+    rng = np.random.default_rng(2)
+    start = BodyState(pose + 0.03 * rng.standard_normal(pose.shape), tr, np.zeros(m.n_betas))
+    opt = FitOptions(max_iterations=12, sigma_rotation=None, sigma_translation=None)
+
+    def mpjpe(res) -> float:  # type: ignore[no-untyped-def]
+        return float(1000 * np.linalg.norm(forward(m, None, res.pose, res.transl).joints - truth.joints, axis=1).mean())
+
+    bare = fit(m, prepared, start, candidates=exterior_vertices(m), options=opt)
+    layered = fit(m, prepared, start, candidates=exterior_vertices(m), options=replace(opt, fit_clothing=True))
+    assert layered.converged and layered.clothing is not None, layered.reason
+    worn = c_true > 0
+    err_mm = 1000 * np.abs(layered.clothing - c_true)
+    assert err_mm[worn].max() < 3.0, f"layer error on the garments {np.round(err_mm[worn], 1)} mm"
+    assert 1000 * layered.clothing[~worn].max() < 4.0, f"layer on bare parts {1000 * layered.clothing.max():.1f} mm"
+    assert mpjpe(layered) < 2.0 and mpjpe(bare) > 3 * mpjpe(layered), (
+        f"MPJPE with the layer {mpjpe(layered):.2f} mm, bare {mpjpe(bare):.2f} mm"
+    )
+    assert bare.clothing is None
+    with pytest.raises(ValueError, match="clothing"):
+        fit(m, prepared, start, options=replace(opt, fit_clothing=True), clothing=np.zeros(3))
+    with pytest.raises(ValueError, match="sigma_clothing_m"):
+        FitOptions(sigma_clothing_m=0.0)

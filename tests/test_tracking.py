@@ -118,6 +118,22 @@ def test_resampled_tracking_output_is_60_hz(model) -> None:  # type: ignore[no-u
     assert abs(rate - 60.0) < 0.01, f"output rate {rate:.3f} Hz"
 
 
+def _dressed_frames(m, offsets: np.ndarray) -> list[Observation]:  # type: ignore[no-untyped-def]
+    """0.1 s of :func:`_motion` at 120 Hz round four cameras, the body dressed in ``offsets`` (V,) metres."""
+    K = kinect()
+    cams = camera_ring(4)
+    frames = []
+    for i, t in enumerate(np.arange(0.0, 0.1, 1 / 120)):
+        pose, tr = _motion(m, float(t))
+        body = forward(m, None, pose, tr)
+        dressed = body.vertices + offsets[:, None] * body.normals
+        T = cams[i % 4]
+        frames.append(
+            DepthProjector(K, T, sensor_id=f"cam{i % 4}")(render_depth_mm(dressed, m.faces, K, T), round(t * 1e9))
+        )
+    return frames
+
+
 def test_dressed_tracking_fits_the_clothes_with_the_offsets(model) -> None:  # type: ignore[no-untyped-def]
     # A 25 mm 'jacket' on the front only, known from the init (as a deformation state): fitted bare, the body
     # leans into it; with ``fit_offsets_max_m`` the data term explains it and the joints stay right.
@@ -126,17 +142,7 @@ def test_dressed_tracking_fits_the_clothes_with_the_offsets(model) -> None:  # t
     m = model
     rest = forward(m, None, np.zeros((m.n_joints, 3)), np.zeros(3))
     jacket = np.where(rest.vertices[:, 2] > 0.02, 0.025, 0.0)
-    K = kinect()
-    cams = camera_ring(4)
-    frames = []
-    for i, t in enumerate(np.arange(0.0, 0.1, 1 / 120)):
-        pose, tr = _motion(m, float(t))
-        body = forward(m, None, pose, tr)
-        dressed = body.vertices + jacket[:, None] * body.normals
-        T = cams[i % 4]
-        frames.append(
-            DepthProjector(K, T, sensor_id=f"cam{i % 4}")(render_depth_mm(dressed, m.faces, K, T), round(t * 1e9))
-        )
+    frames = _dressed_frames(m, jacket)
     init = DeformationState(jacket.copy(), np.ones(m.n_vertices), jacket**2)
     p0, t0 = _motion(m, 0.0)
 
@@ -151,3 +157,25 @@ def test_dressed_tracking_fits_the_clothes_with_the_offsets(model) -> None:  # t
     assert dressed < 5.0 and bare > 2.0 * dressed, f"MPJPE dressed {dressed:.1f} mm, bare {bare:.1f} mm"
     with pytest.raises(ValueError, match="fit_offsets_max_m"):
         TrackingOptions(fit_offsets_max_m=0.0)
+
+
+def test_the_init_clothing_layer_dresses_every_tracked_fit(model) -> None:  # type: ignore[no-untyped-def]
+    # A shirt and shorts as the initialization finds them (one thickness per body part, FitOptions.fit_clothing):
+    # the tracker fits the dressed body, and a body tracked bare sinks the pelvis and trunk into the clothes.
+    from kinemesh_core.fitting import clothing_offsets
+
+    m = model
+    c = np.zeros(m.n_joints)
+    for name, mm in (("pelvis", 25), ("spine1", 20), ("spine2", 12), ("spine3", 8), ("left_hip", 18), ("right_hip", 5)):
+        c[m.joint_names.index(name)] = mm / 1000
+    frames = _dressed_frames(m, clothing_offsets(m, c))
+    p0, t0 = _motion(m, 0.0)
+
+    def run(clothing: np.ndarray | None) -> float:
+        tr = Tracker(m, BodyState(p0, t0, np.zeros(m.n_betas)), options=TrackingOptions(update_deformations=False),
+                     candidates=exterior_vertices(m)[::3], clothing=clothing)  # fmt: skip
+        errs = [_error_mm(m, tr.integrate(o)) for o in frames]
+        return float(np.mean(errs[len(errs) // 2 :]))
+
+    bare, dressed = run(None), run(c)
+    assert dressed < 5.0 and bare > 3.0 * dressed, f"MPJPE dressed {dressed:.1f} mm, bare {bare:.1f} mm"

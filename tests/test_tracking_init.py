@@ -58,7 +58,9 @@ def test_initialization_finds_the_body_shape_and_heading(model) -> None:  # type
         f"{res.coverage.unexplained_fraction:.3f} of the points unexplained"
     )
     assert len(res.attempts) >= 2, res.attempts
-    assert res.coverage.mean_distance_m == pytest.approx(min(d for _, d in res.attempts)), res.attempts
+    # The first hypothesis stands unless another is clearly better (InitOptions.hypothesis_margin_m).
+    margin = InitOptions().hypothesis_margin_m
+    assert res.coverage.mean_distance_m <= min(d for _, d in res.attempts) + margin + 1e-12, res.attempts
 
 
 def test_too_few_points_is_a_typed_failure() -> None:
@@ -127,3 +129,49 @@ def test_posture_prior_keeps_the_spine_straight_under_a_jacket(model) -> None:  
     )
     with pytest.raises(ValueError, match="posture_sigma_rad"):
         InitOptions(posture_sigma_rad=-1.0)
+
+
+def test_the_clothing_layer_keeps_shape_and_posture_out_of_the_clothes(model) -> None:  # type: ignore[no-untyped-def]
+    # A shirt and shorts (one thickness per body part): fitted bare, the betas and the spine absorb them;
+    # with the clothing layer (the default) the shape and posture stay the athlete's and the layer is the clothes.
+    from kinemesh_core.fitting import clothing_offsets
+
+    m = model
+    betas = np.zeros(m.n_betas)
+    betas[:2] = [0.8, -0.5]
+    pose = prescribed_pose(m, 0.15)
+    tr = _transl_for_pelvis(m, betas, pose, np.array([0.3, -0.2, _standing_pelvis_height(m, betas)]))
+    truth = forward(m, betas, pose, tr)
+    c_true = np.zeros(m.n_joints)
+    for name, mm in (
+        ("pelvis", 18),
+        ("spine1", 15),
+        ("spine2", 12),
+        ("spine3", 12),
+        ("left_hip", 10),
+        ("right_hip", 10),
+    ):
+        c_true[m.joint_names.index(name)] = mm / 1000
+    dressed = truth.vertices + clothing_offsets(m, c_true)[:, None] * truth.normals
+    K = kinect()
+    frames = [[DepthProjector(K, T)(render_depth_mm(dressed, m.faces, K, T)) for T in camera_ring(4)]]
+    out = {}
+    for label, sd in (("layer", InitOptions().clothing_sigma_data_m), ("bare", None)):
+        opt = InitOptions(n_headings=4, shape_rounds=1, clothing_sigma_data_m=sd)
+        res = initialize(m, frames, options=opt, candidates=exterior_vertices(m)[::2])
+        assert res.ok, res.reason
+        got = forward(m, res.state.betas, res.state.pose, res.state.transl)
+        out[label] = (
+            float(1000 * np.linalg.norm(got.joints - truth.joints, axis=1).mean()),
+            float(np.linalg.norm(res.state.betas[:4] - betas[:4])),
+            res.clothing,
+        )
+    (mp_l, db_l, c_l), (mp_b, db_b, c_b) = out["layer"], out["bare"]
+    msg = f"MPJPE {mp_l:.1f} mm with the layer, {mp_b:.1f} bare; betas off by {db_l:.2f} / {db_b:.2f}"
+    assert c_b is None and c_l is not None
+    assert mp_l < 3.0 and mp_b > 3.0 * mp_l, msg
+    worn = c_true > 0
+    assert 1000 * c_l[worn].mean() > 5.0, f"layer on the garments {np.round(1000 * c_l[worn], 1)} mm"
+    assert 1000 * c_l[~worn].max() < 3.0, f"layer on bare skin {np.round(1000 * c_l[~worn], 1)} mm"
+    with pytest.raises(ValueError, match="clothing_sigma_data_m"):
+        InitOptions(clothing_sigma_data_m=0.0)
