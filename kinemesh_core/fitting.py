@@ -39,6 +39,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
 
 from kinemesh_core.body_model import BodyModel, PosedBody, forward, rest_joints, shape_jacobian
 from kinemesh_core.observations import Observation
@@ -96,12 +97,16 @@ class JointLimits:
 
     lo, hi : (J, 3) a box on the components. max_angle : (J,) an optional cap on the rotation angle ``‖θ_k‖``
     (inf: none): a hinge such as the elbow cannot fold past ~150°, which no box on the components can say
-    (the elbow's hinge axis is oblique in the model frame).
+    (the elbow's hinge axis is oblique in the model frame). carrying : per hinge ``(joint, C_parent, C_joint,
+    max_rad)``, a cap on its anatomical ab/adduction (the Cardan angle b of :mod:`kinemesh_core.angles`,
+    ``R_rel = C_parentᵀ R_k C_joint = Rx(a) Rz(b) Ry(c)``): an elbow bends forward, its carrying angle stays
+    within ~20°; without the cap a fit may bend it sideways and twist the upper arm to reach the same forearm.
     """
 
     lo: Array
     hi: Array
     max_angle: Array | None = None
+    carrying: tuple[tuple[int, Array, Array, float], ...] = ()
 
     def __post_init__(self) -> None:
         if self.lo.shape != self.hi.shape or self.lo.ndim != 2 or self.lo.shape[1] != 3:
@@ -119,6 +124,8 @@ class JointLimits:
 # elbow's local rotation is this minus the rest mesh's own bend (41° for the default model's A-pose, 0° for a
 # straight-armed T-pose model).
 ELBOW_MAX_FLEXION_RAD = np.radians(150.0)
+# The elbow's carrying angle (valgus) is 5-15° in adults; the cap leaves room for the model's own rest bend.
+ELBOW_MAX_CARRYING_RAD = np.radians(20.0)
 
 
 def default_joint_limits(model: BodyModel) -> JointLimits:
@@ -167,7 +174,20 @@ def default_joint_limits(model: BodyModel) -> JointLimits:
             u, f = e_ - s_, w_ - e_
             bend = float(np.arccos(np.clip(u @ f / (np.linalg.norm(u) * np.linalg.norm(f)), -1.0, 1.0)))
             max_angle[names.index(chain[1])] = max(ELBOW_MAX_FLEXION_RAD - bend, np.radians(60.0))
-    return JointLimits(lo=lo, hi=hi, max_angle=max_angle)
+    from kinemesh_core.angles import neutral_corrections
+
+    C = neutral_corrections(model)
+    carrying = tuple(
+        (k, C[int(model.parents[k])], C[k], float(ELBOW_MAX_CARRYING_RAD))
+        for k in (names.index(n) for n in ("left_elbow", "right_elbow") if n in names)
+        if int(model.parents[k]) >= 0
+    )
+    return JointLimits(lo=lo, hi=hi, max_angle=max_angle, carrying=carrying)
+
+
+def _carrying_sin(R_rel: Array) -> float:
+    """sin b of the intrinsic X-Z-Y Cardan angles of ``R_rel = Rx(a) Rz(b) Ry(c)``: ``−R_rel[0, 1]``."""
+    return float(-R_rel[0, 1])
 
 
 def clamp_to_limits(pose: ArrayLike, limits: JointLimits | None) -> Array:
@@ -178,6 +198,12 @@ def clamp_to_limits(pose: ArrayLike, limits: JointLimits | None) -> Array:
     if p.shape != limits.lo.shape:
         raise ValueError(f"pose must be {limits.lo.shape} to match the limits, got {p.shape}")
     out = np.clip(p, limits.lo, limits.hi)
+    for k, Cp, Ck, bmax in limits.carrying:
+        R_rel = Cp.T @ rotvec_to_matrix(out[k]) @ Ck
+        if abs(_carrying_sin(R_rel)) > np.sin(bmax):
+            a, b, c = Rotation.from_matrix(R_rel).as_euler("XZY")
+            R_new = Rotation.from_euler("XZY", [a, float(np.clip(b, -bmax, bmax)), c]).as_matrix()
+            out[k] = matrix_to_rotvec(Cp @ R_new @ Ck.T)
     if limits.max_angle is not None:
         ang = np.linalg.norm(out, axis=1)
         over = ang > limits.max_angle
@@ -604,6 +630,19 @@ def _normal_equations(
             H[sl, sl] += wl * Jk.T @ Jk
             g[sl] += wl * Jk.T @ ev[k, rows]
             energy += wl * float(ev[k, rows] @ ev[k, rows])
+    # The hinges' carrying angle (JointLimits.carrying), soft as the box: sin b = −R_rel[0, 1] with
+    # R_rel ← R_rel exp([C_jointᵀ δ]×) for the increment δ of R_k, so ∂ sin b / ∂δ = −C_joint (R02, 0, −R00).
+    for k, Cp, Ck, bmax in lim.carrying:
+        R_rel = Cp.T @ R_cur[k] @ Ck
+        sin_b = _carrying_sin(R_rel)
+        smax = float(np.sin(bmax))
+        if abs(sin_b) > smax:
+            e = sin_b - np.copysign(smax, sin_b)
+            Jb = -(Ck @ np.array([R_rel[0, 2], 0.0, -R_rel[0, 0]]))
+            sl = slice(3 + 3 * k, 6 + 3 * k)
+            H[sl, sl] += wl * np.outer(Jb, Jb)
+            g[sl] += wl * Jb * e
+            energy += wl * float(e * e)
     # Posture prior: the torso joints toward the rest pose (a straight spine).
     if opt.sigma_posture is not None:
         wp = 1.0 / opt.sigma_posture**2

@@ -141,6 +141,9 @@ class InitOptions:
     # A later shape+pose hypothesis (one-sided, prescribed limbs) replaces the first only when its mean
     # point→model distance is lower by more than this: a tenth of a millimetre is noise, not a better body.
     hypothesis_margin_m: float = 0.0005
+    # Always try the prescribed limbs as a third hypothesis (False: only when the first leave too many points
+    # unexplained, as before; one shape + pose fit less).
+    always_prescribed_limbs: bool = True
 
     def __post_init__(self) -> None:
         if self.n_headings < 1 or self.shape_rounds < 0:
@@ -434,8 +437,9 @@ def initialize(
         attempts.append(("one-sided", c1.mean_distance_m))
         if c1.mean_distance_m < cov.mean_distance_m - opt.hypothesis_margin_m:
             state, res, cov = s1, r1, c1
-    if cov.unexplained_fraction > opt.max_unexplained_fraction:
-        # Sanity check failed: retry from the prescribed (A-pose) limbs, keeping the root; keep the better.
+    if opt.always_prescribed_limbs or cov.unexplained_fraction > opt.max_unexplained_fraction:
+        # From the prescribed (A-pose) limbs, keeping the root; keep the better. The rough fit's wide
+        # correspondences can leave a forearm on the hip, 8-11 cm off, which no later fit undoes.
         alt_pose = prescribed_pose(model)
         alt_pose[0] = best.state.pose[0]
         s2, r2, c2 = shape_and_pose(best.state.with_(pose=alt_pose), opt.shape_fit, True)

@@ -6,20 +6,25 @@ SLERP between the two fitted frames around each output time, the root translatio
 ``[t_first, t_last]`` on the grid ``t_first + k / rate`` (no extrapolation). Beside each output frame the result
 keeps the gap to the nearest fitted frame and that frame's index, so consumers can grey out poorly supported
 stretches (e.g. a lost track).
+
+:func:`smooth_sequence` then low-passes the regular sequence, as motion-capture pipelines do before joint angles
+are read off it: each fit carries its own sensor's noise (a few degrees at the elbows), and the fits of four
+sensors alternate.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.signal import butter, filtfilt
 
 from kinemesh_core.transforms import quat_slerp, quat_wxyz_to_rotvec, rotvec_to_quat_wxyz
 
 Array = NDArray[np.float64]
 
-__all__ = ["ResampledSequence", "resample_poses"]
+__all__ = ["ResampledSequence", "resample_poses", "smooth_sequence"]
 
 
 @dataclass(frozen=True)
@@ -102,3 +107,35 @@ def resample_poses(
     near = np.where(u < 0.5, lo, hi)
     gap = np.abs(out_t - t[near]).astype(np.float64) * 1e-9
     return ResampledSequence(out_t, poses_out, transl_out, order[keep][near].astype(np.int64), gap, float(rate_hz))
+
+
+def smooth_sequence(seq: ResampledSequence, cutoff_hz: float, *, max_gap_s: float = 0.1) -> ResampledSequence:
+    """Zero-phase low-pass (2nd-order Butterworth, forward and backward: 4th order, no lag) of a regular sequence.
+
+    Each joint's rotation is filtered as its unit quaternion (signs made continuous, renormalised after), the
+    translation as is. Only stretches of frames supported by a fit (``gap_s <= max_gap_s``) are filtered, each on
+    its own, so a lost stretch neither leaks into its neighbours nor is smoothed over; stretches too short for the
+    filter (under 10 frames) are left as they are. ``cutoff_hz`` in (0, rate/2).
+    """
+    nyquist = seq.rate_hz / 2.0
+    if not 0 < cutoff_hz < nyquist:
+        raise ValueError(f"cutoff_hz must be in (0, {nyquist:g}) at {seq.rate_hz:g} Hz, got {cutoff_hz}")
+    b, a = butter(2, cutoff_hz / nyquist)
+    pad = 3 * max(len(a), len(b))
+    poses = seq.poses.copy()
+    transl = seq.transl.copy()
+    ok = seq.gap_s <= max_gap_s
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(np.int8), [0]])))
+    for lo, hi in zip(edges[::2], edges[1::2], strict=True):
+        if hi - lo <= pad:
+            continue
+        q = rotvec_to_quat_wxyz(poses[lo:hi])  # (n, J, 4)
+        # q and −q are one rotation: flip each so that it continues its predecessor.
+        dots = np.einsum("tjk,tjk->tj", q[1:], q[:-1])
+        sign = np.cumprod(np.where(dots < 0, -1.0, 1.0), axis=0)
+        q[1:] *= sign[..., None]
+        qf = filtfilt(b, a, q, axis=0)
+        qf /= np.linalg.norm(qf, axis=-1, keepdims=True)
+        poses[lo:hi] = quat_wxyz_to_rotvec(qf)
+        transl[lo:hi] = filtfilt(b, a, transl[lo:hi], axis=0)
+    return replace(seq, poses=poses, transl=transl)

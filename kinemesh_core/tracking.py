@@ -43,6 +43,7 @@ from kinemesh_core.fitting import (
     FitOptions,
     FitResult,
     JointLimits,
+    PreparedObservation,
     _kdtree,
     clothing_offsets,
     coverage,
@@ -84,6 +85,14 @@ def _reinit_fit_options() -> FitOptions:
 #: Re-initialization postures: the last good state, the model's rest limbs at its heading, the tracker's anchor.
 REINIT_POSTURES = ("last", "prescribed", "anchor")
 
+#: The limbs the limb check fits again, by SMPL joint names (a model's missing joints are skipped).
+LIMBS: dict[str, tuple[str, ...]] = {
+    "left arm": ("left_shoulder", "left_elbow", "left_wrist", "left_hand"),
+    "right arm": ("right_shoulder", "right_elbow", "right_wrist", "right_hand"),
+    "left leg": ("left_hip", "left_knee", "left_ankle", "left_foot"),
+    "right leg": ("right_hip", "right_knee", "right_ankle", "right_foot"),
+}
+
 
 @dataclass(frozen=True)
 class TrackingOptions:
@@ -111,6 +120,14 @@ class TrackingOptions:
     # Fit the dressed body: the data term uses the running clothing offsets, kept to [0, this] (clothes only add
     # thickness). None (default) fits the bare body, as the paper does; see docs/tracking.md for the measurements.
     fit_offsets_max_m: float | None = None
+    # Limb check: a frame that leaves more than ``limb_check_unexplained`` of its points unexplained has the limb
+    # nearest those points fitted again, from its posture ``limb_seed_s`` ago and from the anchor's; a fit that
+    # leaves at most ``limb_accept_ratio`` as many points unexplained replaces the frame's. A forearm folded onto
+    # the upper arm fits the upper arm's points well (residual and inliers as usual) and only the real forearm's
+    # points, unexplained, tell it. None: off.
+    limb_check_unexplained: float | None = 0.01
+    limb_seed_s: float = 0.25
+    limb_accept_ratio: float = 0.6
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.velocity_damping <= 1.0:
@@ -122,6 +139,13 @@ class TrackingOptions:
             )
         if self.fit_offsets_max_m is not None and not self.fit_offsets_max_m > 0:
             raise ValueError(f"fit_offsets_max_m must be positive or None, got {self.fit_offsets_max_m}")
+        if self.limb_check_unexplained is not None and not 0 < self.limb_check_unexplained < 1:
+            raise ValueError(f"limb_check_unexplained must be in (0, 1) or None, got {self.limb_check_unexplained}")
+        if not self.limb_seed_s > 0 or not 0 < self.limb_accept_ratio < 1:
+            raise ValueError(
+                f"limb_seed_s must be positive and limb_accept_ratio in (0, 1), got {self.limb_seed_s}, "
+                f"{self.limb_accept_ratio}"
+            )
         bad = [p for p in self.reinit_postures if p not in REINIT_POSTURES]
         if bad or not self.reinit_postures:
             raise ValueError(
@@ -198,6 +222,15 @@ class Tracker:
             candidates = np.arange(0, model.n_vertices, step, dtype=np.int64)
         self.candidates = candidates
         self.n_reinit = 0
+        self.n_limb_refits = 0  # frames whose fit the limb check replaced
+        self._recent: list[tuple[int, BodyState]] = []  # good states of the last ~2 limb_seed_s (limb check seeds)
+        names = model.joint_names
+        part = np.argmax(model.weights, axis=1)
+        self._limbs = []  # (name, joint ids, vertex mask)
+        for limb, joints in LIMBS.items():
+            ids = np.array([names.index(n) for n in joints if n in names], dtype=np.int64)
+            if ids.size:
+                self._limbs.append((limb, ids, np.isin(part, ids)))
 
     def _refresh_fit_offsets(self) -> None:
         # The surface the data term fits (``fit_offsets_max_m``): the body plus its clothing offsets, smoothed as
@@ -289,6 +322,12 @@ class Tracker:
             offsets=self._fit_offsets,
         )
         unexpl = self._unexplained(cropped, res.state)
+        limb = None
+        o = self.options
+        if not late and o.limb_check_unexplained is not None and unexpl > o.limb_check_unexplained and res.converged:
+            checked = self._limb_check(cropped, prepared, res, unexpl)
+            if checked is not None:
+                res, unexpl, limb = checked
         poor = self._is_poor(res, unexpl)
         self._poor = self._poor + 1 if poor else 0
         if self._poor >= self.options.lost_after:
@@ -297,11 +336,19 @@ class Tracker:
             return self._try_reinit(obs)
         new = res.state if res.converged else pred
         if not late:
+            if limb is not None:
+                # A limb moved to where the data are, not as fast: no velocity from the jump.
+                self._history.clear()
+                self.n_limb_refits += 1
             self._update_velocity(t, new)
             self.state = new
             self._t = t
             if not poor:
                 self._good = new
+                self._recent.append((t, new))
+                horizon = int(2e9 * o.limb_seed_s)
+                while len(self._recent) > 1 and t - self._recent[0][0] > horizon:
+                    self._recent.pop(0)
         self._n_integrated += 1
         if (
             self.options.update_deformations
@@ -312,8 +359,50 @@ class Tracker:
             self._update_deformation(new, cropped, prepared[0].tree)
         return TrackedFrame(
             t, obs.sensor_id, new, "poor" if poor else "ok", res.rms_residual_m, res.inlier_fraction,
-            res.n_correspondences, res.iterations, res.reason, unexpl,
+            res.n_correspondences, res.iterations, res.reason if limb is None else f"{limb} fitted again", unexpl,
         )  # fmt: skip
+
+    def _limb_check(
+        self, obs: Observation, prepared: list[PreparedObservation], res: FitResult, unexpl: float
+    ) -> tuple[FitResult, float, str] | None:
+        """Fit the limb nearest this frame's unexplained points again (see ``TrackingOptions.limb_check_*``).
+        Returns the better fit, its unexplained fraction and the limb, or None when no seed does better."""
+        o = self.options
+        t = int(obs.t_master_ns)
+        state = res.state
+        verts = forward(self.model, state.betas, state.pose, state.transl, compute_normals=False).vertices
+        d, _ = _kdtree(verts).query(obs.points_world, k=1)  # type: ignore[attr-defined]
+        far = obs.points_world[np.asarray(d) > o.coverage_threshold_m]
+        if far.shape[0] < 10 or not self._limbs:
+            return None
+        # The seed posture: the newest good state at least limb_seed_s old (else the oldest kept).
+        seed = self._recent[0][1] if self._recent else self._good
+        for tk, sk in reversed(self._recent):
+            if (t - tk) * 1e-9 >= o.limb_seed_s:
+                seed = sk
+                break
+        # Each unexplained point votes for the limb whose seed-posture surface is nearest (within 0.2 m).
+        seed_v = forward(self.model, seed.betas, seed.pose, seed.transl, compute_normals=False).vertices
+        dist = np.stack([_kdtree(seed_v[mask]).query(far, k=1)[0] for _, _, mask in self._limbs])  # type: ignore[attr-defined]
+        vote = np.where(dist.min(axis=0) < 0.2, np.argmin(dist, axis=0), -1)
+        best: tuple[FitResult, float, str] | None = None
+        best_u = unexpl * o.limb_accept_ratio
+        for li in np.nonzero(np.bincount(vote[vote >= 0], minlength=len(self._limbs)) >= max(10, 0.25 * far.shape[0]))[
+            0
+        ]:
+            name, ids, _ = self._limbs[int(li)]
+            for source in (seed, self.anchor):
+                pose = state.pose.copy()
+                pose[ids] = source.pose[ids]
+                start = state.with_(pose=pose)
+                r = fit(self.model, prepared, start, prior=start, limits=self.limits, options=o.fit,
+                        candidates=self.candidates, offsets=self._fit_offsets)  # fmt: skip
+                if not r.converged:
+                    continue
+                u = self._unexplained(obs, r.state)
+                if u < best_u:
+                    best, best_u = (r, u, name), u
+        return best
 
     def _update_deformation(self, state: BodyState, obs: Observation, tree: object) -> None:
         posed = forward(self.model, state.betas, state.pose, state.transl)
@@ -389,6 +478,7 @@ class Tracker:
         self._omega[:] = 0.0
         self._vel[:] = 0.0
         self._history = [(int(t_ns), state)]
+        self._recent = [(int(t_ns), state)]
         self._box = None
 
     def latest_observations(self) -> list[Observation]:

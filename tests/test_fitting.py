@@ -20,6 +20,7 @@ from kinemesh_core.body_model import forward, synthetic_smpl_like
 from kinemesh_core.fitting import (
     BodyState,
     FitOptions,
+    JointLimits,
     clamp_to_limits,
     default_joint_limits,
     fit,
@@ -350,3 +351,44 @@ def test_clothing_layer_is_recovered_and_keeps_the_pose(fine_model) -> None:  # 
         fit(m, prepared, start, options=replace(opt, fit_clothing=True), clothing=np.zeros(3))
     with pytest.raises(ValueError, match="sigma_clothing_m"):
         FitOptions(sigma_clothing_m=0.0)
+
+
+def test_carrying_angle_limit_step_matches_finite_differences() -> None:
+    # The elbow's carrying-angle cap, soft in the normal equations: sin b = −R_rel[0, 1] beyond sin(b_max).
+    from kinemesh_core.angles import joint_angles
+
+    m = synthetic_smpl_like()
+    lim = default_joint_limits(m)
+    assert len(lim.carrying) == 2, "both elbows carry a cap"
+    k, Cp, Ck, bmax = lim.carrying[1]
+    pose, tr = _truth_pose(m)
+    pose[k] = matrix_to_rotvec(Cp @ rotvec_to_matrix(np.array([0.3, 0.0, 0.7])) @ Ck.T)  # b well past the cap
+    st = BodyState(pose, tr, np.zeros(m.n_betas))
+    ids = np.arange(0, m.n_vertices, 2)
+    pts = forward(m, None, pose, tr).vertices[ids]  # the data sit on the model: only the cap pulls
+    opt = FitOptions(sigma_rotation=None, sigma_translation=None, tukey_schedule=(10.0,))
+    box = JointLimits(np.full_like(lim.lo, -np.inf), np.full_like(lim.hi, np.inf), carrying=lim.carrying)
+    step = gauss_newton_step(m, st, ids, pts, options=opt, limits=box)
+    n0 = forward(m, None, st.pose, st.transl).normals[ids]
+    P = 3 + 3 * m.n_joints
+
+    def resid(x: np.ndarray) -> np.ndarray:
+        R = rotvec_to_matrix(st.pose) @ rotvec_to_matrix(x[3:].reshape(-1, 3))
+        p = forward(m, None, matrix_to_rotvec(R), st.transl + x[:3])
+        data = np.einsum("ij,ij->i", n0, p.vertices[ids] - pts) / opt.sigma_data
+        sin_b = -(Cp.T @ R[k] @ Ck)[0, 1]
+        return np.concatenate([data, [(sin_b - np.sin(bmax)) / opt.sigma_limits]])
+
+    Jn = _central_differences(resid, P)
+    r0 = resid(np.zeros(P))
+    ref = -np.linalg.solve(Jn.T @ Jn, Jn.T @ r0)  # zero data residuals: every Tukey weight is exactly 1
+    err = float(np.abs(step - ref).max())
+    assert err < 1e-4 * max(1.0, float(np.abs(ref).max())), f"GN step with the carrying cap differs by {err:.2e}"
+    assert float(np.abs(step).max()) > 1e-3, "the cap must pull the elbow back"
+    # The hard clamp puts the elbow back within the cap, keeping its flexion.
+    before = joint_angles(m, None, pose[None])
+    clamped = clamp_to_limits(pose, box)
+    after = joint_angles(m, None, clamped[None])
+    assert abs(np.degrees(after.column("elbow_r_abduction")[0])) <= np.degrees(bmax) + 1e-6
+    assert abs(np.degrees(before.column("elbow_r_abduction")[0])) > np.degrees(bmax) + 10
+    assert after.column("elbow_r_flexion")[0] == pytest.approx(before.column("elbow_r_flexion")[0], abs=1e-9)

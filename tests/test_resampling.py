@@ -54,3 +54,63 @@ def test_resampling_rejects_bad_input() -> None:
         resample_poses(np.array([0, 1]), np.zeros((2, 1, 3)), np.zeros((2, 3)), rate_hz=0)
     with pytest.raises(ValueError, match="poses"):
         resample_poses(np.array([0, 1]), np.zeros((3, 1, 3)), np.zeros((2, 3)))
+
+
+def _noisy_sequence(rate: float = 60.0, seconds: float = 3.0, noise_rad: float = 0.04, seed: int = 0):  # type: ignore[no-untyped-def]
+    from kinemesh_core.resampling import ResampledSequence
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(0, seconds, 1 / rate)
+    truth = np.zeros((t.size, 3, 3))
+    truth[:, 0, 0] = 1.2 * np.sin(2 * np.pi * 1.0 * t)  # a 1 Hz swing of 70°
+    truth[:, 1, 2] = 3.0 + 0.3 * np.sin(2 * np.pi * 0.5 * t)  # near π: the quaternion's sign flips along the way
+    truth[:, 2, 1] = 0.5
+    seq = ResampledSequence(
+        (t * 1e9).astype(np.int64),
+        truth + noise_rad * rng.standard_normal(truth.shape),
+        np.stack([t, 0 * t, 0.9 + 0 * t], axis=1) + 0.003 * rng.standard_normal((t.size, 3)),
+        np.arange(t.size, dtype=np.int64),
+        np.zeros(t.size),
+        rate,
+    )
+    return seq, truth
+
+
+def _angle_error_rad(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return quat_distance(rotvec_to_quat_wxyz(a), rotvec_to_quat_wxyz(b))
+
+
+def test_smoothing_removes_fit_noise_without_lag() -> None:
+    from kinemesh_core.resampling import smooth_sequence
+
+    seq, truth = _noisy_sequence()
+    out = smooth_sequence(seq, 10.0)
+    core = slice(10, -10)
+    raw = float(np.sqrt(np.mean(_angle_error_rad(seq.poses, truth)[core] ** 2)))
+    smooth = float(np.sqrt(np.mean(_angle_error_rad(out.poses, truth)[core] ** 2)))
+    assert smooth < 0.6 * raw, f"rms rotation error {np.degrees(smooth):.2f}° smoothed, {np.degrees(raw):.2f}° raw"
+    # Zero phase: the 1 Hz swing keeps its timing and amplitude (a one-pass filter would lag by ~20 ms).
+    lag = np.argmax(np.correlate(out.poses[:, 0, 0], truth[:, 0, 0], "full")) - (truth.shape[0] - 1)
+    assert lag == 0, f"smoothed swing lags by {lag} frames"
+    assert np.abs(out.poses[:, 0, 0]).max() == pytest.approx(1.2, abs=0.05)
+    assert float(np.abs(out.transl - seq.transl).max()) < 0.02
+    assert out.t_master_ns is seq.t_master_ns and out.rate_hz == seq.rate_hz
+
+
+def test_smoothing_leaves_unsupported_stretches_alone() -> None:
+    from dataclasses import replace
+
+    from kinemesh_core.resampling import smooth_sequence
+
+    seq, _ = _noisy_sequence()
+    gap = seq.gap_s.copy()
+    gap[60:90] = 0.5  # a lost stretch: frames 60-89 are far from any fit
+    gap[95] = 0.5  # a short stretch 90-94 between two unsupported frames
+    seq = replace(seq, gap_s=gap)
+    out = smooth_sequence(seq, 10.0)
+    np.testing.assert_array_equal(out.poses[60:96], seq.poses[60:96])
+    assert not np.allclose(out.poses[:60], seq.poses[:60]) and not np.allclose(out.poses[96:], seq.poses[96:])
+    with pytest.raises(ValueError, match="cutoff_hz"):
+        smooth_sequence(seq, 30.0)
+    with pytest.raises(ValueError, match="cutoff_hz"):
+        smooth_sequence(seq, 0.0)

@@ -15,10 +15,11 @@ from _fitting_fixtures import (
 )
 
 from kinemesh_core.body_model import forward, synthetic_smpl_like
-from kinemesh_core.fitting import BodyState
+from kinemesh_core.fitting import BodyState, default_joint_limits
 from kinemesh_core.observations import DepthProjector, Observation
 from kinemesh_core.resampling import resample_poses
 from kinemesh_core.tracking import Tracker, TrackingOptions
+from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
 
 
 @pytest.fixture(scope="module")
@@ -179,3 +180,32 @@ def test_the_init_clothing_layer_dresses_every_tracked_fit(model) -> None:  # ty
 
     bare, dressed = run(None), run(c)
     assert dressed < 5.0 and bare > 3.0 * dressed, f"MPJPE dressed {dressed:.1f} mm, bare {bare:.1f} mm"
+
+
+def test_the_limb_check_unfolds_a_forearm_folded_onto_the_upper_arm(model) -> None:  # type: ignore[no-untyped-def]
+    # A forearm folded onto the upper arm matches the upper arm's points: residual and inliers look fine, only
+    # the real forearm's points are left unexplained. The limb check fits that arm again from the anchor.
+    m = model
+    frames = _dressed_frames(m, np.zeros(m.n_vertices))
+    p0, t0 = _motion(m, 0.0)
+    elbow, wrist = m.joint_names.index("right_elbow"), m.joint_names.index("right_wrist")
+    # 140° of anatomical flexion (kinemesh_core.angles: R_rel = C_parentᵀ R C = Rx(a)..., flexion −a on the right).
+    _, Cp, Ck, _ = next(c for c in default_joint_limits(m).carrying if c[0] == elbow)
+    folded = p0.copy()
+    folded[elbow] = matrix_to_rotvec(Cp @ rotvec_to_matrix(np.array([-np.radians(140.0), 0.0, 0.0])) @ Ck.T)
+
+    def run(check: float | None) -> tuple[float, int]:
+        opt = TrackingOptions(update_deformations=False, limb_check_unexplained=check)
+        tr = Tracker(m, BodyState(folded, t0, np.zeros(m.n_betas)), options=opt,
+                     candidates=exterior_vertices(m)[::3], anchor=BodyState(p0, t0, np.zeros(m.n_betas)))  # fmt: skip
+        for o in frames:
+            f = tr.integrate(o)
+        pose, transl = _motion(m, f.t_master_ns * 1e-9)
+        got = forward(m, None, f.state.pose, f.state.transl).joints[wrist]
+        return float(1000 * np.linalg.norm(got - forward(m, None, pose, transl).joints[wrist])), tr.n_limb_refits
+
+    (err_on, n_on), (err_off, n_off) = run(TrackingOptions().limb_check_unexplained), run(None)
+    assert err_on < 20.0 and err_off > 80.0, f"wrist error {err_on:.0f} mm with the check, {err_off:.0f} mm without"
+    assert n_on >= 1 and n_off == 0
+    with pytest.raises(ValueError, match="limb_check_unexplained"):
+        TrackingOptions(limb_check_unexplained=1.5)

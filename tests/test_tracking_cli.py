@@ -20,6 +20,13 @@ def test_process_rejects_a_bad_rate(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert rc == 2 and "--rate" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("hz", ["30", "-1", "45"])
+def test_process_rejects_a_bad_smoothing_cutoff(tmp_path: Path, capsys: pytest.CaptureFixture[str], hz: str) -> None:
+    rc = main(["process", str(tmp_path), "--take", "t", "--smooth-hz", hz])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--smooth-hz must be 0 (off) or in (0, 30)" in err, err
+
+
 def test_evaluate_without_a_result_says_what_to_do(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     rc = main(["evaluate", str(tmp_path), "--take", "t", "--model", "synthetic", "--json"])
     err = capsys.readouterr().err

@@ -28,6 +28,8 @@ def register(sub: Any) -> None:
     p.add_argument("--model", default="default", help="body model: default, synthetic or a model file")
     p.add_argument("--calibration", type=Path, default=None, help="calibration JSON (default SESSION/calibration.json)")
     p.add_argument("--rate", type=float, default=60.0, help="output rate in Hz (60 default, up to 120)")
+    p.add_argument("--smooth-hz", type=float, default=SMOOTH_HZ,
+                   help=f"zero-phase low-pass of the output motion, Hz ({SMOOTH_HZ:g} default; 0: none)")  # fmt: skip
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many depth frames (debugging)")
     p.add_argument("--drop-sensor", default=None, help="(testing) ignore this sensor's frames after --drop-after-s")
     p.add_argument("--drop-after-s", type=float, default=0.0, help="(testing) seconds into the take of the dropout")
@@ -156,6 +158,9 @@ def _take_start_fit() -> Any:
 
 
 TAKE_START_HEADINGS = tuple(k * np.pi / 2 for k in range(4))
+#: Default low-pass of the output motion (``--smooth-hz``): above what a body segment does in sport (joint angles
+#: are commonly filtered at 6-12 Hz), below the fits' alternating sensor noise.
+SMOOTH_HZ = 10.0
 
 
 def start_of_take(
@@ -201,12 +206,14 @@ def process_take(
     max_frames: int | None = None,
     progress: Callable[[int], None] | None = None,
     drop: tuple[str, float] | None = None,
+    smooth_hz: float = SMOOTH_HZ,
 ) -> tuple[Any, dict[str, Any]]:
-    """Track ``take`` from the initialized shape; returns the :class:`TakeResult` and timing."""
+    """Track ``take`` from the initialized shape; returns the :class:`TakeResult` and timing. ``smooth_hz`` > 0
+    low-passes the resampled motion (:func:`kinemesh_core.resampling.smooth_sequence`); the fits stay raw."""
     from kinemesh_core.body_model import forward_batch
     from kinemesh_core.deformation import mesh_neighbours, smooth_offsets
     from kinemesh_core.fitting import BodyState
-    from kinemesh_core.resampling import resample_poses
+    from kinemesh_core.resampling import resample_poses, smooth_sequence
     from kinemesh_core.results import TakeResult
     from kinemesh_core.tracking import Tracker
 
@@ -262,6 +269,8 @@ def process_take(
         np.stack([f.state.transl for f in keep]),
         rate_hz=rate_hz,
     )
+    if smooth_hz > 0:
+        seq = smooth_sequence(seq, smooth_hz)
     # nearest_fit indexes ``keep``: map it to the index among all fitted frames.
     keep_idx = np.array([i for i, f in enumerate(fitted) if f.status != "lost"], dtype=np.int64)
     _, joints = forward_batch(model, betas, seq.poses, seq.transl)
@@ -275,6 +284,7 @@ def process_take(
         "reinitializations": int(tracker.n_reinit),
         "output_frames": seq.n_frames,
         "output_rate_hz": rate_hz,
+        "smoothing_hz": smooth_hz if smooth_hz > 0 else None,
         "fits_per_second": len(fitted) / max(fit_time, 1e-9),
         "processing_s": time.perf_counter() - t0,
         "median_rms_mm": float(np.nanmedian([f.rms_residual_m * 1000 for f in fitted])),
@@ -318,6 +328,8 @@ def run(args: argparse.Namespace) -> int:
 
     if not 0 < args.rate <= 120:
         raise CommandError(f"--rate must be in (0, 120] Hz, got {args.rate}")
+    if args.smooth_hz != 0 and not 0 < args.smooth_hz < args.rate / 2:
+        raise CommandError(f"--smooth-hz must be 0 (off) or in (0, {args.rate / 2:g}) Hz at --rate {args.rate:g}")
     try:
         session = open_session(args.session)
     except (RecordingError, ValueError, OSError) as exc:
@@ -352,7 +364,7 @@ def run(args: argparse.Namespace) -> int:
         drop = (args.drop_sensor, args.drop_after_s) if args.drop_sensor else None
         res, summary = process_take(
             model, session, rig, args.take, init, rate_hz=args.rate, max_frames=args.max_frames, progress=progress,
-            drop=drop,
+            drop=drop, smooth_hz=args.smooth_hz,
         )  # fmt: skip
     out = write_result(args.session, res)
     cov = init.coverage
