@@ -324,7 +324,9 @@ class Tracker:
         unexpl = self._unexplained(cropped, res.state)
         limb = None
         o = self.options
-        if not late and o.limb_check_unexplained is not None and unexpl > o.limb_check_unexplained and res.converged:
+        check = o.limb_check_unexplained
+        # A frame off as a whole (more than lost_unexplained_fraction) is the lost-track logic's, not a limb's.
+        if not late and check is not None and check < unexpl <= o.lost_unexplained_fraction and res.converged:
             checked = self._limb_check(cropped, prepared, res, unexpl)
             if checked is not None:
                 res, unexpl, limb = checked
@@ -387,9 +389,8 @@ class Tracker:
         vote = np.where(dist.min(axis=0) < 0.2, np.argmin(dist, axis=0), -1)
         best: tuple[FitResult, float, str] | None = None
         best_u = unexpl * o.limb_accept_ratio
-        for li in np.nonzero(np.bincount(vote[vote >= 0], minlength=len(self._limbs)) >= max(10, 0.25 * far.shape[0]))[
-            0
-        ]:
+        counts = np.bincount(vote[vote >= 0], minlength=len(self._limbs))
+        for li in np.flatnonzero(counts >= max(10, 0.25 * far.shape[0])):
             name, ids, _ = self._limbs[int(li)]
             for source in (seed, self.anchor):
                 pose = state.pose.copy()

@@ -282,6 +282,7 @@ def process_take(
         "frames_poor": int(np.sum(statuses == "poor")),
         "frames_lost": int(np.sum(statuses == "lost")),
         "reinitializations": int(tracker.n_reinit),
+        "limb_refits": int(tracker.n_limb_refits),
         "output_frames": seq.n_frames,
         "output_rate_hz": rate_hz,
         "smoothing_hz": smooth_hz if smooth_hz > 0 else None,

@@ -165,14 +165,19 @@ def live_tracking_options(**changes: Any) -> Any:
     posture and the *anchor* — the body as placed at the take's start, with its own heading and height — not
     the model's rest posture at the last heading: a track that began wrong (the placing is seconds old by the
     time the first preview is fitted, and a squat moves the pelvis 40 cm in 0.3 s) has no right heading to
-    keep, and in the studio flow such takes stayed lost to the end. ``changes`` replace fields of the result.
+    keep, and in the studio flow such takes stayed lost to the end. The limb check is off: each check is 2-4
+    more fits on a loop that has none to spare, for a preview (the studio flow measured 14.0 fits/s with it and
+    13.7 without, one run each: no gain shown either way; ``benchmarks/README.md``). ``changes`` replace fields.
     """
     from kinemesh_core.tracking import TrackingOptions
 
-    return replace(
-        TrackingOptions(),
-        **{"velocity_damping": 0.5, "reinit_headings": (0.0,), "reinit_postures": ("last", "anchor"), **changes},
-    )
+    defaults = {
+        "velocity_damping": 0.5,
+        "reinit_headings": (0.0,),
+        "reinit_postures": ("last", "anchor"),
+        "limb_check_unexplained": None,
+    }
+    return replace(TrackingOptions(), **{**defaults, **changes})
 
 
 def catch_up_fit_options() -> Any:
