@@ -124,7 +124,7 @@ class JointLimits:
 # elbow's local rotation is this minus the rest mesh's own bend (41° for the default model's A-pose, 0° for a
 # straight-armed T-pose model).
 ELBOW_MAX_FLEXION_RAD = np.radians(150.0)
-# The elbow's carrying angle (valgus) is 5-15° in adults; the cap leaves room for the model's own rest bend.
+# The elbow's carrying angle (valgus) is 5-15° in adults; ±20° leaves room for it and for a fit's noise.
 ELBOW_MAX_CARRYING_RAD = np.radians(20.0)
 
 

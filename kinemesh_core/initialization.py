@@ -391,7 +391,7 @@ def initialize(
     free_root = np.zeros(model.n_joints, dtype=bool)
     free_root[0] = True
 
-    def postured(o: FitOptions, dressed: bool) -> FitOptions:
+    def shape_fit_options(o: FitOptions, dressed: bool) -> FitOptions:
         if opt.posture_sigma_rad is not None:
             o = replace(o, sigma_posture=opt.posture_sigma_rad)
         if dressed and opt.clothing_sigma_data_m is not None:
@@ -401,14 +401,15 @@ def initialize(
     def shape_and_pose(
         start: BodyState, fine: FitOptions, coarse: bool, dressed: bool = True
     ) -> tuple[BodyState, FitResult, Coverage]:
-        fine = postured(fine, dressed)
+        fine = shape_fit_options(fine, dressed)
         # Coarse to fine: root + shape with the limbs held, then every joint; both two-sided (data→model pairs
         # keep the arms on the measured arms instead of folding onto the torso).
         st, last = start, best
         cloth: Array | None = None
         for _ in range(opt.root_shape_rounds if coarse else 0):
-            r = fit(model, prepared, st, limits=lim, options=postured(opt.root_shape_fit, dressed), candidates=candidates,
-                    free_joints=free_root, clothing=cloth)  # fmt: skip
+            coarse_opt = shape_fit_options(opt.root_shape_fit, dressed)
+            r = fit(model, prepared, st, limits=lim, options=coarse_opt, candidates=candidates, free_joints=free_root,
+                    clothing=cloth)  # fmt: skip
             if r.converged:
                 st, last, cloth = r.state, r, r.clothing
         for _ in range(opt.shape_rounds):
