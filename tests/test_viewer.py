@@ -196,10 +196,18 @@ def test_playback_advances_at_the_take_rate_and_loops(viewer: ViewerServer) -> N
     viewer.set_playing(True)
     t0 = time.monotonic()
     time.sleep(0.5)
-    k, dt = viewer.frame_index, time.monotonic() - t0
+    # Playback follows the wall clock (frames are skipped, never slowed): 30 Hz × dt, within a few frames. One
+    # tick of the loop may stall on a loaded machine (a mesh push; CI once read frame 8 at 0.58 s), so the frame
+    # is read again for up to 0.3 s: a playback running at another rate matches at none of those reads.
+    reads = []
+    while True:
+        k, dt = viewer.frame_index, time.monotonic() - t0
+        reads.append((k, round(dt, 2)))
+        if abs(k - 30 * dt) <= 4 or dt > 0.8:
+            break
+        time.sleep(0.02)
     viewer.set_playing(False)
-    # Playback follows the wall clock (frames are skipped, never slowed): 30 Hz × dt, within a few frames.
-    assert abs(k - 30 * dt) <= 4, f"frame {k} after {dt:.2f} s of 30 Hz playback"
+    assert abs(k - 30 * dt) <= 4, f"frames read (frame, seconds) during 30 Hz playback: {reads}"
     viewer.gui_range.value = (20, 25)  # type: ignore[misc]
     viewer.set_frame(24)
     viewer.set_playing(True)
