@@ -134,3 +134,16 @@ def subdivided(model: object, levels: int = 1) -> object:
             name=m.name + " (subdivided)",  # type: ignore[attr-defined]
         )
     return m
+
+
+#: A shirt and shorts as a per-part clothing layer, millimetres (see :func:`part_layer`).
+SHIRT_AND_SHORTS = {"pelvis": 18, "spine1": 15, "spine2": 12, "spine3": 12, "left_hip": 10, "right_hip": 10}
+
+
+def part_layer(model: object, mm: dict[str, float]) -> Array:
+    """A clothing layer (J,) in metres from thicknesses in millimetres by joint name (others 0)."""
+    names = list(model.joint_names)  # type: ignore[attr-defined]
+    c = np.zeros(len(names))
+    for name, v in mm.items():
+        c[names.index(name)] = v / 1000
+    return c

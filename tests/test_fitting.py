@@ -7,9 +7,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from _fitting_fixtures import (
+    SHIRT_AND_SHORTS,
     camera_ring,
     exterior_vertices,
     kinect,
+    part_layer,
     render_depth_mm,
     standing_root,
     standing_transl,
@@ -272,16 +274,6 @@ def test_clothing_offsets_in_the_data_term_keep_the_pose(fine_model) -> None:  #
         fit(m, prepared, start, offsets=np.zeros(3))
 
 
-def _layer(m, mm: dict[str, float]) -> np.ndarray:  # type: ignore[no-untyped-def]
-    c = np.zeros(m.n_joints)
-    for name, v in mm.items():
-        c[m.joint_names.index(name)] = v / 1000
-    return c
-
-
-SHIRT_AND_SHORTS = {"pelvis": 18, "spine1": 15, "spine2": 12, "spine3": 12, "left_hip": 10, "right_hip": 10}
-
-
 def test_clothing_layer_step_matches_finite_differences() -> None:
     # The layer's columns ∂r/∂c_k = W_ik and its prior ‖c‖²/σ_c², linearised with the pose (normals held).
     from kinemesh_core.fitting import clothing_offsets
@@ -289,7 +281,7 @@ def test_clothing_layer_step_matches_finite_differences() -> None:
     m = synthetic_smpl_like()
     rng = np.random.default_rng(7)
     pose, tr = _truth_pose(m)
-    c_true = _layer(m, SHIRT_AND_SHORTS)
+    c_true = part_layer(m, SHIRT_AND_SHORTS)
     truth = forward(m, None, pose, tr)
     ids = np.arange(0, m.n_vertices, 2)
     pts = (truth.vertices + clothing_offsets(m, c_true)[:, None] * truth.normals)[ids]
@@ -322,7 +314,7 @@ def test_clothing_layer_is_recovered_and_keeps_the_pose(fine_model) -> None:  # 
 
     m = fine_model
     pose, tr = _truth_pose(m, seed=5)
-    c_true = _layer(m, SHIRT_AND_SHORTS)
+    c_true = part_layer(m, SHIRT_AND_SHORTS)
     truth = forward(m, None, pose, tr)
     dressed = truth.vertices + clothing_offsets(m, c_true)[:, None] * truth.normals
     K = kinect()

@@ -8,6 +8,7 @@ from _fitting_fixtures import (
     camera_ring,
     exterior_vertices,
     kinect,
+    part_layer,
     render_depth_mm,
     standing_root,
     standing_transl,
@@ -166,9 +167,7 @@ def test_the_init_clothing_layer_dresses_every_tracked_fit(model) -> None:  # ty
     from kinemesh_core.fitting import clothing_offsets
 
     m = model
-    c = np.zeros(m.n_joints)
-    for name, mm in (("pelvis", 25), ("spine1", 20), ("spine2", 12), ("spine3", 8), ("left_hip", 18), ("right_hip", 5)):
-        c[m.joint_names.index(name)] = mm / 1000
+    c = part_layer(m, {"pelvis": 25, "spine1": 20, "spine2": 12, "spine3": 8, "left_hip": 18, "right_hip": 5})
     frames = _dressed_frames(m, clothing_offsets(m, c))
     p0, t0 = _motion(m, 0.0)
 

@@ -4,7 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _fitting_fixtures import camera_ring, exterior_vertices, kinect, render_depth_mm, subdivided
+from _fitting_fixtures import (
+    SHIRT_AND_SHORTS,
+    camera_ring,
+    exterior_vertices,
+    kinect,
+    part_layer,
+    render_depth_mm,
+    subdivided,
+)
 
 from kinemesh_core.body_model import forward, synthetic_smpl_like
 from kinemesh_core.detection import Keypoints2D, PrescribedPoseDetector, ProjectedJointsDetector
@@ -16,7 +24,7 @@ from kinemesh_core.initialization import (
     initialize,
     prescribed_pose,
 )
-from kinemesh_core.observations import DepthProjector
+from kinemesh_core.observations import DepthProjector, Observation
 from kinemesh_core.results import TakeResult, read_result, write_result
 
 
@@ -103,20 +111,31 @@ def test_result_round_trip(tmp_path) -> None:  # type: ignore[no-untyped-def]
         read_result(tmp_path, "other")
 
 
-def test_posture_prior_keeps_the_spine_straight_under_a_jacket(model) -> None:  # type: ignore[no-untyped-def]
-    # 30 mm of clothing on the front of the torso: the free shape + pose fit bends the spine into it; the
-    # "stand straight" prior of InitOptions.posture_sigma_rad keeps the spine near the rest pose.
-    m = model
+def _standing_athlete(m):  # type: ignore[no-untyped-def]
+    """Betas, pose and posed body of an athlete standing roughly as asked (heading 0.15 rad) off the origin."""
     betas = np.zeros(m.n_betas)
     betas[:2] = [0.8, -0.5]
     pose = prescribed_pose(m, 0.15)
     tr = _transl_for_pelvis(m, betas, pose, np.array([0.3, -0.2, _standing_pelvis_height(m, betas)]))
-    truth = forward(m, betas, pose, tr)
+    return betas, pose, forward(m, betas, pose, tr)
+
+
+def _init_capture(m, offsets: np.ndarray) -> list[list[Observation]]:  # type: ignore[no-untyped-def]
+    """One instant of four ring cameras seeing :func:`_standing_athlete` dressed in ``offsets`` (V,) metres."""
+    truth = _standing_athlete(m)[2]
+    dressed = truth.vertices + offsets[:, None] * truth.normals
+    K = kinect()
+    return [[DepthProjector(K, T)(render_depth_mm(dressed, m.faces, K, T)) for T in camera_ring(4)]]
+
+
+def test_posture_prior_keeps_the_spine_straight_under_a_jacket(model) -> None:  # type: ignore[no-untyped-def]
+    # 30 mm of clothing on the front of the torso: the free shape + pose fit bends the spine into it; the
+    # "stand straight" prior of InitOptions.posture_sigma_rad keeps the spine near the rest pose.
+    m = model
+    betas, pose, _ = _standing_athlete(m)
     rest = forward(m, betas, np.zeros_like(pose), np.zeros(3))
     jacket = np.where((rest.vertices[:, 2] > 0.02) & (rest.vertices[:, 1] > rest.joints[0, 1]), 0.03, 0.0)
-    dressed = truth.vertices + jacket[:, None] * truth.normals
-    K = kinect()
-    frames = [[DepthProjector(K, T)(render_depth_mm(dressed, m.faces, K, T)) for T in camera_ring(4)]]
+    frames = _init_capture(m, jacket)
     spine = [m.joint_names.index(n) for n in ("spine1", "spine2", "spine3", "neck")]
     bend = {}
     for sigma in (None, 0.02):
@@ -139,24 +158,9 @@ def test_the_clothing_layer_keeps_shape_and_posture_out_of_the_clothes(model) ->
     from kinemesh_core.fitting import clothing_offsets
 
     m = model
-    betas = np.zeros(m.n_betas)
-    betas[:2] = [0.8, -0.5]
-    pose = prescribed_pose(m, 0.15)
-    tr = _transl_for_pelvis(m, betas, pose, np.array([0.3, -0.2, _standing_pelvis_height(m, betas)]))
-    truth = forward(m, betas, pose, tr)
-    c_true = np.zeros(m.n_joints)
-    for name, mm in (
-        ("pelvis", 18),
-        ("spine1", 15),
-        ("spine2", 12),
-        ("spine3", 12),
-        ("left_hip", 10),
-        ("right_hip", 10),
-    ):
-        c_true[m.joint_names.index(name)] = mm / 1000
-    dressed = truth.vertices + clothing_offsets(m, c_true)[:, None] * truth.normals
-    K = kinect()
-    frames = [[DepthProjector(K, T)(render_depth_mm(dressed, m.faces, K, T)) for T in camera_ring(4)]]
+    betas, _, truth = _standing_athlete(m)
+    c_true = part_layer(m, SHIRT_AND_SHORTS)
+    frames = _init_capture(m, clothing_offsets(m, c_true))
     out = {}
     for label, sd in (("layer", InitOptions().clothing_sigma_data_m), ("bare", None)):
         opt = InitOptions(n_headings=4, shape_rounds=1, clothing_sigma_data_m=sd)
