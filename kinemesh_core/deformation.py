@@ -15,6 +15,14 @@ visible vertex i with measured points N_i near it:
 σ defaults to the mean edge length of the mesh (the spacing of the model's vertices: every measured point then
 informs the two or three nearest vertices). Offsets beyond ``max_offset_m`` are not clothes but mismatches
 (another limb, the floor) and are ignored.
+
+**Which surface a point belongs to** (optional, :func:`point_parts`): where two body parts are close (a hand
+against the thigh, the torso beside an arm), a vertex's nearest points along its normal may be the other part's.
+Each measured point is given the body part of its nearest model vertex, and none when a vertex of a part that is
+not that one's neighbour in the skeleton is almost as near (a contact cannot tell which surface a point is
+on); a vertex then uses only the points of its own part or of a neighbouring one. Measured on the sports-mix
+session's init, a right hand hanging against the thigh: the forearm's offsets were 5.8 mm on average (p90 26 mm)
+for bare skin without it.
 """
 
 from __future__ import annotations
@@ -33,6 +41,8 @@ __all__ = [
     "DeformationState",
     "apply_deformation",
     "mesh_neighbours",
+    "part_adjacency",
+    "point_parts",
     "smooth_offsets",
     "update_deformation",
 ]
@@ -99,6 +109,49 @@ def mesh_neighbours(faces: ArrayLike, n_vertices: int) -> scipy.sparse.csr_matri
     return A
 
 
+def part_adjacency(parents: ArrayLike) -> NDArray[np.bool_]:
+    """(J, J) True where two body parts are the same or parent and child (``parents`` (J,), -1 at the root)."""
+    par = np.asarray(parents, dtype=np.int64)
+    A = np.eye(par.shape[0], dtype=bool)
+    child = np.flatnonzero(par >= 0)
+    A[child, par[child]] = A[par[child], child] = True
+    return A
+
+
+def point_parts(
+    vertices: Array,
+    vertex_parts: IntArray,
+    adjacency: NDArray[np.bool_],
+    points: Array,
+    *,
+    ambiguity_m: float = 0.015,
+    k: int = 16,
+    radius_m: float = 0.05,
+) -> IntArray:
+    """The body part each measured point lies on, -1 for none: (n,) from ``vertices`` (V, 3) (the posed, dressed
+    model), their parts ``vertex_parts`` (V,), the parts' ``adjacency`` (:func:`part_adjacency`) and ``points``
+    (n, 3). A point takes its nearest vertex's part, and none when no vertex is within ``radius_m`` or when a
+    vertex of a part not adjacent to that one is within ``ambiguity_m`` of the nearest distance (a contact)."""
+    from pykdtree.kdtree import KDTree
+
+    out = np.full(points.shape[0], -1, dtype=np.int64)
+    if points.shape[0] == 0:
+        return out
+    k = min(k, vertices.shape[0])
+    tree = KDTree(np.ascontiguousarray(vertices, dtype=np.float64))
+    dist, idx = tree.query(np.ascontiguousarray(points, dtype=np.float64), k=k, distance_upper_bound=radius_m)
+    if k == 1:
+        dist, idx = dist[:, None], idx[:, None]
+    ok = np.isfinite(dist) & (idx < vertices.shape[0])
+    part = np.where(ok, vertex_parts[np.where(ok, idx, 0)], -1)
+    owner = part[:, 0]
+    near = ok & (dist <= dist[:, :1] + ambiguity_m)
+    foreign = near & ~adjacency[np.maximum(owner, 0)[:, None], np.maximum(part, 0)]
+    keep = ok[:, 0] & ~foreign.any(axis=1)
+    out[keep] = owner[keep]
+    return out
+
+
 def mean_edge_length(vertices: Array, faces: IntArray) -> float:
     e = np.concatenate([vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 1]]])
     return float(np.linalg.norm(e, axis=1).mean())
@@ -114,11 +167,14 @@ def update_deformation(
     tree: object | None = None,
     sigma_m: float,
     options: DeformationOptions | None = None,
+    parts: tuple[IntArray, NDArray[np.bool_], IntArray] | None = None,
 ) -> DeformationState:
     """One observation's update of the filtered sums (vertices are the *undeformed* posed model).
 
     vertices, normals : (V, 3); visible_ids : (m,); points : (n, 3) measured world points;
-    tree : a pykdtree ``KDTree`` of ``points`` (built when None).
+    tree : a pykdtree ``KDTree`` of ``points`` (built when None);
+    parts : (vertex parts (V,), part adjacency (J, J), point parts (n,) from :func:`point_parts`): a vertex uses
+    only the points on its own part or a neighbouring one.
     """
     opt = options or DeformationOptions()
     if vertices.shape != normals.shape or vertices.shape[0] != state.n_vertices:
@@ -140,7 +196,12 @@ def update_deformation(
     dvec = p - v[:, None, :]
     s = np.einsum("mkc,mc->mk", dvec, n)
     rad2 = np.maximum(np.einsum("mkc,mkc->mk", dvec, dvec) - s * s, 0.0)
-    w = np.exp(-rad2 / sigma_m**2) * (ok & (np.abs(s) < opt.max_offset_m))
+    use = ok & (np.abs(s) < opt.max_offset_m)
+    if parts is not None:
+        vparts, adjacency, pparts = parts
+        pp = pparts[np.where(ok, idx, 0)]
+        use &= (pp >= 0) & adjacency[vparts[visible_ids][:, None], np.maximum(pp, 0)]
+    w = np.exp(-rad2 / sigma_m**2) * use
     S_new = np.einsum("mk,mk->m", w, s)
     W_new = w.sum(axis=1)
     Q_new = np.einsum("mk,mk->m", w, s * s)

@@ -28,7 +28,16 @@ from numpy.typing import NDArray
 
 from kinemesh_core.body_model import Y_UP_TO_Z_UP_MATRIX, BodyModel, forward, rest_joints
 from kinemesh_core.camera import CameraIntrinsics
-from kinemesh_core.deformation import DeformationOptions, DeformationState, mean_edge_length, update_deformation
+from kinemesh_core.deformation import (
+    DeformationOptions,
+    DeformationState,
+    mean_edge_length,
+    mesh_neighbours,
+    part_adjacency,
+    point_parts,
+    smooth_offsets,
+    update_deformation,
+)
 from kinemesh_core.detection import Keypoints2D
 from kinemesh_core.fitting import (
     BodyState,
@@ -144,6 +153,13 @@ class InitOptions:
     # Always try the prescribed limbs as a third hypothesis (False: only when the first leave too many points
     # unexplained, as before; one shape + pose fit less).
     always_prescribed_limbs: bool = True
+    # The dressed surface the take's fits wear (``InitResult.dress``): the init's per-vertex deformations (the
+    # measured points along each vertex normal, smoothed over the mesh), kept to [0, this]: clothes only add
+    # thickness, and a negative offset is a pose error. It draws what the per-part layer cannot (a hem, folds, a
+    # loose shirt's back). None: the dress is the clothing layer alone.
+    dress_max_m: float | None = 0.05
+    # ... and, with a clothing layer, to at most twice the layer plus this.
+    dress_margin_m: float = 0.003
 
     def __post_init__(self) -> None:
         if self.n_headings < 1 or self.shape_rounds < 0:
@@ -154,6 +170,8 @@ class InitOptions:
             raise ValueError(f"posture_sigma_rad must be positive or None, got {self.posture_sigma_rad}")
         if self.clothing_sigma_data_m is not None and not self.clothing_sigma_data_m > 0:
             raise ValueError(f"clothing_sigma_data_m must be positive or None, got {self.clothing_sigma_data_m}")
+        if self.dress_max_m is not None and not self.dress_max_m > 0:
+            raise ValueError(f"dress_max_m must be positive or None, got {self.dress_max_m}")
 
 
 @dataclass(frozen=True)
@@ -170,6 +188,7 @@ class InitResult:
     coverage: Coverage | None = None  # data→model coverage of the final state on every init observation
     attempts: tuple[tuple[str, float], ...] = ()  # (hypothesis, mean point→model distance m) per shape+pose fit
     clothing: Array | None = None  # (J,) the clothing layer (metres per body part), see InitOptions
+    dress: Array | None = None  # (V,) metres along the normals: the surface every fit of a take wears, see InitOptions
 
     def __bool__(self) -> bool:
         return self.ok
@@ -454,15 +473,22 @@ def initialize(
             f"poor initialization: {100 * cov.unexplained_fraction:.1f} % of the measured points are farther than "
             f"{1000 * opt.coverage_threshold_m:.0f} mm from the body (limit {100 * opt.max_unexplained_fraction:.0f} %)"
         )
-    # First deformation estimate from every observation of the static capture.
+    # First deformation estimate from every observation of the static capture. A vertex uses only the points on
+    # its own body part or a neighbouring one (deformation.point_parts): a hand hanging against the thigh must
+    # not take the thigh's points as a 2 cm sleeve.
     posed = forward(model, state.betas, state.pose, state.transl)
     sigma = opt.deformation.sigma_m or mean_edge_length(model.v_template, model.faces)
+    layer = 0.0 if res.clothing is None else clothing_offsets(model, res.clothing)[:, None]
+    surface = posed.vertices + layer * posed.normals
+    vparts = np.argmax(model.weights, axis=1).astype(np.int64)
+    adjacency = part_adjacency(model.parents)
     dstate = empty
     for po in prepared:
         o = po.observation
         vis = visible_vertices(
             posed.vertices, posed.normals, o.viewpoint_world, o.T_world_camera[:3, 2], min_view_cos=0.3
         )
+        owners = point_parts(surface, vparts, adjacency, o.points_world)
         dstate = update_deformation(
             dstate,
             posed.vertices,
@@ -472,5 +498,14 @@ def initialize(
             tree=po.tree,
             sigma_m=sigma,
             options=opt.deformation,
+            parts=(vparts, adjacency, owners),
         )
-    return InitResult(True, reason, state, dstate, res, heading, scores, cov, tuple(attempts), res.clothing)
+    dress = None if res.clothing is None else clothing_offsets(model, res.clothing)
+    if opt.dress_max_m is not None and np.any(dstate.W > 0):
+        # The layer, which the priors decide, says where the clothes are; the dress draws their folds. A bare
+        # forearm whose twist the fit got wrong must not become a 2 cm sleeve (sports-mix: p90 26 mm).
+        cap = np.full(model.n_vertices, opt.dress_max_m)
+        if dress is not None:
+            cap = np.minimum(cap, 2.0 * dress + opt.dress_margin_m)
+        dress = np.clip(smooth_offsets(dstate, mesh_neighbours(model.faces, model.n_vertices)), 0.0, cap)
+    return InitResult(True, reason, state, dstate, res, heading, scores, cov, tuple(attempts), res.clothing, dress)

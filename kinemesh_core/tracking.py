@@ -121,13 +121,19 @@ class TrackingOptions:
     # thickness). None (default) fits the bare body, as the paper does; see docs/tracking.md for the measurements.
     fit_offsets_max_m: float | None = None
     # Limb check: a frame that leaves more than ``limb_check_unexplained`` of its points unexplained has the limb
-    # nearest those points fitted again, from its posture ``limb_seed_s`` ago and from the anchor's; a fit that
+    # nearest those points fitted again, from its postures ``limb_seed_s`` ago and from the anchor's; a fit that
     # leaves at most ``limb_accept_ratio`` as many points unexplained replaces the frame's. A forearm folded onto
     # the upper arm fits the upper arm's points well (residual and inliers as usual) and only the real forearm's
     # points, unexplained, tell it. None: off.
     limb_check_unexplained: float | None = 0.01
-    limb_seed_s: float = 0.25
+    # The seeds' ages: just before an overshoot began (a forearm carried past a stop by the velocity prediction:
+    # 129° read as 149°, kick take), and before a fold had begun (sports-mix: 1 s to unfold from the fold).
+    limb_seed_s: tuple[float, ...] = (0.06, 0.25)
     limb_accept_ratio: float = 0.6
+    # ... and whose model→data inlier fraction is at most this much below the frame's: a forearm swung into empty
+    # space can leave fewer points unexplained (its real points within 5 cm of the upper arm) while half its own
+    # vertices find no point (kick take: 129° read as 38°, inliers 0.85 against 0.95).
+    limb_accept_inlier_drop: float = 0.03
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.velocity_damping <= 1.0:
@@ -141,7 +147,7 @@ class TrackingOptions:
             raise ValueError(f"fit_offsets_max_m must be positive or None, got {self.fit_offsets_max_m}")
         if self.limb_check_unexplained is not None and not 0 < self.limb_check_unexplained < 1:
             raise ValueError(f"limb_check_unexplained must be in (0, 1) or None, got {self.limb_check_unexplained}")
-        if not self.limb_seed_s > 0 or not 0 < self.limb_accept_ratio < 1:
+        if not self.limb_seed_s or min(self.limb_seed_s) <= 0 or not 0 < self.limb_accept_ratio < 1:
             raise ValueError(
                 f"limb_seed_s must be positive and limb_accept_ratio in (0, 1), got {self.limb_seed_s}, "
                 f"{self.limb_accept_ratio}"
@@ -188,7 +194,10 @@ class Tracker:
         t_start_ns: int | None = None,
         anchor: BodyState | None = None,
         clothing: Array | None = None,
+        dress: Array | None = None,
     ) -> None:
+        if clothing is not None and dress is not None:
+            raise ValueError("give the clothing layer (J,) or the dress (V,), not both")
         self.model = model
         self.options = options or TrackingOptions()
         self.limits = limits if limits is not None else default_joint_limits(model)
@@ -211,10 +220,15 @@ class Tracker:
         self._sigma_def = self.options.deformation.sigma_m or mean_edge_length(model.v_template, model.faces)
         dressed = self.options.fit_offsets_max_m is not None
         self._neighbours = mesh_neighbours(model.faces, model.n_vertices) if dressed else None
-        # The clothing layer found at init (J,): every fit is of the dressed body, or the posture soaks up the
-        # garments (a pelvis tilted by 5-10° under a loose shirt, docs/tracking.md).
+        # The dress found at init (``InitResult.dress``, (V,) metres along the normals) or its clothing layer (J,):
+        # every fit is of the dressed body, or the posture soaks up the garments (a pelvis tilted by 5-10° under
+        # a loose shirt, docs/tracking.md).
         self.clothing = None if clothing is None else np.asarray(clothing, dtype=np.float64)
         self._layer = None if self.clothing is None else clothing_offsets(model, self.clothing)
+        if dress is not None:
+            self._layer = np.asarray(dress, dtype=np.float64)
+            if self._layer.shape != (model.n_vertices,):
+                raise ValueError(f"dress must be ({model.n_vertices},), got {self._layer.shape}")
         self._fit_offsets: Array | None = self._layer
         self._refresh_fit_offsets()
         if candidates is None:
@@ -223,7 +237,7 @@ class Tracker:
         self.candidates = candidates
         self.n_reinit = 0
         self.n_limb_refits = 0  # frames whose fit the limb check replaced
-        self._recent: list[tuple[int, BodyState]] = []  # good states of the last ~2 limb_seed_s (limb check seeds)
+        self._recent: list[tuple[int, BodyState]] = []  # good states of the last ~2 max(limb_seed_s) (limb check seeds)
         names = model.joint_names
         part = np.argmax(model.weights, axis=1)
         self._limbs = []  # (name, joint ids, vertex mask)
@@ -348,7 +362,7 @@ class Tracker:
             if not poor:
                 self._good = new
                 self._recent.append((t, new))
-                horizon = int(2e9 * o.limb_seed_s)
+                horizon = int(2e9 * max(o.limb_seed_s))
                 while len(self._recent) > 1 and t - self._recent[0][0] > horizon:
                     self._recent.pop(0)
         self._n_integrated += 1
@@ -377,14 +391,19 @@ class Tracker:
         far = obs.points_world[np.asarray(d) > o.coverage_threshold_m]
         if far.shape[0] < 10 or not self._limbs:
             return None
-        # The seed posture: the newest good state at least limb_seed_s old (else the oldest kept).
-        seed = self._recent[0][1] if self._recent else self._good
-        for tk, sk in reversed(self._recent):
-            if (t - tk) * 1e-9 >= o.limb_seed_s:
-                seed = sk
-                break
-        # Each unexplained point votes for the limb whose seed-posture surface is nearest (within 0.2 m).
-        seed_v = forward(self.model, seed.betas, seed.pose, seed.transl, compute_normals=False).vertices
+        # The seed postures: for each age, the newest good state at least that old (else the oldest kept).
+        seeds: list[BodyState] = []
+        for age in sorted(o.limb_seed_s):
+            seed = self._recent[0][1] if self._recent else self._good
+            for tk, sk in reversed(self._recent):
+                if (t - tk) * 1e-9 >= age:
+                    seed = sk
+                    break
+            if not any(seed is s for s in seeds):
+                seeds.append(seed)
+        # Each unexplained point votes for the limb whose surface in the oldest seed posture is nearest (within
+        # 0.2 m).
+        seed_v = forward(self.model, seeds[-1].betas, seeds[-1].pose, seeds[-1].transl, compute_normals=False).vertices
         dist = np.stack([_kdtree(seed_v[mask]).query(far, k=1)[0] for _, _, mask in self._limbs])  # type: ignore[attr-defined]
         vote = np.where(dist.min(axis=0) < 0.2, np.argmin(dist, axis=0), -1)
         best: tuple[FitResult, float, str] | None = None
@@ -392,7 +411,7 @@ class Tracker:
         counts = np.bincount(vote[vote >= 0], minlength=len(self._limbs))
         for li in np.flatnonzero(counts >= max(10, 0.25 * far.shape[0])):
             name, ids, _ = self._limbs[int(li)]
-            for source in (seed, self.anchor):
+            for source in (*seeds, self.anchor):
                 pose = state.pose.copy()
                 pose[ids] = source.pose[ids]
                 start = state.with_(pose=pose)
@@ -401,7 +420,7 @@ class Tracker:
                 if not r.converged:
                     continue
                 u = self._unexplained(obs, r.state)
-                if u < best_u:
+                if u < best_u and r.inlier_fraction >= res.inlier_fraction - o.limb_accept_inlier_drop:
                     best, best_u = (r, u, name), u
         return best
 
@@ -537,10 +556,11 @@ def track(
     deformation: DeformationState | None = None,
     progress: Callable[[int], None] | None = None,
     clothing: Array | None = None,
+    dress: Array | None = None,
 ) -> tuple[list[TrackedFrame], Tracker]:
     """Track through ``observations`` (sorted here by master time, stable). Returns the frames and the tracker."""
     obs = sorted(observations, key=lambda o: o.t_master_ns)
-    tr = Tracker(model, start, options=options, deformation=deformation, clothing=clothing)
+    tr = Tracker(model, start, options=options, deformation=deformation, clothing=clothing, dress=dress)
     out = []
     for i, o in enumerate(obs):
         out.append(tr.integrate(o))

@@ -11,6 +11,8 @@ from kinemesh_core.deformation import (
     DeformationState,
     apply_deformation,
     mesh_neighbours,
+    part_adjacency,
+    point_parts,
     smooth_offsets,
     update_deformation,
 )
@@ -62,3 +64,36 @@ def test_exponential_filter_and_unobserved_vertices_follow_neighbours() -> None:
     d = smooth_offsets(st, A, iterations=3)
     filled = d[1::2]
     assert np.median(filled) > 0.007, f"unobserved vertices got {np.median(filled) * 1000:.1f} mm (neighbours ~10 mm)"
+
+
+def test_a_vertex_takes_no_offset_from_another_limb_touching_it() -> None:
+    # Two sibling parts (a hand, 1, hanging 12 mm beside a thigh, 2; both children of the pelvis, 0): the thigh's
+    # vertices facing the hand find the hand's points along their normals. With the points' parts
+    # (deformation.point_parts), they take no offset from them, and points in the contact belong to no part.
+    grid = np.stack(np.meshgrid(np.linspace(0, 0.1, 11), np.linspace(0, 0.1, 11)), -1).reshape(-1, 2)
+    thigh = np.c_[np.zeros(len(grid)), grid]  # the plane x = 0, normals +x (toward the hand)
+    hand = np.c_[np.full(len(grid), 0.012), grid]  # the plane x = 12 mm, normals -x
+    pelvis = np.c_[grid[:, 0] - 0.3, np.full(len(grid), -0.3), grid[:, 1]]  # far away
+    vertices = np.concatenate([pelvis, hand, thigh])
+    normals = np.concatenate([np.tile([0.0, 1.0, 0.0], (len(grid), 1)), np.tile([-1.0, 0, 0], (len(grid), 1)),
+                              np.tile([1.0, 0, 0], (len(grid), 1))])  # fmt: skip
+    vparts = np.repeat(np.arange(3), len(grid))
+    adjacency = part_adjacency([-1, 0, 0])
+    assert adjacency[0, 1] and adjacency[2, 0] and not adjacency[1, 2]
+    points = hand + np.array([0.001, 0.0, 0.0])  # the hand's surface, seen; the thigh's face is hidden by it
+    parts = point_parts(vertices, vparts, adjacency, points)
+    assert np.all(parts == -1), "points within 15 mm of two non-adjacent parts belong to neither"
+    # The hand 4.2 cm from the thigh: its points are the hand's, and the thigh's vertices find them along their
+    # normals within the 5 cm search radius.
+    moved = np.concatenate([pelvis, hand + np.array([0.03, 0.0, 0.0]), thigh])
+    away = hand + np.array([0.031, 0.0, 0.0])
+    away_parts = point_parts(moved, vparts, adjacency, away)
+    assert np.all(away_parts == 1)
+    thigh_ids = np.arange(2 * len(grid), 3 * len(grid))
+    st0 = DeformationState.zeros(len(vertices))
+    naive = update_deformation(st0, moved, normals, thigh_ids, away, sigma_m=0.01)
+    assert np.median(naive.offsets()[thigh_ids]) > 0.04, "without the parts the thigh takes the hand as a 4 cm layer"
+    owned = update_deformation(
+        st0, moved, normals, thigh_ids, away, sigma_m=0.01, parts=(vparts, adjacency, away_parts)
+    )
+    assert not np.any(owned.W[thigh_ids] > 0)

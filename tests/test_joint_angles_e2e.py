@@ -41,7 +41,10 @@ def test_flexion_angles_match_the_true_pose_within_3_degrees(
     assert main(["calibrate", str(out), "--json"]) == 0
     capsys.readouterr()
     assert main(["process", str(out), "--take", "take-001", "--json"]) == 0
-    capsys.readouterr()
+    processed = json.loads(capsys.readouterr().out)
+    # The dress every fit wore: the 12 mm shirt, 15 mm shorts and 10 mm hair (0 on bare skin, at most 5 cm).
+    dress = processed["dress_mm"]
+    assert dress["p50"] < 5.0 and 8.0 < dress["p95"] <= dress["max"] <= 50.0, dress
     assert main(["evaluate", str(out), "--take", "take-001", "--json"]) == 0
     tracking = json.loads(capsys.readouterr().out)["tracking"]
     angles = tracking["joint_angles_rms_deg"]

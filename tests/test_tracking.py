@@ -181,6 +181,34 @@ def test_the_init_clothing_layer_dresses_every_tracked_fit(model) -> None:  # ty
     assert dressed < 5.0 and bare > 3.0 * dressed, f"MPJPE dressed {dressed:.1f} mm, bare {bare:.1f} mm"
 
 
+def test_a_dress_that_draws_the_folds_tracks_better_than_one_thickness_per_part(model) -> None:  # type: ignore[no-untyped-def]
+    # A loose shirt with folds and shorts, as the simulator dresses its athletes. The best layer (one thickness per
+    # body part, least squares through the skinning weights) cannot draw the folds; the dress (V,) can, and the
+    # tracker wears it in every fit (Tracker(dress=...), InitResult.dress).
+    from kinemesh_core.simulation.subject import ClothingSpec
+    from kinemesh_core.simulation.subject import clothing_offsets as garments
+
+    m = model
+    folds = garments(m, None, ClothingSpec(shirt=0.02, shorts=0.015), seed=5)
+    layer = np.clip(np.linalg.lstsq(m.weights, folds, rcond=None)[0], 0.0, None)
+    frames = _dressed_frames(m, folds)
+    p0, t0 = _motion(m, 0.0)
+
+    def run(**dressed: np.ndarray) -> float:
+        tr = Tracker(m, BodyState(p0, t0, np.zeros(m.n_betas)), options=TrackingOptions(update_deformations=False),
+                     candidates=exterior_vertices(m)[::3], **dressed)  # fmt: skip
+        errs = [_error_mm(m, tr.integrate(o)) for o in frames]
+        return float(np.mean(errs[len(errs) // 2 :]))
+
+    per_part, dress = run(clothing=layer), run(dress=folds)
+    assert dress < 0.7 * per_part, f"MPJPE with the dress {dress:.1f} mm, with the per-part layer {per_part:.1f} mm"
+    start = BodyState(p0, t0, np.zeros(m.n_betas))
+    with pytest.raises(ValueError, match="not both"):
+        Tracker(m, start, clothing=layer, dress=folds)
+    with pytest.raises(ValueError, match="dress must be"):
+        Tracker(m, start, dress=folds[:-1])
+
+
 def test_the_limb_check_unfolds_a_forearm_folded_onto_the_upper_arm(model) -> None:  # type: ignore[no-untyped-def]
     # A forearm folded onto the upper arm matches the upper arm's points: residual and inliers look fine, only
     # the real forearm's points are left unexplained. The limb check fits that arm again from the anchor.

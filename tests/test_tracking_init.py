@@ -181,3 +181,38 @@ def test_the_clothing_layer_keeps_shape_and_posture_out_of_the_clothes(model) ->
     assert 1000 * c_l[~worn].max() < 3.0, f"layer on bare skin {np.round(1000 * c_l[~worn], 1)} mm"
     with pytest.raises(ValueError, match="clothing_sigma_data_m"):
         InitOptions(clothing_sigma_data_m=0.0)
+
+
+def test_the_dress_draws_the_folds_that_the_layer_cannot(model) -> None:  # type: ignore[no-untyped-def]
+    # A loose shirt with folds and shorts, as the simulator dresses its athletes: the layer has one thickness per
+    # body part, the dress (InitResult.dress: the init's deformations smoothed over the mesh, in [0, 5 cm] and at
+    # most twice the layer + 3 mm) follows the folds: the measured points lie nearer the dressed body.
+    from scipy.spatial import cKDTree
+
+    from kinemesh_core.fitting import clothing_offsets
+    from kinemesh_core.simulation.subject import ClothingSpec
+    from kinemesh_core.simulation.subject import clothing_offsets as garments
+
+    m = model
+    betas, _, _ = _standing_athlete(m)
+    frames = _init_capture(m, garments(m, betas, ClothingSpec(shirt=0.014, shorts=0.012), seed=3))
+    res = initialize(m, frames, options=InitOptions(n_headings=4, shape_rounds=1), candidates=exterior_vertices(m)[::2])
+    assert res.ok and res.dress is not None and res.clothing is not None, res.reason
+    layer = clothing_offsets(m, res.clothing)
+    assert res.dress.shape == (m.n_vertices,) and res.dress.min() >= 0.0
+    assert np.all(res.dress <= np.minimum(0.05, 2 * layer + 0.003) + 1e-12)
+    body = forward(m, res.state.betas, res.state.pose, res.state.transl)
+
+    points = np.concatenate([o.points_world for o in frames[0]])
+
+    def point_to_model_mm(offsets: np.ndarray) -> float:
+        # Median point-to-plane distance at the nearest vertex (a point-to-vertex distance is mostly the mesh's
+        # vertex spacing; a mean would be the few points of a wrongly placed hand).
+        v = body.vertices + offsets[:, None] * body.normals
+        i = cKDTree(v).query(points)[1]
+        return 1000 * float(np.median(np.abs(np.sum((points - v[i]) * body.normals[i], axis=1))))
+
+    dress_mm, layer_mm = point_to_model_mm(res.dress), point_to_model_mm(layer)
+    assert dress_mm < 0.8 * layer_mm, f"points off the dressed body by {dress_mm:.2f} mm, {layer_mm:.2f} with the layer"
+    with pytest.raises(ValueError, match="dress_max_m"):
+        InitOptions(dress_max_m=0.0)

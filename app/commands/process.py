@@ -170,19 +170,19 @@ def start_of_take(
     heading: float,
     init_pose: Any | None = None,
     heading_offsets: tuple[float, ...] = TAKE_START_HEADINGS,
-    clothing: Any | None = None,
+    dress: Any | None = None,
 ) -> Any | None:
-    """Place the initialized shape (dressed in its ``clothing`` layer, when given) on the first frame of every
-    sensor: postures x headings (``heading + heading_offsets``, default the four quarter turns), lowest data
-    energy."""
-    from kinemesh_core.fitting import clothing_offsets, data_energy, prepare_observations
+    """Place the initialized shape (wearing its ``dress``, (V,) offsets along the normals, when given) on the first
+    frame of every sensor: postures x headings (``heading + heading_offsets``, default the four quarter turns),
+    lowest data energy."""
+    from kinemesh_core.fitting import data_energy, prepare_observations
     from kinemesh_core.initialization import locate_body
 
     if not first_obs:
         return None
     prepared = prepare_observations(first_obs)
     heads = [heading + d for d in heading_offsets]
-    offsets = None if clothing is None else clothing_offsets(model, clothing)
+    offsets = dress
     best, best_e = None, np.inf
     for base in pose_hypotheses(model, init_pose):
         res, _ = locate_body(model, first_obs, betas, base_pose=base, headings=heads, options=_take_start_fit(),
@@ -231,10 +231,10 @@ def process_take(
     first_obs = [o for o in (_observation(rig, f) for f in first.values()) if o is not None]
     betas = init.state.betas
     h0 = init.heading_rad
-    start = start_of_take(model, first_obs, betas, h0, init.state.pose, clothing=init.clothing) or BodyState(
+    start = start_of_take(model, first_obs, betas, h0, init.state.pose, dress=init.dress) or BodyState(
         init.state.pose, init.state.transl, betas
     )
-    tracker = Tracker(model, start, deformation=init.deformation, clothing=init.clothing)
+    tracker = Tracker(model, start, deformation=init.deformation, dress=init.dress)
     fitted = []
     n = 0
     fit_time = 0.0
@@ -291,10 +291,16 @@ def process_take(
         "median_rms_mm": float(np.nanmedian([f.rms_residual_m * 1000 for f in fitted])),
         "median_unexplained_fraction": float(np.nanmedian([f.unexplained_fraction for f in fitted])),
         "p95_unexplained_fraction": float(np.nanpercentile([f.unexplained_fraction for f in fitted], 95)),
-        # The clothing layer the init found and every fit wore (millimetres per body part, the worn ones).
+        # The clothing layer the init found (millimetres per body part, the worn ones), and the dress every fit
+        # wore (its per-vertex offsets: median, 95th percentile and largest, millimetres).
         "clothing_mm": None
         if init.clothing is None
         else {n: round(1000 * float(c), 1) for n, c in zip(model.joint_names, init.clothing, strict=True) if c >= 5e-4},
+        "dress_mm": None
+        if init.dress is None
+        else {
+            k: round(1000 * float(np.percentile(init.dress, q)), 1) for k, q in (("p50", 50), ("p95", 95), ("max", 100))
+        },
     }
     res = TakeResult(
         take=take,

@@ -126,7 +126,7 @@ class LiveInit:
     transl: Array
     heading_rad: float
     deformation: Any  # kinemesh_core.deformation.DeformationState
-    clothing: Array | None = None  # (J,) the clothing layer every fit wears (InitResult.clothing)
+    dress: Array | None = None  # (V,) the surface every fit wears, offsets along the normals (InitResult.dress)
 
 
 @dataclass
@@ -216,17 +216,17 @@ def place_body(
     heading: float,
     init_pose: Array | None = None,
     heading_offsets: tuple[float, ...] = (0.0,),
-    clothing: Array | None = None,
+    dress: Array | None = None,
 ) -> Any | None:
     """Place the initialized body on the first previews: ``kinemesh process``'s start of a take (the postures
     of :func:`~app.commands.process.pose_hypotheses`, lowest data energy), with only the headings
     ``heading + heading_offsets`` (process tries four: a live start has no time for them — each hypothesis is
     a multi-sensor fit of a second or more on a loaded machine, and the athlete moves meanwhile; the athlete
-    starts a take facing about as at the init). ``clothing``: the init's clothing layer. Returns a ``BodyState``
+    starts a take facing about as at the init). ``dress``: the init's dress (V,). Returns a ``BodyState``
     or None."""
     from app.commands.process import start_of_take
 
-    return start_of_take(model, first_obs, betas, heading, init_pose, heading_offsets, clothing)
+    return start_of_take(model, first_obs, betas, heading, init_pose, heading_offsets, dress)
 
 
 def _initialize_session(session_dir: str, init_capture: str, model_name: str) -> LiveInit:
@@ -248,7 +248,7 @@ def _initialize_session(session_dir: str, init_capture: str, model_name: str) ->
         np.asarray(s.transl),
         float(init.heading_rad),
         init.deformation,
-        None if init.clothing is None else np.asarray(init.clothing),
+        None if init.dress is None else np.asarray(init.dress),
     )
 
 
@@ -620,7 +620,7 @@ class LiveTracker:
         correspondences — seconds of motion apart); after that a pass is a few iterations from where the body
         is (the pelvis may be low in a squat or high in a jump), so the gap shrinks pass by pass and a single
         sensor's fit starts at most ``catch_up_s`` behind (from a 0.3 s gap, in a squat, the replayed starts were lost).
-        ``offsets`` (V,) dress the body (the init's clothing layer)."""
+        ``offsets`` (V,) dress the body (the init's dress)."""
         from app.commands.process import _take_start_fit
         from kinemesh_core.fitting import fit, prepare_observations
         from kinemesh_core.initialization import facing_heading, locate_body
@@ -661,7 +661,7 @@ class LiveTracker:
 
     def _track(self, d: Path, init_capture: str, cams: dict[str, Any], key: Any, stop: threading.Event) -> None:
         from kinemesh_core.deformation import mesh_neighbours, smooth_offsets
-        from kinemesh_core.fitting import BodyState, clothing_offsets
+        from kinemesh_core.fitting import BodyState
         from kinemesh_core.initialization import facing_heading
         from kinemesh_core.tracking import Tracker
 
@@ -685,15 +685,14 @@ class LiveTracker:
             return
         start = BodyState(init.pose, init.transl, init.betas)
         anchor = start
-        layer = None if init.clothing is None else clothing_offsets(model, init.clothing)
         if opt.locate_at_start:
             self._set("waiting", "placing the athlete's body on the first previews", stop)
 
             located = place_body(model, list(first.values()), init.betas, init.heading_rad, init.pose,
-                                 opt.start_heading_offsets, init.clothing)  # fmt: skip
+                                 opt.start_heading_offsets, init.dress)  # fmt: skip
             if located is not None:
                 start = anchor = located
-                start, first = self._catch_up(model, start, first, cams, seen, projectors, stop, layer)
+                start, first = self._catch_up(model, start, first, cams, seen, projectors, stop, init.dress)
             else:
                 with self._lock:
                     self._stats.starts.append({"placed": False})
@@ -707,7 +706,7 @@ class LiveTracker:
 
         warm = replace(topt, fit=_take_start_fit())
         tracker = Tracker(model, start, options=warm if opt.warmup_fits > 0 else topt,
-                          deformation=init.deformation, t_start_ns=t0, anchor=anchor, clothing=init.clothing)  # fmt: skip
+                          deformation=init.deformation, t_start_ns=t0, anchor=anchor, dress=init.dress)  # fmt: skip
         neighbours = mesh_neighbours(model.faces, model.n_vertices)
         if self.viewer is not None:
             self.viewer.start_live(model, init.betas)
@@ -750,11 +749,11 @@ class LiveTracker:
                 lost_since = None
                 latest = {o.sensor_id: o for o in tracker.latest_observations()}
                 placed = place_body(model, list(latest.values()), init.betas, facing_heading(model, anchor),
-                                    init.pose, opt.start_heading_offsets, init.clothing)  # fmt: skip
+                                    init.pose, opt.start_heading_offsets, init.dress)  # fmt: skip
                 with self._lock:
                     self._stats.replaced += 1
                 if placed is not None:
-                    placed, latest = self._catch_up(model, placed, latest, cams, seen, projectors, stop, layer)
+                    placed, latest = self._catch_up(model, placed, latest, cams, seen, projectors, stop, init.dress)
                     tracker.restart(placed, max(int(o.t_master_ns) for o in latest.values()))
                 else:
                     with self._lock:
