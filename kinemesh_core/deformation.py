@@ -20,9 +20,8 @@ informs the two or three nearest vertices). Offsets beyond ``max_offset_m`` are 
 against the thigh, the torso beside an arm), a vertex's nearest points along its normal may be the other part's.
 Each measured point is given the body part of its nearest model vertex, and none when a vertex of a part that is
 not that one's neighbour in the skeleton is almost as near (a contact cannot tell which surface a point is
-on); a vertex then uses only the points of its own part or of a neighbouring one. Measured on the sports-mix
-session's init, a right hand hanging against the thigh: the forearm's offsets were 5.8 mm on average (p90 26 mm)
-for bare skin without it.
+on); a vertex then uses only the points of its own part or of a neighbouring one (test: a thigh beside a hand
+4 cm away takes it as a 4 cm layer without the parts, and nothing with them).
 """
 
 from __future__ import annotations

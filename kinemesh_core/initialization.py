@@ -172,6 +172,8 @@ class InitOptions:
             raise ValueError(f"clothing_sigma_data_m must be positive or None, got {self.clothing_sigma_data_m}")
         if self.dress_max_m is not None and not self.dress_max_m > 0:
             raise ValueError(f"dress_max_m must be positive or None, got {self.dress_max_m}")
+        if not self.dress_margin_m >= 0:
+            raise ValueError(f"dress_margin_m must be >= 0, got {self.dress_margin_m}")
 
 
 @dataclass(frozen=True)
@@ -474,8 +476,8 @@ def initialize(
             f"{1000 * opt.coverage_threshold_m:.0f} mm from the body (limit {100 * opt.max_unexplained_fraction:.0f} %)"
         )
     # First deformation estimate from every observation of the static capture. A vertex uses only the points on
-    # its own body part or a neighbouring one (deformation.point_parts): a hand hanging against the thigh must
-    # not take the thigh's points as a 2 cm sleeve.
+    # its own body part or a neighbouring one (deformation.point_parts): a thigh must not take the points of a
+    # hand hanging beside it as clothes.
     posed = forward(model, state.betas, state.pose, state.transl)
     sigma = opt.deformation.sigma_m or mean_edge_length(model.v_template, model.faces)
     layer = 0.0 if res.clothing is None else clothing_offsets(model, res.clothing)[:, None]

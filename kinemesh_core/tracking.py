@@ -149,9 +149,11 @@ class TrackingOptions:
             raise ValueError(f"limb_check_unexplained must be in (0, 1) or None, got {self.limb_check_unexplained}")
         if not self.limb_seed_s or min(self.limb_seed_s) <= 0 or not 0 < self.limb_accept_ratio < 1:
             raise ValueError(
-                f"limb_seed_s must be positive and limb_accept_ratio in (0, 1), got {self.limb_seed_s}, "
+                f"limb_seed_s must be positive ages and limb_accept_ratio in (0, 1), got {self.limb_seed_s}, "
                 f"{self.limb_accept_ratio}"
             )
+        if not 0 <= self.limb_accept_inlier_drop <= 1:
+            raise ValueError(f"limb_accept_inlier_drop must be in [0, 1], got {self.limb_accept_inlier_drop}")
         bad = [p for p in self.reinit_postures if p not in REINIT_POSTURES]
         if bad or not self.reinit_postures:
             raise ValueError(

@@ -236,3 +236,7 @@ def test_the_limb_check_unfolds_a_forearm_folded_onto_the_upper_arm(model) -> No
     assert n_on >= 1 and n_off == 0
     with pytest.raises(ValueError, match="limb_check_unexplained"):
         TrackingOptions(limb_check_unexplained=1.5)
+    with pytest.raises(ValueError, match="limb_seed_s"):
+        TrackingOptions(limb_seed_s=())
+    with pytest.raises(ValueError, match="limb_accept_inlier_drop"):
+        TrackingOptions(limb_accept_inlier_drop=-0.1)

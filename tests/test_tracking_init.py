@@ -216,3 +216,5 @@ def test_the_dress_draws_the_folds_that_the_layer_cannot(model) -> None:  # type
     assert dress_mm < 0.8 * layer_mm, f"points off the dressed body by {dress_mm:.2f} mm, {layer_mm:.2f} with the layer"
     with pytest.raises(ValueError, match="dress_max_m"):
         InitOptions(dress_max_m=0.0)
+    with pytest.raises(ValueError, match="dress_margin_m"):
+        InitOptions(dress_margin_m=-0.001)
