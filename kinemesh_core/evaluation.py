@@ -54,6 +54,7 @@ __all__ = [
     "per_joint_error_mm",
     "point_to_mesh_distance",
     "sample_at_times",
+    "sample_poses_at_times",
     "surface_error",
     "tracking_errors",
 ]
@@ -467,6 +468,29 @@ def sample_at_times(
         w = np.clip((tq - ts[i]) / (ts[i + 1] - ts[i]), 0.0, 1.0)
         w = w.reshape((-1,) + (1,) * (v.ndim - 1))
         out = (1.0 - w) * v[i] + w * v[i + 1]
+    out[~ok] = np.nan
+    return out, ok
+
+
+def sample_poses_at_times(
+    t_src_s: ArrayLike, poses: ArrayLike, t_query_s: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """SLERP each joint of a pose sequence at query times: (T,) times, (T, J, 3) rotation vectors, (Q,) queries ->
+    (Q, J, 3) (NaN outside the source span) and (Q,) validity. Rotation vectors must not be interpolated
+    linearly: a heading passing ±180° (a turn on the spot) gives a vector near 0 halfway, the body facing the
+    other way for a frame (the seed-89 squat-turn's marker RMSE read 38 mm for 11 mm that way)."""
+    from kinemesh_core.transforms import quat_slerp, quat_wxyz_to_rotvec, rotvec_to_quat_wxyz
+
+    P = np.asarray(poses, dtype=np.float64)
+    if P.ndim != 3 or P.shape[-1] != 3:
+        raise ValueError(f"sample_poses_at_times: poses must be (T, J, 3), got {P.shape}")
+    T = P.shape[0]
+    q = rotvec_to_quat_wxyz(P)
+    idx, ok = sample_at_times(t_src_s, np.arange(T, dtype=np.float64), t_query_s)  # fractional sample index
+    u = np.nan_to_num(idx)
+    i = np.clip(np.floor(u).astype(np.int64), 0, max(T - 2, 0))
+    w = np.clip(u - i, 0.0, 1.0)[:, None]
+    out = quat_wxyz_to_rotvec(quat_slerp(q[i], q[np.minimum(i + 1, T - 1)], w))
     out[~ok] = np.nan
     return out, ok
 

@@ -137,9 +137,9 @@ def quat_wxyz_to_rotvec(quat_wxyz: ArrayLike) -> Array:
     angle = 2.0 * np.arctan2(s, w)
     small = s < _SMALL
     # angle / sin(angle/2) = 2 atan2(s, w) / s, which near s = 0 is 2 / w * (1 - s^2 / (3 w^2)).
-    factor = np.where(
-        small, 2.0 / np.maximum(w, _SMALL) * (1.0 - s * s / (3.0 * w * w)), angle / np.where(small, 1.0, s)
-    )
+    # Both branches are evaluated everywhere: the small-angle one must not divide by w = 0 (a half turn).
+    wm = np.maximum(w, _SMALL)
+    factor = np.where(small, 2.0 / wm * (1.0 - s * s / (3.0 * wm * wm)), angle / np.where(small, 1.0, s))
     return factor[..., None] * xyz
 
 

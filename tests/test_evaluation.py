@@ -14,6 +14,7 @@ from kinemesh_core.evaluation import (
     mpjpe,
     point_to_mesh_distance,
     sample_at_times,
+    sample_poses_at_times,
     surface_error,
 )
 from kinemesh_core.transforms import make_transform, rotvec_to_matrix
@@ -133,3 +134,21 @@ def test_sample_at_times() -> None:
     assert np.isnan(out[0]).all() and np.isnan(out[4]).all()
     with pytest.raises(ValueError, match="increasing"):
         sample_at_times(np.array([0.0, 0.0]), np.zeros((2, 1)), np.array([0.0]))
+
+
+def test_sample_poses_at_times_slerps_through_a_half_turn() -> None:
+    # A heading of 170° then 190° (stored as -170°): the rotation vectors are nearly opposite, so a linear
+    # interpolation passes near the identity (the body facing the other way for a frame); SLERP gives 180°.
+    t = np.array([0.0, 1.0])
+    poses = np.zeros((2, 2, 3))
+    poses[:, 0, 2] = np.radians([170.0, -170.0])
+    poses[:, 1] = [[0.3, 0.0, 0.0], [0.5, 0.0, 0.0]]  # a knee bending 0.3 -> 0.5 rad
+    out, ok = sample_poses_at_times(t, poses, np.array([-0.1, 0.5, 1.0]))
+    assert ok.tolist() == [False, True, True] and np.isnan(out[0]).all()
+    mid = rotvec_to_matrix(out[1, 0])
+    assert np.allclose(mid, rotvec_to_matrix(np.array([0.0, 0.0, np.pi])), atol=1e-9)
+    assert np.allclose(out[1, 1], [0.4, 0.0, 0.0]) and np.allclose(out[2], poses[1])
+    linear, _ = sample_at_times(t, poses.reshape(2, -1), np.array([0.5]))
+    assert np.linalg.norm(linear.reshape(2, 3)[0]) < 0.01, "the linear interpolation's heading is near 0"
+    with pytest.raises(ValueError, match="poses must be"):
+        sample_poses_at_times(t, np.zeros((2, 3)), t)

@@ -54,7 +54,14 @@ def _calibration_part(session: Path, truth: Any) -> dict[str, float]:
 def evaluate_take(session: Path, take: str, model: Any, *, surface_frames: int = 12) -> dict[str, Any]:
     """The tracking metrics of a processed take (mm), plus the histogram path."""
     from kinemesh_core.body_model import forward, forward_batch
-    from kinemesh_core.evaluation import marker_rmse, marker_rmse_histogram_png, mpjpe, sample_at_times, surface_error
+    from kinemesh_core.evaluation import (
+        marker_rmse,
+        marker_rmse_histogram_png,
+        mpjpe,
+        sample_at_times,
+        sample_poses_at_times,
+        surface_error,
+    )
     from kinemesh_core.results import read_result
     from kinemesh_core.simulation.truth import read_truth
 
@@ -96,9 +103,9 @@ def evaluate_take(session: Path, take: str, model: Any, *, surface_frames: int =
         sel = (mt >= t_out[0]) & (mt <= t_out[-1])
         sel_idx = np.flatnonzero(sel)[:: max(1, int(np.flatnonzero(sel).size // 240) or 1)]
         if sel_idx.size:
-            P, _ = sample_at_times(t_out, res.poses.reshape(res.n_frames, -1), mt[sel_idx])
+            P, _ = sample_poses_at_times(t_out, res.poses, mt[sel_idx])  # SLERP: a turn passes ±180°
             Tr, _ = sample_at_times(t_out, res.transl, mt[sel_idx])
-            verts, _ = forward_batch(model, res.betas, P.reshape(sel_idx.size, -1, 3), Tr)
+            verts, _ = forward_batch(model, res.betas, P, Tr)
             mr = marker_rmse(verts, model.faces, ct.markers.positions[sel_idx], exclude=ct.markers.extremity,
                              names=ct.markers.names)  # fmt: skip
             out["marker_rmse_mm_median"] = mr.median_mm
