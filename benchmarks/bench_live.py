@@ -4,6 +4,7 @@ scenario live) → calibrate → init → a take, polling ``GET /api/v1/sessions
     .venv/bin/python benchmarks/bench_live.py [--take-s 20] [-- extra kinemesh studio args]
     .venv/bin/python benchmarks/bench_live.py --offline [--take-s 4]
     .venv/bin/python benchmarks/bench_live.py --sync SESSION [--take-s 5] [--step 2] [--every 2 | --rate 20]
+        [--dress]
         [--process-options]
     .venv/bin/python benchmarks/bench_live.py --replay SESSION [--take-s 5] [--locate] [--preview-hz 15]
         [--process-options]
@@ -232,6 +233,7 @@ def sync(
     process_options: bool = False,
     damping: float | None = None,
     rate_hz: float | None = None,
+    dress: bool = False,
 ) -> int:
     """Track a processed session's recorded frames *without* real time: every ``every``-th frame of each sensor
     (30 Hz recordings: 1 = all, 2 = 15 Hz, 3 = 10 Hz), subsampled by ``step`` (2 = the 256 px previews), one
@@ -239,7 +241,8 @@ def sync(
     resolution do to the live tracker's accuracy from what the machine's speed does. ``rate_hz`` instead keeps a
     frame (of any sensor) only when it is at least ``1 / rate_hz`` after the last one kept, as a live tracker that
     manages ``rate_hz`` fits a second. Against the truth, or the processed track when the session has none (a
-    studio session)."""
+    studio session). ``dress``: wear the dress of the session's ``init`` capture (``kinemesh process``'s
+    initialization, as the studio's live track does); else the bare body."""
     import numpy as np
 
     from app.commands.process import body_model_for_session
@@ -261,6 +264,13 @@ def sync(
     opts = TrackingOptions() if process_options else live_tracking_options()
     if damping is not None:
         opts = replace(opts, velocity_damping=damping)
+    worn, deformation = None, DeformationState.zeros(model.n_vertices)
+    if dress:
+        from app.commands.process import initialize_from_capture, load_rig
+
+        session = open_session(session_dir)
+        init = initialize_from_capture(model, session, load_rig(session, None), "init")
+        worn, deformation = init.dress, init.deformation
     projs: dict[str, Any] = {}
     counts: dict[str, int] = {}
     t0 = None
@@ -287,8 +297,7 @@ def sync(
             projs[sid] = DepthProjector(K, cams[sid].T_world_camera, ObservationOptions(edge_jump_m=0.03 * st), sid)
         if tracker is None:
             start = BodyState(z["fit_poses"][0], z["fit_transl"][0], z["betas"])
-            tracker = Tracker(model, start, options=opts, deformation=DeformationState.zeros(model.n_vertices),
-                              t_start_ns=t)  # fmt: skip
+            tracker = Tracker(model, start, options=opts, deformation=deformation, t_start_ns=t, dress=worn)
         out.append(tracker.integrate(projs[sid](d, t)))
     elapsed = time.perf_counter() - t_start
     _, joints = forward_batch(model, z["betas"], np.stack([f.state.pose for f in out]),
@@ -309,6 +318,7 @@ def sync(
     res = {
         "session": str(session_dir), "take_s": take_s, "step": step, "every": every, "rate_hz": rate_hz,
         "tracking_options": "process" if process_options else "live", "velocity_damping": opts.velocity_damping,
+        "dress": dress,
         "fits": len(out), "fits_per_content_s": round(len(out) / take_s, 1),
         "ms_per_fit": round(1000 * elapsed / max(1, len(out)), 1),
         "against": ref,
@@ -334,13 +344,14 @@ def main() -> int:
     ap.add_argument("--every", type=int, default=1, help="with --sync: every n-th frame of each 30 Hz sensor")
     ap.add_argument("--damping", type=float, default=None, help="with --sync: the tracker's velocity_damping")
     ap.add_argument("--rate", type=float, default=None, help="with --sync: fit a frame at most every 1/RATE s")
+    ap.add_argument("--dress", action="store_true", help="with --sync: wear the dress of the session's init")
     ap.add_argument("--keep", type=Path, default=None, metavar="DIR", help="studio flow: keep the data dir here")
     ap.add_argument("studio_args", nargs="*")
     a = ap.parse_args()
     if a.offline:
         return offline(a.take_s)
     if a.sync is not None:
-        return sync(a.sync, a.take_s, a.step, a.every, a.process_options, a.damping, a.rate)
+        return sync(a.sync, a.take_s, a.step, a.every, a.process_options, a.damping, a.rate, a.dress)
     if a.replay is not None:
         return replay(a.replay, a.take_s, a.locate, a.preview_hz, a.process_options)
     out: dict[str, Any] = {"load_average_start": os.getloadavg()[0], "cpu_count": os.cpu_count()}
