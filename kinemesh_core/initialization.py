@@ -480,8 +480,8 @@ def initialize(
     # hand hanging beside it as clothes.
     posed = forward(model, state.betas, state.pose, state.transl)
     sigma = opt.deformation.sigma_m or mean_edge_length(model.v_template, model.faces)
-    layer = 0.0 if res.clothing is None else clothing_offsets(model, res.clothing)[:, None]
-    surface = posed.vertices + layer * posed.normals
+    layer = None if res.clothing is None else clothing_offsets(model, res.clothing)
+    surface = posed.vertices if layer is None else posed.vertices + layer[:, None] * posed.normals
     vparts = np.argmax(model.weights, axis=1).astype(np.int64)
     adjacency = part_adjacency(model.parents)
     dstate = empty
@@ -502,7 +502,7 @@ def initialize(
             options=opt.deformation,
             parts=(vparts, adjacency, owners),
         )
-    dress = None if res.clothing is None else clothing_offsets(model, res.clothing)
+    dress = layer
     if opt.dress_max_m is not None and np.any(dstate.W > 0):
         # The layer, which the priors decide, says where the clothes are; the dress draws their folds. A bare
         # forearm whose twist the fit got wrong must not become a 2 cm sleeve (sports-mix: p90 26 mm).
