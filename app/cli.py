@@ -12,6 +12,7 @@ import logging
 import sys
 from collections.abc import Sequence
 
+from app.errors import CommandError
 from kinemesh_core import __version__
 
 # Order here is the order in `kinemesh --help`.
@@ -27,10 +28,6 @@ COMMANDS: tuple[str, ...] = (
     "batch",
     "bench",
 )
-
-
-class CommandError(Exception):
-    """A failure the user can act on: printed as one line on stderr, exit status 2 (no traceback)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -68,8 +65,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    # `python -m app.cli` runs this file as __main__: call the app.cli module's main so that the commands'
-    # `from app.cli import CommandError` is the class caught above (else it escapes as a traceback).
-    from app.cli import main as _main
-
-    raise SystemExit(_main())
+    raise SystemExit(main())

@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from app.cli import CommandError
+from app.errors import CommandError
 
 EXPORTS = ("c3d", "trc", "mot", "bvh", "glb", "ply", "obj", "csv", "json", "report")
 

@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from app.cli import CommandError
+from app.errors import CommandError
 
 log = logging.getLogger(__name__)
 

@@ -12,7 +12,7 @@ import secrets
 import sys
 from pathlib import Path
 
-from app.cli import CommandError
+from app.errors import CommandError
 
 log = logging.getLogger(__name__)
 

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from app.cli import CommandError
+from app.errors import CommandError
 
 log = logging.getLogger(__name__)
 

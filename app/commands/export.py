@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from app.body_model import model_for_result as _model_for
-from app.cli import CommandError
+from app.errors import CommandError
 
 FORMATS = ("c3d", "trc", "mot", "bvh", "glb", "ply", "obj", "csv", "json", "report")
 _EXT = {"report": "png"}

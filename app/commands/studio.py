@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from app.cli import CommandError
+from app.errors import CommandError
 
 # Kept in step with app.studio.launcher (not imported here: the CLI imports every command module at start).
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "configs" / "scenarios" / "default.yaml"

@@ -6,8 +6,8 @@ import argparse
 import logging
 import sys
 
-from app.cli import CommandError
 from app.commands.daemon import register
+from app.errors import CommandError
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -231,8 +231,8 @@ def place_body(
 
 def _initialize_session(session_dir: str, init_capture: str, model_name: str) -> LiveInit:
     """Static initialization of ``init_capture`` (runs in a worker process): the same steps as ``kinemesh process``."""
-    from app.cli import CommandError
     from app.commands.process import initialize_from_capture, load_body_model, load_rig
+    from app.errors import CommandError
     from kinemesh_core.recording import open_session
 
     model = load_body_model(model_name)

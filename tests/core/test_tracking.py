@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _fitting_fixtures import (
+
+from kinemesh_core.body_model import forward, synthetic_smpl_like
+from kinemesh_core.fitting import BodyState, default_joint_limits
+from kinemesh_core.observations import DepthProjector, Observation
+from kinemesh_core.resampling import resample_poses
+from kinemesh_core.tracking import Tracker, TrackingOptions
+from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
+from tests._fitting_fixtures import (
     camera_ring,
     exterior_vertices,
     kinect,
@@ -14,13 +21,6 @@ from _fitting_fixtures import (
     standing_transl,
     subdivided,
 )
-
-from kinemesh_core.body_model import forward, synthetic_smpl_like
-from kinemesh_core.fitting import BodyState, default_joint_limits
-from kinemesh_core.observations import DepthProjector, Observation
-from kinemesh_core.resampling import resample_poses
-from kinemesh_core.tracking import Tracker, TrackingOptions
-from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
 
 
 @pytest.fixture(scope="module")

@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from app.daemon.backends.scenario_scene import ScenarioScene
 from app.daemon.backends.sim import SimBackend
 from app.daemon.clock import DaemonClock
+from tests._paths import ROOT
 
-SCENARIO = Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "default.yaml"
+SCENARIO = ROOT / "configs" / "scenarios" / "default.yaml"
 
 
 def _body(depth: np.ndarray, floor: np.ndarray) -> np.ndarray:

@@ -10,13 +10,13 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from _fitting_fixtures import camera_ring, exterior_vertices, kinect, render_depth_mm, subdivided
 
 from kinemesh_core.body_model import forward, synthetic_smpl_like
 from kinemesh_core.fitting import BodyState, coverage
 from kinemesh_core.initialization import InitOptions, _standing_pelvis_height, _transl_for_pelvis, prescribed_pose
 from kinemesh_core.observations import DepthProjector
 from kinemesh_core.tracking import Tracker, TrackingOptions
+from tests._fitting_fixtures import camera_ring, exterior_vertices, kinect, render_depth_mm, subdivided
 
 
 @pytest.fixture(scope="module")

@@ -15,13 +15,13 @@ from typing import Any
 
 import numpy as np
 import pytest
-from _fitting_fixtures import render_depth_mm, standing_root, standing_transl, subdivided
-from _viewer_fixtures import write_calibration
 
 from app.studio.live import LiveInit, LiveOptions, LiveTracker, scaled_intrinsics
 from kinemesh_core.body_model import forward, synthetic_smpl_like
 from kinemesh_core.calibration import load_calibration
 from kinemesh_core.deformation import DeformationState
+from tests._fitting_fixtures import render_depth_mm, standing_root, standing_transl, subdivided
+from tests._viewer_fixtures import write_calibration
 
 CENTRE = (1.5, 1.5)  # the fixture calibration's ring looks at (1.5, 1.5, 1.0)
 STEP = 2  # 512 px → 256 px previews

@@ -17,12 +17,13 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
-from _studio_fixtures import CHROMIUM, CHROMIUM_ARGS
-from _viewer_fixtures import fake_clouds, write_calibration, write_take
 
 from kinemesh_core.transforms import quat_wxyz_to_matrix
+from tests._paths import ROOT
+from tests._studio_fixtures import CHROMIUM, CHROMIUM_ARGS
+from tests._viewer_fixtures import fake_clouds, write_calibration, write_take
 
-ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
+ARTIFACTS = ROOT / "test-artifacts"
 
 pytestmark = [
     pytest.mark.browser,

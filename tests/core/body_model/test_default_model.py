@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from kinemesh_core import body_model as bm
 from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
+from tests._paths import DATA, ROOT
 
-GOLDEN = Path(__file__).parent / "data" / "body_model_golden.npz"
+GOLDEN = DATA / "body_model_golden.npz"
 
 
 @pytest.fixture(scope="module")
@@ -145,7 +144,7 @@ def test_matches_anny_directly(model: bm.BodyModel) -> None:
     # Every anny bone moves with the SMPL joint its name was merged into (scripts/build_body_model.py).
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("bbm", Path(__file__).parents[1] / "scripts" / "build_body_model.py")
+    spec = importlib.util.spec_from_file_location("bbm", ROOT / "scripts" / "build_body_model.py")
     assert spec is not None and spec.loader is not None
     bbm = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bbm)

@@ -92,14 +92,14 @@ def test_clock_for_maps_sensor_time_with_the_managers_estimate() -> None:
 
 def test_place_body_finds_the_athlete_on_the_first_previews(tmp_path: Any) -> None:
     import numpy as np
-    from _fitting_fixtures import subdivided
-    from _viewer_fixtures import write_calibration
     from test_studio_live import motion, render_previews
 
     from app.studio.live import place_body, scaled_intrinsics
     from kinemesh_core.body_model import forward, synthetic_smpl_like
     from kinemesh_core.calibration import load_calibration
     from kinemesh_core.observations import DepthProjector, ObservationOptions
+    from tests._fitting_fixtures import subdivided
+    from tests._viewer_fixtures import write_calibration
 
     m = subdivided(synthetic_smpl_like(), 2)
     write_calibration(tmp_path)

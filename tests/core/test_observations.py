@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _fitting_fixtures import look_at
 
 from kinemesh_core.camera import kinect_v2_depth
 from kinemesh_core.observations import DepthProjector, ObservationOptions, crop_to_box
+from tests._fitting_fixtures import look_at
 
 
 def _scene_depth() -> tuple[np.ndarray, np.ndarray]:

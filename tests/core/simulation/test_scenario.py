@@ -16,8 +16,9 @@ from kinemesh_core.simulation.scenario import (
     load_scenario,
     parse_scenario,
 )
+from tests._paths import ROOT
 
-SCENARIOS = sorted((Path(__file__).resolve().parents[1] / "configs" / "scenarios").glob("*.yaml"))
+SCENARIOS = sorted((ROOT / "configs" / "scenarios").glob("*.yaml"))
 
 BASE: dict[str, Any] = {
     "seed": 3,

@@ -6,17 +6,6 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from _fitting_fixtures import (
-    SHIRT_AND_SHORTS,
-    camera_ring,
-    exterior_vertices,
-    kinect,
-    part_layer,
-    render_depth_mm,
-    standing_root,
-    standing_transl,
-    subdivided,
-)
 
 from kinemesh_core.body_model import forward, synthetic_smpl_like
 from kinemesh_core.fitting import (
@@ -31,6 +20,17 @@ from kinemesh_core.fitting import (
 )
 from kinemesh_core.observations import DepthProjector, Observation
 from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
+from tests._fitting_fixtures import (
+    SHIRT_AND_SHORTS,
+    camera_ring,
+    exterior_vertices,
+    kinect,
+    part_layer,
+    render_depth_mm,
+    standing_root,
+    standing_transl,
+    subdivided,
+)
 
 
 @pytest.fixture(scope="module")

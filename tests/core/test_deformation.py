@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-from _fitting_fixtures import subdivided
 
 from kinemesh_core.body_model import forward, synthetic_smpl_like
 from kinemesh_core.deformation import (
@@ -16,6 +15,7 @@ from kinemesh_core.deformation import (
     smooth_offsets,
     update_deformation,
 )
+from tests._fitting_fixtures import subdivided
 
 
 def _dense_points_on(

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests._paths import ROOT
+
 ENTRY = ROOT / "scripts" / "docker-entrypoint.sh"
 
 

@@ -24,8 +24,9 @@ from kinemesh_core.simulation.session import (
     simulate_session,
 )
 from kinemesh_core.simulation.truth import read_truth
+from tests._paths import DATA, ROOT
 
-SCENARIOS = sorted((Path(__file__).resolve().parents[1] / "configs" / "scenarios").glob("*.yaml"))
+SCENARIOS = sorted((ROOT / "configs" / "scenarios").glob("*.yaml"))
 
 TINY: dict[str, Any] = {
     "name": "tiny",
@@ -224,7 +225,7 @@ def test_tracking_errors_against_truth(tiny_session: tuple[Path, SimulationSumma
 
 
 def test_bvh_take_drives_the_body() -> None:
-    bvh = Path(__file__).resolve().parent / "data" / "cmu_style_test.bvh"
+    bvh = DATA / "cmu_style_test.bvh"
     d = dict(TINY)
     d["captures"] = {"takes": [{"name": "b", "duration_s": 0.5, "bvh": {"file": str(bvh), "joint_map": "cmu"}}]}
     sc = parse_scenario(d)

@@ -10,8 +10,8 @@ import pytest
 import yaml
 
 from app.cli import main
+from tests._paths import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 BAR_DEG = 3.0
 
 

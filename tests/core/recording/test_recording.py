@@ -29,6 +29,7 @@ from kinemesh_core.recording import (
     recording_path,
     write_manifest,
 )
+from tests._paths import ROOT
 from tests._recording_fixtures import (
     PERIOD_NS,
     make_frame,
@@ -221,7 +222,7 @@ for i in range(50):
     w.write_frame(make_frame("k3", "take-002", i, 10**9 + i * {PERIOD_NS}, rng))
 os._exit(9)  # like kill -9: no close, no atexit, no flush of Python buffers
 """
-    subprocess.run([sys.executable, "-c", code], check=False, cwd=Path(__file__).parent.parent)
+    subprocess.run([sys.executable, "-c", code], check=False, cwd=ROOT)
     got = list(iter_frames(p))
     # a chunk closes once it spans 0.5 s (17 frames at 30 Hz): the kill loses at most that open chunk
     lost_s = (50 - len(got)) * PERIOD_NS / 1e9

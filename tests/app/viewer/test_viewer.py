@@ -10,7 +10,6 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from _viewer_fixtures import fake_clouds, make_session, write_take
 
 from app.viewer import (
     RawClouds,
@@ -26,6 +25,7 @@ from kinemesh_core.body_model import forward, synthetic_smpl_like
 from kinemesh_core.camera import kinect_v2_depth
 from kinemesh_core.results import read_result
 from kinemesh_core.transforms import quat_wxyz_to_matrix
+from tests._viewer_fixtures import fake_clouds, make_session, write_take
 
 
 def free_port() -> int:
@@ -305,15 +305,14 @@ def test_studio_routes_give_the_viewer_url_and_load_a_review(tmp_path: Path) -> 
 
 
 def test_raw_clouds_are_the_projected_depth_frames_of_the_take(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import _recording_fixtures as rf
-    from _recording_fixtures import tiny_intrinsics
-    from _recording_fixtures import write_session as write_recorded_session
-
     import kinemesh_core.calibration as calibration
+    import tests._recording_fixtures as rf
     from app.viewer import load_raw_clouds
     from kinemesh_core.clock import ClockModel
     from kinemesh_core.observations import DepthProjector, ObservationOptions
     from kinemesh_core.recording import Frame, open_session
+    from tests._recording_fixtures import tiny_intrinsics
+    from tests._recording_fixtures import write_session as write_recorded_session
 
     def smooth_frame(sensor_id: str, capture: str, i: int, t_ns: int, rng: np.random.Generator) -> Frame:
         depth = (1800 + 10 * np.arange(rf.W)[None, :] + 0 * np.arange(rf.H)[:, None] + i).astype(np.uint16)
@@ -374,10 +373,9 @@ def test_frusta_show_the_studio_previews_or_the_takes_depth_frames(session: Path
 
 
 def test_live_clouds_from_depth_previews_at_the_rig_calibration(tmp_path: Path, session: Path) -> None:
-    from _viewer_fixtures import write_calibration
-
     from kinemesh_core.calibration import load_calibration
     from kinemesh_core.transforms import apply_transform, invert_transform
+    from tests._viewer_fixtures import write_calibration
 
     (tmp_path / "s1").mkdir()
     cal_path = write_calibration(tmp_path / "s1")

@@ -15,8 +15,9 @@ import pytest
 from app.daemon.backends.sim import SimBackend, ping_pong
 from app.daemon.clock import DaemonClock
 from app.protocol import SensorDescription
+from tests._paths import ROOT
 
-SCENARIO = Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "default.yaml"
+SCENARIO = ROOT / "configs" / "scenarios" / "default.yaml"
 
 
 def test_ping_pong_is_continuous_and_bounded() -> None:

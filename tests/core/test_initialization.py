@@ -4,15 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _fitting_fixtures import (
-    SHIRT_AND_SHORTS,
-    camera_ring,
-    exterior_vertices,
-    kinect,
-    part_layer,
-    render_depth_mm,
-    subdivided,
-)
 
 from kinemesh_core.body_model import forward, synthetic_smpl_like
 from kinemesh_core.detection import Keypoints2D, PrescribedPoseDetector, ProjectedJointsDetector
@@ -26,6 +17,15 @@ from kinemesh_core.initialization import (
 )
 from kinemesh_core.observations import DepthProjector, Observation
 from kinemesh_core.results import TakeResult, read_result, write_result
+from tests._fitting_fixtures import (
+    SHIRT_AND_SHORTS,
+    camera_ring,
+    exterior_vertices,
+    kinect,
+    part_layer,
+    render_depth_mm,
+    subdivided,
+)
 
 
 @pytest.fixture(scope="module")

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -19,8 +17,9 @@ from kinemesh_core.simulation.bvh import (
 )
 from kinemesh_core.simulation.motion import concatenate, make_motion
 from kinemesh_core.transforms import quat_distance, rotvec_to_matrix, rotvec_to_quat_wxyz
+from tests._paths import DATA
 
-DATA = Path(__file__).parent / "data" / "cmu_style_test.bvh"
+BVH_FILE = DATA / "cmu_style_test.bvh"
 
 # CMU-style skeleton in centimetres, y up, facing +z, left = +x, T-pose rest (offsets only).
 _SKELETON = [
@@ -99,7 +98,7 @@ def model():
 
 
 def test_shipped_file_is_the_generators_output_and_round_trips():
-    text = DATA.read_text()
+    text = BVH_FILE.read_text()
     assert text == make_test_bvh_text(), "tests/data/cmu_style_test.bvh differs from its generator"
     sk = parse_bvh(text)
     assert sk.n_frames == 5 and sk.frame_time_s == pytest.approx(1 / 30)
@@ -112,7 +111,7 @@ def test_shipped_file_is_the_generators_output_and_round_trips():
 
 
 def test_channel_order_is_honoured():
-    sk = parse_bvh(DATA.read_text())
+    sk = parse_bvh(BVH_FILE.read_text())
     _, p = sk.global_transforms()
     k, a = sk.index("LeftLeg"), sk.index("LeftFoot")
     shank = p[1, a] - p[1, k]
@@ -132,7 +131,7 @@ def _angle(a, b):
 
 
 def test_retargeting_reproduces_the_bvh_pose_on_an_a_pose_model(model):
-    bm = BvhMotion.from_file(DATA)  # default CMU joint map, automatic scale
+    bm = BvhMotion.from_file(BVH_FILE)  # default CMU joint map, automatic scale
     poses, transl = bm.frames(model)
     joints = _model_joints(model, poses, transl)
     sk = bm.skeleton
@@ -169,7 +168,7 @@ def test_retargeting_reproduces_the_bvh_pose_on_an_a_pose_model(model):
 
 
 def test_resampling_slerps_between_frames(model):
-    bm = BvhMotion.from_file(DATA, joint_map="cmu", position=None, ground=False, scale=0.01)
+    bm = BvhMotion.from_file(BVH_FILE, joint_map="cmu", position=None, ground=False, scale=0.01)
     poses, transl = bm.frames(model)
     mid_p, mid_t = bm.sample(model, None, np.array([0.5 / 30]))
     knee = model.joint_names.index("left_knee")
@@ -193,12 +192,12 @@ def test_joint_maps_and_errors(tmp_path):
     with pytest.raises(ValueError, match="known maps"):
         load_joint_map("vicon_nexus_9000")
     with pytest.raises(ValueError, match="lacks"):
-        BvhMotion.from_file(DATA, joint_map={"pelvis": "Pelvis"})
+        BvhMotion.from_file(BVH_FILE, joint_map={"pelvis": "Pelvis"})
     bad = tmp_path / "bad.bvh"
-    bad.write_text(DATA.read_text().replace("CHANNELS 3 Zrotation", "CHANNELS 3 Wrotation", 1))
+    bad.write_text(BVH_FILE.read_text().replace("CHANNELS 3 Zrotation", "CHANNELS 3 Wrotation", 1))
     with pytest.raises(BvhError, match=r"line \d+: unknown channel 'Wrotation'"):
         BvhMotion.from_file(bad)
     short = tmp_path / "short.bvh"
-    short.write_text(DATA.read_text().rsplit("\n", 3)[0])
+    short.write_text(BVH_FILE.read_text().rsplit("\n", 3)[0])
     with pytest.raises(BvhError, match="MOTION has"):
         parse_bvh(short.read_text())

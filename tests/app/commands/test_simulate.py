@@ -9,8 +9,7 @@ import pytest
 import yaml
 
 from app.cli import main
-
-ROOT = Path(__file__).resolve().parents[1]
+from tests._paths import ROOT
 
 
 def _write(tmp_path: Path, data: dict) -> Path:
