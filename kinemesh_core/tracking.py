@@ -160,6 +160,29 @@ class TrackingOptions:
                 f"reinit_postures must be a non-empty subset of {REINIT_POSTURES}, got {self.reinit_postures}"
             )
 
+    @classmethod
+    def live(cls, **changes: object) -> TrackingOptions:
+        """The options for tracking the daemons' previews during a take (``changes`` replace fields).
+
+        ``kinemesh process`` integrates every frame (4 sensors × 30 Hz: a fit every ~8 ms); a live track gets a
+        few tens of previews a second, so the body moves 3-5 times farther between two fits, each from one
+        sensor. The constant-velocity prediction is damped more (``velocity_damping`` 0.5 instead of 0.9): a
+        limb that one sensor barely sees gets a wrong velocity from its fit, and the predictions the next fits
+        are pulled toward would carry it on. A lost track is searched for around the last heading only
+        (``reinit_headings`` (0,)): the athlete does not turn 90° within the few tenths of a second a live
+        track is lost for, and eight multi-sensor fits would stall the track for seconds. Its postures are the
+        last good one and the *anchor* (the body as placed at the take's start, with its own heading and
+        height): a track that began wrong has no right heading to keep. The limb check is off: each check is
+        2-4 more fits on a loop that has none to spare.
+        """
+        defaults: dict[str, object] = {
+            "velocity_damping": 0.5,
+            "reinit_headings": (0.0,),
+            "reinit_postures": ("last", "anchor"),
+            "limb_check_unexplained": None,
+        }
+        return replace(cls(), **{**defaults, **changes})  # type: ignore[arg-type]
+
 
 @dataclass(frozen=True)
 class TrackedFrame:

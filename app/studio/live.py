@@ -7,20 +7,19 @@ When a take starts in a session that has ``calibration.json`` and a transferred 
    worker *process* (a spawned ``ProcessPoolExecutor``: it reads the capture and fits for seconds, which
    must not hold the server's GIL), and its betas, pose and deformation are cached;
 2. raises the relay's preview rate and size (``LiveOptions.preview_rate_hz`` / ``preview_max_width``),
-   places the body on the first depth preview of every calibrated sensor (:func:`place_body`), then keeps the
-   newest unfitted preview of each sensor and fits the one of the sensor fitted longest ago
-   (:func:`next_sensor`), back-projected with the intrinsics scaled to the preview (the daemon keeps every
-   ``step``-th pixel, so the pinhole is the full one divided by ``step``) and the calibrated
-   ``T_world_camera``, at its exposure time on the master clock (:func:`clock_for`: the sensor manager's clock
-   estimate, else the receipt time), with :func:`live_tracking_options`. Each fit is offered to
+   starts the take as :class:`kinemesh_core.processing.TakeStart` does (placing the body on the first depth
+   preview of every calibrated sensor, then catching up), then keeps the newest unfitted preview of each sensor
+   and fits the one of the sensor fitted longest ago (:func:`next_sensor`), back-projected by the session's
+   :class:`kinemesh_core.processing.CalibratedRig` (previews keep every ``step``-th pixel) at its exposure time
+   on the master clock (:func:`clock_for`: the sensor manager's clock estimate, else the receipt time), with
+   :meth:`kinemesh_core.tracking.TrackingOptions.live`. Each fit is offered to
    ``viewer.push_live`` (the skeleton every fit, mesh offsets every ``mesh_every_s``). A preview that was
    replaced before the tracker got to it is dropped, never queued;
 3. stops with the take and reports ``state``, ``fits_per_s``, ``last_rms_mm``, latency and drop counts
    through :meth:`LiveTracker.status` (``GET /api/v1/sessions/{id}`` → ``live``).
 
 The per-frame fit runs in one daemon *thread*: it is NumPy/pykdtree work whose large kernels release the
-GIL; ``benchmarks/bench_live.py`` measures how long the event loop waits meanwhile (see
-``benchmarks/README.md``).
+GIL; ``benchmarks/bench_live.py`` measures how long the event loop waits meanwhile.
 """
 
 from __future__ import annotations
@@ -36,6 +35,8 @@ from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
+
+from kinemesh_core.processing import AthleteBody, CalibratedRig, TakeStart, TakeStartOptions
 
 log = logging.getLogger(__name__)
 
@@ -83,7 +84,9 @@ class LiveOptions:
     ``preview_rate_hz``/``preview_max_width`` are what the relay asks the daemons for during a take (the
     protocol allows ≤ 15 Hz, ≤ 640 px). ``locate_at_start`` places the initialized body on the first previews
     (postures × headings, as ``kinemesh process`` does) instead of starting from the init pose. ``tracking``
-    replaces the tracker's options (default :func:`live_tracking_options`, made for preview rates).
+    replaces the tracker's options (default :meth:`~kinemesh_core.tracking.TrackingOptions.live`, made for
+    preview rates). ``catch_up_s``, ``catch_up_passes``, ``relocate_s`` and ``start_heading_offsets`` are the
+    take start's (:class:`~kinemesh_core.processing.TakeStartOptions`).
     """
 
     preview_rate_hz: float = 15.0
@@ -102,7 +105,7 @@ class LiveOptions:
     start_heading_offsets: tuple[float, ...] = (0.0,)  # headings tried at the take's start, about the init's
     warmup_fits: int = 4  # the first fits use the take-start fit options (the placed body may be stale)
     stats_window_s: float = 3.0
-    tracking: Any = None  # kinemesh_core.tracking.TrackingOptions; None: live_tracking_options()
+    tracking: Any = None  # kinemesh_core.tracking.TrackingOptions; None: TrackingOptions.live()
 
     def __post_init__(self) -> None:
         if not 0 < self.preview_rate_hz <= 15 or not 16 <= self.preview_max_width <= 640:
@@ -115,18 +118,6 @@ class LiveOptions:
                 f"mesh_every_s, poll_interval_s must be > 0 and deformation_every >= 1, got "
                 f"{self.mesh_every_s}, {self.poll_interval_s}, {self.deformation_every}"
             )
-
-
-@dataclass(frozen=True)
-class LiveInit:
-    """The athlete's body for live tracking: what the static initialization found (cached per session)."""
-
-    betas: Array
-    pose: Array
-    transl: Array
-    heading_rad: float
-    deformation: Any  # kinemesh_core.deformation.DeformationState
-    dress: Array | None = None  # (V,) the surface every fit wears, offsets along the normals (InitResult.dress)
 
 
 @dataclass
@@ -151,55 +142,6 @@ class _Stats:
     ages_s: list[float] = field(default_factory=list)  # receipt (master wall clock) − mapped exposure time
 
 
-def live_tracking_options(**changes: Any) -> Any:
-    """The tracker's options for previews (a :class:`~kinemesh_core.tracking.TrackingOptions`).
-
-    ``kinemesh process`` integrates every frame (4 sensors × 30 Hz: a fit every ~8 ms); the live track gets
-    ~20-40 previews a second, so the body moves 3-5 times farther between two fits, each from one sensor. The
-    constant-velocity prediction is damped more (``velocity_damping`` 0.5 instead of 0.9): a limb that one
-    sensor barely sees gets a wrong velocity from its fit, and the next predictions — which the next fits are
-    pulled toward — carry it on, flinging the limb away (measured in ``benchmarks/README.md``, live section).
-    A lost track is searched for around the last heading only (``reinit_headings`` (0,): two hypotheses instead
-    of eight): the athlete does not turn 90° within the few tenths of a second a live track is lost for, and
-    eight multi-sensor fits stall the live track for seconds on a loaded machine. The two are the last good
-    posture and the *anchor* — the body as placed at the take's start, with its own heading and height — not
-    the model's rest posture at the last heading: a track that began wrong (the placing is seconds old by the
-    time the first preview is fitted, and a squat moves the pelvis 40 cm in 0.3 s) has no right heading to
-    keep, and in the studio flow such takes stayed lost to the end. The limb check is off: each check is 2-4
-    more fits on a loop that has none to spare, for a preview (the studio flow measured 14.0 fits/s with it and
-    13.7 without, one run each: no gain shown either way; ``benchmarks/README.md``). ``changes`` replace fields.
-    """
-    from kinemesh_core.tracking import TrackingOptions
-
-    defaults = {
-        "velocity_damping": 0.5,
-        "reinit_headings": (0.0,),
-        "reinit_postures": ("last", "anchor"),
-        "limb_check_unexplained": None,
-    }
-    return replace(TrackingOptions(), **{**defaults, **changes})
-
-
-def catch_up_fit_options() -> Any:
-    """Fit options of a catch-up pass (:meth:`LiveTracker._catch_up`): a few iterations with correspondences as
-    wide as a take start's first ones, a loose pull toward the previous pass (the body moved since)."""
-    from kinemesh_core.fitting import FitOptions
-
-    return FitOptions(
-        max_iterations=5,
-        tukey_schedule=(0.10, 0.07, 0.05, 0.035),
-        prune_schedule=(0.15, 0.10, 0.07, 0.05),
-        sigma_rotation=0.5,
-        sigma_translation=None,
-    )
-
-
-def scaled_intrinsics(K: Any, width: int, height: int, full_width: int = 0) -> Any:
-    """The pinhole of a preview that keeps every ``step``-th pixel of the full frame (centre of pixel 0 at 0)."""
-    step = max(1, round((full_width or K.width) / width)) if full_width else max(1, -(-K.width // width))
-    return K.subsampled(step, width, height), step
-
-
 def next_sensor(pending: dict[str, tuple[int, Any]], turn: dict[str, int]) -> str:
     """The sensor whose preview the live tracker fits next: of ``pending`` (sensor → (master time, preview),
     each newer than the track), the sensor fitted longest ago (``turn``: sensor → the fit count at its last
@@ -209,47 +151,24 @@ def next_sensor(pending: dict[str, tuple[int, Any]], turn: dict[str, int]) -> st
     return min(pending, key=lambda k: (turn.get(k, 0), pending[k][0]))
 
 
-def place_body(
-    model: Any,
-    first_obs: list[Any],
-    betas: Array,
-    heading: float,
-    init_pose: Array | None = None,
-    heading_offsets: tuple[float, ...] = (0.0,),
-    dress: Array | None = None,
-) -> Any | None:
-    """Place the initialized body on the first previews: ``kinemesh process``'s start of a take (the postures
-    of :func:`~app.commands.process.pose_hypotheses`, lowest data energy), with only the headings
-    ``heading + heading_offsets`` (process tries four: a live start has no time for them — each hypothesis is
-    a multi-sensor fit of a second or more on a loaded machine, and the athlete moves meanwhile; the athlete
-    starts a take facing about as at the init). ``dress``: the init's dress (V,). Returns a ``BodyState``
-    or None."""
-    from app.commands.process import start_of_take
-
-    return start_of_take(model, first_obs, betas, heading, init_pose, heading_offsets, dress)
-
-
-def _initialize_session(session_dir: str, init_capture: str, model_name: str) -> LiveInit:
+def _initialize_session(session_dir: str, init_capture: str, model_name: str) -> AthleteBody:
     """Static initialization of ``init_capture`` (runs in a worker process): the same steps as ``kinemesh process``."""
-    from app.commands.process import initialize_from_capture, load_body_model, load_rig
-    from app.errors import CommandError
+    from app.commands.process import load_body_model
+    from kinemesh_core.processing import ProcessingError, initialize_capture
     from kinemesh_core.recording import open_session
 
     model = load_body_model(model_name)
-    session = open_session(Path(session_dir))
-    rig = load_rig(session, None)
-    init = initialize_from_capture(model, session, rig, init_capture)
+    try:
+        session = open_session(Path(session_dir))
+        rig = CalibratedRig.from_session(session)
+        init = initialize_capture(model, session, rig, init_capture)
+    except ProcessingError:
+        raise
+    except (ValueError, OSError) as exc:
+        raise ProcessingError(f"cannot read the init capture {init_capture}: {exc}") from None
     if not init.ok:
-        raise CommandError(f"the initialization of {init_capture} failed: {init.reason}")
-    s = init.state
-    return LiveInit(
-        np.asarray(s.betas),
-        np.asarray(s.pose),
-        np.asarray(s.transl),
-        float(init.heading_rad),
-        init.deformation,
-        None if init.dress is None else np.asarray(init.dress),
-    )
+        raise ProcessingError(f"the initialization of {init_capture} failed: {init.reason}")
+    return AthleteBody.from_init(init)
 
 
 def _ignore_sigint() -> None:
@@ -282,7 +201,7 @@ class LiveTracker:
         None or a None answer falls back to the preview's receipt time.
     set_preview_settings : called with the take's ``PreviewSettings`` at start and the previous ones at stop.
     options : :class:`LiveOptions`.
-    initializer : ``(session_dir, init_capture, model_name) -> LiveInit``; the default runs the static
+    initializer : ``(session_dir, init_capture, model_name) -> AthleteBody``; the default runs the static
         initialization in a worker process.
     model_loader : ``session_dir -> (model, model_name)``; the default picks the session's model as
         ``kinemesh process`` does.
@@ -297,7 +216,7 @@ class LiveTracker:
         set_preview_settings: Callable[[Any], None] | None = None,
         preview_settings: Callable[[], Any] | None = None,
         options: LiveOptions | None = None,
-        initializer: Callable[[str, str, str], LiveInit] | None = None,
+        initializer: Callable[[str, str, str], AthleteBody] | None = None,
         model_loader: Callable[[Path], tuple[Any, str]] | None = None,
     ) -> None:
         self.source = source
@@ -316,7 +235,7 @@ class LiveTracker:
         self._state = "idle"
         self._reason = ""
         self._stats = _Stats()
-        self._inits: dict[tuple[str, str, float, str], Future[LiveInit]] = {}
+        self._inits: dict[tuple[str, str, float, str], Future[AthleteBody]] = {}
         self._init_wait_s: float | None = None
         self._pool: ProcessPoolExecutor | None = None
         self._saved_settings: Any = None
@@ -348,8 +267,11 @@ class LiveTracker:
         except ValueError as exc:
             self._set("no_calibration", f"calibration.json cannot be used: {exc}")
             return self.status(session_id)
-        cams = {c.sensor_id: c for c in cal.cameras if c.T_world_camera is not None}
-        if not cams:
+        from kinemesh_core.processing import ProcessingError
+
+        try:
+            rig = CalibratedRig.from_calibration(cal)
+        except ProcessingError:
             self._set("no_calibration", "no sensor has a calibrated pose: run the calibration again")
             return self.status(session_id)
         self._set("initializing", "")
@@ -369,7 +291,7 @@ class LiveTracker:
             )
         key = (str(d.resolve()), init_capture, cal_path.stat().st_mtime, "")
         self._thread = threading.Thread(
-            target=self._run, args=(d, init_capture, cams, key, self._stop), name="live-tracker", daemon=True
+            target=self._run, args=(d, init_capture, rig, key, self._stop), name="live-tracker", daemon=True
         )
         self._thread.start()
         return self.status(session_id)
@@ -407,7 +329,7 @@ class LiveTracker:
             return "fitting"
         return "failed" if f.exception() is not None else "ready"
 
-    def body_result(self, session_dir: Path) -> tuple[str, LiveInit | None, str]:
+    def body_result(self, session_dir: Path) -> tuple[str, AthleteBody | None, str]:
         """(state, the fitted body when ready, the failure reason when failed) of the session's latest
         static initialization — what the initialization wizard shows."""
         d = str(Path(session_dir).resolve())
@@ -491,7 +413,7 @@ class LiveTracker:
         self._future(d, init_capture, key)
         return True
 
-    def _future(self, d: Path, init_capture: str, key: tuple[str, str, float, str]) -> Future[LiveInit]:
+    def _future(self, d: Path, init_capture: str, key: tuple[str, str, float, str]) -> Future[AthleteBody]:
         with self._lock:
             fut = self._inits.get(key)
             if fut is not None and not (fut.done() and fut.exception() is not None):
@@ -520,7 +442,7 @@ class LiveTracker:
 
     def _initialize(
         self, d: Path, init_capture: str, model_name: str, key: tuple[str, str, float, str], stop: threading.Event
-    ) -> LiveInit:
+    ) -> AthleteBody:
         # A take that stops during the initialization leaves it running: its result serves the next take.
         fut = self._future(d, init_capture, (*key[:3], model_name))
         t0 = time.monotonic()
@@ -532,9 +454,9 @@ class LiveTracker:
         return fut.result()
 
     # ------------------------------------------------------------------ the loop
-    def _run(self, d: Path, init_capture: str, cams: dict[str, Any], key: Any, stop: threading.Event) -> None:
+    def _run(self, d: Path, init_capture: str, rig: CalibratedRig, key: Any, stop: threading.Event) -> None:
         try:
-            self._track(d, init_capture, cams, key, stop)
+            self._track(d, init_capture, rig, key, stop)
         except _Stopped:
             pass
         except Exception as exc:  # live tracking is a nicety: report it, never take the studio down
@@ -565,24 +487,15 @@ class LiveTracker:
             t = int(getattr(img, "received_ns", 0)) or time.time_ns()
         return int(t)
 
-    def _observation(self, sid: str, img: Any, t_master_ns: int, projectors: dict[Any, Any], cams: Any) -> Any:
-        from kinemesh_core.observations import DepthProjector, ObservationOptions
-
-        pkey = (sid, img.width, img.height)
-        proj = projectors.get(pkey)
-        if proj is None:
-            cam = cams[sid]
-            Ks, step = scaled_intrinsics(cam.intrinsics, img.width, img.height, getattr(img, "full_width", 0))
-            # Neighbouring preview pixels are ``step`` full pixels apart: the depth-edge threshold grows with it.
-            opts = ObservationOptions(edge_jump_m=0.03 * step)
-            proj = projectors[pkey] = DepthProjector(Ks, cam.T_world_camera, opts, sid)
+    @staticmethod
+    def _observation(rig: CalibratedRig, sid: str, img: Any, t_master_ns: int) -> Any:
         depth = np.frombuffer(img.payload, dtype="<u2").reshape(img.height, img.width)
-        return proj(depth, t_master_ns)
+        return rig.observe(sid, depth, t_master_ns)
 
-    def _newest(self, cams: Any, seen: dict[str, int]) -> list[tuple[int, str, Any]]:
+    def _newest(self, rig: CalibratedRig, seen: dict[str, int]) -> list[tuple[int, str, Any]]:
         """The new newest depth preview of every sensor (each at most once), in master-time order."""
         out = []
-        for sid in cams:
+        for sid in rig.sensor_ids:
             img = self.source.get(sid, "depth")
             if img is None or img.encoding != "u16le":
                 continue
@@ -603,67 +516,27 @@ class LiveTracker:
 
     def _catch_up(
         self,
-        model: Any,
+        starter: TakeStart,
         start: Any,
         first: dict[str, Any],
-        cams: Any,
+        rig: CalibratedRig,
         seen: dict[str, int],
-        projectors: Any,
-        stop: Any,
-        offsets: Array | None = None,
+        stop: threading.Event,
     ) -> tuple[Any, dict[str, Any]]:
-        """Placing the body on the first previews takes seconds, and the athlete moves meanwhile: fit it again on
-        the newest preview of every sensor together until that fit is fresh (≤ ``catch_up_s`` old).
+        """:meth:`TakeStart.catch_up` on the newest previews (placing the body takes seconds, and the athlete
+        moves meanwhile); the pass counts and the final age go into the status's ``starts``."""
 
-        While the body is more than ``relocate_s`` old, a pass places its posture again at its own heading
-        (:func:`~kinemesh_core.initialization.locate_body`: standing height, the points' centre, wide
-        correspondences — seconds of motion apart); after that a pass is a few iterations from where the body
-        is (the pelvis may be low in a squat or high in a jump), so the gap shrinks pass by pass and a single
-        sensor's fit starts at most ``catch_up_s`` behind (from a 0.3 s gap, in a squat, the replayed starts were lost).
-        ``offsets`` (V,) dress the body (the init's dress)."""
-        from app.commands.process import _take_start_fit
-        from kinemesh_core.fitting import fit, prepare_observations
-        from kinemesh_core.initialization import facing_heading, locate_body
+        def newest() -> dict[str, Any]:
+            return {sid: self._observation(rig, sid, img, t) for t, sid, img in self._newest(rig, seen)}
 
-        bridge = catch_up_fit_options()
-        report: dict[str, Any] = {"relocated": 0, "bridged": 0, "failed": 0}
-        age_s = float("nan")
-        for _ in range(self.options.catch_up_passes):
-            age_s = (time.time_ns() - max(int(o.t_master_ns) for o in first.values())) * 1e-9
-            if age_s <= self.options.catch_up_s or stop.is_set():
-                break
-            fresh = {sid: self._observation(sid, img, t, projectors, cams) for t, sid, img in self._newest(cams, seen)}
-            if not fresh:
-                stop.wait(0.01)
-                continue
-            merged = {**first, **fresh}  # a sensor without a new preview keeps its last one
-            if age_s > self.options.relocate_s:
-                res, _ = locate_body(
-                    model, list(merged.values()), start.betas, base_pose=start.pose,
-                    headings=[facing_heading(model, start)], options=_take_start_fit(), offsets=offsets,
-                )  # fmt: skip
-                report["relocated"] += 1
-            else:
-                res = fit(model, prepare_observations(list(merged.values())), start, options=bridge, offsets=offsets)
-                report["bridged"] += 1
-            if res is None or res.inlier_fraction < 0.3:
-                # Keep the last good placing and try the next previews: a kick or a stride is a bad instant for
-                # a standing posture, the next one may not be (stopping here started the track 0.6-0.8 s stale,
-                # and it was lost at once: 4 of 4 such starts).
-                report["failed"] += 1
-                continue
-            start, first = res.state, merged
-        else:
-            age_s = (time.time_ns() - max(int(o.t_master_ns) for o in first.values())) * 1e-9
+        caught = starter.catch_up(start, first, newest, time.time_ns, stop.is_set, stop.wait)
         with self._lock:
-            self._stats.starts.append({**report, "age_ms": round(1000 * age_s, 1)})
-        return start, first
+            self._stats.starts.append(caught.report())
+        return caught.state, dict(caught.observations)
 
-    def _track(self, d: Path, init_capture: str, cams: dict[str, Any], key: Any, stop: threading.Event) -> None:
+    def _track(self, d: Path, init_capture: str, rig: CalibratedRig, key: Any, stop: threading.Event) -> None:
         from kinemesh_core.deformation import mesh_neighbours, smooth_offsets
-        from kinemesh_core.fitting import BodyState
-        from kinemesh_core.initialization import facing_heading
-        from kinemesh_core.tracking import Tracker
+        from kinemesh_core.tracking import Tracker, TrackingOptions
 
         opt = self.options
         model, model_name = self.model_loader(d)
@@ -671,40 +544,39 @@ class LiveTracker:
         if stop.is_set():
             return
         self._set("waiting", "waiting for the sensors' depth previews", stop)
-        projectors: dict[Any, Any] = {}
         seen: dict[str, int] = {}
         first: dict[str, Any] = {}
         deadline = time.monotonic() + opt.first_preview_timeout_s
         while not stop.is_set():
-            for t, sid, img in self._newest(cams, seen):
-                first[sid] = self._observation(sid, img, t, projectors, cams)
-            if len(first) == len(cams) or (first and time.monotonic() > deadline):
+            for t, sid, img in self._newest(rig, seen):
+                first[sid] = self._observation(rig, sid, img, t)
+            if len(first) == len(rig.cameras) or (first and time.monotonic() > deadline):
                 break
             stop.wait(0.02)
         if stop.is_set():
             return
-        start = BodyState(init.pose, init.transl, init.betas)
+        starter = TakeStart(model, init, TakeStartOptions.live(
+            heading_offsets=opt.start_heading_offsets, catch_up_s=opt.catch_up_s,
+            catch_up_passes=opt.catch_up_passes, relocate_s=opt.relocate_s,
+        ))  # fmt: skip
+        start = init.state
         anchor = start
         if opt.locate_at_start:
             self._set("waiting", "placing the athlete's body on the first previews", stop)
-
-            located = place_body(model, list(first.values()), init.betas, init.heading_rad, init.pose,
-                                 opt.start_heading_offsets, init.dress)  # fmt: skip
+            located = starter.place(list(first.values()))
             if located is not None:
                 start = anchor = located
-                start, first = self._catch_up(model, start, first, cams, seen, projectors, stop, init.dress)
+                start, first = self._catch_up(starter, start, first, rig, seen, stop)
             else:
                 with self._lock:
                     self._stats.starts.append({"placed": False})
         t0 = min(int(o.t_master_ns) for o in first.values())
-        topt = opt.tracking if opt.tracking is not None else live_tracking_options()
+        topt = opt.tracking if opt.tracking is not None else TrackingOptions.live()
         topt = replace(topt, update_deformations=opt.update_deformations, deformation_every=opt.deformation_every)
         # The placed body is as old as the placing took (seconds on a loaded machine): the first fits start
         # from it with the take-start options (wide correspondences, no pull toward the stale pose), then
         # the tracker's own.
-        from app.commands.process import _take_start_fit
-
-        warm = replace(topt, fit=_take_start_fit())
+        warm = replace(topt, fit=starter.options.fit)
         tracker = Tracker(model, start, options=warm if opt.warmup_fits > 0 else topt,
                           deformation=init.deformation, t_start_ns=t0, anchor=anchor, dress=init.dress)  # fmt: skip
         neighbours = mesh_neighbours(model.faces, model.n_vertices)
@@ -719,9 +591,9 @@ class LiveTracker:
         # dropped for its replacement, never queued.
         pending: dict[str, tuple[int, Any]] = {}
         lost_since: float | None = None  # monotonic time the track was lost at
-        turn: dict[str, int] = dict.fromkeys(cams, 0)  # the fit count when each sensor was last fitted
+        turn: dict[str, int] = dict.fromkeys(rig.sensor_ids, 0)  # the fit count when each sensor was last fitted
         while not stop.is_set():
-            for t, sid, img in self._newest(cams, seen):
+            for t, sid, img in self._newest(rig, seen):
                 if sid in pending:
                     with self._lock:
                         self._stats.dropped += 1  # replaced before the tracker got to it
@@ -736,7 +608,7 @@ class LiveTracker:
             sid = next_sensor(pending, turn)
             t, img = pending.pop(sid)
             turn[sid] = self._stats.fits + 1
-            obs = self._observation(sid, img, t, projectors, cams)
+            obs = self._observation(rig, sid, img, t)
             t1 = time.perf_counter()
             fr = tracker.integrate(obs)
             dt = time.perf_counter() - t1
@@ -748,12 +620,11 @@ class LiveTracker:
                 # the take's start (every sensor's last preview, the postures of `kinemesh process`, catch-up).
                 lost_since = None
                 latest = {o.sensor_id: o for o in tracker.latest_observations()}
-                placed = place_body(model, list(latest.values()), init.betas, facing_heading(model, anchor),
-                                    init.pose, opt.start_heading_offsets, init.dress)  # fmt: skip
+                placed = starter.place_again(list(latest.values()), anchor)
                 with self._lock:
                     self._stats.replaced += 1
                 if placed is not None:
-                    placed, latest = self._catch_up(model, placed, latest, cams, seen, projectors, stop, init.dress)
+                    placed, latest = self._catch_up(starter, placed, latest, rig, seen, stop)
                     tracker.restart(placed, max(int(o.t_master_ns) for o in latest.values()))
                 else:
                     with self._lock:

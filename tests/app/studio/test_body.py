@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from app.studio.live import LiveInit
+from kinemesh_core.processing import AthleteBody
 from app.studio.server import create_app
 from app.studio.settings import StudioSettings
 from kinemesh_core.body_model import Y_UP_TO_Z_UP_ROTVEC, synthetic_smpl_like
@@ -25,7 +25,7 @@ class FakeLive:
         model = synthetic_smpl_like()
         pose = np.zeros((model.n_joints, 3))
         pose[0] = Y_UP_TO_Z_UP_ROTVEC
-        self.body = LiveInit(np.full(model.n_betas, 0.1), pose, np.array([1.5, 1.5, 0.0]), 0.0, None)
+        self.body = AthleteBody(np.full(model.n_betas, 0.1), pose, np.array([1.5, 1.5, 0.0]), 0.0, None)
 
     def body_result(self, d: Path) -> tuple[str, Any, str]:
         if self.state == "ready":

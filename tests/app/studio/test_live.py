@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from app.studio.live import LiveInit, LiveOptions, LiveTracker, scaled_intrinsics
+from app.studio.live import LiveOptions, LiveTracker
+from kinemesh_core.processing import AthleteBody
 from kinemesh_core.body_model import forward, synthetic_smpl_like
 from kinemesh_core.calibration import load_calibration
 from kinemesh_core.deformation import DeformationState
@@ -134,9 +135,9 @@ def render_previews(m: Any, session: Path, duration_s: float, rate_hz: float) ->
     return out
 
 
-def truth_init(m: Any) -> LiveInit:
+def truth_init(m: Any) -> AthleteBody:
     pose, tr = motion(m, 0.0)
-    return LiveInit(np.zeros(m.n_betas), pose, tr, 0.3, DeformationState.zeros(m.n_vertices))
+    return AthleteBody(np.zeros(m.n_betas), pose, tr, 0.3, DeformationState.zeros(m.n_vertices))
 
 
 @pytest.fixture(scope="module")
@@ -154,7 +155,7 @@ def run_live(
     duration_s: float,
     slowdown: float = 1.0,
     options: LiveOptions | None = None,
-    init: LiveInit | None = None,
+    init: AthleteBody | None = None,
 ) -> tuple[FakeRelay, FakeViewer, dict]:  # type: ignore[type-arg]
     relay = FakeRelay(frames, (512, 424))
     viewer = FakeViewer()
@@ -172,7 +173,9 @@ def run_live(
     player.join(timeout=60)
     during = live.status(7)
     live.stop()
-    time.sleep(0.2)  # the thread finishes the fit it was in
+    deadline = time.monotonic() + 20.0  # the thread finishes the fit it was in (seconds on a loaded machine)
+    while viewer.stopped == 0 and time.monotonic() < deadline:
+        time.sleep(0.05)
     status = {**live.status(7, session), "state_during": during["state"]}
     return relay, viewer, status
 
@@ -200,15 +203,15 @@ def test_live_poses_follow_the_motion(model: Any, rendered: Any) -> None:
 def test_a_track_lost_for_long_is_placed_again(model: Any, rendered: Any) -> None:
     """A track that began 60 cm off, with re-initializations that never accept: after ``replace_after_s`` lost,
     the body is placed on every sensor's last preview as at a take's start, and the track goes on."""
-    from app.studio.live import live_tracking_options
+    from kinemesh_core.tracking import TrackingOptions
 
     m = model
     session, frames = rendered
     good = truth_init(m)
-    off = LiveInit(good.betas, good.pose, good.transl + np.array([0.6, 0.0, 0.0]), good.heading_rad, good.deformation)
+    off = AthleteBody(good.betas, good.pose, good.transl + np.array([0.6, 0.0, 0.0]), good.heading_rad, good.deformation)
     opts = LiveOptions(
         locate_at_start=False, mesh_every_s=0.2, replace_after_s=0.2, warmup_fits=0, catch_up_passes=1,
-        tracking=live_tracking_options(reinit_accept_inlier_fraction=1.01, lost_after=2),
+        tracking=TrackingOptions.live(reinit_accept_inlier_fraction=1.01, lost_after=2),
     )  # fmt: skip
     relay, viewer, st = run_live(m, session, frames, duration_s=1.2, slowdown=5.0, options=opts, init=off)
     assert st["body_replaced"] >= 1, st
@@ -254,16 +257,3 @@ def test_clear_state_without_calibration_or_init(tmp_path: Path) -> None:
     (tmp_path / "calibration.json").write_text("{not json")
     st = live.start(3, tmp_path, "s3-take-001", "s3-init")
     assert st["state"] == "no_calibration" and "cannot be used" in st["reason"], st
-
-
-def test_preview_intrinsics_are_the_full_ones_over_the_step() -> None:
-    from kinemesh_core.camera import kinect_v2_depth
-
-    K = replace(kinect_v2_depth(), distortion=(0.09, -0.28, 0.0003, -0.00005, 0.09))  # as calibrated in the sim
-    Ks, step = scaled_intrinsics(K, 256, 212, 512)
-    assert step == 2 and Ks.width == 256
-    # Full-res pixel (2u, 2v) and preview pixel (u, v) see along the same ray.
-    u, v = 100.0, 70.0
-    full = K.pixel_rays(np.array([[2 * u, 2 * v]]))
-    small = Ks.pixel_rays(np.array([[u, v]]))
-    assert np.allclose(full, small, atol=1e-9), f"rays differ: {full} vs {small}"

@@ -6,7 +6,7 @@ from typing import Any
 
 import pytest
 
-from app.studio.live import LiveOptions, live_tracking_options, next_sensor
+from app.studio.live import LiveOptions, next_sensor
 
 
 def _simulate(phases_ms: dict[str, float], period_ms: float, fit_ms: float, n_fits: int) -> dict[str, int]:
@@ -55,14 +55,14 @@ def test_next_sensor_prefers_the_longest_waiting_then_the_oldest() -> None:
 def test_live_tracking_options_damp_the_prediction_more() -> None:
     from kinemesh_core.tracking import TrackingOptions
 
-    base, live = TrackingOptions(), live_tracking_options()
+    base, live = TrackingOptions(), TrackingOptions.live()
     assert live.velocity_damping <= 0.6 < base.velocity_damping, (live.velocity_damping, base.velocity_damping)
     assert live.fit == base.fit, "the per-fit options stay those of kinemesh process (the fit cost too)"
     n_live = len(live.reinit_headings) * len(live.reinit_postures)
     n_base = len(base.reinit_headings) * len(base.reinit_postures)
     assert n_live <= 2 < n_base, f"a lost live track tries {n_live} hypotheses (offline: {n_base})"
-    assert live_tracking_options(lost_after=9).lost_after == 9
-    assert live_tracking_options(velocity_damping=0.7).velocity_damping == 0.7
+    assert TrackingOptions.live(lost_after=9).lost_after == 9
+    assert TrackingOptions.live(velocity_damping=0.7).velocity_damping == 0.7
     assert LiveOptions().tracking is None and LiveOptions(tracking=base).tracking is base
 
 
@@ -92,24 +92,19 @@ def test_clock_for_maps_sensor_time_with_the_managers_estimate() -> None:
 
 def test_place_body_finds_the_athlete_on_the_first_previews(tmp_path: Any) -> None:
     import numpy as np
-    from test_studio_live import motion, render_previews
-
-    from app.studio.live import place_body, scaled_intrinsics
     from kinemesh_core.body_model import forward, synthetic_smpl_like
     from kinemesh_core.calibration import load_calibration
-    from kinemesh_core.observations import DepthProjector, ObservationOptions
+    from kinemesh_core.deformation import DeformationState
+    from kinemesh_core.processing import AthleteBody, CalibratedRig, TakeStart, TakeStartOptions
     from tests._fitting_fixtures import subdivided
+    from tests.app.studio.test_live import motion, render_previews
     from tests._viewer_fixtures import write_calibration
 
     m = subdivided(synthetic_smpl_like(), 2)
     write_calibration(tmp_path)
     frames = render_previews(m, tmp_path, 0.05, 10.0)  # the first preview of each sensor (256 px)
-    cams = {c.sensor_id: c for c in load_calibration(tmp_path / "calibration.json").cameras}
-    obs = []
-    for sid, [(t, d)] in frames.items():
-        K, step = scaled_intrinsics(cams[sid].intrinsics, d.shape[1], d.shape[0], 512)
-        proj = DepthProjector(K, cams[sid].T_world_camera, ObservationOptions(edge_jump_m=0.03 * step), sid)
-        obs.append(proj(d, round(t * 1e9)))
+    rig = CalibratedRig.from_calibration(load_calibration(tmp_path / "calibration.json"))
+    obs = [rig.observe(sid, d, round(t * 1e9)) for sid, [(t, d)] in frames.items()]
     pose, tr = motion(m, 0.0)
     true = forward(m, None, pose, tr).joints
     # The init's heading (as the catch-up measures it: forward = left-hip axis x up), 0.2 rad off; the arms in
@@ -120,9 +115,11 @@ def test_place_body_finds_the_athlete_on_the_first_previews(tmp_path: Any) -> No
     heading = float(np.arctan2(f[1], f[0]))
     init_pose = np.zeros_like(pose)
     init_pose[0] = pose[0]
-    state = place_body(m, obs, np.zeros(m.n_betas), heading + 0.2, init_pose)
+    body = AthleteBody(np.zeros(m.n_betas), init_pose, tr, heading + 0.2, DeformationState.zeros(m.n_vertices))
+    starter = TakeStart(m, body, TakeStartOptions.live())
+    state = starter.place(obs)
     assert state is not None, "no posture hypothesis converged"
     got = forward(m, None, state.pose, state.transl).joints
     err = 1000 * float(np.linalg.norm(got - true, axis=1).mean())
     assert err < 40.0, f"placed body MPJPE {err:.1f} mm"
-    assert place_body(m, [], np.zeros(m.n_betas), 0.0) is None
+    assert starter.place([]) is None

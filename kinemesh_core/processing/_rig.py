@@ -1,0 +1,156 @@
+"""A calibrated rig: per sensor the depth camera and its pose, and the one way depth images become points.
+
+Full-resolution frames (a recording) and the daemons' previews (every ``step``-th pixel of the full frame, as the
+daemon's ``downsample_preview`` keeps them) go through the same :class:`CalibratedRig`: the pinhole of a preview is
+the full one divided by ``step`` (:meth:`~kinemesh_core.camera.CameraIntrinsics.subsampled`), and the depth-edge
+threshold between neighbouring pixels grows with ``step`` (they are ``step`` full pixels apart).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from kinemesh_core.calibration import CalibrationResult, load_calibration
+from kinemesh_core.camera import CameraIntrinsics
+from kinemesh_core.observations import DepthProjector, Observation, ObservationOptions
+from kinemesh_core.processing._errors import ProcessingError
+from kinemesh_core.recording import Session, TimedFrame
+
+Array = NDArray[np.float64]
+
+__all__ = ["CalibratedRig", "RigCamera", "preview_step"]
+
+
+def preview_step(full_width: int, width: int) -> int:
+    """The pixel step of a preview ``width`` pixels wide cut from a ``full_width`` frame.
+
+    The daemon keeps every ``step``-th pixel with ``step = ceil(full_width / max_width)``, so the preview is
+    ``ceil(full_width / step)`` wide, and ``ceil(full_width / width)`` gives ``step`` back.
+    """
+    if width < 1 or full_width < 1:
+        raise ValueError(f"preview_step: widths must be >= 1, got full_width={full_width}, width={width}")
+    return max(1, -(-int(full_width) // int(width)))
+
+
+@dataclass(frozen=True)
+class RigCamera:
+    """One calibrated sensor: its depth camera (full resolution) and ``T_world_camera`` (4, 4)."""
+
+    sensor_id: str
+    intrinsics: CameraIntrinsics
+    T_world_camera: Array
+
+
+@dataclass(frozen=True)
+class CalibratedRig:
+    """The calibrated sensors of a session, and depth → world points for their frames and previews.
+
+    Build it with :meth:`from_session` (the recording's depth cameras, the calibration's poses) or
+    :meth:`from_calibration` (the calibration's own cameras: the live track before the take is on disk).
+    ``skipped`` names the sensors left out and why (not in the calibration, failed calibration).
+    """
+
+    cameras: Mapping[str, RigCamera]
+    skipped: Mapping[str, str] = field(default_factory=dict)
+    options: ObservationOptions = field(default_factory=ObservationOptions)
+    _projectors: dict[tuple[str, int, int], DepthProjector] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
+
+    def __post_init__(self) -> None:
+        if not self.cameras:
+            raise ProcessingError(
+                "no calibrated sensor: run the calibration again (`kinemesh calibrate SESSION`)"
+                + (f"; left out: {dict(self.skipped)}" if self.skipped else "")
+            )
+
+    @classmethod
+    def from_calibration(
+        cls,
+        calibration: CalibrationResult,
+        *,
+        intrinsics: Mapping[str, CameraIntrinsics] | None = None,
+        sensors: tuple[str, ...] | None = None,
+        options: ObservationOptions | None = None,
+    ) -> CalibratedRig:
+        """The sensors ``sensors`` (default: every calibrated one) with their poses from ``calibration`` and
+        their depth cameras from ``intrinsics`` (default: the calibration's). Raises :class:`ProcessingError`
+        when none is calibrated."""
+        wanted = sensors if sensors is not None else tuple(c.sensor_id for c in calibration.cameras)
+        cams: dict[str, RigCamera] = {}
+        skipped: dict[str, str] = {}
+        for sid in wanted:
+            try:
+                cam = calibration.camera(sid)
+            except (KeyError, ValueError):
+                skipped[sid] = "not in the calibration"
+                continue
+            if cam.T_world_camera is None:
+                skipped[sid] = "failed calibration"
+                continue
+            K = intrinsics[sid] if intrinsics is not None and sid in intrinsics else cam.intrinsics
+            cams[sid] = RigCamera(sid, K, np.asarray(cam.T_world_camera, dtype=np.float64))
+        return cls(cams, skipped, options or ObservationOptions())
+
+    @classmethod
+    def from_session(
+        cls,
+        session: Session,
+        calibration: CalibrationResult | str | Path | None = None,
+        *,
+        options: ObservationOptions | None = None,
+    ) -> CalibratedRig:
+        """The session's sensors with the depth cameras its recording names and the poses of ``calibration``
+        (a result, a path, or default ``SESSION/calibration.json``). Raises :class:`ProcessingError` when the
+        calibration cannot be read or calibrates none of the session's sensors."""
+        if not isinstance(calibration, CalibrationResult):
+            path = Path(calibration) if calibration is not None else Path(session.path) / "calibration.json"
+            try:
+                calibration = load_calibration(path)
+            except ValueError as exc:
+                raise ProcessingError(str(exc)) from None
+        sensors = tuple(s.sensor_id for s in session.manifest.sensors)
+        intrinsics = {s.sensor_id: s.depth for s in session.manifest.sensors}
+        return cls.from_calibration(calibration, intrinsics=intrinsics, sensors=sensors, options=options)
+
+    @property
+    def sensor_ids(self) -> tuple[str, ...]:
+        return tuple(self.cameras)
+
+    def projector(self, sensor_id: str, width: int | None = None, height: int | None = None) -> DepthProjector | None:
+        """The projector of ``sensor_id``'s full frames, or (``width``, ``height``) of its previews; None for a
+        sensor not in the rig."""
+        cam = self.cameras.get(sensor_id)
+        if cam is None:
+            return None
+        K = cam.intrinsics
+        w, h = (K.width, K.height) if width is None or height is None else (int(width), int(height))
+        key = (sensor_id, w, h)
+        proj = self._projectors.get(key)
+        if proj is None:
+            if (w, h) == (K.width, K.height):
+                proj = DepthProjector(K, cam.T_world_camera, self.options, sensor_id)
+            else:
+                step = preview_step(K.width, w)
+                opts = replace(self.options, edge_jump_m=self.options.edge_jump_m * step)
+                proj = DepthProjector(K.subsampled(step, w, h), cam.T_world_camera, opts, sensor_id)
+            self._projectors[key] = proj
+        return proj
+
+    def observe(self, sensor_id: str, depth_mm: NDArray[np.uint16], t_master_ns: int) -> Observation | None:
+        """World points (with normals) of one depth image (H, W) uint16 mm of ``sensor_id``, full frame or
+        preview; None for a sensor not in the rig."""
+        d = np.asarray(depth_mm)
+        if d.ndim != 2:
+            raise ValueError(f"depth image must be (H, W), got {d.shape}")
+        proj = self.projector(sensor_id, d.shape[1], d.shape[0])
+        return None if proj is None else proj(d, int(t_master_ns))
+
+    def observe_frame(self, frame: TimedFrame) -> Observation | None:
+        """:meth:`observe` of a recorded frame at its master time."""
+        return self.observe(frame.sensor_id, frame.depth_mm, int(frame.t_master_ns))

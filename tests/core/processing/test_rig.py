@@ -1,0 +1,78 @@
+"""CalibratedRig: one depth → points path for full frames and previews."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from kinemesh_core.calibration import load_calibration
+from kinemesh_core.camera import kinect_v2_depth
+from kinemesh_core.processing import CalibratedRig, ProcessingError, preview_step
+from tests._viewer_fixtures import write_calibration
+
+
+@given(full=st.integers(64, 2048), max_width=st.integers(16, 640))
+def test_preview_step_inverts_the_daemons_subsampling(full: int, max_width: int) -> None:
+    step = max(1, -(-full // max_width))  # the daemon's downsample_preview
+    width = -(-full // step)  # len(range(0, full, step))
+    if step <= 8:  # beyond, several steps give one width: the daemons' previews are 2-4
+        assert preview_step(full, width) == step, (full, max_width, width)
+    assert preview_step(full, full) == 1
+
+
+def test_preview_projector_is_the_full_camera_over_the_step(tmp_path: Path) -> None:
+    write_calibration(tmp_path)
+    cal = load_calibration(tmp_path / "calibration.json")
+    K = replace(kinect_v2_depth(), distortion=(0.09, -0.28, 0.0003, -0.00005, 0.09))  # as calibrated in the sim
+    rig = CalibratedRig.from_calibration(cal, intrinsics={"k1": K})
+    proj = rig.projector("k1", 256, 212)
+    assert proj is not None and rig.projector("k1", 256, 212) is proj, "projectors are cached per image size"
+    Ks = proj.intrinsics
+    assert (Ks.width, Ks.height) == (256, 212) and Ks.fx == pytest.approx(K.fx / 2)
+    # Full-res pixel (2u, 2v) and preview pixel (u, v) see along the same ray.
+    u, v = 100.0, 70.0
+    full = K.pixel_rays(np.array([[2 * u, 2 * v]]))
+    small = Ks.pixel_rays(np.array([[u, v]]))
+    assert np.allclose(full, small, atol=1e-9), f"rays differ: {full} vs {small}"
+    assert proj.options.edge_jump_m == pytest.approx(2 * rig.options.edge_jump_m), "edge threshold grows with step"
+    assert rig.projector("k9") is None
+
+
+def test_preview_and_full_frame_give_the_same_surface(tmp_path: Path) -> None:
+    write_calibration(tmp_path)
+    rig = CalibratedRig.from_calibration(load_calibration(tmp_path / "calibration.json"))
+    K = rig.cameras["k1"].intrinsics
+    # A tilted plane 2 m away: z = 2 + 0.3 x (camera frame), as uint16 mm.
+    rays = K.pixel_grid_rays()
+    z = 2.0 / (1.0 - 0.3 * rays[..., 0])
+    depth = np.round(1000 * z).astype(np.uint16)
+    full = rig.observe("k1", depth, 5)
+    small = rig.observe("k1", np.ascontiguousarray(depth[::2, ::2]), 5)
+    assert full is not None and small is not None and small.t_master_ns == 5
+    ratio = small.n_points / full.n_points
+    assert 0.2 < ratio < 0.3, f"a step-2 preview keeps a quarter of the points, got {ratio:.3f}"
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(full.points_world).query(small.points_world)
+    assert float(np.max(d)) < 1e-6, f"preview points are full-frame points (max {1000 * float(np.max(d)):.3f} mm)"
+
+
+def test_rig_leaves_out_uncalibrated_sensors_and_refuses_an_empty_one(tmp_path: Path) -> None:
+    write_calibration(tmp_path)
+    path = tmp_path / "calibration.json"
+    d = json.loads(path.read_text())
+    d["cameras"][1]["T_world_camera"] = None
+    d["cameras"][1]["verdict"] = "failed"
+    path.write_text(json.dumps(d))
+    cal = load_calibration(path)
+    rig = CalibratedRig.from_calibration(cal, sensors=("k1", "k2", "k3", "k4", "k7"))
+    assert rig.sensor_ids == ("k1", "k3", "k4")
+    assert rig.skipped == {"k2": "failed calibration", "k7": "not in the calibration"}
+    with pytest.raises(ProcessingError, match="no calibrated sensor"):
+        CalibratedRig.from_calibration(cal, sensors=("k2", "k7"))
