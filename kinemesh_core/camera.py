@@ -168,7 +168,7 @@ class DepthColorPair:
 
 
 def kinect_v2_depth(fx: float = 365.0, fy: float = 365.0, cx: float = 255.5, cy: float = 211.5) -> CameraIntrinsics:
-    """Kinect v2 depth/IR camera: 512x424, valid range 0.5-4.5 m (DESIGN section 5)."""
+    """Kinect v2 depth/IR camera: 512x424, valid range 0.5-4.5 m."""
     return CameraIntrinsics(512, 424, fx, fy, cx, cy, min_depth_m=0.5, max_depth_m=4.5)
 
 

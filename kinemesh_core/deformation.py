@@ -1,4 +1,4 @@
-"""Local surface deformations along the model normals (DESIGN 4.4): clothes, hair, soft tissue.
+"""Local surface deformations along the model normals (``docs/tracking.md``, *Deformations*): clothes, hair, soft tissue.
 
 Each vertex carries a scalar offset ``d_i`` along its normal, ``v'_i = v_i + d_i n_i``. Per observation, for each
 visible vertex i with measured points N_i near it:

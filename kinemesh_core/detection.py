@@ -1,4 +1,4 @@
-"""2D skeleton detectors for the static initialization (DESIGN 4.3), behind one interface.
+"""2D skeleton detectors for the static initialization (``docs/tracking.md``), behind one interface.
 
 * :class:`PrescribedPoseDetector` (the default): no network and no image analysis. The protocol asks the subject
   to hold a prescribed static pose (A-pose facing the +x axis marker); this "detector" returns no keypoints and

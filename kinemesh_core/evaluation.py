@@ -1,4 +1,4 @@
-"""Errors between a result and the ground truth (DESIGN 4.8 and section 7).
+"""Errors between a result and the ground truth (``docs/simulation.md``, *Evaluation basics*).
 
 * :func:`calibration_errors` — per-camera rotation (degrees) and camera-centre translation (mm) errors of
   estimated ``T_world_camera`` against the truth. Both are expressed in the world frame that the floor
@@ -359,7 +359,7 @@ def marker_rmse(
     names: Sequence[str] | None = None,
     valid: ArrayLike | None = None,
 ) -> MarkerRmse:
-    """MHAD-style marker RMSE (DESIGN 4.8).
+    """MHAD-style marker RMSE (the Berkeley MHAD protocol).
 
     Parameters
     ----------
@@ -478,7 +478,7 @@ def sample_poses_at_times(
     """SLERP each joint of a pose sequence at query times: (T,) times, (T, J, 3) rotation vectors, (Q,) queries ->
     (Q, J, 3) (NaN outside the source span) and (Q,) validity. Rotation vectors must not be interpolated
     linearly: a heading passing ±180° (a turn on the spot) gives a vector near 0 halfway, the body facing the
-    other way for a frame (the seed-89 squat-turn's marker RMSE read 38 mm for 11 mm that way)."""
+    other way for a frame, and the markers of that frame are a body width off."""
     from kinemesh_core.transforms import quat_slerp, quat_wxyz_to_rotvec, rotvec_to_quat_wxyz
 
     P = np.asarray(poses, dtype=np.float64)
@@ -607,7 +607,7 @@ def tracking_errors(
 
 # --------------------------------------------------------------------------------------------- joint angles
 
-#: The angles the exports' acceptance compares with the truth (issue 9).
+#: The angles the exports' acceptance compares with the truth.
 KEY_ANGLES: tuple[str, ...] = (
     "knee_l_flexion",
     "knee_r_flexion",

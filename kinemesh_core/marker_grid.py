@@ -1,4 +1,4 @@
-"""The floor-marker layout that defines the world frame (DESIGN 4.6).
+"""The floor-marker layout that defines the world frame (``docs/conventions.md``, ``docs/calibration.md``).
 
 Retro-reflective markers lie on the floor (z = 0) on a regular grid of ``cols`` x ``rows`` markers with
 ``spacing`` metres between neighbours. The world origin is the grid's corner marker; x runs along the

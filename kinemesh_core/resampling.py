@@ -1,4 +1,4 @@
-"""Resampling the asynchronous fitted poses at a regular rate (DESIGN 4.5).
+"""Resampling the asynchronous fitted poses at a regular rate (``docs/tracking.md``).
 
 The tracker produces one pose per depth frame, at each frame's own master time (about 120 irregular samples a
 second with four 30 Hz sensors). The output is a regular sequence: every joint's local rotation interpolated by

@@ -1,4 +1,4 @@
-"""Simulated calibration rigs for the calibration tests: H3's FrameRenderer, a few frames per camera."""
+"""Simulated calibration rigs for the calibration tests: the simulator's FrameRenderer, a few frames per camera."""
 
 from __future__ import annotations
 

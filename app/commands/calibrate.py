@@ -1,4 +1,4 @@
-"""``kinemesh calibrate SESSION [--json] [--check CAPTURE] [--grid FILE]``: floor-marker calibration (issue 4).
+"""``kinemesh calibrate SESSION [--json] [--check CAPTURE] [--grid FILE]``: floor-marker calibration.
 
 Writes ``SESSION/calibration.json`` and prints a report table (verdict per camera, errors in mm, advice).
 A calibration that failed never replaces a working one: it goes to ``calibration.failed.json`` instead.

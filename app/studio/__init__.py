@@ -1,1 +1,1 @@
-"""The studio: the master server, its session store and accounts, and the browser console (issue 7)."""
+"""The studio: the master server, its session store and accounts, and the browser console."""

@@ -1,4 +1,4 @@
-"""Floor-marker calibration of the camera rig (DESIGN 4.6; format in ``docs/calibration.md``).
+"""Floor-marker calibration of the camera rig (method and format in ``docs/calibration.md``).
 
 ``calibrate(captures, grid)`` turns each camera's IR + depth frames of the marker grid into a
 :class:`CalibrationResult` (poses, errors in mm, verdicts, advice); ``check_calibration`` tells whether a

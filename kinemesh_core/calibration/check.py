@@ -1,4 +1,4 @@
-"""Check mode: has a camera moved since it was calibrated? (issue 4, item 3)
+"""Check mode: has a camera moved since it was calibrated?
 
 A new IR + depth capture of the floor markers is compared with the stored calibration: detected markers are
 matched to where the stored pose predicts them, the pose is re-estimated against the stored marker positions,

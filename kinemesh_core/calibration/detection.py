@@ -1,4 +1,4 @@
-"""Retro-reflective marker detection in IR images (DESIGN 4.6, first stage).
+"""Retro-reflective marker detection in IR images (the calibration's first stage).
 
 Retro-reflectors return the sensor's own IR illumination and show up as small bright (often saturated)
 blobs. Each frame is thresholded half-way between the background level and the brightest pixel, connected

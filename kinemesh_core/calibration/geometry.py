@@ -1,4 +1,4 @@
-"""3D marker positions from the depth map, robust to the retro-reflector's own bad depth (DESIGN 4.6).
+"""3D marker positions from the depth map, robust to the retro-reflector's own bad depth.
 
 Depth measured *on* a retro-reflector is often invalid or biased (the return saturates the time-of-flight
 pixel). The floor around it is fine, so each marker gets a **local floor plane** fitted to the valid depth

@@ -1,4 +1,4 @@
-"""Axis identification and grid matching: label every detected marker (DESIGN 4.6).
+"""Axis identification and grid matching: label every detected marker.
 
 The detected floor markers of one camera (3D, camera frame, on its floor plane) form a square lattice with
 the grid spacing. Its in-plane direction comes from neighbour vectors (mod 90 degrees). A rough world frame

@@ -1,4 +1,4 @@
-"""The calibration pipeline: IR + depth frames of every camera -> :class:`CalibrationResult` (DESIGN 4.6).
+"""The calibration pipeline: IR + depth frames of every camera -> :class:`CalibrationResult` (``docs/calibration.md``).
 
 Per camera: detect markers in every frame and merge them (:mod:`.detection`), take the median depth of the
 frames, fit the floor around the markers and place each marker on its local floor plane (:mod:`.geometry`),

@@ -66,7 +66,7 @@ def read_capture(
 
 
 def evaluate_calibration(session_dir: str | Path) -> dict[str, Any]:
-    """Calibration errors of ``SESSION/calibration.json`` against ``SESSION/truth/`` (DESIGN section 6 keys).
+    """Calibration errors of ``SESSION/calibration.json`` against ``SESSION/truth/`` (the ``calibration`` keys of ``kinemesh evaluate --json``).
 
     Returns ``rotation_error_deg_max``, ``translation_error_mm_max`` (over the cameras with a pose),
     ``residual_rms_mm``, ``verdict``, ``cameras_failed`` (ids of cameras without a pose: never silently left out)

@@ -1,4 +1,4 @@
-"""Pose estimation: per-camera rigid fit, then joint refinement of all cameras (DESIGN 4.6).
+"""Pose estimation: per-camera rigid fit, then joint refinement of all cameras.
 
 Joint refinement is a small bundle adjustment with scipy's ``least_squares`` (sparse finite-difference
 Jacobian, soft-L1 loss). Unknowns: each camera's pose (6), each camera's depth bias (1, a time-of-flight

@@ -1,4 +1,4 @@
-"""Writers for the formats biomechanics and animation tools read (issue 9).
+"""Writers for the formats biomechanics and animation tools read (``docs/exports.md``).
 
 Every writer is a function of arrays (no tracking-result I/O here), in SI units in memory and the
 file format's own units and axes on disk, documented per format in ``docs/exports.md``.

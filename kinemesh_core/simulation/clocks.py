@@ -1,4 +1,4 @@
-"""Free-running sensor clocks, frame schedules and PTP-like clock-sync exchanges (DESIGN 4.7, section 5).
+"""Free-running sensor clocks, frame schedules and PTP-like clock-sync exchanges (``docs/recording_format.md``, *Clock model*).
 
 True time is the simulation's time ``t_true_s`` (seconds from the start of the session). The master's
 clock reads ``t_master_ns = master_epoch_ns + t_true`` exactly (the master is the time reference). Each
@@ -167,7 +167,7 @@ def frame_schedule(
 
 @dataclass(frozen=True)
 class SyncExchanges:
-    """PTP-like exchanges of one sensor: (n,) int64 each, names as in DESIGN 4.7.
+    """PTP-like exchanges of one sensor: (n,) int64 each, names as in ``docs/recording_format.md`` (t1..t4).
 
     ``t1`` master sends SYNC (master clock), ``t2`` sensor receives (sensor clock), ``t3`` sensor sends
     DELAY_REQ (sensor clock), ``t4`` master receives (master clock).

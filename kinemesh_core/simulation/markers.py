@@ -1,4 +1,4 @@
-"""Virtual mocap markers like Berkeley MHAD's, on the true body surface (issue 3, item 6; DESIGN 4.8).
+"""Virtual mocap markers like Berkeley MHAD's, on the true body surface (evaluated as in ``docs/simulation.md``, *Evaluation basics*).
 
 A marker is attached to a mesh face by barycentric coordinates and sits ``skin_offset_m`` along the
 interpolated (unit) vertex normal there — the marker's radius, plus whatever cloth is under it when the

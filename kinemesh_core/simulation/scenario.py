@@ -1,4 +1,4 @@
-"""Scenario files: what ``kinemesh simulate`` renders (DESIGN section 6, ``docs/simulation.md``).
+"""Scenario files: what ``kinemesh simulate`` renders (schema in ``docs/simulation.md``).
 
 A scenario is a YAML (or an already-parsed mapping) with these top-level keys::
 

@@ -1,6 +1,6 @@
 """Virtual RGB-D sensor units: intrinsics per unit, depth/IR noise model, colour camera offset.
 
-The facts modelled here are those of DESIGN section 5:
+The facts modelled here (Kinect v2 / v1 specifications and published noise models):
 
 * **Kinect v2** (time of flight, the paper's camera): depth/IR 512x424, fx ~ fy ~ 365 px, 0.5-4.5 m; axial
   noise after Fankhauser et al. (2015) ``sigma_z = 1.5 - 0.5 z + 0.3 z^2 + 0.1 z^1.5 theta^2 / (pi/2 - theta)^2``

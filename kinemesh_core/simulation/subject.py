@@ -1,7 +1,7 @@
-"""Simulated subjects: a body shape and clothing offsets along the surface normals (issue 3, item 5).
+"""Simulated subjects: a body shape and clothing offsets along the surface normals.
 
 The true surface of a simulated subject is the posed body plus a per-vertex offset along the vertex
-normals, ``v'_i = v_i + d_i · n_i`` (DESIGN 4.4), so that the fitted bare model never matches the data
+normals, ``v'_i = v_i + d_i · n_i`` (as the fit's deformations), so that the fitted bare model never matches the data
 exactly, as with real clothes. :func:`clothing_offsets` builds ``d`` (V,) in metres from a
 :class:`ClothingSpec`:
 

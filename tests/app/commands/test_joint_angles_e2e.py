@@ -1,4 +1,4 @@
-"""Issue 9's accuracy bar end to end: simulate a clothed athlete, calibrate, process, and compare the joint angles
+"""The joint-angle accuracy bar end to end: simulate a clothed athlete, calibrate, process, and compare the joint angles
 of the fitted take with those of the simulator's true pose (knee, hip, elbow flexion within 3 degrees RMS)."""
 
 from __future__ import annotations

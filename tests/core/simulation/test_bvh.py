@@ -1,4 +1,4 @@
-"""BVH parsing and retargeting onto the body model (issue 3, item 5)."""
+"""BVH parsing and retargeting onto the body model."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Motion library: smoothness, grounding, joint limits, flight physics, sports speeds (issue 3, item 5)."""
+"""Motion library: smoothness, grounding, joint limits, flight physics, sports speeds."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Subjects, clothing offsets and virtual MHAD-like markers (issue 3, items 5 and 6)."""
+"""Subjects, clothing offsets and virtual MHAD-like markers."""
 
 from __future__ import annotations
 
