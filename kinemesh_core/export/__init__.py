@@ -1,7 +1,8 @@
 """Writers for the formats biomechanics and animation tools read (``docs/exports.md``).
 
-Every writer is a function of arrays (no tracking-result I/O here), in SI units in memory and the
-file format's own units and axes on disk, documented per format in ``docs/exports.md``.
+Every ``write_*`` writer is a function of arrays, in SI units in memory and the file format's own units and axes
+on disk, documented per format in ``docs/exports.md``. :func:`export_result` rebuilds what a format needs from a
+processed take (the deformed surface, virtual markers, joint angles) and calls its writer.
 """
 
 from ._bvh import write_bvh as write_bvh
@@ -13,9 +14,21 @@ from ._opensim import write_mot as write_mot
 from ._opensim import write_trc as write_trc
 from ._tables import write_joint_table_csv as write_joint_table_csv
 from ._tables import write_take_json as write_take_json
+from ._take import FORMATS as FORMATS
+from ._take import ExportError as ExportError
+from ._take import ExportOutcome as ExportOutcome
+from ._take import default_target as default_target
+from ._take import export_result as export_result
+from ._take import read_for_export as read_for_export
 
 __all__ = [
+    "FORMATS",
     "WORLD_TO_OPENSIM",
+    "ExportError",
+    "ExportOutcome",
+    "default_target",
+    "export_result",
+    "read_for_export",
     "write_bvh",
     "write_c3d",
     "write_glb",

@@ -1,0 +1,186 @@
+"""One processed take exported in one format: read ``SESSION/results/<take>/``, rebuild what the format needs
+(the deformed surface, virtual markers, joint angles), write it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from kinemesh_core.body_model import BodyModel, forward_batch, vertex_normals
+from kinemesh_core.results import TakeResult
+
+Array = NDArray[np.float64]
+
+__all__ = ["FORMATS", "ExportError", "ExportOutcome", "default_target", "export_result", "read_for_export"]
+
+#: Every format ``kinemesh export`` writes (``docs/exports.md``).
+FORMATS: tuple[str, ...] = ("c3d", "trc", "mot", "bvh", "glb", "ply", "obj", "csv", "json", "report")
+_EXT = {"report": "png"}
+
+
+class ExportError(Exception):
+    """An export that cannot be made (unknown format, no processed take, an unwritable target): the message says
+    what to do."""
+
+
+@dataclass(frozen=True)
+class ExportOutcome:
+    """What was written: the files, the take's output frames and rate."""
+
+    take: str
+    format: str
+    files: tuple[Path, ...]
+    frames: int
+    rate_hz: float
+
+    def as_dict(self) -> dict[str, object]:
+        return {"take": self.take, "format": self.format, "files": [str(p) for p in self.files],
+                "frames": self.frames, "rate_hz": self.rate_hz}  # fmt: skip
+
+
+def read_for_export(session_dir: str | Path, take: str, fmt: str) -> TakeResult:
+    """The processed ``take`` of a session, after checking the format and the folder (:class:`ExportError`)."""
+    from kinemesh_core.results import read_result
+
+    d = Path(session_dir)
+    if fmt not in FORMATS:
+        raise ExportError(f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    if not (d / "session.json").is_file():
+        raise ExportError(f"{d} is not a session folder (no session.json)")
+    try:
+        return read_result(d, take)
+    except (FileNotFoundError, ValueError) as exc:
+        raise ExportError(str(exc)) from None
+
+
+def default_target(session_dir: str | Path, take: str, fmt: str) -> Path:
+    """``SESSION/exports/<take>/<take>.<ext>`` (a folder ``<take>`` for the mesh sequences)."""
+    name = take if fmt in ("ply", "obj") else f"{take}.{_EXT.get(fmt, fmt)}"
+    return Path(session_dir) / "exports" / take / name
+
+
+def _surface(model: BodyModel, result: TakeResult) -> tuple[Array, Array]:
+    """Deformed vertices (T, V, 3) and their normals, per output frame."""
+    verts, _ = forward_batch(model, result.betas, result.poses, result.transl)
+    normals = vertex_normals(verts, model.faces)
+    offsets = np.asarray(result.offsets, dtype=np.float64)
+    if offsets.shape == (model.n_vertices,):
+        verts = verts + offsets[None, :, None] * normals
+        normals = vertex_normals(verts, model.faces)
+    return verts, normals
+
+
+def _markers(model: BodyModel, result: TakeResult, verts: Array, normals: Array) -> tuple[list[str], Array]:
+    from kinemesh_core.simulation.markers import markers_from_surface, mhad_marker_set
+
+    mset = mhad_marker_set(model, result.betas)
+    pos = np.stack([markers_from_surface(model.faces, verts[t], normals[t], mset) for t in range(verts.shape[0])])
+    labels = [*mset.names, *(f"J_{n}" for n in model.joint_names)]
+    return labels, np.concatenate([pos, result.joints], axis=1)
+
+
+def _angle_table(model: BodyModel, result: TakeResult) -> tuple[tuple[str, ...], Array]:
+    from kinemesh_core.angles import joint_angles
+
+    a = joint_angles(model, result.betas, result.poses)
+    return a.names, a.values_deg
+
+
+def _report(path: Path, take: str, result: TakeResult, names: tuple[str, ...], deg: Array) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = (result.t_master_ns - result.t_master_ns[0]) / 1e9
+    fig, axes = plt.subplots(3, 1, figsize=(10, 10), constrained_layout=True)
+    for key in ("knee_l", "knee_r", "hip_l", "hip_r"):
+        axes[0].plot(t, deg[:, names.index(f"{key}_flexion")], label=key.replace("_", " "))
+    axes[0].set(title=f"{take}: lower-limb flexion", ylabel="degrees")
+    axes[0].legend(loc="upper right")
+    for key in ("elbow_l", "elbow_r", "shoulder_l", "shoulder_r"):
+        axes[1].plot(t, deg[:, names.index(f"{key}_flexion")], label=key.replace("_", " "))
+    axes[1].set(title="upper-limb flexion", ylabel="degrees")
+    axes[1].legend(loc="upper right")
+    ft = (result.fit_t_master_ns - result.t_master_ns[0]) / 1e9
+    axes[2].plot(ft, result.fit_rms_mm, ".", ms=2, label="fit residual (RMS, mm)")
+    axes[2].plot(ft, 100 * np.asarray(result.fit_inlier_fraction), ".", ms=2, label="matched vertices (%)")
+    axes[2].set(title="fit quality per depth frame", xlabel="time (s)")
+    axes[2].legend(loc="upper right")
+    png = path.with_suffix(".png")
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png, dpi=90)
+    fig.savefig(png.with_suffix(".pdf"))
+    plt.close(fig)
+    return [png, png.with_suffix(".pdf")]
+
+
+def export_result(
+    result: TakeResult, model: BodyModel, fmt: str, target: str | Path, *, take: str | None = None
+) -> ExportOutcome:
+    """Write ``result`` (fitted with ``model``) as ``fmt`` to ``target`` (a folder for ``ply``/``obj``).
+    Raises :class:`ExportError` for an unknown format or a target that cannot be written."""
+    from kinemesh_core import export as ex
+
+    if fmt not in FORMATS:
+        raise ExportError(f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    name = take or result.take
+    target = Path(target)
+    times = (result.t_master_ns - result.t_master_ns[0]) / 1e9
+    rate = float(result.rate_hz)
+    written: list[Path]
+    try:
+        if fmt in ("c3d", "trc"):
+            verts, normals = _surface(model, result)
+            labels, pos = _markers(model, result, verts, normals)
+            if fmt == "c3d":
+                written = [ex.write_c3d(target, labels, pos, rate)]
+            else:
+                written = [ex.write_trc(target, labels, pos, rate, times_s=times)]
+        elif fmt == "mot":
+            names, deg = _angle_table(model, result)
+            written = [ex.write_mot(target, list(names), deg, times)]
+        elif fmt == "bvh":
+            written = [ex.write_bvh(target, model, result.betas, result.poses, result.transl, rate)]
+        elif fmt == "glb":
+            written = [
+                ex.write_glb(target, model, result.betas, result.poses, result.transl, times, offsets=result.offsets)
+            ]
+        elif fmt in ("ply", "obj"):
+            verts, _ = _surface(model, result)
+            written = ex.write_mesh_sequence(target, verts, model.faces, fmt=fmt, stem=name)
+        elif fmt in ("csv", "json"):
+            names, deg = _angle_table(model, result)
+            vel = np.gradient(result.joints, times, axis=0) if len(times) > 1 else np.zeros_like(result.joints)
+            if fmt == "csv":
+                cols: dict[str, Any] = {f"{n}_deg": deg[:, i] for i, n in enumerate(names)}
+                for j, jn in enumerate(model.joint_names):
+                    for a, axis in enumerate("xyz"):
+                        cols[f"{jn}_{axis}_m"] = result.joints[:, j, a]
+                        cols[f"{jn}_v{axis}_m_s"] = vel[:, j, a]
+                written = [ex.write_joint_table_csv(target, times, cols)]
+            else:
+                doc = {
+                    "format": "kinemesh-take-export",
+                    "take": name,
+                    "rate_hz": rate,
+                    "time_s": times,
+                    "joint_names": list(model.joint_names),
+                    "joint_centres_m": result.joints,
+                    "joint_velocities_m_s": vel,
+                    "angles_deg": {n: deg[:, i] for i, n in enumerate(names)},
+                    "betas": result.betas,
+                    "summary": result.summary,
+                    "conventions": "world z-up metres; angles per docs/joint_angles.md",
+                }
+                written = [ex.write_take_json(target, doc)]
+        else:  # report
+            names, deg = _angle_table(model, result)
+            written = _report(target, name, result, names, deg)
+    except OSError as exc:
+        raise ExportError(f"cannot write {target}: {exc}") from None
+    return ExportOutcome(name, fmt, tuple(written), result.n_frames, rate)
