@@ -1,6 +1,6 @@
 """Wall and CPU time of a whole simulated session (what ``kinemesh simulate`` does), as one JSON object.
 
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_simulate.py [configs/scenarios/long-take-benchmark.yaml]
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_simulate.py [SCENARIO: a file or bundled name, default long-take-benchmark]
         [--workers 2] [--keep DIR]
 
 CPU time is counted for this process (body posing, recording writer, truth) and for the render workers
@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("scenario", nargs="?", default=str(ROOT / "configs" / "scenarios" / "long-take-benchmark.yaml"))
+    ap.add_argument("scenario", nargs="?", default="long-take-benchmark")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--keep", metavar="DIR", help="write the session here (default: a temporary folder, removed)")
     args = ap.parse_args()

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from app.errors import CommandError
+from kinemesh_core.resources import bundled_scenarios
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -16,11 +17,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "simulate",
         help="render a simulated session (calibration, init, takes) from a scenario file, with ground truth",
         description=(
-            "Render a complete simulated session from a scenario YAML (configs/scenarios/*.yaml): session.json, "
-            "one MCAP recording per sensor and capture (same format as real daemons), and truth/ for evaluation."
+            "Render a complete simulated session from a scenario (a YAML file or a bundled name: "
+            f"{', '.join(bundled_scenarios())}): session.json, one MCAP recording per sensor and capture "
+            "(same format as real daemons), and truth/ for evaluation."
         ),
     )
-    p.add_argument("scenario", metavar="SCENARIO", help="scenario YAML file")
+    p.add_argument("scenario", nargs="?", metavar="SCENARIO", help="scenario YAML file or bundled name")
+    p.add_argument("--scenario", dest="scenario_opt", metavar="SCENARIO", help="the same as the SCENARIO argument")
     p.add_argument("--out", required=True, metavar="SESSION", help="session folder to write (new or empty)")
     p.add_argument("--workers", type=int, default=2, metavar="N", help="render worker processes (default 2)")
     p.add_argument("--force", action="store_true", help="replace a non-empty session folder")
@@ -32,10 +35,16 @@ def run(args: argparse.Namespace) -> int:
     from kinemesh_core.simulation.scenario import ScenarioError, load_scenario
     from kinemesh_core.simulation.session import plan_captures, simulate_session
 
+    if (args.scenario is None) == (args.scenario_opt is None):
+        raise CommandError(
+            "give one scenario, as SCENARIO or --scenario: a YAML file or a bundled name "
+            f"({', '.join(bundled_scenarios())})"
+        )
+    name = args.scenario if args.scenario is not None else args.scenario_opt
     try:
-        scenario = load_scenario(args.scenario)
+        scenario = load_scenario(name)
     except ScenarioError as exc:
-        raise CommandError(f"{args.scenario}: {exc}") from None
+        raise CommandError(f"{name}: {exc}") from None
     if args.workers < 0:
         raise CommandError(f"--workers must be >= 0, got {args.workers}")
     out = Path(args.out)

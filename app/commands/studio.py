@@ -8,7 +8,7 @@ from pathlib import Path
 from app.errors import CommandError
 
 # Kept in step with app.studio.launcher (not imported here: the CLI imports every command module at start).
-DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "configs" / "scenarios" / "default.yaml"
+DEFAULT_SCENARIO = "default"  # the bundled scenario (kinemesh_core.resources)
 SIM_FPS = 10.0
 SIM_RESOLUTION_SCALE = 1.0
 
@@ -22,10 +22,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--data-dir", type=Path, default=Path("kinemesh-data"), help="database, sessions and logs")
     p.add_argument(
         "--scenario",
-        default=str(DEFAULT_SCENARIO),
+        default=DEFAULT_SCENARIO,
         metavar="FILE",
-        help="scenario the simulated sensors render live (default configs/scenarios/default.yaml; "
-        "'synthetic' for the NumPy test scene, which has no floor markers or body)",
+        help="scenario the simulated sensors render live: a YAML file or a bundled name (default: the bundled "
+        f"{DEFAULT_SCENARIO!r}; 'synthetic' for the NumPy test scene, which has no floor markers or body)",
     )
     p.add_argument(
         "--sim-fps", type=float, default=SIM_FPS, help=f"frame rate of the simulated sensors (default {SIM_FPS:g})"
@@ -47,6 +47,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from app.studio.launcher import run_studio
+    from kinemesh_core.resources import scenario_path
 
     try:
         return run_studio(
@@ -55,7 +56,8 @@ def run(args: argparse.Namespace) -> int:
             data_dir=args.data_dir,
             sim=args.sim,
             config=args.config,
-            scenario=None if args.scenario == "synthetic" else Path(args.scenario),
+            # a bundled name becomes its file here: the simulated daemons get a path they can open anywhere
+            scenario=None if args.scenario == "synthetic" else scenario_path(args.scenario).resolve(),
             sim_fps=args.sim_fps,
             sim_resolution_scale=args.sim_resolution_scale,
             grid=args.grid,

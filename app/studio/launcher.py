@@ -27,10 +27,11 @@ import httpx
 
 from app.master.rig import DaemonEndpoint, RigConfig, load_rig
 from app.studio.settings import StudioSettings, is_loopback
+from kinemesh_core.resources import scenario_path
 
 log = logging.getLogger(__name__)
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "configs" / "scenarios" / "default.yaml"
+DEFAULT_SCENARIO = scenario_path("default")  # the bundled scenario
 
 
 # What four live-rendering simulated sensors sustain on a small (2-core) machine next to the studio and a

@@ -27,7 +27,8 @@ from app.studio.store import Store, StoreError
 
 log = logging.getLogger(__name__)
 
-STATIC_DIR = Path(__file__).resolve().parents[2] / "static"
+# The console (index.html, app.js, style.css): package data of ``app``, so an installed studio serves it too.
+STATIC_DIR = Path(__file__).resolve().parents[1] / "static"
 
 
 def _validation_message(exc: RequestValidationError) -> str:
@@ -156,11 +157,11 @@ def create_app(
     app.include_router(routes_body.router)
     app.include_router(routes_viewer.router)
 
-    if STATIC_DIR.is_dir():
-        app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+    # StaticFiles refuses a missing folder: an install without the console fails here, not as a blank page.
+    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
 
-        @app.get("/", include_in_schema=False)
-        async def index() -> FileResponse:
-            return FileResponse(STATIC_DIR / "index.html")
+    @app.get("/", include_in_schema=False)
+    async def index() -> FileResponse:
+        return FileResponse(STATIC_DIR / "index.html")
 
     return app

@@ -42,7 +42,7 @@ class StudioSettings(BaseSettings):
     max_request_bytes: int = Field(default=1 << 20, gt=0)
     job_workers: int = Field(default=1, ge=1, le=16)
     dask_scheduler: str | None = None  # run pipeline jobs on this Dask cluster instead of locally
-    # The floor markers calibration looks for: a grid layout YAML or a bundled name (configs/grids/), or the
+    # The floor markers calibration looks for: a grid layout YAML or a bundled name (kinemesh_core.resources), or the
     # layout itself (MarkerGrid.to_dict(): what the launcher passes for a simulated scenario).
     grid: str = "default"
     marker_grid: dict[str, Any] | None = None

@@ -1,13 +1,11 @@
-"""Marker-grid layout files (``configs/grids/*.yaml``): the fields of :class:`~kinemesh_core.marker_grid.MarkerGrid`."""
+"""Marker-grid layout files (bundled by name, or the user's own): the fields of :class:`~kinemesh_core.marker_grid.MarkerGrid`."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 from kinemesh_core.marker_grid import MarkerGrid
-
-# configs/grids/ of a source checkout (the package is installed editable).
-GRIDS_DIR = Path(__file__).resolve().parents[2] / "configs" / "grids"
+from kinemesh_core.resources import bundled_grids, grid_path
 
 
 def load_grid(path: str | Path) -> MarkerGrid:
@@ -17,12 +15,9 @@ def load_grid(path: str | Path) -> MarkerGrid:
     """
     import yaml
 
-    p = Path(path)
-    if not p.is_file() and (GRIDS_DIR / f"{path}.yaml").is_file():
-        p = GRIDS_DIR / f"{path}.yaml"
+    p = grid_path(path)
     if not p.is_file():
-        known = sorted(q.stem for q in GRIDS_DIR.glob("*.yaml")) if GRIDS_DIR.is_dir() else []
-        raise ValueError(f"grid layout file {path} not found (bundled layouts: {known})")
+        raise ValueError(f"grid layout file {path} not found (bundled layouts: {', '.join(bundled_grids())})")
     try:
         d = yaml.safe_load(p.read_text())
     except yaml.YAMLError as exc:

@@ -260,7 +260,7 @@ def calibrate(
     Parameters
     ----------
     captures : one :class:`CameraCapture` per camera (a few frames each; more frames average noise down).
-    grid : the floor layout (``configs/grids/*.yaml``).
+    grid : the floor layout (a bundled layout or a YAML file, ``kinemesh_core.calibration.grids``).
     options : thresholds and tolerances.
 
     Returns

@@ -40,6 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinemesh_core.body_model import BodyModel
+from kinemesh_core.resources import bundled_joint_maps, joint_map_path
 from kinemesh_core.simulation.motion import DEFAULT_POSITION, Motion, _rig
 from kinemesh_core.transforms import (
     matrix_to_quat_wxyz,
@@ -64,7 +65,6 @@ FloatArray = NDArray[np.float64]
 
 _CHANNELS = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 _AXES = {"x": np.array([1.0, 0.0, 0.0]), "y": np.array([0.0, 1.0, 0.0]), "z": np.array([0.0, 0.0, 1.0])}
-_JOINT_MAP_DIR = Path(__file__).resolve().parents[2] / "configs" / "bvh_joint_maps"
 
 
 class BvhError(ValueError):
@@ -272,15 +272,14 @@ def write_bvh(skeleton: BvhSkeleton, *, precision: int = 6) -> str:
 
 
 def load_joint_map(name_or_path: str | Path) -> dict[str, str]:
-    """A joint map (model joint → BVH joint) from a YAML file, or by name from ``configs/bvh_joint_maps``."""
+    """A joint map (model joint → BVH joint) from a YAML file, or a bundled one by name (``cmu``)."""
     import yaml
 
-    p = Path(name_or_path)
-    if not p.suffix:
-        p = _JOINT_MAP_DIR / f"{name_or_path}.yaml"
+    p = joint_map_path(name_or_path)
     if not p.is_file():
-        known = sorted(q.stem for q in _JOINT_MAP_DIR.glob("*.yaml")) if _JOINT_MAP_DIR.is_dir() else []
-        raise ValueError(f"joint map {str(name_or_path)!r} not found (known maps: {known})")
+        raise ValueError(
+            f"joint map file {str(name_or_path)!r} not found (bundled joint maps: {', '.join(bundled_joint_maps())})"
+        )
     data = yaml.safe_load(p.read_text())
     jm = data.get("joint_map", data) if isinstance(data, dict) else None
     if not isinstance(jm, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in jm.items()):
@@ -288,7 +287,7 @@ def load_joint_map(name_or_path: str | Path) -> dict[str, str]:
     return dict(jm)
 
 
-#: CMU-style names (the cgspeed BVH conversion of the CMU mocap database); same as configs/bvh_joint_maps/cmu.yaml.
+#: CMU-style names (the cgspeed BVH conversion of the CMU mocap database); same as the bundled ``cmu`` joint map.
 _CMU_MAP = {
     "pelvis": "Hips",
     "left_hip": "LeftUpLeg",
@@ -316,7 +315,7 @@ _CMU_MAP = {
 
 
 def default_joint_map() -> dict[str, str]:
-    """The CMU joint map (``configs/bvh_joint_maps/cmu.yaml`` when present, else the built-in copy)."""
+    """The CMU joint map (the bundled ``cmu.yaml`` when present, else the built-in copy)."""
     try:
         return load_joint_map("cmu")
     except (ValueError, OSError):

@@ -6,7 +6,7 @@ A scenario is a YAML (or an already-parsed mapping) with these top-level keys::
     sensors: {model, count, layout, clock, color}
     subject: {betas | phenotype, clothing}
     captures: {calibration, init, takes: [...]}
-    marker_grid: {spacing_m, rows, cols, marker_diameter_m, axis_x_count, axis_y_count}
+    marker_grid: {spacing_m, rows, cols, marker_diameter_m, axis_x_count, axis_y_count} | a grid name or YAML file
     network: {interval_s, base_delay_ms, jitter_ms, asymmetry_ms}
     render: {motion_blur_samples, exposure_ms}
     truth: {rate_hz, marker_rate_hz, frame_vertices}
@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinemesh_core.marker_grid import MarkerGrid
+from kinemesh_core.resources import is_bundled_name, scenario_path
 
 __all__ = [
     "SENSOR_MODELS",
@@ -595,7 +596,7 @@ def _parse_take(v: Any, path: str, base_dir: Path | None) -> TakeSpec:
         jm_raw = b.raw("joint_map")
         jm: dict[str, str] | str | None = None
         if isinstance(jm_raw, str):
-            jm = jm_raw  # a joint-map name (configs/bvh_joint_maps/) or a YAML file
+            jm = jm_raw  # a bundled joint-map name (cmu) or a YAML file
             if jm.endswith((".yaml", ".yml")) and not Path(jm).is_absolute() and base_dir is not None:
                 jm = str(base_dir / jm)
         elif jm_raw is not None:
@@ -618,6 +619,16 @@ def _parse_take(v: Any, path: str, base_dir: Path | None) -> TakeSpec:
         raise ScenarioError(n.sub("motions"), "give either motions (a list of named motions) or bvh, exactly one")
     n.finish()
     return TakeSpec(name=name, duration_s=duration, motions=motions, bvh=bvh)
+
+
+def _grid_file(name_or_path: str, base_dir: Path | None) -> MarkerGrid:
+    """``marker_grid: NAME`` (a bundled layout) or ``marker_grid: FILE.yaml`` (relative: the scenario's folder)."""
+    from kinemesh_core.calibration.grids import load_grid
+
+    if is_bundled_name(name_or_path):
+        return load_grid(name_or_path)
+    p = Path(name_or_path)
+    return load_grid(base_dir / p if not p.is_absolute() and base_dir is not None else p)
 
 
 def parse_scenario(data: Any, *, name: str = "scenario", base_dir: Path | None = None) -> Scenario:
@@ -658,7 +669,12 @@ def parse_scenario(data: Any, *, name: str = "scenario", base_dir: Path | None =
 
     mg_raw = n.raw("marker_grid")
     try:
-        grid = MarkerGrid() if mg_raw is None else MarkerGrid.from_dict(dict(_Node(mg_raw, "marker_grid").data))
+        if mg_raw is None:
+            grid = MarkerGrid()
+        elif isinstance(mg_raw, str):
+            grid = _grid_file(mg_raw, base_dir)
+        else:
+            grid = MarkerGrid.from_dict(dict(_Node(mg_raw, "marker_grid").data))
     except (TypeError, ValueError) as exc:
         raise ScenarioError("marker_grid", str(exc)) from exc
 
@@ -713,7 +729,9 @@ def parse_scenario(data: Any, *, name: str = "scenario", base_dir: Path | None =
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario YAML file; relative BVH paths resolve against the file's folder.
+    """Read and validate a scenario YAML file, or a bundled scenario by name (``default``, ``sports-mix``, …).
+
+    Relative BVH, joint-map and grid paths inside it resolve against the file's folder.
 
     Raises
     ------
@@ -722,7 +740,10 @@ def load_scenario(path: str | Path) -> Scenario:
     """
     import yaml
 
-    p = Path(path)
+    try:
+        p = scenario_path(path)
+    except ValueError as exc:
+        raise ScenarioError("", str(exc)) from None
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:

@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from app.cli import main
-from tests._paths import ROOT
+from kinemesh_core.resources import scenario_path
 
 BAR_DEG = 3.0
 
@@ -21,7 +21,7 @@ def test_flexion_angles_match_the_true_pose_within_3_degrees(
 ) -> None:
     # The default studio (4 Kinect v2 with their noise and clocks, a clothed subject), a shorter take: one deep
     # squat with the arms coming forward, then a counter-movement jump (knees and hips 5-105 degrees).
-    scenario = yaml.safe_load((ROOT / "configs" / "scenarios" / "default.yaml").read_text(encoding="utf-8"))
+    scenario = yaml.safe_load(scenario_path("default").read_text(encoding="utf-8"))
     scenario["captures"]["init"]["duration_s"] = 1.2
     scenario["captures"]["takes"] = [
         {

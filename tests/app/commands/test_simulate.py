@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from app.cli import main
-from tests._paths import ROOT
+from kinemesh_core.resources import bundled_scenarios
 
 
 def _write(tmp_path: Path, data: dict) -> Path:
@@ -54,7 +54,7 @@ def test_refuses_non_empty_out(tmp_path: Path, capsys: pytest.CaptureFixture[str
     out = tmp_path / "out"
     out.mkdir()
     (out / "notes.txt").write_text("mine", encoding="utf-8")
-    scen = str(ROOT / "configs" / "scenarios" / "ideal-debug.yaml")
+    scen = "ideal-debug"  # a bundled name
     assert main(["simulate", scen, "--out", str(out)]) == 2
     assert "not empty" in capsys.readouterr().err
     assert main(["simulate", scen, "--out", str(out), "--force"]) == 2
@@ -62,11 +62,32 @@ def test_refuses_non_empty_out(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert (out / "notes.txt").read_text(encoding="utf-8") == "mine"
 
 
+def test_scenario_is_a_bundled_name_or_a_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """SCENARIO or --scenario, exactly one; an unknown name lists the bundled ones. Nothing renders here: each
+    call stops at a non-empty --out (the scenario loads first) or at the scenario itself."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine", encoding="utf-8")
+    for args in (["ideal-debug"], ["--scenario", "ideal-debug"]):
+        assert main(["simulate", *args, "--out", str(out)]) == 2
+        assert "not empty" in capsys.readouterr().err, args
+    assert main(["simulate", "--scenario", "no-such-studio", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "'no-such-studio' is neither a file nor a bundled name" in err, err
+    assert all(n in err for n in bundled_scenarios()) and "default" in bundled_scenarios(), err
+    for args in ([], ["default", "--scenario", "default"]):
+        assert main(["simulate", *args, "--out", str(tmp_path / "o")]) == 2
+        assert "give one scenario" in capsys.readouterr().err, args
+    assert main(["simulate", str(tmp_path / "missing.yaml"), "--out", str(tmp_path / "o")]) == 2
+    assert "cannot read scenario file" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
 @pytest.mark.slow
 def test_default_scenario_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """The acceptance: 4 sensors, calibration + init + one 5 s take, ~30 Hz per sensor in `kinemesh inspect`."""
     out = tmp_path / "session"
-    assert main(["simulate", str(ROOT / "configs" / "scenarios" / "default.yaml"), "--out", str(out), "--json"]) == 0
+    assert main(["simulate", "default", "--out", str(out), "--json"]) == 0  # the bundled name
     summary = json.loads(capsys.readouterr().out)
     assert summary["frames_rendered"] > 0
     assert all(c["markers_in_view"] >= 12 and c["body_points_in_view"] == 1.0 for c in summary["coverage"])

@@ -32,6 +32,7 @@ from app.protocol import (
     decode_preview,
 )
 from kinemesh_core.recording import check_recording, iter_frames
+from kinemesh_core.resources import scenario_path
 from tests._daemon_fixtures import HEADERS, ROOT, TOKEN
 
 
@@ -430,7 +431,7 @@ def test_sim_backend_renders_a_scenario_with_its_clock(tmp_path: Path) -> None:
     from kinemesh_core.simulation.scenario import load_scenario
     from kinemesh_core.simulation.session import build_rig
 
-    scenario = ROOT / "configs" / "scenarios" / "sports-mix.yaml"
+    scenario = scenario_path("sports-mix")
     s = DaemonSettings(
         sensor_id="sensor-2", token=TOKEN, data_dir=tmp_path, scenario=scenario, sim_index=1, resolution_scale=0.25
     )

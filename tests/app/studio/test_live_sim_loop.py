@@ -15,9 +15,9 @@ import pytest
 from app.daemon.backends.sim import SimBackend, ping_pong
 from app.daemon.clock import DaemonClock
 from app.protocol import SensorDescription
-from tests._paths import ROOT
+from kinemesh_core.resources import scenario_path
 
-SCENARIO = ROOT / "configs" / "scenarios" / "default.yaml"
+SCENARIO = scenario_path("default")
 
 
 def test_ping_pong_is_continuous_and_bounded() -> None:

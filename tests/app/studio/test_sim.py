@@ -7,9 +7,9 @@ import numpy as np
 from app.daemon.backends.scenario_scene import ScenarioScene
 from app.daemon.backends.sim import SimBackend
 from app.daemon.clock import DaemonClock
-from tests._paths import ROOT
+from kinemesh_core.resources import scenario_path
 
-SCENARIO = ROOT / "configs" / "scenarios" / "default.yaml"
+SCENARIO = scenario_path("default")
 
 
 def _body(depth: np.ndarray, floor: np.ndarray) -> np.ndarray:

@@ -189,7 +189,7 @@ def test_resampling_slerps_between_frames(model):
 def test_joint_maps_and_errors(tmp_path):
     cmu = load_joint_map("cmu")
     assert cmu == default_joint_map() and cmu["left_knee"] == "LeftLeg" and len(cmu) == 22
-    with pytest.raises(ValueError, match="known maps"):
+    with pytest.raises(ValueError, match="bundled joint maps: cmu"):
         load_joint_map("vicon_nexus_9000")
     with pytest.raises(ValueError, match="lacks"):
         BvhMotion.from_file(BVH_FILE, joint_map={"pelvis": "Pelvis"})

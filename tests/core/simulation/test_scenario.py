@@ -9,6 +9,7 @@ from typing import Any
 import pytest
 import yaml
 
+from kinemesh_core.resources import bundled_scenarios, scenario_path
 from kinemesh_core.simulation.scenario import (
     ExplicitLayout,
     RingLayout,
@@ -16,9 +17,8 @@ from kinemesh_core.simulation.scenario import (
     load_scenario,
     parse_scenario,
 )
-from tests._paths import ROOT
 
-SCENARIOS = sorted((ROOT / "configs" / "scenarios").glob("*.yaml"))
+SCENARIOS = [scenario_path(n) for n in bundled_scenarios()]
 
 BASE: dict[str, Any] = {
     "seed": 3,
@@ -156,3 +156,21 @@ def test_load_scenario_file_errors(tmp_path: Path) -> None:
     p.write_text(yaml.safe_dump(b), encoding="utf-8")
     bvh = load_scenario(p).takes[0].bvh
     assert bvh is not None and bvh.file == tmp_path / "walk.bvh"
+
+
+def test_bundled_scenarios_load_by_name() -> None:
+    sc = load_scenario("default")
+    assert sc.source == scenario_path("default").resolve() and sc.sensors.count == 4
+    with pytest.raises(ScenarioError, match=r"'studio-9' is neither a file nor a bundled name \(bundled scenarios: "):
+        load_scenario("studio-9")
+
+
+def test_marker_grid_by_bundled_name_or_file(tmp_path: Path) -> None:
+    assert parse_scenario({**BASE, "marker_grid": "large-9x9"}).marker_grid.rows == 9
+    (tmp_path / "mine.yaml").write_text("spacing_m: 0.3\nrows: 5\ncols: 4\n", encoding="utf-8")
+    g = parse_scenario({**BASE, "marker_grid": "mine.yaml"}, base_dir=tmp_path).marker_grid
+    assert (g.spacing_m, g.rows, g.cols) == (0.3, 5, 4)
+    with pytest.raises(ScenarioError, match=r"^marker_grid: grid layout 'huge' is neither a file nor a bundled name"):
+        parse_scenario({**BASE, "marker_grid": "huge"})
+    with pytest.raises(ScenarioError, match=r"^marker_grid: grid layout file .*absent\.yaml not found"):
+        parse_scenario({**BASE, "marker_grid": "absent.yaml"}, base_dir=tmp_path)

@@ -12,6 +12,7 @@ import pytest
 
 from kinemesh_core.evaluation import marker_rmse, point_to_mesh_distance, tracking_errors
 from kinemesh_core.recording import open_session
+from kinemesh_core.resources import bundled_scenarios, scenario_path
 from kinemesh_core.simulation.render import FrameRenderer, StaticScene
 from kinemesh_core.simulation.scenario import load_scenario, parse_scenario
 from kinemesh_core.simulation.sensor import SensorModel, noise_model
@@ -24,9 +25,9 @@ from kinemesh_core.simulation.session import (
     simulate_session,
 )
 from kinemesh_core.simulation.truth import read_truth
-from tests._paths import DATA, ROOT
+from tests._paths import DATA
 
-SCENARIOS = sorted((ROOT / "configs" / "scenarios").glob("*.yaml"))
+SCENARIOS = [scenario_path(n) for n in bundled_scenarios()]
 
 TINY: dict[str, Any] = {
     "name": "tiny",
