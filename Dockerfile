@@ -7,10 +7,10 @@ FROM python:3.11-slim-bookworm AS build
 WORKDIR /src
 RUN python -m pip install --no-cache-dir --upgrade pip==25.3 build==1.3.0
 COPY pyproject.toml README.md ./
+# The console (app/static), the body model and the bundled scenarios, grids and joint maps (kinemesh_core/data)
+# are package data: the wheel carries them, so the runtime stage needs nothing else from the checkout.
 COPY kinemesh_core ./kinemesh_core
 COPY app ./app
-COPY static ./static
-COPY configs ./configs
 RUN python -m build --wheel --outdir /wheels . \
  && python -m pip wheel --no-cache-dir --wheel-dir /wheels /wheels/kinemesh-*.whl
 
@@ -24,7 +24,6 @@ RUN groupadd --system --gid 10001 kinemesh \
 COPY --from=build /wheels /wheels
 RUN python -m pip install --no-cache-dir --no-index --find-links /wheels kinemesh==0.1.0 && rm -rf /wheels
 COPY --chmod=0755 scripts/docker-entrypoint.sh /usr/local/bin/kinemesh-entrypoint
-COPY configs /opt/kinemesh/configs
 USER 10001:10001
 WORKDIR /var/lib/kinemesh
 ENV KINEMESH_DATA_DIR=/var/lib/kinemesh/data OMP_NUM_THREADS=1 PYTHONUNBUFFERED=1

@@ -12,7 +12,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -66,12 +66,25 @@ class Studio:
         return int(self.proc.returncode)
 
 
-def start_studio(data_dir: Path, *args: str, timeout_s: float = 120.0) -> Studio:
+def start_studio(
+    data_dir: Path,
+    *args: str,
+    timeout_s: float = 120.0,
+    program: Sequence[str] = (sys.executable, "-m", "app.cli"),
+    cwd: Path = ROOT,
+    base_env: Mapping[str, str] | None = None,
+) -> Studio:
+    """``program studio ...`` (the checkout's CLI unless told otherwise) in ``cwd`` with ``base_env`` (os.environ)."""
     port, viewer_port = free_port(), free_port()
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "KINEMESH_VIEWER_PORT": str(viewer_port), "PYTHONUNBUFFERED": "1"}
-    cmd = [sys.executable, "-m", "app.cli", "studio", "--port", str(port), "--data-dir", str(data_dir), *args]
+    env = {
+        **(os.environ if base_env is None else base_env),
+        "OMP_NUM_THREADS": "1",
+        "KINEMESH_VIEWER_PORT": str(viewer_port),
+        "PYTHONUNBUFFERED": "1",
+    }
+    cmd = [*program, "studio", "--port", str(port), "--data-dir", str(data_dir), *args]
     proc = subprocess.Popen(
-        cmd, cwd=ROOT, env=env, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, start_new_session=True
+        cmd, cwd=cwd, env=env, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, start_new_session=True
     )
     lines: list[str] = []
     found: dict[str, str] = {}
@@ -108,8 +121,8 @@ def start_studio(data_dir: Path, *args: str, timeout_s: float = 120.0) -> Studio
 
 
 @contextlib.contextmanager
-def running_studio(data_dir: Path, *args: str) -> Iterator[Studio]:
-    studio = start_studio(data_dir, *args)
+def running_studio(data_dir: Path, *args: str, **kwargs: Any) -> Iterator[Studio]:
+    studio = start_studio(data_dir, *args, **kwargs)
     try:
         yield studio
     finally:

@@ -59,3 +59,15 @@ def test_dockerfile_passes_hadolint() -> None:
     assert r.returncode == 0, r.stdout + r.stderr
     text = (ROOT / "Dockerfile").read_text()
     assert "USER 10001" in text and "HEALTHCHECK" in text and text.count("FROM ") == 2
+
+
+def test_dockerfile_copies_only_what_the_checkout_has() -> None:
+    """Every ``COPY`` source from the build context exists (a moved folder would break ``docker build``)."""
+    sources = []
+    for line in (ROOT / "Dockerfile").read_text().splitlines():
+        words = line.split()
+        if words[:1] == ["COPY"] and not any(w.startswith("--from=") for w in words):
+            sources += [w for w in words[1:-1] if not w.startswith("--")]
+    assert {"pyproject.toml", "kinemesh_core", "app", "scripts/docker-entrypoint.sh"} <= set(sources), sources
+    missing = [s for s in sources if not (ROOT / s).exists()]
+    assert not missing, f"the Dockerfile copies what the checkout lacks: {missing}"
