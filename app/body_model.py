@@ -28,15 +28,30 @@ def app_body_model(path: str | Path | None = None) -> BodyModel:
     return resolve_model(path, setting=body_model_setting())
 
 
+def model_for_session(session_dir: str | Path) -> BodyModel:
+    """The body model ``kinemesh process`` picks for a session: the synthetic one for simulated synthetic
+    subjects (the truth header says so), else the default."""
+    import json
+
+    from kinemesh_core.body_model import load_default, synthetic_smpl_like
+
+    hp = Path(session_dir) / "truth" / "truth.json"
+    try:
+        mid = str(json.loads(hp.read_text()).get("body_model_id", "")) if hp.is_file() else ""
+    except (OSError, ValueError):
+        mid = ""
+    return synthetic_smpl_like() if "synthetic" in mid else load_default()
+
+
 def model_for_result(result: Any, session_dir: str | Path) -> Any:
     """The body model a processed take was fitted with (``TakeResult.body_model_id``), for exports and the viewer."""
-    from app.commands.process import body_model_for_session, load_body_model
+    from kinemesh_core.body_model import load_default, load_model, synthetic_smpl_like
 
     mid = str(result.body_model_id)
     if mid.startswith("synthetic"):
-        return load_body_model("synthetic")
+        return synthetic_smpl_like()
     if mid.startswith("kinemesh-default") or mid in ("", "default"):
-        return load_body_model("default")
+        return load_default()
     if Path(mid).expanduser().is_file():
-        return load_body_model(mid)
-    return body_model_for_session(Path(session_dir), None)[0]
+        return load_model(Path(mid).expanduser())
+    return model_for_session(session_dir)

@@ -49,16 +49,9 @@ def _clean(x: Any) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from kinemesh_core.calibration import (
-        CheckOptions,
-        calibrate,
-        check_calibration,
-        format_report,
-        load_calibration,
-        save_calibration,
-    )
+    from kinemesh_core.calibration import CheckOptions, format_report
     from kinemesh_core.calibration.grids import load_grid
-    from kinemesh_core.calibration.session import CALIBRATION_FILE, FAILED_CALIBRATION_FILE, read_capture
+    from kinemesh_core.calibration.session import CALIBRATION_FILE, calibrate_session, check_session
 
     session: Path = args.session
     if not (session / "session.json").is_file():
@@ -69,15 +62,12 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(f"--frames must be at least 1, got {args.frames}")
     try:
         if args.check:
-            stored = load_calibration(session / CALIBRATION_FILE)
-            caps, _, name = read_capture(session, args.check, max_frames=args.frames)
             opts = CheckOptions(max_rotation_deg=args.max_rotation_deg, max_translation_mm=args.max_translation_mm)
-            res = check_calibration(stored, caps, opts)
+            res, name = check_session(session, args.check, frames=args.frames, options=opts)
         else:
-            caps, grid_manifest, name = read_capture(session, args.capture, max_frames=args.frames)
-            grid = load_grid(args.grid) if args.grid else (grid_manifest or load_grid("default"))
-            log.info("calibrating %d camera(s) from capture %r", len(caps), name)
-            result = calibrate(caps, grid)
+            log.info("calibrating from capture %r", args.capture or "(the last calibration capture)")
+            done = calibrate_session(session, args.capture, grid=load_grid(args.grid) if args.grid else None,
+                                     frames=args.frames)  # fmt: skip
     except ValueError as exc:
         raise CommandError(str(exc)) from None
 
@@ -98,17 +88,15 @@ def run(args: argparse.Namespace) -> int:
                 print(f"  - {a}")
         return 0 if res.status == "ok" else 1
 
-    target = session / CALIBRATION_FILE
-    if result.verdict == "failed" and target.exists():
-        target = session / FAILED_CALIBRATION_FILE
-        log.warning("calibration failed; kept the previous %s and wrote %s", CALIBRATION_FILE, target.name)
-    save_calibration(target, result)
+    result = done.result
+    if done.kept_previous:
+        log.warning("calibration failed; kept the previous %s and wrote %s", CALIBRATION_FILE, done.written_to.name)
     if args.json:
         d = result.to_dict()
-        d["written_to"] = str(target)
-        d["capture"] = name
+        d["written_to"] = str(done.written_to)
+        d["capture"] = done.capture
         print(json.dumps(_clean(d)))
     else:
         print(format_report(result))
-        print(f"\nwritten to {target}", file=sys.stderr)
+        print(f"\nwritten to {done.written_to}", file=sys.stderr)
     return 1 if result.verdict == "failed" else 0

@@ -1,54 +1,199 @@
-"""The job runner: calibration, processing and export jobs run as ``kinemesh`` subprocesses.
+"""The job runner: calibration, processing and export jobs, each in a worker process that calls the core.
 
-A subprocess per job keeps open3d and the fitting off the server's threads (open3d holds the GIL), and a
-crash in the pipeline cannot take the studio down. Progress comes from the percentage the command's
-progress bar prints on stderr; the result is the one JSON object it prints on stdout with ``--json``.
+A spawned process per job keeps open3d and the fitting off the server's threads (open3d holds the GIL), and a
+crash in the pipeline cannot take the studio down. A job is a typed task (:class:`ProcessTask`,
+:class:`CalibrateTask`, :class:`CheckTask`, :class:`ExportTask`) whose ``run(report)`` calls the core
+(:func:`kinemesh_core.processing.process_session`, :func:`kinemesh_core.calibration.session.calibrate_session`,
+:func:`kinemesh_core.export.export_result`) and returns a JSON-able dict; the worker sends its
+:class:`JobProgress` and the outcome back over a pipe. A failure the user can act on is a :class:`JobFailed`
+whose message is one sentence for the console; anything else is an internal error, logged with its traceback
+and shown as "see the studio log".
 """
 
 from __future__ import annotations
 
-import json
 import logging
-import re
-import subprocess
-import sys
+import math
+import multiprocessing
 import threading
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
-from typing import Any
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Protocol
 
 from app.studio.store import Store
 
 log = logging.getLogger(__name__)
 
-_PERCENT = re.compile(rb"(\d{1,3})%\|")
+JobValue = dict[str, object]
 
 
-_LOG_LINE = re.compile(r"^\d{4}-\d\d-\d\d[ T]\d\d:\d\d:\d\d\S*\s+(DEBUG|INFO|WARNING|ERROR|CRITICAL)\s")
-_STEP = {"calibrate": "calibration", "check": "the rig check", "process": "processing", "export": "the export"}
+@dataclass(frozen=True)
+class JobProgress:
+    """How far a job is: ``fraction`` in [0, 1] (None: unknown) and the stage it is in."""
+
+    fraction: float | None
+    stage: str = ""
 
 
-def failure_reason(command: str, rc: int, stderr: str, result: dict[str, Any]) -> str:
-    """One sentence a coach can act on, from a failed ``kinemesh <command> --json`` run.
+Reporter = Callable[[JobProgress], None]
 
-    ``CommandError`` lines (``kinemesh <command>: what happened; what to do``) are shown without the prefix;
-    a calibration that ran but failed gives its first piece of advice; a crash (a traceback) or an unknown
-    failure points to the studio log instead of showing the traceback.
-    """
-    step = _STEP.get(command, command)
-    if rc < 0:
-        return f"{step} was stopped: the studio was shut down while it ran; start it again"
-    advice = result.get("advice")
-    if isinstance(advice, list) and advice and all(isinstance(a, str) for a in advice):
-        return f"{step} failed: {advice[0]}" + (f" (and {len(advice) - 1} more hints below)" if len(advice) > 1 else "")
-    if "Traceback (most recent call last)" in stderr:
-        return f"{step} stopped on an internal error (not something you did); the details are in the studio log"
-    prefix = f"kinemesh {'calibrate' if command == 'check' else command}: "
-    lines = [ln.strip() for ln in stderr.splitlines() if ln.strip() and "%|" not in ln and not _LOG_LINE.match(ln)]
-    for ln in reversed(lines):
-        if ln.startswith(prefix):
-            return ln[len(prefix) :]
-    return f"{step} did not finish (exit status {rc}); the details are in the studio log"
+
+class JobFailed(Exception):
+    """A job that ran but failed for a reason the user can act on: ``message`` is shown as is; ``result``
+    (e.g. a failed calibration's report) is kept with the job."""
+
+    def __init__(self, message: str, result: JobValue | None = None) -> None:
+        super().__init__(message)
+        self.message = message
+        self.result = result or {}
+
+
+class JobTask(Protocol):
+    """What a job runs in its worker process."""
+
+    def run(self, report: Reporter) -> JobValue: ...
+
+
+def _clean(x: object) -> object:
+    """JSON has no NaN: null."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_clean(v) for v in x]
+    return x
+
+
+@dataclass(frozen=True)
+class ProcessTask:
+    """``kinemesh process``: initialize on ``init_capture`` (default the session's first), track ``take``."""
+
+    session_dir: str
+    take: str
+    init_capture: str | None = None
+
+    def run(self, report: Reporter) -> JobValue:
+        from app.body_model import model_for_session
+        from kinemesh_core.processing import ProcessingError, TakeProgress, process_session
+
+        def progress(p: TakeProgress) -> None:
+            report(JobProgress(p.fraction, p.stage))
+
+        try:
+            model = model_for_session(Path(self.session_dir))
+            outcome = process_session(self.session_dir, self.take, model, init_capture=self.init_capture,
+                                      progress=progress)  # fmt: skip
+        except ProcessingError as exc:
+            raise JobFailed(f"processing failed: {exc}") from None
+        return outcome.summary()
+
+
+def _calibration_advice(step: str, advice: list[str]) -> str:
+    more = f" (and {len(advice) - 1} more hints below)" if len(advice) > 1 else ""
+    return f"{step} failed: {advice[0]}{more}" if advice else f"{step} failed"
+
+
+@dataclass(frozen=True)
+class CalibrateTask:
+    """``kinemesh calibrate``: the floor-marker calibration of ``capture`` (default the session's last)."""
+
+    session_dir: str
+    capture: str | None = None
+
+    def run(self, report: Reporter) -> JobValue:
+        from kinemesh_core.calibration.session import calibrate_session
+
+        try:
+            done = calibrate_session(self.session_dir, self.capture)
+        except ValueError as exc:
+            raise JobFailed(f"calibration failed: {exc}") from None
+        out = {**done.result.to_dict(), "written_to": str(done.written_to), "capture": done.capture}
+        result: JobValue = _clean(out)  # type: ignore[assignment]
+        if done.result.verdict == "failed":
+            raise JobFailed(_calibration_advice("calibration", list(done.result.advice)), result)
+        return result
+
+
+@dataclass(frozen=True)
+class CheckTask:
+    """``kinemesh calibrate --check``: has a camera moved since the stored calibration?"""
+
+    session_dir: str
+    capture: str
+
+    def run(self, report: Reporter) -> JobValue:
+        from kinemesh_core.calibration.session import check_session
+
+        try:
+            res, name = check_session(self.session_dir, self.capture)
+        except ValueError as exc:
+            raise JobFailed(f"the rig check failed: {exc}") from None
+        result: JobValue = _clean({**res.to_dict(), "capture": name})  # type: ignore[assignment]
+        if res.status != "ok":
+            raise JobFailed(_calibration_advice("the rig check", list(res.advice)), result)
+        return result
+
+
+@dataclass(frozen=True)
+class ExportTask:
+    """``kinemesh export``: one processed take in one format, to ``out`` (default under ``SESSION/exports/``)."""
+
+    session_dir: str
+    take: str
+    format: str
+    out: str | None = None
+
+    def run(self, report: Reporter) -> JobValue:
+        from app.body_model import model_for_result
+        from kinemesh_core.export import ExportError, default_target, export_result, read_for_export
+
+        d = Path(self.session_dir)
+        try:
+            result = read_for_export(d, self.take, self.format)
+            target = Path(self.out) if self.out else default_target(d, self.take, self.format)
+            return export_result(result, model_for_result(result, d), self.format, target, take=self.take).as_dict()
+        except ExportError as exc:
+            raise JobFailed(f"the export failed: {exc}") from None
+
+
+def run_task(task: JobTask) -> tuple[str, JobValue, str]:
+    """Run ``task`` here (a Dask worker): ``("done", result, "")`` or ``("failed", result, message)``."""
+    try:
+        return "done", task.run(lambda p: None), ""
+    except JobFailed as exc:
+        return "failed", exc.result, exc.message
+
+
+def _worker(conn: Connection, task: JobTask) -> None:
+    """The job's worker process: runs ``task``, sends ``("progress", JobProgress)`` messages, then one of
+    ``("done", result)``, ``("failed", message, result)`` or ``("crashed", what)``."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the studio's: it ends the jobs
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        result = task.run(lambda p: conn.send(("progress", p)))
+        conn.send(("done", result))
+    except JobFailed as exc:
+        conn.send(("failed", exc.message, exc.result))
+    except Exception as exc:
+        logging.getLogger(__name__).exception("job %s crashed", type(task).__name__)
+        conn.send(("crashed", type(exc).__name__))
+    finally:
+        conn.close()
+
+
+_STEP = {"ProcessTask": "processing", "CalibrateTask": "calibration", "CheckTask": "the rig check",
+         "ExportTask": "the export"}  # fmt: skip
+
+
+def _internal_error(task: JobTask) -> str:
+    step = _STEP.get(type(task).__name__, "the job")
+    return f"{step} stopped on an internal error (not something you did); the details are in the studio log"
 
 
 def _log_crash(job_id: int, fut: Future[None]) -> None:
@@ -57,17 +202,17 @@ def _log_crash(job_id: int, fut: Future[None]) -> None:
 
 
 class JobRunner:
-    """Runs jobs locally as subprocesses, or on a Dask cluster when ``scheduler`` is an address.
+    """Runs jobs in local worker processes, or on a Dask cluster when ``scheduler`` is an address.
 
-    On a cluster the job runs in a worker process through :func:`app.batch.run_cli` (the same command, the
-    session folder must be on a filesystem the workers share); progress then jumps from 0 to done.
+    On a cluster the task runs in a worker through :func:`run_task` (the session folder must be on a filesystem
+    the workers share); progress then jumps from 0 to done.
     """
 
     def __init__(self, store: Store, *, workers: int = 1, scheduler: str | None = None) -> None:
         self.store = store
         self.scheduler = scheduler
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="studio-job")
-        self._procs: dict[int, subprocess.Popen[bytes]] = {}
+        self._procs: dict[int, multiprocessing.process.BaseProcess] = {}
         self._lock = threading.Lock()
         self._closed = False
 
@@ -76,54 +221,54 @@ class JobRunner:
         session_id: int,
         kind: str,
         target: str,
-        argv: list[str],
-        on_done: Callable[[dict[str, Any]], None] | None = None,
+        task: JobTask,
+        on_done: Callable[[JobValue], None] | None = None,
     ) -> int:
-        """Queue ``kinemesh <argv> --json``; returns the job id. ``on_done(result)`` runs after a success."""
+        """Queue ``task``; returns the job id. ``on_done(result)`` runs (in the runner's thread) after a success."""
         job_id = self.store.add_job(session_id, kind, target)
-        fut: Future[None] = self._pool.submit(self._run, job_id, argv, on_done)
+        fut: Future[None] = self._pool.submit(self._run, job_id, task, on_done)
         fut.add_done_callback(lambda f: _log_crash(job_id, f))
         return job_id
 
-    def _run(self, job_id: int, argv: list[str], on_done: Callable[[dict[str, Any]], None] | None = None) -> None:
+    def _run(self, job_id: int, task: JobTask, on_done: Callable[[JobValue], None] | None = None) -> None:
         if self._closed:
             return
         self.store.update_job(job_id, state="running", progress=0.0, message="started")
         if self.scheduler:
-            self._run_on_cluster(job_id, argv)
+            self._run_on_cluster(job_id, task)
             return
-        cmd = [sys.executable, "-m", "app.cli", *argv, "--json"]
-        log.info("job %d: %s", job_id, " ".join(cmd[2:]))
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        log.info("job %d: %s", job_id, task)
+        ctx = multiprocessing.get_context("spawn")  # never fork a process that runs servers and threads
+        parent, child = ctx.Pipe(duplex=False)
+        proc = ctx.Process(target=_worker, args=(child, task), name=f"studio-job-{job_id}", daemon=True)
         with self._lock:
+            if self._closed:
+                return
+            proc.start()
             self._procs[job_id] = proc
-        tail: list[bytes] = []
-
-        def read_stderr() -> None:
-            assert proc.stderr is not None
-            buf = b""
-            while chunk := proc.stderr.read1(4096):  # type: ignore[attr-defined]
-                buf = (buf + chunk)[-8192:]
-                hits = _PERCENT.findall(chunk)
-                if hits:
-                    self.store.update_job(job_id, progress=min(int(hits[-1]), 100) / 100.0)
-                tail[:] = [buf]
-
-        reader = threading.Thread(target=read_stderr, daemon=True)
-        reader.start()
-        assert proc.stdout is not None
-        out = proc.stdout.read()
-        rc = proc.wait()
-        reader.join(timeout=5)
-        with self._lock:
-            self._procs.pop(job_id, None)
-        result: dict[str, Any] = {}
+        child.close()
+        outcome: tuple[object, ...] | None = None
+        last_progress = -1.0
         try:
-            parsed = json.loads(out.decode() or "{}")
-            result = parsed if isinstance(parsed, dict) else {"value": parsed}
-        except (UnicodeDecodeError, json.JSONDecodeError):
-            result = {}
-        if rc == 0:
+            while True:
+                try:
+                    msg = parent.recv()
+                except EOFError:
+                    break
+                if msg[0] == "progress":
+                    p: JobProgress = msg[1]
+                    if p.fraction is not None and p.fraction - last_progress >= 0.01:
+                        last_progress = p.fraction
+                        self.store.update_job(job_id, progress=round(p.fraction, 3))
+                else:
+                    outcome = msg
+        finally:
+            proc.join(timeout=10)
+            parent.close()
+            with self._lock:
+                self._procs.pop(job_id, None)
+        if outcome is not None and outcome[0] == "done":
+            result: JobValue = outcome[1]  # type: ignore[assignment]
             self.store.update_job(job_id, state="done", progress=1.0, message="finished", result=result)
             if on_done is not None:
                 try:
@@ -131,34 +276,33 @@ class JobRunner:
                 except Exception:
                     log.exception("job %d: the follow-up after it finished failed", job_id)
             return
-        err = (tail[0] if tail else b"").decode(errors="replace")
-        reason = failure_reason("check" if "--check" in argv else argv[0], rc, err, result)
-        log.warning("job %d (%s) failed: %s\n%s", job_id, " ".join(argv), reason, err[-4000:])
-        self.store.update_job(job_id, state="failed", message=reason[-500:], result=result)
+        if outcome is not None and outcome[0] == "failed":
+            message, failed = str(outcome[1]), outcome[2]
+            log.warning("job %d (%s) failed: %s", job_id, task, message)
+            self.store.update_job(job_id, state="failed", message=message[-500:], result=failed)  # type: ignore[arg-type]
+            return
+        if outcome is None and (self._closed or (proc.exitcode is not None and proc.exitcode < 0)):
+            reason = f"{_STEP.get(type(task).__name__, 'the job')} was stopped: the studio was shut down while it ran; start it again"
+        else:
+            reason = _internal_error(task)
+        log.warning("job %d (%s) did not finish (exit status %s)", job_id, task, proc.exitcode)
+        self.store.update_job(job_id, state="failed", message=reason)
 
-    def _run_on_cluster(self, job_id: int, argv: list[str]) -> None:
+    def _run_on_cluster(self, job_id: int, task: JobTask) -> None:
         from distributed import Client
-
-        from app.batch import run_cli
 
         try:
             with Client(self.scheduler, timeout=10) as client:
-                rc, out, err = client.submit(run_cli, [*argv, "--json"], pure=False).result()
+                state, result, message = client.submit(run_task, task, pure=False).result()
         except Exception as exc:
             self.store.update_job(
                 job_id, state="failed", message=f"the cluster at {self.scheduler} failed: {exc}"[:500]
             )
             return
-        try:
-            parsed = json.loads(out or "{}")
-        except json.JSONDecodeError:
-            parsed = {}
-        result = parsed if isinstance(parsed, dict) else {"value": parsed}
-        if rc == 0:
+        if state == "done":
             self.store.update_job(job_id, state="done", progress=1.0, message="finished on the cluster", result=result)
         else:
-            lines = [ln for ln in err.splitlines() if ln.strip() and "%|" not in ln]
-            self.store.update_job(job_id, state="failed", message=(lines[-1] if lines else f"exit status {rc}")[-500:])
+            self.store.update_job(job_id, state="failed", message=message[-500:], result=result)
 
     def shutdown(self) -> None:
         self._closed = True

@@ -14,6 +14,7 @@ from fastapi.responses import FileResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.studio.deps import MAX_ID, OperatorDep, RowId, StoreDep, ViewerDep
+from app.studio.jobs import CalibrateTask, CheckTask, ExportTask, ProcessTask
 
 log = logging.getLogger(__name__)
 router = APIRouter(prefix="/api/v1", tags=["sessions"])
@@ -244,8 +245,7 @@ async def _stop_and_transfer(app: Any, store: Any, session_id: RowId, name: str,
         if kind == "init" and assembled.frames and getattr(state, "live", None) is not None:
             state.live.prepare(session_dir, name)  # the athlete's body for the live track, fitted ahead of the take
         if kind == "check" and assembled.frames:  # the re-check runs by itself once its capture is in
-            argv = ["calibrate", str(session_dir), "--check", name]
-            state.jobs.submit(session_id, "check", name, argv)
+            state.jobs.submit(session_id, "check", name, CheckTask(str(session_dir), name))
 
     _spawn(app, transfer())
     return {"capture": name, "state": "transferring", "stopped": stopped}
@@ -290,7 +290,7 @@ async def calibrate(session_id: RowId, request: Request, store: StoreDep, user: 
     _, d = _session(store, session_id)
     name = _latest_capture(store, session_id, "calibration")
     _require_capture(store, session_id, name)
-    job = request.app.state.jobs.submit(session_id, "calibrate", name, ["calibrate", str(d), "--capture", name])
+    job = request.app.state.jobs.submit(session_id, "calibrate", name, CalibrateTask(str(d), name))
     return {"job_id": job}
 
 
@@ -317,8 +317,8 @@ async def process(
             betas = [round(float(b), 6) for b in np.asarray(z["betas"]).ravel()]
         store.set_athlete_shape(int(athlete_id), betas)
 
-    argv = ["process", str(d), "--take", body.take, "--init", init]
-    job = request.app.state.jobs.submit(session_id, "process", body.take, argv, on_done=keep_shape)
+    task = ProcessTask(str(d), body.take, init)
+    job = request.app.state.jobs.submit(session_id, "process", body.take, task, on_done=keep_shape)
     return {"job_id": job}
 
 
@@ -330,8 +330,8 @@ async def export(
     if not (d / "results" / body.take).is_dir():
         raise HTTPException(409, f"{body.take} has not been processed yet")
     out = d / "exports" / body.take / f"{body.take}.{body.format}"
-    argv = ["export", str(d), "--take", body.take, "--format", body.format, "--out", str(out)]
-    job = request.app.state.jobs.submit(session_id, "export", f"{body.take}.{body.format}", argv)
+    task = ExportTask(str(d), body.take, body.format, str(out))
+    job = request.app.state.jobs.submit(session_id, "export", f"{body.take}.{body.format}", task)
     return {"job_id": job}
 
 

@@ -7,13 +7,15 @@ command line, the studio and batch runs share one implementation.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from kinemesh_core.calibration.pipeline import CameraCapture
-from kinemesh_core.calibration.report import load_calibration
+from kinemesh_core.calibration.check import CheckOptions, CheckResult, check_calibration
+from kinemesh_core.calibration.pipeline import CalibrationOptions, CameraCapture, calibrate
+from kinemesh_core.calibration.report import CalibrationResult, load_calibration, save_calibration
 from kinemesh_core.marker_grid import MarkerGrid
 
 CALIBRATION_FILE = "calibration.json"
@@ -63,6 +65,54 @@ def read_capture(
             depth = np.clip(np.rint(depth * info.depth_scale_mm), 0, 65535).astype(np.uint16)
         out.append(CameraCapture(sid, info.depth, ir, depth))
     return out, session.manifest.marker_grid, capture
+
+
+@dataclass(frozen=True)
+class SessionCalibration:
+    """A session calibrated: the result, the file it went to and the capture it came from.
+
+    A failed calibration never replaces a working one: it goes to ``calibration.failed.json`` instead
+    (``kept_previous`` True)."""
+
+    result: CalibrationResult
+    written_to: Path
+    capture: str
+    kept_previous: bool = False
+
+
+def calibrate_session(
+    session_dir: str | Path,
+    capture: str | None = None,
+    *,
+    grid: MarkerGrid | None = None,
+    frames: int = 8,
+    options: CalibrationOptions | None = None,
+) -> SessionCalibration:
+    """Calibrate the session's cameras from ``capture`` (default its last calibration capture) with ``grid``
+    (default the session's marker grid, else the default layout) and write ``SESSION/calibration.json``.
+    ValueError when the capture cannot be read."""
+    from kinemesh_core.calibration.grids import load_grid
+
+    d = Path(session_dir)
+    caps, grid_manifest, name = read_capture(d, capture, max_frames=frames)
+    result = calibrate(caps, grid or grid_manifest or load_grid("default"), options)
+    target = d / CALIBRATION_FILE
+    kept = result.verdict == "failed" and target.exists()
+    if kept:
+        target = d / FAILED_CALIBRATION_FILE
+    save_calibration(target, result)
+    return SessionCalibration(result, target, name, kept)
+
+
+def check_session(
+    session_dir: str | Path, capture: str, *, frames: int = 8, options: CheckOptions | None = None
+) -> tuple[CheckResult, str]:
+    """Compare ``capture`` with the stored ``SESSION/calibration.json``: which cameras moved. Returns the check
+    and the capture's name. ValueError when either cannot be read."""
+    d = Path(session_dir)
+    stored = load_calibration(d / CALIBRATION_FILE)
+    caps, _, name = read_capture(d, capture, max_frames=frames)
+    return check_calibration(stored, caps, options), name
 
 
 def evaluate_calibration(session_dir: str | Path) -> dict[str, Any]:

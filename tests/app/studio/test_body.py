@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from kinemesh_core.processing import AthleteBody
 from app.studio.server import create_app
 from app.studio.settings import StudioSettings
 from kinemesh_core.body_model import Y_UP_TO_Z_UP_ROTVEC, synthetic_smpl_like
+from kinemesh_core.processing import AthleteBody
 
 SETUP = "setup-token-for-body"
 

@@ -1,4 +1,4 @@
-"""The studio's job runner: local subprocess jobs and jobs on a real Dask LocalCluster."""
+"""The studio's job runner: typed tasks in local worker processes and on a real Dask LocalCluster."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from typing import Any
 
 import pytest
 
-from app.studio.jobs import JobRunner
+from app.studio.jobs import CalibrateTask, ExportTask, JobProgress, JobRunner, ProcessTask
 from app.studio.store import Store
 from tests._take_fixtures import make_processed_take
 
@@ -36,8 +36,8 @@ def test_local_jobs_report_results_and_plain_failures(setup: tuple[Store, int, P
     store, sid, d = setup
     runner = JobRunner(store)
     try:
-        ok = runner.submit(sid, "export", "take-001.bvh", ["export", str(d), "--take", "take-001", "--format", "bvh"])
-        bad = runner.submit(sid, "export", "take-404.bvh", ["export", str(d), "--take", "take-404", "--format", "bvh"])
+        ok = runner.submit(sid, "export", "take-001.bvh", ExportTask(str(d), "take-001", "bvh"))
+        bad = runner.submit(sid, "export", "take-404.bvh", ExportTask(str(d), "take-404", "bvh"))
         job = _wait(store, ok)
         assert job["state"] == "done" and job["progress"] == 1.0
         assert job["result"]["files"][0].endswith("take-001.bvh")
@@ -56,32 +56,90 @@ def test_jobs_run_on_a_dask_cluster_when_configured(setup: tuple[Store, int, Pat
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         runner = JobRunner(store, scheduler=cluster.scheduler_address)
         try:
-            ok = runner.submit(
-                sid, "export", "take-001.csv", ["export", str(d), "--take", "take-001", "--format", "csv"]
-            )
+            ok = runner.submit(sid, "export", "take-001.csv", ExportTask(str(d), "take-001", "csv"))
             job = _wait(store, ok)
             assert job["state"] == "done" and job["message"] == "finished on the cluster", job
             assert (d / "exports" / "take-001" / "take-001.csv").is_file()
-            bad = runner.submit(sid, "export", "x", ["export", str(d), "--take", "take-404", "--format", "csv"])
+            bad = runner.submit(sid, "export", "x", ExportTask(str(d), "take-404", "csv"))
             job = _wait(store, bad)
             assert job["state"] == "failed" and "take-404" in job["message"]
         finally:
             runner.shutdown()
 
 
-def test_failure_reasons_are_sentences_not_logs_or_tracebacks() -> None:
-    from app.studio.jobs import failure_reason
+class _Crash:
+    """A task that fails on an internal error (not a JobFailed)."""
 
-    log_then_error = (
-        "2026-12-14 19:06:19,764 INFO app.commands.process: fitting 30 frames\n"
-        " 40%|████      | 12/30 [00:03<00:04]\n"
-        "kinemesh process: no init capture in this session; record one first\n"
-    )
-    assert failure_reason("process", 2, log_then_error, {}) == "no init capture in this session; record one first"
-    crash = "Traceback (most recent call last):\n  File x\nZeroDivisionError: division by zero\n"
-    msg = failure_reason("process", 1, crash, {})
-    assert "studio log" in msg and "ZeroDivision" not in msg and "Traceback" not in msg, msg
-    msg = failure_reason("calibrate", 1, "2026-12-14 19:06:19,764 INFO x: y\n", {"advice": ["move k1", "see k3"]})
-    assert msg.startswith("calibration failed: move k1") and "1 more" in msg, msg
-    assert "shut down" in failure_reason("export", -15, "", {})
-    assert "INFO" not in failure_reason("export", 1, "2026-12-14 19:06:19,764 INFO x: y\n", {})
+    def run(self, report: Any) -> dict[str, object]:
+        report(JobProgress(0.5, "halfway"))
+        raise ZeroDivisionError("division by zero")
+
+
+class _Progress:
+    """A task that reports progress, then a result."""
+
+    def run(self, report: Any) -> dict[str, object]:
+        for k in range(1, 5):
+            report(JobProgress(k / 4, "tracking"))
+            time.sleep(0.05)
+        return {"value": 42}
+
+
+def test_failures_are_sentences_not_logs_or_tracebacks(setup: tuple[Store, int, Path]) -> None:
+    store, sid, d = setup
+    runner = JobRunner(store)
+    try:
+        crash = _wait(store, runner.submit(sid, "process", "x", _Crash()))
+        assert crash["state"] == "failed", crash
+        assert "studio log" in crash["message"] and "ZeroDivision" not in crash["message"], crash["message"]
+        assert "Traceback" not in crash["message"]
+        # A session that is no session: a plain sentence naming the problem.
+        (d.parent / "empty").mkdir()
+        bad = _wait(store, runner.submit(sid, "process", "take-001", ProcessTask(str(d.parent / "empty"), "take-001")))
+        assert bad["state"] == "failed" and bad["message"].startswith("processing failed: cannot open session"), bad
+        cal = _wait(store, runner.submit(sid, "calibrate", "c", CalibrateTask(str(d), "no-such-capture")))
+        assert cal["state"] == "failed" and cal["message"].startswith("calibration failed:"), cal
+        assert "Traceback" not in cal["message"]
+    finally:
+        runner.shutdown()
+
+
+def test_progress_comes_typed_from_the_worker(setup: tuple[Store, int, Path]) -> None:
+    store, sid, _ = setup
+    runner = JobRunner(store)
+    seen: list[float] = []
+    try:
+        job_id = runner.submit(sid, "process", "x", _Progress(), on_done=lambda r: seen.append(float(r["value"])))
+        end = time.monotonic() + 60
+        progress = set()
+        while time.monotonic() < end:
+            job = store.get_job(job_id)
+            progress.add(job["progress"])
+            if job["state"] in ("done", "failed"):
+                break
+            time.sleep(0.01)
+        assert job["state"] == "done" and job["result"] == {"value": 42}, job
+        assert seen == [42.0], "on_done gets the result"
+        assert job["progress"] == 1.0
+    finally:
+        runner.shutdown()
+
+
+def test_a_job_killed_by_shutdown_says_so(setup: tuple[Store, int, Path]) -> None:
+    store, sid, _ = setup
+    runner = JobRunner(store)
+
+    job_id = runner.submit(sid, "process", "x", _Sleep())
+    end = time.monotonic() + 60
+    while store.get_job(job_id)["state"] != "running" and time.monotonic() < end:
+        time.sleep(0.05)
+    time.sleep(1.0)
+    runner.shutdown()
+    job = _wait(store, job_id)
+    assert job["state"] == "failed" and "shut down" in job["message"], job
+
+
+class _Sleep:
+    def run(self, report: Any) -> dict[str, object]:
+        time.sleep(60)
+        return {}

@@ -9,7 +9,7 @@ from __future__ import annotations
 import itertools
 import threading
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 from app.studio.live import LiveOptions, LiveTracker
-from kinemesh_core.processing import AthleteBody
 from kinemesh_core.body_model import forward, synthetic_smpl_like
 from kinemesh_core.calibration import load_calibration
 from kinemesh_core.deformation import DeformationState
+from kinemesh_core.processing import AthleteBody
 from tests._fitting_fixtures import render_depth_mm, standing_root, standing_transl, subdivided
 from tests._viewer_fixtures import write_calibration
 
@@ -208,7 +208,9 @@ def test_a_track_lost_for_long_is_placed_again(model: Any, rendered: Any) -> Non
     m = model
     session, frames = rendered
     good = truth_init(m)
-    off = AthleteBody(good.betas, good.pose, good.transl + np.array([0.6, 0.0, 0.0]), good.heading_rad, good.deformation)
+    off = AthleteBody(
+        good.betas, good.pose, good.transl + np.array([0.6, 0.0, 0.0]), good.heading_rad, good.deformation
+    )
     opts = LiveOptions(
         locate_at_start=False, mesh_every_s=0.2, replace_after_s=0.2, warmup_fits=0, catch_up_passes=1,
         tracking=TrackingOptions.live(reinit_accept_inlier_fraction=1.01, lost_after=2),

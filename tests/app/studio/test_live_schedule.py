@@ -92,13 +92,14 @@ def test_clock_for_maps_sensor_time_with_the_managers_estimate() -> None:
 
 def test_place_body_finds_the_athlete_on_the_first_previews(tmp_path: Any) -> None:
     import numpy as np
+
     from kinemesh_core.body_model import forward, synthetic_smpl_like
     from kinemesh_core.calibration import load_calibration
     from kinemesh_core.deformation import DeformationState
     from kinemesh_core.processing import AthleteBody, CalibratedRig, TakeStart, TakeStartOptions
     from tests._fitting_fixtures import subdivided
-    from tests.app.studio.test_live import motion, render_previews
     from tests._viewer_fixtures import write_calibration
+    from tests.app.studio.test_live import motion, render_previews
 
     m = subdivided(synthetic_smpl_like(), 2)
     write_calibration(tmp_path)
