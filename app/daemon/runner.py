@@ -1,12 +1,18 @@
-"""Assemble and run one daemon process: backend + engine + UDP responder + HTTP server."""
+"""Assemble and run one daemon process: backend + engine + UDP responder + HTTP server, and its command line."""
 
 from __future__ import annotations
 
+import argparse
 import logging
+import os
+import secrets
 import signal
+import sys
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from types import FrameType
 
 import uvicorn
@@ -188,3 +194,109 @@ def run_forever(settings: DaemonSettings) -> None:
     finally:
         sync.close()
         daemon.close()
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The daemon's command-line options (``kinemesh daemon`` and ``python -m app.daemon``)."""
+    p.add_argument("--backend", choices=("sim", "playback", "realsense", "k4a"), default="sim")
+    p.add_argument("--id", dest="sensor_id", required=True, help="sensor id (letters, digits, '-', '_')")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8700, help="HTTP port; the UDP sync port is the same unless --udp-port")
+    p.add_argument("--udp-port", type=int, default=0)
+    p.add_argument("--token", default=None, help="shared token (default: $KINEMESH_DAEMON_TOKEN, else a new one)")
+    p.add_argument("--data-dir", type=Path, default=None, help="recordings folder (default ./daemon-data/ID)")
+    p.add_argument("--min-free-mb", type=float, default=1024.0, help="refuse to start a capture below this")
+    p.add_argument("--reserve-mb", type=float, default=256.0, help="stop a capture below this much free space")
+    g = p.add_argument_group("sim backend")
+    g.add_argument("--sim-index", type=int, default=0, help="which sensor of the simulated rig (0-based)")
+    g.add_argument("--sim-count", type=int, default=4)
+    g.add_argument("--scenario", type=Path, default=None, help="scenario file (default: the synthetic NumPy scene)")
+    g.add_argument("--fps", type=float, default=30.0)
+    g.add_argument("--resolution-scale", type=float, default=1.0)
+    g.add_argument("--clock-offset-s", type=float, default=0.0, help="simulated sensor clock offset")
+    g.add_argument("--clock-drift-ppm", type=float, default=0.0, help="simulated sensor clock drift")
+    g.add_argument("--clock-ref-ns", type=int, default=0, help="host time (ns) where the offset holds (default: start)")
+    g.add_argument("--frame-jitter-ms", type=float, default=0.4)
+    g.add_argument("--sync-jitter-in-ms", type=float, default=0.0, help="injected master→daemon delay (mean)")
+    g.add_argument("--sync-jitter-out-ms", type=float, default=0.0, help="injected daemon→master delay (mean)")
+    g.add_argument("--seed", type=int, default=0)
+    g = p.add_argument_group("playback backend")
+    g.add_argument("--session", type=Path, default=None, help="session folder to replay")
+    g.add_argument("--capture", default=None, help="capture to replay (default: the first take)")
+    g.add_argument("--sensor", default=None, help="sensor of the session to replay (default: --id)")
+    g.add_argument("--no-loop", action="store_true", help="stop at the end instead of looping")
+    p.add_argument(
+        "--epoch-ns",
+        type=int,
+        default=0,
+        help="host time (ns) of scene time 0 (sim) / of the recording's start (playback: lockstep replay)",
+    )
+
+
+def settings_from_args(args: argparse.Namespace) -> DaemonSettings:
+    """The settings the options name; ``ValueError`` with a sentence for the user when they are invalid.
+
+    Without ``--token`` (or ``$KINEMESH_DAEMON_TOKEN``) a new token is generated and printed on stderr.
+    """
+    from pydantic import ValidationError
+
+    token = args.token or os.environ.get("KINEMESH_DAEMON_TOKEN")
+    if not token:
+        token = secrets.token_urlsafe(24)
+        print(f"kinemesh daemon {args.sensor_id}: generated token {token}", file=sys.stderr)
+    try:
+        return DaemonSettings(
+            sensor_id=args.sensor_id,
+            backend=args.backend,
+            host=args.host,
+            port=args.port,
+            udp_port=args.udp_port,
+            token=token,
+            data_dir=args.data_dir or Path("daemon-data") / args.sensor_id,
+            min_free_bytes_start=int(args.min_free_mb * 2**20),
+            min_free_bytes_run=int(args.reserve_mb * 2**20),
+            sim_index=args.sim_index,
+            sim_count=args.sim_count,
+            scenario=args.scenario,
+            fps=args.fps,
+            resolution_scale=args.resolution_scale,
+            clock_offset_s=args.clock_offset_s,
+            clock_drift_ppm=args.clock_drift_ppm,
+            clock_ref_host_ns=args.clock_ref_ns,
+            frame_jitter_ms=args.frame_jitter_ms,
+            sync_inbound_jitter_ms=args.sync_jitter_in_ms,
+            sync_outbound_jitter_ms=args.sync_jitter_out_ms,
+            seed=args.seed,
+            playback_session=args.session,
+            playback_capture=args.capture,
+            playback_sensor=args.sensor,
+            playback_loop=not args.no_loop,
+            epoch_host_ns=args.epoch_ns,
+        )
+    except ValidationError as exc:
+        msgs = "; ".join(e["msg"].removeprefix("Value error, ") for e in exc.errors())
+        raise ValueError(f"{msgs}; see `kinemesh daemon --help`") from None
+
+
+def run_from_args(args: argparse.Namespace) -> None:
+    """Run the daemon the options describe in the foreground; ``ValueError`` with a sentence when it cannot."""
+    settings = settings_from_args(args)
+    try:
+        run_forever(settings)
+    except OSError as exc:
+        raise ValueError(f"cannot listen on {settings.host}:{settings.port} ({exc}); choose another --port") from None
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m app.daemon ARGS``: the same options and exit codes as ``kinemesh daemon ARGS``."""
+    parser = argparse.ArgumentParser(prog="kinemesh daemon", description="Run one sensor daemon.")
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    try:
+        run_from_args(args)
+    except ValueError as exc:
+        print(f"kinemesh daemon: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    return 0

@@ -2,12 +2,9 @@
 
 Public API::
 
-    from app.master import SensorManager, CaptureController, RigConfig, DaemonEndpoint, create_app, create_router
+    from app.master import SensorManager, CaptureController, RigConfig, DaemonEndpoint
 """
 
-from app.master.api import MasterSettings as MasterSettings
-from app.master.api import create_app as create_app
-from app.master.api import create_router as create_router
 from app.master.capture import AssembledCapture as AssembledCapture
 from app.master.capture import CaptureController as CaptureController
 from app.master.capture import CaptureOutcome as CaptureOutcome
@@ -33,7 +30,6 @@ __all__ = [
     "DaemonCallError",
     "DaemonClient",
     "DaemonEndpoint",
-    "MasterSettings",
     "RigConfig",
     "SensorLink",
     "SensorManager",
@@ -41,8 +37,6 @@ __all__ = [
     "SyncEstimate",
     "TransferManager",
     "TransferResult",
-    "create_app",
-    "create_router",
     "download_capture",
     "load_rig",
 ]

@@ -21,12 +21,9 @@ from app.master import (
     ClockSyncEstimator,
     DaemonClient,
     DaemonEndpoint,
-    MasterSettings,
     RigConfig,
     SensorManager,
     SyncClient,
-    create_app,
-    create_router,
     download_capture,
 )
 from app.master.capture import CaptureOutcome
@@ -106,19 +103,12 @@ def test_clock_sync_with_offset_drift_and_asymmetric_jitter(tmp_path: Path) -> N
             stop = await ctl.stop("take-001")
             assert stop.ok, stop
             sensors = m.sensors()
-            app_routes = create_router(m, token="studio")
-            from fastapi import FastAPI
-
-            app = FastAPI()
-            app.include_router(app_routes)
-            async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://m") as c:
-                api = (await c.get("/api/v1/sensors", headers={"Authorization": "Bearer studio"})).json()
             asm = await ctl.assemble(tmp_path / "session", "take-001")
             assert asm.ok, asm
-        return errors, sensors, api
+        return errors, sensors
 
     with running(*procs):
-        errors, sensors, api = asyncio.run(scenario())
+        errors, sensors = asyncio.run(scenario())
     for sid, errs in errors.items():
         assert max(errs) <= 0.5, f"{sid}: master offset error up to {max(errs):.3f} ms (bar 0.5 ms): {errs}"
     for entry in sensors:
@@ -129,7 +119,7 @@ def test_clock_sync_with_offset_drift_and_asymmetric_jitter(tmp_path: Path) -> N
         assert abs(clock["drift_ppm"] - c.drift_ppm) < 40.0, f"drift {clock['drift_ppm']:.1f} vs {c.drift_ppm}"
         assert clock["quality"] in ("good", "fair"), clock
         assert clock["jitter_ms"] > 0.05, "the injected jitter must be visible"
-    assert {s["sensor_id"] for s in api["sensors"]} == set(truth)  # type: ignore[index]
+    assert {str(s["sensor_id"]) for s in sensors} == set(truth)
     # The pipeline's own fit, from the exchanges recorded inside each take file.
     session = open_session(tmp_path / "session")
     for sid, c in truth.items():
@@ -332,25 +322,28 @@ def test_wrong_token_and_bad_protocol_version(inproc: RunningDaemon) -> None:
     assert got and "protocol version mismatch" in got[0] and est.model is None, got
 
 
-def test_master_app_health_and_sensors(inproc: RunningDaemon) -> None:
-    from fastapi.testclient import TestClient
-
+def test_sensor_manager_reports_the_daemon_online_with_its_clock(inproc: RunningDaemon) -> None:
     rig = RigConfig(sensors=(endpoint("cam0", inproc.port, inproc.udp_port),))
-    app = create_app(MasterSettings(rig=rig, token="studio-token", poll_interval_s=0.2, sync_interval_s=0.02))
-    with TestClient(app) as c:
-        assert c.get("/api/v1/health").json()["sensors_total"] == 1
-        assert c.get("/api/v1/sensors").status_code == 401
-        end = time.monotonic() + 10
-        entry: dict[str, object] = {}
-        while time.monotonic() < end:
-            entry = c.get("/api/v1/sensors", headers={"Authorization": "Bearer studio-token"}).json()["sensors"][0]
-            if entry["state"] == "online" and entry["clock"]["n_exchanges"] >= 30:  # type: ignore[index]
-                break
-            time.sleep(0.1)
-        assert entry["state"] == "online", entry
-        clock = entry["clock"]
-        assert isinstance(clock, dict)
-        assert abs(clock["offset_ms"] + 2000.0) < 1.0, clock  # the in-process daemon runs 2 s behind
-        daemon = entry["daemon"]
-        assert isinstance(daemon, dict) and daemon["fps"] > 10 and daemon["backend"] == "sim", daemon
-        assert c.get("/api/v1/health").json()["sensors_online"] == 1
+
+    async def scenario() -> dict[str, object]:
+        m = SensorManager(rig, poll_interval_s=0.2, sync_interval_s=0.02)
+        await m.start()
+        try:
+            end = time.monotonic() + 10
+            entry: dict[str, object] = {}
+            while time.monotonic() < end:
+                entry = m.sensors()[0]
+                if entry["state"] == "online" and entry["clock"]["n_exchanges"] >= 30:  # type: ignore[index]
+                    break
+                await asyncio.sleep(0.1)
+            return entry
+        finally:
+            await m.close()
+
+    entry = asyncio.run(scenario())
+    assert entry["state"] == "online", entry
+    clock = entry["clock"]
+    assert isinstance(clock, dict)
+    assert abs(clock["offset_ms"] + 2000.0) < 1.0, clock  # the in-process daemon runs 2 s behind
+    daemon = entry["daemon"]
+    assert isinstance(daemon, dict) and daemon["fps"] > 10 and daemon["backend"] == "sim", daemon
