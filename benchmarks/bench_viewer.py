@@ -74,8 +74,8 @@ def run_case(model: object, scene: str, n_clients: int, seconds: float, rate: fl
     v = ViewerServer("127.0.0.1", _free_port(), settings)
     try:
         v.start_live(model)  # type: ignore[arg-type]
-        v.gui_mesh.value = scene != "skeleton"  # type: ignore[misc]
-        v._apply_layers()
+        v.gui.mesh.value = scene != "skeleton"
+        v.apply_layers()
         J = model.n_joints  # type: ignore[attr-defined]
         rng = np.random.default_rng(0)
         env = {**os.environ, "OMP_NUM_THREADS": "1"}

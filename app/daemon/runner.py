@@ -195,6 +195,7 @@ def run_forever(settings: DaemonSettings) -> None:
         sync.close()
         daemon.close()
 
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The daemon's command-line options (``kinemesh daemon`` and ``python -m app.daemon``)."""
     p.add_argument("--backend", choices=("sim", "playback", "realsense", "k4a"), default="sim")

@@ -1,7 +1,8 @@
 """The studio's FastAPI app: ``create_app(settings)``.
 
-Routers per domain (``routes_auth``, ``routes_sensors``, ``routes_sessions``); the SQLite store, the
-sensor manager (daemon links, clock sync), capture control and the job runner live on ``app.state``.
+Routers per domain (``routes_auth``, ``routes_sensors``, ``routes_sessions``, ``routes_body``, ``routes_viewer``);
+the SQLite store, the sensor manager (daemon links, clock sync), capture control and the job runner live on
+``app.state``.
 Errors reach the browser as ``{"detail": "<plain sentence>"}``; an unexpected exception is logged with
 its traceback and answered with a 500 that says where to look, never the traceback itself.
 """
@@ -52,8 +53,7 @@ def create_app(
     from app.master.capture import CaptureController
     from app.master.rig import RigConfig
     from app.master.sensors import SensorManager
-    from app.studio import routes_auth, routes_body, routes_sensors, routes_sessions
-    from app.viewer import _routes as routes_viewer
+    from app.studio import routes_auth, routes_body, routes_sensors, routes_sessions, routes_viewer
 
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     settings.sessions_dir.mkdir(parents=True, exist_ok=True)
@@ -73,8 +73,8 @@ def create_app(
         if previews is not None:
             previews.start()
         if viewer:
+            from app.studio.routes_viewer import depth_source_for, latest_calibration_for, preview_source_for
             from app.viewer import ViewerServer
-            from app.viewer._routes import depth_source_for, latest_calibration_for, preview_source_for
 
             app.state.viewer = ViewerServer(
                 settings.host,

@@ -148,7 +148,7 @@ def test_studio_review_streams_the_take_to_the_embedded_viewer(studio: dict[str,
 
             d = viewer.review.session_dir
             viewer.load_take(d, "take-001", clouds=fake_clouds(read_result(d, "take-001")))
-            viewer.gui_residuals.value = True
+            viewer.gui.residuals.value = True
             viewer.set_frame(45)
             n_before = len(received)
             page.wait_for_timeout(1500)

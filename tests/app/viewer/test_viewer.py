@@ -116,10 +116,9 @@ def _bones_equal(viewer: ViewerServer, G: np.ndarray, which: str = "review") -> 
 
 
 def test_no_public_share_links(viewer: ViewerServer) -> None:
-    from viser import _messages
+    from app.viewer._viser_adapter import accepts_share_requests
 
-    handlers = viewer.server._websock_server._incoming_handlers
-    assert _messages.ShareUrlRequest not in handlers, "a client cannot ask viser to tunnel the scene outside"
+    assert not accepts_share_requests(viewer.server), "a client cannot ask viser to tunnel the scene outside"
 
 
 def test_timeline_moves_the_mesh_to_that_frames_bones(viewer: ViewerServer) -> None:
@@ -127,7 +126,7 @@ def test_timeline_moves_the_mesh_to_that_frames_bones(viewer: ViewerServer) -> N
     assert rt is not None
     for k in (0, 17, rt.n_frames - 1):
         viewer.set_frame(k)
-        assert viewer.frame_index == k and int(viewer.gui_frame.value) == k
+        assert viewer.frame_index == k and int(viewer.gui.frame.value) == k
         err = _bones_equal(viewer, rt.T_world_joint[k])
         assert err < 1e-6, f"frame {k}: server-side bones differ from T_world_joint by {err:.2e}"
     viewer.set_frame(5)
@@ -148,12 +147,14 @@ def test_scene_has_every_layer_and_the_clouds_follow_the_cursor(viewer: ViewerSe
     t = int(rt.result.t_master_ns[12])
     want = viewer.clouds.nearest("k3", t, int(1e9 / 15))
     assert want is not None
-    assert np.array_equal(np.asarray(viewer._cloud_handles["k3"].points), want), "k3's cloud is its frame nearest t"
-    viewer.gui_residuals.value = True  # type: ignore[misc]
+    assert np.array_equal(np.asarray(viewer._ctx.clouds["k3"].points), want), "k3's cloud is its frame nearest t"
+    viewer.gui.residuals.value = True
     viewer.set_frame(12)
     res = viewer.last_residuals
-    assert res.observed_fraction > 0.5, f"points around the joints cover the body ({res.observed_fraction:.2f})"
-    viewer.gui_residuals.value = False  # type: ignore[misc]
+    assert res is not None and res.observed_fraction > 0.5, (
+        f"points around the joints cover the body ({res.observed_fraction:.2f})"
+    )
+    viewer.gui.residuals.value = False
 
 
 def test_calibrated_cameras_become_frusta_and_markers(viewer: ViewerServer) -> None:
@@ -173,7 +174,7 @@ def test_calibrated_cameras_become_frusta_and_markers(viewer: ViewerServer) -> N
     names = set(viewer.scene_node_names())
     assert "/cameras/k1" in names and "/cameras/k2" not in names, "a failed camera gets no frustum"
     assert "/markers" in names
-    f = viewer._frusta["k1"]
+    f = viewer._calibration.frusta["k1"]
     assert np.allclose(f.position, [3.0, 0.5, 1.6])
     assert abs(f.fov - 2 * np.arctan2(424 / 2, kinect_v2_depth().fy)) < 1e-9
 
@@ -184,9 +185,10 @@ def test_compare_overlays_or_places_a_second_take_beside(viewer: ViewerServer, s
     assert rt is not None and cmp is not None
     viewer.set_frame(9)
     assert _bones_equal(viewer, cmp.T_world_joint[9], "compare") < 1e-6, "same time from each take's start"
-    viewer.gui_compare_mode.value = "side by side"  # type: ignore[misc]
-    viewer._place_compare()
-    assert viewer._compare_body is not None and np.allclose(viewer._compare_body.frame.position, [0.0, 1.2, 0.0])
+    viewer.gui.compare_mode.value = "side by side"
+    viewer._review.place_compare()
+    body = viewer._review.compare_body
+    assert body is not None and np.allclose(body.frame.position, [0.0, 1.2, 0.0])
     viewer.clear_compare()
     assert "/compare/mesh" not in viewer.scene_node_names()
 
@@ -208,13 +210,13 @@ def test_playback_advances_at_the_take_rate_and_loops(viewer: ViewerServer) -> N
         time.sleep(0.02)
     viewer.set_playing(False)
     assert abs(k - 30 * dt) <= 4, f"frames read (frame, seconds) during 30 Hz playback: {reads}"
-    viewer.gui_range.value = (20, 25)  # type: ignore[misc]
+    viewer.gui.range.value = (20, 25)
     viewer.set_frame(24)
     viewer.set_playing(True)
     time.sleep(0.4)
     k = viewer.frame_index
     viewer.set_playing(False)
-    viewer.gui_range.value = (0, 29)  # type: ignore[misc]
+    viewer.gui.range.value = (0, 29)
     assert 20 <= k <= 25, f"looping 20-25 left the range: frame {k}"
 
 
@@ -252,19 +254,20 @@ def test_a_client_that_never_reads_does_not_grow_the_server_buffer(viewer: Viewe
     import viser
     from websockets.sync.client import connect
 
+    from app.viewer._viser_adapter import pending_broadcast_messages
+
     m = synthetic_smpl_like()
     viewer.start_live(m)
     with connect(
         f"ws://127.0.0.1:{viewer.get_port()}", subprotocols=[f"viser-v{viser.__version__}"], open_timeout=5
     ) as ws:  # type: ignore[list-item]
         ws.recv(timeout=5)
-        buf = viewer.server._websock_server._broadcast_buffer
         time.sleep(0.2)
-        before = len(buf.message_from_id)
+        before = pending_broadcast_messages(viewer.server)
         for i in range(200):
             viewer.push_live(0.01 * i * np.ones((m.n_joints, 3)), np.zeros(3))
-            viewer._send_live(viewer._live_body, m, viewer._live_slot)  # type: ignore[arg-type]
-        after = len(buf.message_from_id)
+            viewer._live.send_pending()
+        after = pending_broadcast_messages(viewer.server)
     viewer.stop_live()
     # 200 frames × (48 bone + 3 skeleton/axes) messages would be >10k if queued; replaced ones are dropped.
     assert after - before < 200, f"buffer grew by {after - before} messages for 200 frames"
@@ -356,9 +359,11 @@ def test_frusta_show_the_studio_previews_or_the_takes_depth_frames(session: Path
     ) as v:
         v.show_calibration(cal)
         deadline = time.monotonic() + 5
-        while v._frusta["k1"].image is None and time.monotonic() < deadline:
+        while v._calibration.frusta["k1"].image is None and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert v._frusta["k1"].image is not None and np.array_equal(v._frusta["k1"].image, img), "live preview"
+        assert v._calibration.frusta["k1"].image is not None and np.array_equal(
+            v._calibration.frusta["k1"].image, img
+        ), "live preview"
         assert "/markers" in v.scene_node_names(), "no estimated markers: the nominal grid is drawn"
         # In review the take's own depth frames replace the previews, following the cursor.
         clouds = fake_clouds(read_result(session, "take-001"), n_sensors=1)
@@ -369,7 +374,7 @@ def test_frusta_show_the_studio_previews_or_the_takes_depth_frames(session: Path
         assert rt is not None
         v.set_frame(20)
         j = clouds.nearest_index("k1", int(rt.result.t_master_ns[20]), int(1e9 / 15))
-        assert j is not None and int(np.asarray(v._frusta["k1"].image)[0, 0, 0]) == j
+        assert j is not None and int(np.asarray(v._calibration.frusta["k1"].image)[0, 0, 0]) == j
 
 
 def test_live_clouds_from_depth_previews_at_the_rig_calibration(tmp_path: Path, session: Path) -> None:
@@ -385,15 +390,15 @@ def test_live_clouds_from_depth_previews_at_the_rig_calibration(tmp_path: Path, 
         "127.0.0.1", free_port(), settings, depth_source=lambda sid: small, calibration_source=lambda: cal_path
     ) as v:
         deadline = time.monotonic() + 5
-        while len(v._live_cloud_handles) < 4 and time.monotonic() < deadline:
+        while len(v._calibration.live_clouds) < 4 and time.monotonic() < deadline:
             time.sleep(0.05)
         assert {f"/cameras/k{i}" for i in range(1, 5)} <= set(v.scene_node_names()), "the rig's calibration is shown"
-        assert len(v._live_cloud_handles) == 4, "one live cloud per calibrated sensor"
+        assert len(v._calibration.live_clouds) == 4, "one live cloud per calibrated sensor"
         cam = load_calibration(cal_path).camera("k2")
-        pts = np.asarray(v._live_cloud_handles["k2"].points, dtype=np.float64)
+        pts = np.asarray(v._calibration.live_clouds["k2"].points, dtype=np.float64)
         assert pts.shape == (500, 3), "subsampled to points_per_cloud"
         z_cam = apply_transform(invert_transform(cam.T_world_camera), pts)[:, 2]
         assert np.abs(z_cam - 2.5).max() < 1e-4, "each preview pixel lands at its depth along the camera's axis"
         v.load_take(session, "take-001", clouds=RawClouds())
         time.sleep(0.3)
-        assert not v._live_cloud_handles["k2"].visible, "in review the take's own clouds replace the live ones"
+        assert not v._calibration.live_clouds["k2"].visible, "in review the take's own clouds replace the live ones"

@@ -1,4 +1,5 @@
-"""Studio routes for the viewer: where it is, and loading a take into its review room.
+"""The viewer's routes: where the 3D viewer is, and loading a take into its review room; and the sources the
+studio gives the viewer (preview images, depth previews, the rig's calibration).
 
 ``app.state.viewer`` holds the running :class:`~app.viewer.ViewerServer` (``None`` when the studio runs without
 one). The browser embeds the viewer's own page in an iframe with ``?websocket=ws://HOST:PORT``: the 3D data
@@ -18,6 +19,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.studio.deps import MAX_ID, RowId, StoreDep, ViewerDep
+from app.viewer import CalibrationSource, DepthSource, PreviewSource, ViewerServer
 
 router = APIRouter(prefix="/api/v1", tags=["viewer"])
 
@@ -34,14 +36,14 @@ class ReviewRequest(BaseModel):
     compare_session_id: int | None = Field(default=None, ge=1, le=MAX_ID, description="default: the same session")
 
 
-def _viewer(request: Request) -> Any:
-    v = getattr(request.app.state, "viewer", None)
+def _viewer(request: Request) -> ViewerServer:
+    v: ViewerServer | None = getattr(request.app.state, "viewer", None)
     if v is None:
         raise HTTPException(409, "the 3D viewer is not running: start the studio with `kinemesh studio`")
     return v
 
 
-def _urls(request: Request, viewer: Any) -> dict[str, Any]:
+def _urls(request: Request, viewer: ViewerServer) -> dict[str, Any]:
     # The browser reaches the viewer on the host it used for the studio, at the port viser actually bound.
     host = request.url.hostname or "127.0.0.1"
     port = viewer.get_port()
@@ -73,7 +75,7 @@ async def review(
     try:
         # Reading the result and projecting the raw frames takes a moment: keep it off the event loop.
         info = await asyncio.to_thread(v.load_take, d, body.take)
-        if cd is not None:
+        if cd is not None and body.compare_take is not None:
             await asyncio.to_thread(v.load_compare, cd, body.compare_take)
     except ValueError as exc:
         raise HTTPException(409, str(exc)) from None
@@ -88,7 +90,7 @@ async def review(
     }
 
 
-def depth_source_for(relay: Any) -> Any:
+def depth_source_for(relay: Any) -> DepthSource | None:
     """A ``sensor_id -> depth preview (h, w) uint16`` function over the studio's preview relay, or None."""
     if relay is None:
         return None
@@ -102,7 +104,7 @@ def depth_source_for(relay: Any) -> Any:
     return source
 
 
-def latest_calibration_for(sessions_dir: Path) -> Any:
+def latest_calibration_for(sessions_dir: Path) -> CalibrationSource:
     """The rig's current calibration: the most recently written ``calibration.json`` of any session."""
 
     def source() -> Path | None:
@@ -114,7 +116,7 @@ def latest_calibration_for(sessions_dir: Path) -> Any:
     return source
 
 
-def preview_source_for(relay: Any) -> Any:
+def preview_source_for(relay: Any) -> PreviewSource | None:
     """A ``sensor_id -> RGB image`` function over the studio's preview relay (IR, else depth), or None."""
     if relay is None:
         return None
