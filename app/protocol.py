@@ -26,6 +26,9 @@ UDP sync (PTP-like, DESIGN 4.7): the master sends ``SYNC`` stamped ``t1`` on its
 ``t2`` on receipt and ``t3`` just before it replies, both on the daemon's clock; the master stamps ``t4`` on
 receipt. The next ``SYNC`` carries the previous exchange's ``t4`` (a follow-up) so the daemon can write complete
 exchanges into its recording for the pipeline's own clock fit.
+
+Units: every timestamp, offset and delay on the wire is an int64 number of nanoseconds and says so in its name
+(``*_ns``); drift is in ppm, rates in Hz; only durations of the daemon's own (uptime, timeouts) are float seconds.
 """
 
 from __future__ import annotations
@@ -39,7 +42,9 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-PROTOCOL_VERSION = 1
+#: v2: times are int ns throughout (``clock_model``'s ``*_ns`` fields included) and the start request no longer
+#: carries the master's offset estimate (the recording gets the master's model at stop, and its own exchanges).
+PROTOCOL_VERSION = 2
 PROTOCOL_HEADER = "X-Kinemesh-Protocol"
 API_PREFIX = "/api/v1"
 
@@ -152,8 +157,6 @@ class CaptureStartRequest(_Model):
     capture: str
     t_master_ns: int
     start_at_sensor_ns: int | None = None
-    clock_offset_ns: int | None = None  # master's current estimate, stored in the capture's metadata
-    clock_drift_ppm: float | None = None
 
     @field_validator("capture")
     @classmethod
@@ -171,13 +174,14 @@ class CaptureStartResponse(_Model):
 
 
 class CaptureStopRequest(_Model):
-    """Stop ``capture`` (at ``stop_at_sensor_ns`` when given). ``clock_model`` (``ClockModel.to_dict()``), the
-    master's current fit, is stored in the recording as a fallback for the pipeline's own fit."""
+    """Stop ``capture`` (at ``stop_at_sensor_ns`` when given). ``clock_model`` (``ClockModel.to_dict()``: int ns,
+    drift dimensionless), the master's current fit, is stored in the recording as a fallback for the pipeline's
+    own fit."""
 
     capture: str
     t_master_ns: int
     stop_at_sensor_ns: int | None = None
-    clock_model: dict[str, float | int | bool] | None = None
+    clock_model: dict[str, int | float | bool] | None = None
 
 
 class CaptureFile(_Model):

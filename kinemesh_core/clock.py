@@ -15,6 +15,10 @@ Sign convention, written once: ``t_sensor = t_master + offset(t_sensor)`` with
 ``offset(t_sensor) = offset_ns + drift * (t_sensor - t_ref_sensor_ns)``. ``drift`` is dimensionless
 (``50e-6`` = the sensor clock runs 50 ppm fast relative to the master).
 
+Units: every time, offset, delay and jitter is an int64 number of nanoseconds (``*_ns``), on every API boundary
+and in every file; drift is dimensionless (:attr:`ClockModel.drift_ppm` gives ppm); spans and window lengths of
+the fit's options are float seconds (``*_s``). Conversion to ms or µs happens only where a value is shown.
+
 Precision: epoch timestamps are ~1.8e18 ns, beyond float64's 2**53 exact integers. Every computation subtracts
 an int64 reference first and only then converts the (small) difference to float.
 """
@@ -66,11 +70,11 @@ class ClockExchange:
             raise ValueError(f"clock exchange is missing the field {exc.args[0]!r}") from None
 
 
-def offset_and_delay(ex: ClockExchange) -> tuple[float, float]:
-    """Offset (sensor minus master) and one-way delay of one exchange, in ns (DESIGN 4.7)."""
+def offset_and_delay(ex: ClockExchange) -> tuple[int, int]:
+    """Offset (sensor minus master) and one-way delay of one exchange, int ns (halves rounded down)."""
     forward = ex.t2_sensor_ns - ex.t1_master_ns  # python ints: exact
     backward = ex.t4_master_ns - ex.t3_sensor_ns
-    return (forward - backward) / 2.0, (forward + backward) / 2.0
+    return (forward - backward) // 2, (forward + backward) // 2
 
 
 def exchanges_to_array(exchanges: Sequence[ClockExchange] | ArrayLike) -> IntArray:
@@ -127,48 +131,51 @@ class ClockModel:
 
     Attributes
     ----------
-    offset_ns : sensor minus master clock at ``t_ref_sensor_ns`` (float ns; may be ~1e9 or more).
+    offset_ns : sensor minus master clock at ``t_ref_sensor_ns`` (int ns; may be ~1e9 or more).
     drift : d(offset)/d(t_sensor), dimensionless (1e-6 = 1 ppm).
     t_ref_sensor_ns : reference time on the sensor clock (int ns).
     n_used, n_total : exchanges used by the fit / given to it.
-    residual_rms_ns : RMS of the used exchanges' offsets about the fitted line.
-    jitter_ns : robust std (1.4826 * MAD) of *all* exchanges' offsets about the line: the noise of one exchange.
-    delay_min_ns, delay_median_ns : one-way delay over all exchanges.
-    span_s : sensor-time span of the used exchanges.
+    residual_rms_ns : RMS of the used exchanges' offsets about the fitted line (int ns).
+    jitter_ns : robust std (1.4826 * MAD) of *all* exchanges' offsets about the line: the noise of one exchange
+        (int ns).
+    delay_min_ns, delay_median_ns : one-way delay over all exchanges (int ns).
+    span_s : sensor-time span of the used exchanges (a duration, float seconds).
     drift_fitted : False when the span was too short and drift was fixed to 0.
+
+    Every ``*_ns`` field holds an ``int``: a float given to the constructor (a literal such as ``2.5e9``, or a
+    model file written when these fields were float ns) is rounded to the nanosecond.
     """
 
-    offset_ns: float
+    offset_ns: int
     drift: float
     t_ref_sensor_ns: int
     n_used: int = 0
     n_total: int = 0
-    residual_rms_ns: float = 0.0
-    jitter_ns: float = 0.0
-    delay_min_ns: float = 0.0
-    delay_median_ns: float = 0.0
+    residual_rms_ns: int = 0
+    jitter_ns: int = 0
+    delay_min_ns: int = 0
+    delay_median_ns: int = 0
     span_s: float = 0.0
     drift_fitted: bool = True
 
     def __post_init__(self) -> None:
-        if not np.isfinite(self.offset_ns):
-            raise ValueError(f"ClockModel.offset_ns must be finite, got {self.offset_ns}")
+        for name in _NS_FIELDS:
+            object.__setattr__(self, name, _as_ns(getattr(self, name), f"ClockModel.{name}"))
         if not (np.isfinite(self.drift) and abs(self.drift) < 0.01):
             raise ValueError(f"ClockModel.drift must be finite and below 1 % (10000 ppm), got {self.drift}")
-        object.__setattr__(self, "t_ref_sensor_ns", int(self.t_ref_sensor_ns))
 
     @classmethod
     def identity(cls, t_ref_sensor_ns: int = 0) -> ClockModel:
         """The sensor clock *is* the master clock (e.g. playback already in master time)."""
-        return cls(0.0, 0.0, t_ref_sensor_ns, drift_fitted=False)
+        return cls(0, 0.0, t_ref_sensor_ns, drift_fitted=False)
 
     @property
     def drift_ppm(self) -> float:
         return self.drift * 1e6
 
-    def offset_at(self, t_sensor_ns: int) -> float:
-        """Sensor minus master clock (ns) at a sensor time."""
-        return self.offset_ns + self.drift * float(int(t_sensor_ns) - self.t_ref_sensor_ns)
+    def offset_at(self, t_sensor_ns: int) -> int:
+        """Sensor minus master clock (int ns, rounded) at a sensor time."""
+        return self.offset_ns + round(self.drift * float(int(t_sensor_ns) - self.t_ref_sensor_ns))
 
     @overload
     def to_master(self, t_sensor_ns: int) -> int: ...
@@ -191,17 +198,15 @@ class ClockModel:
     def to_sensor(self, t_master_ns: int | ArrayLike) -> int | IntArray:
         """Sensor time (int64 ns, rounded) of master time(s); the exact inverse of :meth:`to_master` up to 1 ns."""
         # t_m = t_ref - offset + u (1 - drift)  =>  u = (t_m - t_ref + offset) / (1 - drift)
-        # Split offset into integer + fraction so the float part stays small.
-        off_int = round(self.offset_ns)
-        off_frac = self.offset_ns - off_int
+        # v = t_m - t_ref + offset is exact in integers; only the small correction u - v is a float.
         if isinstance(t_master_ns, int | np.integer):
-            v = int(t_master_ns) - self.t_ref_sensor_ns + off_int  # ~ u, exact int
-            u_corr = (float(v) * self.drift + off_frac) / (1.0 - self.drift)  # u - v, small
+            v = int(t_master_ns) - self.t_ref_sensor_ns + self.offset_ns  # ~ u, exact int
+            u_corr = float(v) * self.drift / (1.0 - self.drift)  # u - v, small
             return self.t_ref_sensor_ns + v + round(u_corr)
         t = _as_int64(t_master_ns, "t_master_ns")
-        va = t - np.int64(self.t_ref_sensor_ns) + np.int64(off_int)
+        va = t - np.int64(self.t_ref_sensor_ns) + np.int64(self.offset_ns)
         vf = va.astype(np.float64)
-        u_corr_a = (vf * self.drift + off_frac) / (1.0 - self.drift)
+        u_corr_a = vf * self.drift / (1.0 - self.drift)
         return np.int64(self.t_ref_sensor_ns) + va + np.rint(u_corr_a).astype(np.int64)
 
     def to_dict(self) -> dict[str, Any]:
@@ -209,6 +214,7 @@ class ClockModel:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ClockModel:
+        """Inverse of :meth:`to_dict`. Older files hold the ``*_ns`` fields as float ns: they load, rounded."""
         known = set(cls.__dataclass_fields__)
         unknown = set(d) - known
         if unknown:
@@ -217,6 +223,20 @@ class ClockModel:
             if req not in d:
                 raise ValueError(f"clock model is missing the field {req!r}")
         return cls(**d)
+
+
+_NS_FIELDS = ("offset_ns", "t_ref_sensor_ns", "residual_rms_ns", "jitter_ns", "delay_min_ns", "delay_median_ns")
+
+
+def _as_ns(v: object, name: str) -> int:
+    """``v`` as an int number of ns: ints pass, finite reals are rounded, anything else is refused."""
+    if isinstance(v, bool):
+        raise ValueError(f"{name} must be a number of ns, got {v!r}")
+    if isinstance(v, int | np.integer):
+        return int(v)
+    if isinstance(v, float | np.floating) and np.isfinite(v):
+        return round(float(v))
+    raise ValueError(f"{name} must be a finite number of ns, got {v!r}")
 
 
 def _as_int64(t: ArrayLike, name: str) -> IntArray:
@@ -384,15 +404,15 @@ def fit_clock_model(
     t_ref = t0 + round(xm)
     line = a + b * (x - xm)
     return ClockModel(
-        offset_ns=off_ref + a + b * (t_ref - t0 - xm),
+        offset_ns=round(off_ref + a + b * (t_ref - t0 - xm)),
         drift=b,
         t_ref_sensor_ns=t_ref,
         n_used=int(inl.size),
         n_total=n_total,
-        residual_rms_ns=float(np.sqrt(np.mean((offset_r[kept] - line[kept]) ** 2))),
-        jitter_ns=_robust_std(offset_r - line),
-        delay_min_ns=float(np.min(delay)),
-        delay_median_ns=float(np.median(delay)),
+        residual_rms_ns=round(float(np.sqrt(np.mean((offset_r[kept] - line[kept]) ** 2)))),
+        jitter_ns=round(_robust_std(offset_r - line)),
+        delay_min_ns=round(float(np.min(delay))),
+        delay_median_ns=round(float(np.median(delay))),
         span_s=span_s,
         drift_fitted=fit_drift,
     )

@@ -123,6 +123,10 @@ $("#login-form").addEventListener("submit", async (ev) => {
 
 // ---- dashboard ---------------------------------------------------------------------------------------
 function fmt(v, digits = 1, unit = "") { return (v === null || v === undefined || Number.isNaN(v)) ? "–" : `${Number(v).toFixed(digits)}${unit}`; }
+// The API gives clock offsets, delays and jitter in int ns (`*_ns`); ms and µs exist only on the screen.
+function nsToMs(ns) { return (ns === null || ns === undefined) ? null : ns / 1e6; }
+function nsToUs(ns) { return (ns === null || ns === undefined) ? null : ns / 1e3; }
+function clockText(c) { return { offset: fmt(nsToMs(c.offset_ns), 3, " ms"), jitterDrift: `${fmt(nsToUs(c.jitter_ns), 0, " µs")} / ${fmt(c.drift_ppm, 2, " ppm")}` }; }
 
 function drawPlot(canvas, values) {
   const ctx = canvas.getContext("2d");
@@ -160,7 +164,8 @@ function sensorNote(s) {
 function sensorCard(s) {
   const d = s.daemon || {}, c = s.clock || {};
   const hist = (state.clockHistory[s.sensor_id] = state.clockHistory[s.sensor_id] || []);
-  hist.push(c.offset_ms ?? null); if (hist.length > 120) hist.shift();
+  hist.push(nsToMs(c.offset_ns)); if (hist.length > 120) hist.shift();
+  const ct = clockText(c);
   const healthy = s.state === "online" || s.state === "recording";
   const card = el("div", { class: `card sensor${healthy ? "" : " stale"}`, "data-sensor": s.sensor_id },
     el("h3", {}, s.sensor_id, el("span", { class: `badge ${s.state}` }, s.state)),
@@ -168,8 +173,8 @@ function sensorCard(s) {
       el("dt", {}, "frame rate"), el("dd", {}, fmt(d.fps, 1, " Hz")),
       el("dt", {}, "dropped"), el("dd", {}, d.frames_dropped ?? "–"),
       el("dt", {}, "disk free"), el("dd", {}, d.disk_free_bytes ? fmt(d.disk_free_bytes / 2 ** 30, 1, " GB") : "–"),
-      el("dt", {}, "clock offset"), el("dd", {}, fmt(c.offset_ms, 3, " ms")),
-      el("dt", {}, "jitter / drift"), el("dd", {}, `${fmt(c.jitter_ms === undefined ? null : c.jitter_ms * 1000, 0, " µs")} / ${fmt(c.drift_ppm, 2, " ppm")}`),
+      el("dt", {}, "clock offset"), el("dd", {}, ct.offset),
+      el("dt", {}, "jitter / drift"), el("dd", {}, ct.jitterDrift),
       el("dt", {}, "backend"), el("dd", {}, d.backend ?? "–")),
     sensorNote(s) ? el("div", { class: "status" }, sensorNote(s)) : "",
     el("canvas", { class: "plot" }),

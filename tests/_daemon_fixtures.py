@@ -15,9 +15,11 @@ from pathlib import Path
 
 import httpx
 
+from app.protocol import PROTOCOL_HEADER, PROTOCOL_VERSION
+
 ROOT = Path(__file__).resolve().parents[1]
 TOKEN = "test-token-0123456789"
-HEADERS = {"Authorization": f"Bearer {TOKEN}", "X-Kinemesh-Protocol": "1"}
+HEADERS = {"Authorization": f"Bearer {TOKEN}", PROTOCOL_HEADER: str(PROTOCOL_VERSION)}
 
 
 def free_port() -> int:

@@ -313,8 +313,6 @@ class Daemon:
                 t_master_start_ns=req.t_master_ns,
                 start_at_sensor_ns=start_at,
                 t_sensor_received_ns=t_recv,
-                clock_offset_ns=req.clock_offset_ns,
-                clock_drift_ppm=req.clock_drift_ppm,
                 extra={"sensor": self._sensor.model_dump() if self._sensor else None},
             )
             try:

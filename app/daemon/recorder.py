@@ -76,8 +76,6 @@ class _Meta:
     last_t_sensor_ns: int | None = None
     start_at_sensor_ns: int = 0
     t_sensor_received_ns: int = 0
-    clock_offset_ns: int | None = None
-    clock_drift_ppm: float | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_file(self) -> CaptureFile:
@@ -98,9 +96,17 @@ class _Meta:
         )
 
 
+#: Fields that metadata files of older daemons hold and this one no longer writes (read and dropped).
+_LEGACY_META_FIELDS = ("clock_offset_ns", "clock_drift_ppm")
+
+
 def read_meta(path: Path) -> _Meta | None:
     try:
         d = json.loads(path.read_text())
+        if not isinstance(d, dict):
+            raise ValueError(f"expected a JSON object, got {type(d).__name__}")
+        for k in _LEGACY_META_FIELDS:
+            d.pop(k, None)
         return _Meta(**d)
     except (OSError, ValueError, TypeError) as exc:
         log.warning("unreadable capture metadata %s: %s", path, exc)

@@ -91,8 +91,6 @@ class CaptureController:
                 capture=capture,
                 t_master_ns=t_start,
                 start_at_sensor_ns=None if model is None else int(model.to_sensor(t_start)),
-                clock_offset_ns=None if model is None else round(model.offset_ns),
-                clock_drift_ppm=None if model is None else model.drift_ppm,
             )
             try:
                 resp = await link.client.start_capture(req)

@@ -22,18 +22,26 @@ from kinemesh_core.clock import ClockExchange, ClockFitOptions, ClockModel, fit_
 log = logging.getLogger(__name__)
 
 
+#: Exchange jitter (int ns) up to which a sync is ``good`` (with enough exchanges) and ``fair``.
+GOOD_JITTER_NS = 500_000
+FAIR_JITTER_NS = 2_000_000
+
+
 @dataclass(frozen=True)
 class SyncEstimate:
-    """What the operator sees for one daemon (all in ns unless named otherwise).
+    """What the operator sees for one daemon: offsets, delays and jitter in int ns, drift in ppm.
 
+    ``offset_ns`` is the sensor minus master clock *now* (the model's offset moved along its drift).
     ``quality``: ``good`` (jitter ≤ 0.5 ms and ≥ 20 exchanges), ``fair`` (≤ 2 ms), ``poor``, or ``none``.
+    :meth:`to_dict` (the ``clock`` of ``GET /api/v1/sensors``) keeps the names and units; the console converts
+    to ms and µs for display. Without a fit (``model`` None) the numbers are zeros here and ``null`` in the JSON.
     """
 
-    offset_ns: float
+    offset_ns: int
     drift_ppm: float
-    jitter_ns: float
-    delay_min_ns: float
-    delay_median_ns: float
+    jitter_ns: int
+    delay_min_ns: int
+    delay_median_ns: int
     n_exchanges: int
     n_used: int
     lost: int
@@ -42,12 +50,14 @@ class SyncEstimate:
     age_s: float  # since the last exchange
 
     def to_dict(self) -> dict[str, object]:
+        """JSON of the estimate; before the first fit (``quality`` ``none``) the clock numbers are ``null``."""
+        fitted = self.model is not None
         return {
-            "offset_ms": self.offset_ns / 1e6,
-            "drift_ppm": self.drift_ppm,
-            "jitter_ms": self.jitter_ns / 1e6,
-            "delay_min_ms": self.delay_min_ns / 1e6,
-            "delay_median_ms": self.delay_median_ns / 1e6,
+            "offset_ns": int(self.offset_ns) if fitted else None,
+            "drift_ppm": self.drift_ppm if fitted else None,
+            "jitter_ns": int(self.jitter_ns) if fitted else None,
+            "delay_min_ns": int(self.delay_min_ns) if fitted else None,
+            "delay_median_ns": int(self.delay_median_ns) if fitted else None,
             "n_exchanges": self.n_exchanges,
             "n_used": self.n_used,
             "lost": self.lost,
@@ -107,10 +117,10 @@ class ClockSyncEstimator:
             n = len(self._ex)
             age = time.monotonic() - self._last_mono if self._last_mono else float("inf")
         if m is None:
-            return SyncEstimate(0.0, 0.0, 0.0, 0.0, 0.0, n, 0, self.lost, "none", None, age)
-        if m.jitter_ns <= 0.5e6 and n >= 20:
+            return SyncEstimate(0, 0.0, 0, 0, 0, n, 0, self.lost, "none", None, age)
+        if m.jitter_ns <= GOOD_JITTER_NS and n >= 20:
             q = "good"
-        elif m.jitter_ns <= 2e6:
+        elif m.jitter_ns <= FAIR_JITTER_NS:
             q = "fair"
         else:
             q = "poor"

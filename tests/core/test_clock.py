@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+from typing import Any
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -30,8 +33,9 @@ def test_offset_and_delay_formulas():
     )
     off, delay = offset_and_delay(ex)
     # ((t2-t1) - (t4-t3))/2 = ((5e9+1e6) - (4.1e6 - 5e9 - 1.1e6))/2 = 5e9 - 1e6
-    assert off == pytest.approx(5e9 - 1e6)
-    assert delay == pytest.approx(2e6)
+    assert type(off) is int and type(delay) is int
+    assert off == 5_000_000_000 - 1_000_000
+    assert delay == 2_000_000
 
 
 def test_exchange_validation():
@@ -63,7 +67,7 @@ def test_to_master_to_sensor_round_trip(offset_s: float, drift_ppm: float, t: in
 
 def test_to_master_is_exact_near_epoch():
     """At epoch-scale timestamps the mapping must not lose the ns digits (float64 would lose ~256 ns)."""
-    m = ClockModel(offset_ns=2_500_000_123.25, drift=0.0, t_ref_sensor_ns=EPOCH)
+    m = ClockModel(offset_ns=2_500_000_123, drift=0.0, t_ref_sensor_ns=EPOCH)
     ts = np.array([EPOCH + 1, EPOCH + 2, EPOCH + 3], dtype=np.int64)
     tm = m.to_master(ts)
     assert np.array_equal(np.diff(tm), [1, 1]), tm
@@ -88,6 +92,9 @@ def test_fit_recovers_offset_and_drift_under_asymmetric_jitter(offset_s: float, 
     # jitter: per-exchange offset noise is of the order of the jitter means
     assert 50_000 < model.jitter_ns < 2_000_000, model.jitter_ns
     assert model.delay_min_ns >= 150_000 - 1
+    for name in ("offset_ns", "t_ref_sensor_ns", "residual_rms_ns", "jitter_ns", "delay_min_ns", "delay_median_ns"):
+        assert type(getattr(model, name)) is int, (name, getattr(model, name))
+    assert type(model.offset_at(int(t_sensor[0]))) is int
 
 
 def test_sparse_exchanges_of_a_short_take_stay_within_the_bar():
@@ -145,8 +152,14 @@ def test_fit_is_robust_to_outliers():
 
 
 def test_clock_model_dict_round_trip_and_validation():
-    m = ClockModel(1.5e9, 12e-6, EPOCH, n_used=3, n_total=9, jitter_ns=10.0)
-    assert ClockModel.from_dict(m.to_dict()) == m
+    m = ClockModel(1_500_000_000, 12e-6, EPOCH, n_used=3, n_total=9, jitter_ns=10)
+    d = m.to_dict()
+    assert type(d["offset_ns"]) is int and type(d["jitter_ns"]) is int and type(d["delay_min_ns"]) is int, d
+    assert ClockModel.from_dict(json.loads(json.dumps(d))) == m
+    with pytest.raises(ValueError, match="offset_ns"):
+        ClockModel(float("nan"), 0.0, 0)
+    with pytest.raises(ValueError, match="jitter_ns"):
+        ClockModel(0, 0.0, 0, jitter_ns=True)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="unknown fields"):
         ClockModel.from_dict(m.to_dict() | {"bogus": 1})
     with pytest.raises(ValueError, match="drift"):
@@ -155,3 +168,54 @@ def test_clock_model_dict_round_trip_and_validation():
         ClockFitOptions(window_s=0)
     ident = ClockModel.identity()
     assert ident.to_master(EPOCH) == EPOCH
+
+
+def test_a_clock_model_written_with_float_ns_still_loads():
+    """Recordings written before clock models were int ns hold float ns (e.g. a half-ns offset): they load,
+    rounded to the nanosecond, and map times as before to within 1 ns."""
+    old = {
+        "offset_ns": 2_500_000_123.25,
+        "drift": 12e-6,
+        "t_ref_sensor_ns": EPOCH,
+        "n_used": 40,
+        "n_total": 50,
+        "residual_rms_ns": 1234.5,
+        "jitter_ns": 98765.4,
+        "delay_min_ns": 150000.0,
+        "delay_median_ns": 210000.5,
+        "span_s": 9.5,
+        "drift_fitted": True,
+    }
+    m = ClockModel.from_dict(json.loads(json.dumps(old)))
+    assert (m.offset_ns, m.jitter_ns, m.residual_rms_ns, m.delay_min_ns, m.delay_median_ns) == (
+        2_500_000_123,
+        98_765,
+        1_234,
+        150_000,
+        210_000,
+    )
+    assert all(type(m.to_dict()[k]) is int for k in ("offset_ns", "jitter_ns", "delay_median_ns"))
+    u = 7_000_000_000  # ns after the reference; the old float mapping, relative to EPOCH (float64 keeps its ns)
+    old_master = u - (old["offset_ns"] + old["drift"] * u)
+    assert abs((m.to_master(EPOCH + u) - EPOCH) - old_master) <= 1
+
+
+class _FloatNsModel(ClockModel):
+    """A clock model as older writers stored it: its ns fields as float JSON numbers."""
+
+    def to_dict(self) -> dict[str, Any]:
+        d = super().to_dict()
+        return d | {k: float(d[k]) + 0.25 for k in ("offset_ns", "jitter_ns", "delay_min_ns", "residual_rms_ns")}
+
+
+def test_a_recording_holding_a_float_ns_clock_model_still_reads(tmp_path):
+    from kinemesh_core.recording import RecordingWriter, read_clock_models
+    from tests._recording_fixtures import make_frame
+
+    path = tmp_path / "old.mcap"
+    with RecordingWriter(path, sensor_id="k1", capture="take-001") as w:
+        w.write_frame(make_frame("k1", "take-001", 0, EPOCH, np.random.default_rng(0)))
+        w.write_clock_model(_FloatNsModel(1_000_000_000, 3e-6, EPOCH, jitter_ns=4_000, delay_min_ns=150_000))
+    (m,) = read_clock_models(path)
+    assert type(m) is ClockModel and type(m.offset_ns) is int and type(m.jitter_ns) is int, m
+    assert (m.offset_ns, m.jitter_ns, m.delay_min_ns) == (1_000_000_000, 4_000, 150_000), m

@@ -31,7 +31,8 @@ from app.protocol import (
     SyncPacket,
     decode_preview,
 )
-from kinemesh_core.recording import check_recording, iter_frames
+from kinemesh_core.clock import ClockModel
+from kinemesh_core.recording import check_recording, iter_frames, read_clock_models
 from tests._daemon_fixtures import HEADERS, ROOT, TOKEN
 
 
@@ -114,7 +115,7 @@ def test_status_contract_and_health_without_token(daemon: RunningDaemon) -> None
 
 def test_every_endpoint_but_health_needs_the_token(daemon: RunningDaemon) -> None:
     record(daemon, "take-001", 0.3)
-    bad = [{}, {"Authorization": "Bearer nope", "X-Kinemesh-Protocol": "1"}, {"Authorization": TOKEN}]
+    bad = [{}, {"Authorization": "Bearer nope", "X-Kinemesh-Protocol": str(PROTOCOL_VERSION)}, {"Authorization": TOKEN}]
     calls = [
         ("GET", "/status", None),
         ("POST", "/configure", {"fps": 15}),
@@ -148,7 +149,7 @@ def test_bad_protocol_version_is_refused_with_a_clear_message(daemon: RunningDae
     r = httpx.get(url(daemon, "/status"), headers={**HEADERS, "X-Kinemesh-Protocol": "99"})
     assert r.status_code == 409
     msg = r.json()["detail"]
-    assert "protocol version mismatch" in msg and "v1" in msg and "v99" in msg, msg
+    assert "protocol version mismatch" in msg and f"v{PROTOCOL_VERSION}" in msg and "v99" in msg, msg
     r = httpx.get(url(daemon, "/status"), headers={"Authorization": f"Bearer {TOKEN}"})
     assert r.status_code == 409, "a request without a protocol version must be refused"
     # UDP: a SYNC of another version gets a REJECT naming the daemon's version.
@@ -234,6 +235,63 @@ def test_recording_range_download_and_listing(daemon: RunningDaemon) -> None:
     assert r.status_code == 416
     report = check_recording(daemon.daemon.config.data_dir / "captures" / "take-002" / "cam0.mcap")
     assert report.ok and report.n_frames == f["frames_written"] and report.dropped_frames == 0, report.problems
+
+
+def test_clock_fields_are_int_ns_on_the_wire_and_in_the_recording(daemon: RunningDaemon) -> None:
+    """The start request carries no clock estimate (v2); the master's model sent at stop lands in the recording
+    with its offset, jitter and delays as int ns."""
+    r = httpx.post(
+        url(daemon, "/captures/start"),
+        headers=HEADERS,
+        json={"capture": "take-ns", "t_master_ns": time.time_ns(), "clock_offset_ns": 1_500_000_000},
+    )
+    assert r.status_code == 422 and "clock_offset_ns" in r.text, r.text
+    r = httpx.post(url(daemon, "/captures/start"), headers=HEADERS, json={"capture": "take-ns", "t_master_ns": 1})
+    assert r.status_code == 200, r.text
+    assert type(r.json()["start_at_sensor_ns"]) is int and type(r.json()["t_sensor_received_ns"]) is int
+    wait_frames(daemon, 3)
+    sent = ClockModel(1_500_000_123, 20e-6, time.time_ns(), n_used=30, n_total=40, jitter_ns=81_234, delay_min_ns=9)
+    r = httpx.post(
+        url(daemon, "/captures/stop"),
+        headers=HEADERS,
+        json={"capture": "take-ns", "t_master_ns": time.time_ns(), "clock_model": sent.to_dict()},
+        timeout=20,
+    )
+    assert r.status_code == 200, r.text
+    f = r.json()["file"]
+    assert all(type(f[k]) is int for k in ("first_t_sensor_ns", "last_t_sensor_ns", "t_master_stop_ns")), f
+    (stored,) = read_clock_models(daemon.daemon.config.data_dir / "captures" / "take-ns" / "cam0.mcap")
+    assert stored == sent and type(stored.offset_ns) is int and stored.offset_ns == 1_500_000_123
+    meta = json.loads((daemon.daemon.config.data_dir / "captures" / "take-ns" / "cam0.json").read_text())
+    assert "clock_offset_ns" not in meta and type(meta["start_at_sensor_ns"]) is int, meta
+
+
+def test_capture_metadata_written_by_an_older_daemon_still_lists(daemon: RunningDaemon) -> None:
+    """Older daemons stored the master's offset estimate (``clock_offset_ns``, ``clock_drift_ppm``) in each
+    capture's metadata file; those captures still list and download."""
+    d = daemon.daemon.config.data_dir / "captures" / "old-take"
+    d.mkdir(parents=True)
+    (d / "cam0.mcap").write_bytes(b"not really mcap")
+    old = {
+        "capture": "old-take",
+        "sensor_id": "cam0",
+        "state": "complete",
+        "frames_written": 12,
+        "sha256": "ab" * 32,
+        "size_bytes": 15,
+        "t_master_start_ns": 1_765_000_000_000_000_000,
+        "start_at_sensor_ns": 1_765_000_001_500_000_000,
+        "t_sensor_received_ns": 1_765_000_001_400_000_000,
+        "clock_offset_ns": 1_500_000_000,
+        "clock_drift_ppm": 12.5,
+        "extra": {},
+    }
+    (d / "cam0.json").write_text(json.dumps(old))
+    lst = httpx.get(url(daemon, "/captures"), headers=HEADERS).json()["captures"]
+    (entry,) = [c for c in lst if c["capture"] == "old-take"]
+    assert entry["frames_written"] == 12 and entry["t_master_start_ns"] == old["t_master_start_ns"], entry
+    r = httpx.get(url(daemon, "/captures/old-take/file"), headers=HEADERS)
+    assert r.status_code == 200 and r.content == b"not really mcap"
 
 
 def test_parse_range() -> None:

@@ -30,7 +30,7 @@ from app.master import (
     download_capture,
 )
 from app.master.capture import CaptureOutcome
-from app.protocol import CaptureFile
+from app.protocol import PROTOCOL_VERSION, CaptureFile
 from kinemesh_core.recording import check_recording, iter_frames, open_session
 from tests._daemon_fixtures import TOKEN, CuttableProxy, DaemonProcess, SilentServer, daemon_process, running
 
@@ -125,10 +125,11 @@ def test_clock_sync_with_offset_drift_and_asymmetric_jitter(tmp_path: Path) -> N
         c = truth[str(entry["sensor_id"])]
         clock = entry["clock"]
         assert isinstance(clock, dict)
-        assert abs(clock["offset_ms"] - c.offset_ns / 1e6) < 5.0, clock  # offset at "now" includes drift·t
+        assert isinstance(clock["offset_ns"], int) and isinstance(clock["jitter_ns"], int), clock
+        assert abs(clock["offset_ns"] - c.offset_ns) < 5_000_000, clock  # offset at "now" includes drift·t
         assert abs(clock["drift_ppm"] - c.drift_ppm) < 40.0, f"drift {clock['drift_ppm']:.1f} vs {c.drift_ppm}"
         assert clock["quality"] in ("good", "fair"), clock
-        assert clock["jitter_ms"] > 0.05, "the injected jitter must be visible"
+        assert clock["jitter_ns"] > 50_000, "the injected jitter must be visible"
     assert {s["sensor_id"] for s in api["sensors"]} == set(truth)  # type: ignore[index]
     # The pipeline's own fit, from the exchanges recorded inside each take file.
     session = open_session(tmp_path / "session")
@@ -243,7 +244,7 @@ def test_daemon_killed_mid_recording_is_restarted_and_the_take_assembled(tmp_pat
 
 def test_link_dropped_during_transfer_resumes_and_verifies(inproc: RunningDaemon, tmp_path: Path) -> None:
     base = f"http://127.0.0.1:{inproc.port}/api/v1"
-    h = {"Authorization": f"Bearer {TOKEN}", "X-Kinemesh-Protocol": "1"}
+    h = {"Authorization": f"Bearer {TOKEN}", "X-Kinemesh-Protocol": str(PROTOCOL_VERSION)}
     httpx.post(base + "/captures/start", headers=h, json={"capture": "t1", "t_master_ns": 1})
     time.sleep(1.5)
     info = CaptureFile.model_validate(
@@ -299,9 +300,11 @@ def test_daemon_that_never_answers(inproc: RunningDaemon, tmp_path: Path) -> Non
     assert start.failed == ("mute",), start  # type: ignore[attr-defined]
     assert took < 2.0, f"starting with a mute daemon took {took:.1f} s"
     assert entry["clock"]["quality"] == "none" and entry["clock"]["lost"] > 0, entry  # type: ignore[index]
+    assert entry["clock"]["offset_ns"] is None, "no estimate: no number rather than a made-up 0"  # type: ignore[index]
 
 
 def test_wrong_token_and_bad_protocol_version(inproc: RunningDaemon) -> None:
+    OTHER = PROTOCOL_VERSION + 1
     rig_bad_token = RigConfig(sensors=(endpoint("cam0", inproc.port, inproc.udp_port, token="wrong"),))
     rig = RigConfig(sensors=(endpoint("cam0", inproc.port, inproc.udp_port),))
 
@@ -310,7 +313,7 @@ def test_wrong_token_and_bad_protocol_version(inproc: RunningDaemon) -> None:
             await asyncio.sleep(0.6)
             tok_state, tok_msg = m.links["cam0"].state, m.links["cam0"].message
             refused = await CaptureController(m).start("t-token")
-        async with SensorManager(rig, poll_interval_s=0.2, clock_sync=False, version=2) as m:
+        async with SensorManager(rig, poll_interval_s=0.2, clock_sync=False, version=OTHER) as m:
             await asyncio.sleep(0.6)
             ver_state, ver_msg = m.links["cam0"].state, m.links["cam0"].message
         return tok_state, tok_msg, ver_state, ver_msg, refused
@@ -319,11 +322,11 @@ def test_wrong_token_and_bad_protocol_version(inproc: RunningDaemon) -> None:
     assert tok_state == "unauthorized" and "token" in tok_msg, (tok_state, tok_msg)
     assert refused.failed == ("cam0",), refused  # type: ignore[attr-defined]
     assert inproc.daemon.status().capture is None
-    assert ver_state == "incompatible" and "protocol version mismatch" in ver_msg and "v2" in ver_msg, ver_msg
+    assert ver_state == "incompatible" and "protocol version mismatch" in ver_msg and f"v{OTHER}" in ver_msg, ver_msg
     # The UDP side refuses too, with a message rather than silence.
     est = ClockSyncEstimator()
     got: list[str] = []
-    sc = SyncClient("127.0.0.1", inproc.udp_port, est, interval_s=0.02, version=2, on_incompatible=got.append)
+    sc = SyncClient("127.0.0.1", inproc.udp_port, est, interval_s=0.02, version=OTHER, on_incompatible=got.append)
     sc.start()
     end = time.monotonic() + 3
     while not got and time.monotonic() < end:
@@ -350,7 +353,33 @@ def test_master_app_health_and_sensors(inproc: RunningDaemon) -> None:
         assert entry["state"] == "online", entry
         clock = entry["clock"]
         assert isinstance(clock, dict)
-        assert abs(clock["offset_ms"] + 2000.0) < 1.0, clock  # the in-process daemon runs 2 s behind
+        assert isinstance(clock["offset_ns"], int), clock  # int ns in the JSON, not a float
+        assert abs(clock["offset_ns"] + 2_000_000_000) < 1_000_000, clock  # the in-process daemon runs 2 s behind
+        for key in ("jitter_ns", "delay_min_ns", "delay_median_ns"):
+            assert isinstance(clock[key], int) and clock[key] >= 0, (key, clock)
+        assert not any(k.endswith("_ms") for k in clock), clock
         daemon = entry["daemon"]
         assert isinstance(daemon, dict) and daemon["fps"] > 10 and daemon["backend"] == "sim", daemon
         assert c.get("/api/v1/health").json()["sensors_online"] == 1
+
+
+def test_sync_estimate_is_int_ns_and_null_before_a_fit() -> None:
+    """The estimator's view of a daemon: offset (at now), jitter and delays as int ns, drift in ppm."""
+    from kinemesh_core.clock import ClockModel
+    from tests._recording_fixtures import synthetic_exchanges
+
+    est = ClockSyncEstimator()
+    empty = est.estimate().to_dict()
+    assert empty["quality"] == "none" and empty["offset_ns"] is None and empty["jitter_ns"] is None, empty
+    now = time.time_ns()
+    truth = ClockModel(offset_ns=3_200_000_000, drift=50e-6, t_ref_sensor_ns=now)
+    for ex in synthetic_exchanges(truth, now - 30 * 10**9, 30.0, 20.0, np.random.default_rng(11)):
+        est.add(ex)
+    e = est.estimate()
+    d = e.to_dict()
+    for key in ("offset_ns", "jitter_ns", "delay_min_ns", "delay_median_ns"):
+        assert type(getattr(e, key)) is int and type(d[key]) is int, (key, d)
+    # offset now = truth's offset moved along its drift since t_ref (~0 s ago): within the 0.5 ms bar
+    assert abs(e.offset_ns - truth.offset_at(truth.to_sensor(time.time_ns()))) < 500_000, d
+    assert abs(e.drift_ppm - 50.0) < 10.0 and d["quality"] in ("good", "fair"), d
+    assert 150_000 - 1 <= e.delay_min_ns <= e.delay_median_ns, d

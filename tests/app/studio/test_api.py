@@ -130,3 +130,66 @@ def test_bad_inputs_get_clear_4xx(client: TestClient) -> None:
     r = client.post("/api/v1/athletes", content=b"x" * (2 << 20), headers={**csrf, "Content-Type": "application/json"})
     assert r.status_code == 413
     assert client.get("/api/v1/health").json()["ok"] is True
+
+
+def test_sensors_api_gives_clock_quantities_as_int_ns(tmp_path: Path) -> None:
+    """``GET /api/v1/sensors``: the clock offset, jitter and delays of a sensor are int ns (``*_ns``), drift ppm."""
+    import time
+
+    import numpy as np
+
+    from app.master.rig import DaemonEndpoint, RigConfig
+    from kinemesh_core.clock import ClockModel
+    from tests._daemon_fixtures import free_port
+    from tests._recording_fixtures import synthetic_exchanges
+
+    port = free_port()  # nothing listens there: the sensor is offline, its clock estimate is what we feed it
+    rig = RigConfig(sensors=(DaemonEndpoint(sensor_id="k1", port=port, token="t"),))
+    settings = StudioSettings(data_dir=tmp_path / "data", port=0, viewer_port=0, rig=rig)
+    app = create_app(settings, setup_token=SETUP, preview_relay=False)
+    now = time.time_ns()
+    truth = ClockModel(offset_ns=-2_345_678_901, drift=0.0, t_ref_sensor_ns=now)
+    with TestClient(app) as c:
+        h = _admin(c)
+        est = app.state.sensor_manager.links["k1"].estimator
+        for ex in synthetic_exchanges(truth, now - 20 * 10**9, 20.0, 20.0, np.random.default_rng(3)):
+            est.add(ex)
+        (entry,) = c.get("/api/v1/sensors", headers=h).json()["sensors"]
+    clock = entry["clock"]
+    for key in ("offset_ns", "jitter_ns", "delay_min_ns", "delay_median_ns"):
+        assert type(clock[key]) is int, (key, clock)
+    assert not any(k.endswith(("_ms", "_us")) for k in clock), clock
+    assert abs(clock["offset_ns"] - truth.offset_ns) < 500_000, clock  # the bar of the clock sync: 0.5 ms
+    assert 140_000 <= clock["delay_min_ns"] <= clock["delay_median_ns"] < 5_000_000, clock  # base delay 150 µs
+    assert 10_000 < clock["jitter_ns"] < 2_000_000 and isinstance(clock["drift_ppm"], float), clock
+
+
+def _console_js() -> str:
+    from tests._paths import ROOT
+
+    for p in (ROOT / "app" / "static" / "app.js", ROOT / "static" / "app.js"):
+        if p.exists():
+            return p.read_text()
+    raise AssertionError("the console's app.js is in neither app/static/ nor static/")
+
+
+def test_console_shows_the_ns_clock_fields_in_ms_and_us() -> None:
+    """The console's own conversion functions (run with node): int ns from the API → ms and µs on the screen."""
+    import json
+    import re
+    import shutil
+    import subprocess
+
+    node = shutil.which("node")
+    if node is None:
+        pytest.skip("node is not installed")
+    src = _console_js()
+    funcs = [m.group(0) for m in re.finditer(r"^function (fmt|nsToMs|nsToUs|clockText)\(.*$", src, re.MULTILINE)]
+    assert len(funcs) == 4, funcs
+    clock = {"offset_ns": -2_345_678_901, "jitter_ns": 81_234, "drift_ppm": 12.345}
+    script = "\n".join(funcs) + f"\nconsole.log(JSON.stringify([clockText({json.dumps(clock)}), clockText({{}})]));"
+    out = subprocess.run([node, "-e", script], capture_output=True, text=True, timeout=30, check=True).stdout
+    shown, missing = json.loads(out)
+    assert shown == {"offset": "-2345.679 ms", "jitterDrift": "81 µs / 12.35 ppm"}, shown
+    assert missing == {"offset": "–", "jitterDrift": "– / –"}, missing  # no estimate yet: dashes, not "0 ms"
+    assert "offset_ms" not in src and "jitter_ms" not in src, "the API no longer sends ms fields"
