@@ -44,7 +44,7 @@ from kinemesh_core.fitting import (
     FitResult,
     JointLimits,
     PreparedObservation,
-    _kdtree,
+    build_kdtree,
     clothing_offsets,
     coverage,
     default_joint_limits,
@@ -389,7 +389,7 @@ class Tracker:
         t = int(obs.t_master_ns)
         state = res.state
         verts = forward(self.model, state.betas, state.pose, state.transl, compute_normals=False).vertices
-        d, _ = _kdtree(verts).query(obs.points_world, k=1)  # type: ignore[attr-defined]
+        d, _ = build_kdtree(verts).query(obs.points_world, k=1)  # type: ignore[attr-defined]
         far = obs.points_world[np.asarray(d) > o.coverage_threshold_m]
         if far.shape[0] < 10 or not self._limbs:
             return None
@@ -406,7 +406,7 @@ class Tracker:
         # Each unexplained point votes for the limb whose surface in the oldest seed posture is nearest (within
         # 0.2 m).
         seed_v = forward(self.model, seeds[-1].betas, seeds[-1].pose, seeds[-1].transl, compute_normals=False).vertices
-        dist = np.stack([_kdtree(seed_v[mask]).query(far, k=1)[0] for _, _, mask in self._limbs])  # type: ignore[attr-defined]
+        dist = np.stack([build_kdtree(seed_v[mask]).query(far, k=1)[0] for _, _, mask in self._limbs])  # type: ignore[attr-defined]
         vote = np.where(dist.min(axis=0) < 0.2, np.argmin(dist, axis=0), -1)
         best: tuple[FitResult, float, str] | None = None
         best_u = unexpl * o.limb_accept_ratio
@@ -537,7 +537,7 @@ def _moved_pelvis(vertices: Array, pelvis: Array, points: Array, iterations: int
     near = points[np.linalg.norm(points[:, :2] - target[:2], axis=1) < 1.0]
     if near.shape[0] < 50:
         return target
-    tree = _kdtree(vertices)
+    tree = build_kdtree(vertices)
     shift = np.zeros(3)
     for _ in range(iterations):  # translation-only ICP: nearest vertices are not the moved ones at first
         _, idx = tree.query(near - shift, k=1)  # type: ignore[attr-defined]

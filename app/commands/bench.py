@@ -17,11 +17,11 @@ import numpy as np
 # Stages reported from the profile: (label, module file suffix, function name).
 _STAGES = (
     ("forward_kinematics_skinning", "_lbs.py", "forward"),
-    ("visibility", "fitting/_fit.py", "visible_vertices"),
-    ("association_kdtree", "fitting/_fit.py", "_associate"),
-    ("jacobian", "fitting/_fit.py", "fast_point_to_plane_jacobian"),
-    ("normal_equations", "fitting/_fit.py", "_normal_equations"),
-    ("kdtree_build", "fitting/_fit.py", "prepare_observations"),
+    ("visibility", "fitting/_correspondences.py", "visible_vertices"),
+    ("association_kdtree", "fitting/_correspondences.py", "associate"),
+    ("jacobian", "fitting/_solver.py", "fast_point_to_plane_jacobian"),
+    ("normal_equations", "fitting/_solver.py", "normal_equations"),
+    ("kdtree_build", "fitting/_correspondences.py", "prepare_observations"),
     ("deformation_update", "tracking.py", "_update_deformation"),
     ("crop", "tracking.py", "_crop"),
 )

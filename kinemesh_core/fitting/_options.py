@@ -1,0 +1,87 @@
+"""The options of a fit (:class:`FitOptions`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """Options of :func:`fit`. Distances in metres, angles in radians.
+
+    The schedules are indexed by ICP iteration (the last value repeats). ``visibility_iterations``: ICP iterations
+    that recompute the visible set; later ones reuse the last (the pose changes by millimetres by then). ``sigma_*`` are the standard deviations
+    that weigh each term against the data term (``sigma_data``); ``None`` switches a prior off.
+
+    ``two_sided`` adds data→model pairs to the data term: up to ``data_to_model_points`` measured points per
+    observation, each paired with its nearest visible model vertex (point-to-plane on that vertex's normal). The
+    one-sided model→data term lets a body shrink or fold its arms onto the torso (every model vertex still finds a
+    point); measured points that the model leaves unexplained pull it back. Used for the initialization's shape fit.
+
+    ``sigma_posture`` (radians) pulls the local rotations of ``posture_joints`` (by name; the model's missing ones
+    are skipped) toward the rest pose, ``‖log R_k‖² / σ_p²``. The torso's surface barely tells a tilted pelvis
+    with a bent lumbar spine from an upright pelvis with a straight one, least of all while the shape is free
+    and the body is clothed. Off by default: measured in ``docs/tracking.md`` ("Joint angles and clothing").
+
+    ``fit_clothing`` estimates a clothing layer with the pose (and shape): one outward thickness ``c_k`` per body
+    part, spread over the surface by the skinning weights, ``d_i = Σ_k W_ik c_k`` along the vertex normals
+    (:func:`clothing_offsets`). Its prior ``‖c‖² / σ_c²`` (``sigma_clothing_m``) and the box
+    ``[0, max_clothing_m]`` keep it a garment; without it the shape and the posture absorb the clothes.
+    """
+
+    max_iterations: int = 8
+    tukey_schedule: tuple[float, ...] = (0.08, 0.05, 0.035, 0.025)
+    prune_schedule: tuple[float, ...] = (0.15, 0.10, 0.07, 0.05)
+    normal_agreement: float = 0.3
+    sigma_data: float = 0.01
+    sigma_translation: float | None = 0.05
+    sigma_rotation: float | None = 0.35
+    sigma_shape: float = 1.5
+    sigma_limits: float = 0.01
+    fit_shape: bool = False
+    n_shape: int = 10
+    max_step_rad: float = 0.4
+    max_step_m: float = 0.15
+    damping: float = 1e-6
+    converge_step: float = 5e-4
+    min_correspondences: int = 40
+    occlusion_cell_rad: float = 0.012
+    occlusion_depth_tol_m: float = 0.05
+    min_view_cos: float = 0.3
+    visibility_iterations: int = 1000
+    two_sided: bool = False
+    data_to_model_points: int = 1500
+    sigma_posture: float | None = None
+    posture_joints: tuple[str, ...] = ("spine1", "spine2", "spine3", "neck")
+    fit_clothing: bool = False
+    sigma_clothing_m: float = 0.02
+    max_clothing_m: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.max_iterations < 1:
+            raise ValueError(f"max_iterations must be >= 1, got {self.max_iterations}")
+        if not self.tukey_schedule or not self.prune_schedule:
+            raise ValueError("tukey_schedule and prune_schedule need at least one value")
+        if min(self.tukey_schedule) <= 0 or min(self.prune_schedule) <= 0:
+            raise ValueError("schedule values must be positive")
+        if self.sigma_data <= 0 or self.sigma_shape <= 0 or self.sigma_limits <= 0:
+            raise ValueError("sigma_data, sigma_shape and sigma_limits must be positive")
+        if self.sigma_posture is not None and self.sigma_posture <= 0:
+            raise ValueError(f"sigma_posture must be positive or None, got {self.sigma_posture}")
+        if not self.sigma_clothing_m > 0 or not self.max_clothing_m > 0:
+            raise ValueError(
+                f"sigma_clothing_m and max_clothing_m must be positive, got {self.sigma_clothing_m}, "
+                f"{self.max_clothing_m}"
+            )
+
+    def tukey_c(self, it: int) -> float:
+        return self.tukey_schedule[min(it, len(self.tukey_schedule) - 1)]
+
+    def prune(self, it: int) -> float:
+        return self.prune_schedule[min(it, len(self.prune_schedule) - 1)]
