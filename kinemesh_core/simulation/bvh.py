@@ -40,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinemesh_core.body_model import BodyModel
-from kinemesh_core.simulation.motion import DEFAULT_POSITION, Motion, _rig
+from kinemesh_core.simulation.motion import DEFAULT_POSITION, Motion, rig_for
 from kinemesh_core.transforms import (
     matrix_to_quat_wxyz,
     matrix_to_rotvec,
@@ -432,7 +432,7 @@ class BvhMotion:
 
     def frames(self, model: BodyModel, betas: Any = None) -> tuple[FloatArray, FloatArray]:
         """Retargeted poses (F, J, 3) and translations (F, 3) at the BVH's own frames."""
-        rig = _rig(model, betas)
+        rig = rig_for(model, betas)
         sk = self.skeleton
         unknown = sorted(k for k in self.joint_map if k not in rig.idx)
         if unknown:
@@ -500,7 +500,7 @@ class BvhMotion:
     def sample(self, model: BodyModel, betas: Any, t_s: Any) -> tuple[FloatArray, FloatArray]:
         """Poses (T, J, 3) and translations (T, 3) at times ``t_s`` after ``start_s``, by SLERP
         (the retargeted frames are cached per model and betas)."""
-        b = _rig(model, betas).betas
+        b = rig_for(model, betas).betas
         key = (id(model), b.tobytes())
         if key not in self._frames:
             self._frames.clear()

@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from kinemesh_core.body_model import BodyModel, global_transforms, rest_joints, shaped_vertices
-from kinemesh_core.simulation.motion import Motion, _rig
+from kinemesh_core.simulation.motion import Motion, rig_for
 from kinemesh_core.transforms import rotvec_to_matrix
 
 __all__ = [
@@ -156,7 +156,7 @@ def mhad_marker_set(
     markers on clothes). Raises ``ValueError`` when a marker's ray hits no face of its body part."""
     if not 0.0 <= marker_radius_m <= 0.05:
         raise ValueError(f"marker_radius_m must be in [0, 0.05] m, got {marker_radius_m}")
-    rig = _rig(model, betas)
+    rig = rig_for(model, betas)
     J = rig.joints_rest
     ix = rig.idx
     M = rig.M
@@ -307,7 +307,7 @@ def marker_positions(
     tr = np.asarray(transl, dtype=np.float64)
     if P.ndim != 3 or P.shape[1:] != (model.n_joints, 3) or tr.shape != (P.shape[0], 3):
         raise ValueError(f"poses must be (T, {model.n_joints}, 3) and transl (T, 3), got {P.shape}, {tr.shape}")
-    rig = _rig(model, betas)
+    rig = rig_for(model, betas)
     faces = np.asarray(model.faces, dtype=np.int64)
     # Faces touching any marker-face vertex: their normals make up those vertices' normals.
     need_v = np.unique(tri)

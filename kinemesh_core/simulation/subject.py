@@ -28,7 +28,7 @@ import scipy.sparse
 from numpy.typing import ArrayLike, NDArray
 
 from kinemesh_core.body_model import BodyModel, shaped_vertices
-from kinemesh_core.simulation.motion import _rig, smootherstep
+from kinemesh_core.simulation.motion import rig_for, smootherstep
 
 __all__ = [
     "GARMENTS",
@@ -238,7 +238,7 @@ def _bone_param(v: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
 
 def _regions(model: BodyModel, betas: FloatArray, verts: FloatArray) -> dict[str, FloatArray]:
     """Raw (unsmoothed) region masks in [0, 1] per garment kind, from weights and bone gates."""
-    rig = _rig(model, betas)
+    rig = rig_for(model, betas)
     W = model.weights
     ix = rig.idx
     J = rig.joints_rest
@@ -325,7 +325,7 @@ def _offsets(
     masks: dict[str, FloatArray] | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     verts = shaped_vertices(model, betas)
-    up = _rig(model, betas).M[:, 1]
+    up = rig_for(model, betas).M[:, 1]
     if masks is None:
         masks = _masks(model, betas, verts)
     rng = np.random.default_rng(seed)
@@ -364,7 +364,7 @@ def clothing_offsets(model: BodyModel, betas: ArrayLike | None, spec: ClothingSp
     """
     if not isinstance(spec, ClothingSpec):
         raise ValueError(f"spec must be a ClothingSpec, got {type(spec).__name__}")
-    b = _rig(model, betas).betas
+    b = rig_for(model, betas).betas
     if spec.is_bare:
         return np.zeros(model.n_vertices)
     return _offsets(model, b, spec, seed, 0.0)[0]
@@ -391,7 +391,7 @@ def clothing_offsets_over_time(
         raise ValueError(f"t_s must be (T,), got {t.shape}")
     if not 0.0 <= sway_fraction <= 1.0:
         raise ValueError(f"sway_fraction must be in [0, 1], got {sway_fraction}")
-    b = _rig(model, betas).betas
+    b = rig_for(model, betas).betas
     if spec.is_bare:
         return np.zeros((t.shape[0], model.n_vertices))
     out = np.empty((t.shape[0], model.n_vertices))

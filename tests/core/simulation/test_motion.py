@@ -16,7 +16,7 @@ from kinemesh_core.simulation.motion import (
     make_motion,
     smootherstep,
 )
-from kinemesh_core.simulation.motion import _rig as motion_rig
+from kinemesh_core.simulation.motion import rig_for as motion_rig
 from kinemesh_core.transforms import quat_distance, rotvec_to_matrix, rotvec_to_quat_wxyz
 
 RATE = 480.0
