@@ -69,68 +69,16 @@ __all__ = [
 ]
 
 
-def _rough_fit() -> FitOptions:
-    return FitOptions(
-        max_iterations=10,
-        tukey_schedule=(0.15, 0.10, 0.07, 0.05, 0.035),
-        prune_schedule=(0.30, 0.20, 0.15, 0.10, 0.07),
-        sigma_rotation=1.0,
-        sigma_translation=None,
-    )
-
-
-def _shape_fit() -> FitOptions:
-    return FitOptions(
-        max_iterations=10,
-        tukey_schedule=(0.05, 0.035, 0.025),
-        prune_schedule=(0.10, 0.07, 0.05),
-        fit_shape=True,
-        n_shape=10,
-        sigma_shape=0.5,
-        sigma_rotation=None,
-        sigma_translation=None,
-        two_sided=True,
-    )
-
-
-def _one_sided_shape_fit() -> FitOptions:
-    # The plain model→data shape fit: a second hypothesis (better on some bodies, folds arms on others).
-    return FitOptions(
-        max_iterations=10,
-        tukey_schedule=(0.05, 0.035, 0.025),
-        prune_schedule=(0.10, 0.07, 0.05),
-        fit_shape=True,
-        n_shape=10,
-        sigma_rotation=None,
-        sigma_translation=None,
-    )
-
-
-def _root_shape_fit() -> FitOptions:
-    # Coarse stage: root + shape only (the limbs held in the prescribed pose), wider correspondences.
-    return FitOptions(
-        max_iterations=10,
-        tukey_schedule=(0.10, 0.07, 0.05, 0.035),
-        prune_schedule=(0.20, 0.15, 0.10, 0.07),
-        fit_shape=True,
-        n_shape=10,
-        sigma_shape=0.5,
-        sigma_rotation=None,
-        sigma_translation=None,
-        two_sided=True,
-    )
-
-
 @dataclass(frozen=True)
 class InitOptions:
     """Options of :func:`initialize`."""
 
     n_headings: int = 8
-    rough_fit: FitOptions = field(default_factory=_rough_fit)
-    shape_fit: FitOptions = field(default_factory=_shape_fit)
-    root_shape_fit: FitOptions = field(default_factory=_root_shape_fit)
+    rough_fit: FitOptions = field(default_factory=FitOptions.init_rough)
+    shape_fit: FitOptions = field(default_factory=FitOptions.init_shape)
+    root_shape_fit: FitOptions = field(default_factory=FitOptions.init_root_shape)
     root_shape_rounds: int = 2
-    one_sided_shape_fit: FitOptions | None = field(default_factory=_one_sided_shape_fit)
+    one_sided_shape_fit: FitOptions | None = field(default_factory=FitOptions.init_shape_one_sided)
     shape_rounds: int = 2
     coverage_threshold_m: float = 0.05
     max_unexplained_fraction: float = 0.04
@@ -317,7 +265,7 @@ def locate_body(
     (the clothing layer, :func:`kinemesh_core.fitting.clothing_offsets`). Returns the best fit (None when
     no hypothesis converged) and the (heading, energy) of each hypothesis.
     """
-    opt = options or _rough_fit()
+    opt = options or FitOptions.init_rough()
     lim = limits if limits is not None else default_joint_limits(model)
     pts = np.concatenate([o.points_world for o in observations]) if observations else np.zeros((0, 3))
     if pts.shape[0] == 0:

@@ -60,28 +60,6 @@ Array = NDArray[np.float64]
 __all__ = ["TrackedFrame", "Tracker", "TrackingOptions", "track"]
 
 
-def _tracking_fit_options() -> FitOptions:
-    # sigma_rotation 0.1 rad: at ~120 frames/s a joint turns a few hundredths of a radian between frames; a tight
-    # pull toward the prediction keeps the limbs this sensor does not see from being dragged by wrong matches.
-    return FitOptions(
-        max_iterations=5,
-        tukey_schedule=(0.05, 0.035, 0.025),
-        prune_schedule=(0.10, 0.07, 0.05),
-        sigma_rotation=0.1,
-        visibility_iterations=2,
-    )
-
-
-def _reinit_fit_options() -> FitOptions:
-    return FitOptions(
-        max_iterations=12,
-        tukey_schedule=(0.15, 0.1, 0.07, 0.05, 0.035, 0.025),
-        prune_schedule=(0.3, 0.2, 0.15, 0.1, 0.07, 0.05),
-        sigma_rotation=None,
-        sigma_translation=None,
-    )
-
-
 #: Re-initialization postures: the last good state, the model's rest limbs at its heading, the tracker's anchor.
 REINIT_POSTURES = ("last", "prescribed", "anchor")
 
@@ -98,8 +76,8 @@ LIMBS: dict[str, tuple[str, ...]] = {
 class TrackingOptions:
     """Options of :class:`Tracker` (seconds, metres)."""
 
-    fit: FitOptions = field(default_factory=_tracking_fit_options)
-    reinit_fit: FitOptions = field(default_factory=_reinit_fit_options)
+    fit: FitOptions = field(default_factory=FitOptions.tracking)
+    reinit_fit: FitOptions = field(default_factory=FitOptions.reinit)
     velocity_damping: float = 0.9
     max_prediction_s: float = 0.15
     velocity_baseline_s: float = 0.03

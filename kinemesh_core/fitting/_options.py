@@ -80,6 +80,68 @@ class FitOptions:
                 f"{self.max_clothing_m}"
             )
 
+    # ---- the presets: every fit Kinemesh makes uses one of these (``dataclasses.replace`` to vary one) ----
+    @classmethod
+    def tracking(cls) -> FitOptions:
+        """One depth frame of a take, from the predicted pose. ``sigma_rotation`` 0.1 rad: at ~120 frames/s a
+        joint turns a few hundredths of a radian between frames, and a tight pull toward the prediction keeps
+        the limbs this sensor does not see from being dragged by wrong matches."""
+        return cls(max_iterations=5, tukey_schedule=(0.05, 0.035, 0.025), prune_schedule=(0.10, 0.07, 0.05),
+                   sigma_rotation=0.1, visibility_iterations=2)  # fmt: skip
+
+    @classmethod
+    def reinit(cls) -> FitOptions:
+        """Re-initializing a lost track on every sensor's latest frame: wide correspondences, no temporal prior."""
+        return cls(max_iterations=12, tukey_schedule=(0.15, 0.1, 0.07, 0.05, 0.035, 0.025),
+                   prune_schedule=(0.3, 0.2, 0.15, 0.1, 0.07, 0.05), sigma_rotation=None,
+                   sigma_translation=None)  # fmt: skip
+
+    @classmethod
+    def take_start(cls) -> FitOptions:
+        """Placing the initialized body at a take's start: narrower than the init's rough fit (the shape is
+        known, and 0.3 m correspondences can fold arms onto the torso), a loose pull toward the posture tried."""
+        return cls(max_iterations=10, tukey_schedule=(0.10, 0.07, 0.05, 0.035, 0.025),
+                   prune_schedule=(0.15, 0.12, 0.10, 0.07, 0.05), sigma_rotation=0.5,
+                   sigma_translation=None)  # fmt: skip
+
+    @classmethod
+    def catch_up(cls) -> FitOptions:
+        """A live take start's catch-up pass: a few iterations with correspondences as wide as a take start's
+        first ones, a loose pull toward the previous pass (the body moved since)."""
+        return cls(max_iterations=5, tukey_schedule=(0.10, 0.07, 0.05, 0.035),
+                   prune_schedule=(0.15, 0.10, 0.07, 0.05), sigma_rotation=0.5,
+                   sigma_translation=None)  # fmt: skip
+
+    @classmethod
+    def init_rough(cls) -> FitOptions:
+        """The static initialization's rough pose (a heading hypothesis): wide correspondences, pose only."""
+        return cls(max_iterations=10, tukey_schedule=(0.15, 0.10, 0.07, 0.05, 0.035),
+                   prune_schedule=(0.30, 0.20, 0.15, 0.10, 0.07), sigma_rotation=1.0,
+                   sigma_translation=None)  # fmt: skip
+
+    @classmethod
+    def init_shape(cls) -> FitOptions:
+        """The static initialization's shape + pose fit to every sensor and instant: two-sided (data→model
+        too), the first ten betas, small shapes preferred."""
+        return cls(max_iterations=10, tukey_schedule=(0.05, 0.035, 0.025), prune_schedule=(0.10, 0.07, 0.05),
+                   fit_shape=True, n_shape=10, sigma_shape=0.5, sigma_rotation=None, sigma_translation=None,
+                   two_sided=True)  # fmt: skip
+
+    @classmethod
+    def init_shape_one_sided(cls) -> FitOptions:
+        """The plain model→data shape + pose fit: a second hypothesis (better on some bodies, folds arms on
+        others)."""
+        return cls(max_iterations=10, tukey_schedule=(0.05, 0.035, 0.025), prune_schedule=(0.10, 0.07, 0.05),
+                   fit_shape=True, n_shape=10, sigma_rotation=None, sigma_translation=None)  # fmt: skip
+
+    @classmethod
+    def init_root_shape(cls) -> FitOptions:
+        """The static initialization's coarse stage: root + shape only (the limbs held in the prescribed pose),
+        wider correspondences."""
+        return cls(max_iterations=10, tukey_schedule=(0.10, 0.07, 0.05, 0.035),
+                   prune_schedule=(0.20, 0.15, 0.10, 0.07), fit_shape=True, n_shape=10, sigma_shape=0.5,
+                   sigma_rotation=None, sigma_translation=None, two_sided=True)  # fmt: skip
+
     def tukey_c(self, it: int) -> float:
         return self.tukey_schedule[min(it, len(self.tukey_schedule) - 1)]
 

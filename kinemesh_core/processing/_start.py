@@ -44,36 +44,13 @@ __all__ = ["QUARTER_TURNS", "CatchUp", "TakeStart", "TakeStartOptions", "pose_hy
 QUARTER_TURNS: tuple[float, ...] = tuple(k * np.pi / 2 for k in range(4))
 
 
-def _take_start_fit() -> FitOptions:
-    # Narrower than the init's rough fit: the shape is known, and 0.3 m correspondences can fold arms onto the torso.
-    return FitOptions(
-        max_iterations=10,
-        tukey_schedule=(0.10, 0.07, 0.05, 0.035, 0.025),
-        prune_schedule=(0.15, 0.12, 0.10, 0.07, 0.05),
-        sigma_rotation=0.5,
-        sigma_translation=None,
-    )
-
-
-def _catch_up_fit() -> FitOptions:
-    # A few iterations with correspondences as wide as a take start's first ones, a loose pull toward the
-    # previous pass (the body moved since).
-    return FitOptions(
-        max_iterations=5,
-        tukey_schedule=(0.10, 0.07, 0.05, 0.035),
-        prune_schedule=(0.15, 0.10, 0.07, 0.05),
-        sigma_rotation=0.5,
-        sigma_translation=None,
-    )
-
-
 @dataclass(frozen=True)
 class TakeStartOptions:
     """Options of :class:`TakeStart` (seconds, radians). :meth:`live` gives the live track's."""
 
     heading_offsets: tuple[float, ...] = QUARTER_TURNS
-    fit: FitOptions = field(default_factory=_take_start_fit)
-    catch_up_fit: FitOptions = field(default_factory=_catch_up_fit)
+    fit: FitOptions = field(default_factory=FitOptions.take_start)
+    catch_up_fit: FitOptions = field(default_factory=FitOptions.catch_up)
     catch_up_s: float = 0.15
     catch_up_passes: int = 8
     relocate_s: float = 0.4
