@@ -1,18 +1,23 @@
 """The app-edge choice of body model: the one place that reads ``KINEMESH_BODY_MODEL``.
 
-``kinemesh_core`` never reads the environment; commands call :func:`app_body_model` (or pass
-:func:`body_model_setting` to ``kinemesh_core.body_model.resolve_model``).
+``kinemesh_core`` never reads the environment: every command, the studio and the viewer call
+:func:`app_body_model`, which hands the setting to ``kinemesh_core.body_model.resolve_body_model`` as the
+fallback of ``"auto"``.
 """
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 from typing import Any
 
-from kinemesh_core.body_model import BodyModel, resolve_model
+from kinemesh_core.body_model import BodyModel, ModelId, resolve_body_model, spec_for_model_id
 
-#: Environment variable naming an SMPL-format model file (.pkl or .npz) to use instead of the default model.
+log = logging.getLogger(__name__)
+
+#: Environment variable naming the body model of sessions that record none: ``default``, ``synthetic`` or an
+#: SMPL-format model file (.pkl or .npz).
 BODY_MODEL_ENV = "KINEMESH_BODY_MODEL"
 
 
@@ -22,21 +27,25 @@ def body_model_setting() -> str | None:
     return value or None
 
 
-def app_body_model(path: str | Path | None = None) -> BodyModel:
-    """An explicit ``path`` (e.g. a ``--body-model`` option) wins, then ``KINEMESH_BODY_MODEL``, then the
-    free default model. Raises ``kinemesh_core.body_model.ModelFileError`` with a fix-it message."""
-    return resolve_model(path, setting=body_model_setting())
+def app_body_model(spec: str | Path | None = None, session_dir: str | Path | None = None) -> tuple[BodyModel, str]:
+    """The body model and its concrete spec (what a worker process is handed to load it again).
+
+    An explicit ``spec`` (a ``--model`` option: ``default``, ``synthetic`` or a file) wins; ``None`` or ``"auto"``
+    takes the model the session records (a simulated session's truth), else ``KINEMESH_BODY_MODEL``, else the
+    default model. Raises ``kinemesh_core.body_model.ModelFileError`` with a fix-it message.
+    """
+    return resolve_body_model(spec, session_dir=session_dir, fallback=body_model_setting() or "default")
 
 
-def model_for_result(result: Any, session_dir: str | Path) -> Any:
-    """The body model a processed take was fitted with (``TakeResult.body_model_id``), for exports and the viewer."""
-    from app.commands.process import body_model_for_session, load_body_model
+def model_for_result(result: Any, session_dir: str | Path) -> BodyModel:
+    """The body model a processed take was fitted with (``TakeResult.model_id``), for exports and the viewer.
 
-    mid = str(result.body_model_id)
-    if mid.startswith("synthetic"):
-        return load_body_model("synthetic")
-    if mid.startswith("kinemesh-default") or mid in ("", "default"):
-        return load_body_model("default")
-    if Path(mid).expanduser().is_file():
-        return load_body_model(mid)
-    return body_model_for_session(Path(session_dir), None)[0]
+    A result whose model id carries a version is checked against the model found: a different version is logged
+    (the meshes are then drawn with another model than the one fitted).
+    """
+    mid: ModelId = result.model_id if hasattr(result, "model_id") else ModelId.parse(str(result.body_model_id))
+    spec = spec_for_model_id(mid.name)
+    model, _ = app_body_model(spec, session_dir) if spec is not None else app_body_model(None, session_dir)
+    if mid.version and not mid.same_model(model.identity):
+        log.warning("the take was fitted with %s; drawing it with %s", mid, model.identity)
+    return model

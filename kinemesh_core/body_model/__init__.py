@@ -9,15 +9,18 @@ The math follows DESIGN 4.1/4.2 (SMPL's formulation):
   ``v_i = Σ_k w_ik · G_k · [I | −J_k] · [T_i; 1] + transl``.
 
 ``pose[0]`` is the root's global orientation; mapping the y-up model frame into the z-up world is part
-of it (:data:`Y_UP_TO_Z_UP_ROTVEC`). See ``docs/body_model.md``.
+of it (:data:`Y_UP_TO_Z_UP_ROTVEC`). Which model a session uses is decided in one place,
+:func:`resolve_body_model`; every stored shape carries its model's :class:`ModelId`. See ``docs/body_model.md``.
 """
 
+from ._identity import KnownShape as KnownShape
+from ._identity import ModelId as ModelId
+from ._identity import model_identity as model_identity
 from ._io import DEFAULT_MODEL_PATH as DEFAULT_MODEL_PATH
 from ._io import ModelFileError as ModelFileError
 from ._io import load_default as load_default
 from ._io import load_model as load_model
 from ._io import model_from_arrays as model_from_arrays
-from ._io import resolve_model as resolve_model
 from ._io import save_model as save_model
 from ._io import write_npz_deterministic as write_npz_deterministic
 from ._jacobian import point_to_plane_jacobian as point_to_plane_jacobian
@@ -35,17 +38,26 @@ from ._model import SMPL_PARENTS as SMPL_PARENTS
 from ._model import Y_UP_TO_Z_UP_MATRIX as Y_UP_TO_Z_UP_MATRIX
 from ._model import Y_UP_TO_Z_UP_ROTVEC as Y_UP_TO_Z_UP_ROTVEC
 from ._model import BodyModel as BodyModel
+from ._resolve import KNOWN_SHAPE_FILE as KNOWN_SHAPE_FILE
+from ._resolve import read_known_shape as read_known_shape
+from ._resolve import resolve_body_model as resolve_body_model
+from ._resolve import session_model_id as session_model_id
+from ._resolve import spec_for_model_id as spec_for_model_id
+from ._resolve import write_known_shape as write_known_shape
 from ._synthetic import synthetic_model as synthetic_model
 from ._synthetic import synthetic_smpl_like as synthetic_smpl_like
 
 __all__ = [
     "DEFAULT_MODEL_PATH",
+    "KNOWN_SHAPE_FILE",
     "SMPL_JOINT_NAMES",
     "SMPL_PARENTS",
     "Y_UP_TO_Z_UP_MATRIX",
     "Y_UP_TO_Z_UP_ROTVEC",
     "BodyModel",
+    "KnownShape",
     "ModelFileError",
+    "ModelId",
     "PosedBody",
     "forward",
     "forward_batch",
@@ -53,15 +65,20 @@ __all__ = [
     "load_default",
     "load_model",
     "model_from_arrays",
+    "model_identity",
     "point_to_plane_jacobian",
     "pose_jacobian",
-    "resolve_model",
+    "read_known_shape",
+    "resolve_body_model",
     "rest_joints",
     "save_model",
+    "session_model_id",
     "shape_jacobian",
     "shaped_vertices",
+    "spec_for_model_id",
     "synthetic_model",
     "synthetic_smpl_like",
     "vertex_normals",
+    "write_known_shape",
     "write_npz_deterministic",
 ]

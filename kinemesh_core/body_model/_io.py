@@ -18,7 +18,7 @@ import scipy.sparse
 
 from ._model import SMPL_JOINT_NAMES, BodyModel
 
-__all__ = ["DEFAULT_MODEL_PATH", "ModelFileError", "load_default", "load_model", "resolve_model", "save_model"]
+__all__ = ["DEFAULT_MODEL_PATH", "ModelFileError", "load_default", "load_model", "save_model"]
 
 #: The free default model shipped with the package (derived from anny; see ``data/NOTICE``).
 DEFAULT_MODEL_PATH = Path(__file__).resolve().parent / "data" / "default_model.npz"
@@ -290,15 +290,6 @@ def load_default() -> BodyModel:
             "or regenerate it with scripts/build_body_model.py"
         )
     return load_model(DEFAULT_MODEL_PATH)
-
-
-def resolve_model(path_or_none: str | Path | None = None, *, setting: str | None = None) -> BodyModel:
-    """The model to use: an explicit path first, else ``setting`` (the ``KINEMESH_BODY_MODEL`` value the
-    app edge read, see ``app.body_model``), else the default model. Core never reads the environment."""
-    chosen = path_or_none if path_or_none not in (None, "") else setting
-    if chosen in (None, ""):
-        return load_default()
-    return load_model(Path(str(chosen)).expanduser())
 
 
 # ---------------------------------------------------------------- writing (deterministic bytes)

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import scipy.sparse
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from ._identity import ModelId
 
 from kinemesh_core.transforms import rotvec_to_matrix
 
@@ -209,6 +212,13 @@ class BodyModel:
     @property
     def n_betas(self) -> int:
         return int(self.shapedirs.shape[2])
+
+    @property
+    def identity(self) -> ModelId:
+        """Name and content-hash version of this model (:class:`~kinemesh_core.body_model.ModelId`)."""
+        from ._identity import model_identity
+
+        return model_identity(self)
 
     def betas_from_phenotype(self, phenotype: dict[str, float] | NDArray[np.float64]) -> FloatArray:
         """Betas for anny phenotype values in [0, 1] (e.g. ``{"gender": 0.2, "height": 0.7}``).

@@ -392,16 +392,6 @@ def test_chumpy_expression_and_unsafe_pickles_are_refused(tmp_path: Path) -> Non
         bm.load_model(q)
 
 
-def test_resolve_model_prefers_path_then_setting(tmp_path: Path) -> None:
-    m = bm.synthetic_model()
-    p = tmp_path / "m.npz"
-    bm.save_model(m, p)
-    assert bm.resolve_model(p).n_vertices == m.n_vertices
-    assert bm.resolve_model(None, setting=str(p)).n_vertices == m.n_vertices
-    with pytest.raises(bm.ModelFileError, match="no such model file"):
-        bm.resolve_model(None, setting=str(tmp_path / "nope.npz"))
-
-
 def test_jacobian_out_buffers_are_filled_and_checked() -> None:
     m = bm.synthetic_smpl_like()
     betas, pose, t = _params(m)
@@ -454,10 +444,17 @@ def test_app_edge_reads_kinemesh_body_model(tmp_path: Path, monkeypatch: pytest.
     bm.save_model(bm.synthetic_model(), p)
     monkeypatch.delenv(BODY_MODEL_ENV, raising=False)
     assert body_model_setting() is None
+    assert app_body_model()[1] == "default"
     monkeypatch.setenv(BODY_MODEL_ENV, str(p))
     assert body_model_setting() == str(p)
-    assert app_body_model().n_vertices == 378
-    assert app_body_model(bm.DEFAULT_MODEL_PATH).n_joints == 24, "an explicit path wins over the setting"
+    model, spec = app_body_model()
+    assert model.n_vertices == 378 and spec == str(p)
+    assert app_body_model(bm.DEFAULT_MODEL_PATH)[0].n_joints == 24, "an explicit path wins over the setting"
+    assert app_body_model("synthetic")[1] == "synthetic"
+    session = tmp_path / "sim"
+    (session / "truth").mkdir(parents=True)
+    (session / "truth" / "truth.json").write_text('{"body_model": {"id": "synthetic-smpl-like (seed 0)"}}')
+    assert app_body_model(None, session)[1] == "synthetic", "the session's recorded model wins over the setting"
     monkeypatch.setenv(BODY_MODEL_ENV, str(tmp_path / "missing.pkl"))
     with pytest.raises(bm.ModelFileError, match=r"missing\.pkl: no such model file"):
         app_body_model()
