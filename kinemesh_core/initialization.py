@@ -20,13 +20,14 @@ shape wherever the subject stands when the take begins.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
-from kinemesh_core.body_model import Y_UP_TO_Z_UP_MATRIX, BodyModel, forward, rest_joints
+from kinemesh_core.body_model import Y_UP_TO_Z_UP_MATRIX, BodyModel, KnownShape, ModelId, forward, rest_joints
 from kinemesh_core.camera import CameraIntrinsics
 from kinemesh_core.deformation import (
     DeformationOptions,
@@ -57,6 +58,8 @@ from kinemesh_core.observations import Observation
 from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
 
 Array = NDArray[np.float64]
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "InitOptions",
@@ -130,6 +133,10 @@ class InitOptions:
     shape_fit: FitOptions = field(default_factory=_shape_fit)
     root_shape_fit: FitOptions = field(default_factory=_root_shape_fit)
     root_shape_rounds: int = 2
+    # ... and from a known shape (``initialize(known_shape=...)``): the coarse stage finds the body's proportions
+    # from the mean shape before the limbs are freed; a known shape has them, and one round places the root on them
+    # (none leaves the root where the rough fit of the limbs-held body put it: joints off by a few mm more).
+    known_shape_root_shape_rounds: int = 1
     one_sided_shape_fit: FitOptions | None = field(default_factory=_one_sided_shape_fit)
     shape_rounds: int = 2
     coverage_threshold_m: float = 0.05
@@ -162,6 +169,8 @@ class InitOptions:
     dress_margin_m: float = 0.003
 
     def __post_init__(self) -> None:
+        if self.known_shape_root_shape_rounds < 0:
+            raise ValueError(f"known_shape_root_shape_rounds must be >= 0, got {self.known_shape_root_shape_rounds}")
         if self.n_headings < 1 or self.shape_rounds < 0:
             raise ValueError(
                 f"n_headings must be >= 1 and shape_rounds >= 0, got {self.n_headings}, {self.shape_rounds}"
@@ -191,6 +200,8 @@ class InitResult:
     attempts: tuple[tuple[str, float], ...] = ()  # (hypothesis, mean point→model distance m) per shape+pose fit
     clothing: Array | None = None  # (J,) the clothing layer (metres per body part), see InitOptions
     dress: Array | None = None  # (V,) metres along the normals: the surface every fit of a take wears, see InitOptions
+    model_id: ModelId | None = None  # the model ``state.betas`` belong to
+    shape_seed: str = ""  # "" no known shape given; "known shape" when it seeded the fits; else why it was not used
 
     def __bool__(self) -> bool:
         return self.ok
@@ -357,6 +368,7 @@ def initialize(
     options: InitOptions | None = None,
     limits: JointLimits | None = None,
     candidates: NDArray[np.int64] | None = None,
+    known_shape: KnownShape | None = None,
 ) -> InitResult:
     """Initialize shape, pose and deformations from a static capture.
 
@@ -364,10 +376,24 @@ def initialize(
     ----------
     frames : a few time steps, each a list of observations (one per sensor).
     keypoints_3d : lifted keypoints (:func:`lift_keypoints`) merged over sensors; fixes heading and root.
+    known_shape : the subject's shape from an earlier session (an athlete's profile). When its model id is this
+        model's (:meth:`KnownShape.usable_with`), the rough pose and the shape fits start from its betas instead
+        of the mean shape; otherwise it is ignored, logged, and ``InitResult.shape_seed`` says why. The betas are
+        still fitted: a known shape is a start, not a constraint.
     """
     opt = options or InitOptions()
     lim = limits if limits is not None else default_joint_limits(model)
+    mid = model.identity
     betas0 = np.zeros(model.n_betas)
+    seed_note = ""
+    if known_shape is not None:
+        refusal = known_shape.usable_with(model)
+        if refusal:
+            log.info("initialization: %s", refusal)
+            seed_note = refusal
+        else:
+            betas0 = np.array(known_shape.betas, dtype=np.float64)
+            seed_note = "known shape"
     empty = DeformationState.zeros(model.n_vertices)
     all_obs = [o for f in frames for o in f if o.n_points > 0]
     n_pts = sum(o.n_points for o in all_obs)
@@ -379,6 +405,8 @@ def initialize(
             empty,
             None,
             0.0,
+            model_id=mid,
+            shape_seed=seed_note,
         )
     first = [o for o in frames[0] if o.n_points > 0]
     headings: list[float] = [2 * np.pi * k / opt.n_headings for k in range(opt.n_headings)]
@@ -407,8 +435,11 @@ def initialize(
             None,
             0.0,
             scores,
+            model_id=mid,
+            shape_seed=seed_note,
         )
     prepared = prepare_observations(all_obs)
+    coarse_rounds = opt.known_shape_root_shape_rounds if seed_note == "known shape" else opt.root_shape_rounds
     free_root = np.zeros(model.n_joints, dtype=bool)
     free_root[0] = True
 
@@ -427,7 +458,7 @@ def initialize(
         # keep the arms on the measured arms instead of folding onto the torso).
         st, last = start, best
         cloth: Array | None = None
-        for _ in range(opt.root_shape_rounds if coarse else 0):
+        for _ in range(coarse_rounds if coarse else 0):
             coarse_opt = shape_fit_options(opt.root_shape_fit, dressed)
             r = fit(model, prepared, st, limits=lim, options=coarse_opt, candidates=candidates, free_joints=free_root,
                     clothing=cloth)  # fmt: skip
@@ -510,4 +541,6 @@ def initialize(
         if dress is not None:
             cap = np.minimum(cap, 2.0 * dress + opt.dress_margin_m)
         dress = np.clip(smooth_offsets(dstate, mesh_neighbours(model.faces, model.n_vertices)), 0.0, cap)
-    return InitResult(True, reason, state, dstate, res, heading, scores, cov, tuple(attempts), res.clothing, dress)
+    return InitResult(
+        True, reason, state, dstate, res, heading, scores, cov, tuple(attempts), res.clothing, dress, mid, seed_note
+    )

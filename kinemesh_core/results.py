@@ -2,7 +2,8 @@
 
 Files:
 
-* ``result.json`` — format name and version, take, body model id, joint names, output rate, counts, timing
+* ``result.json`` — format name and version, take, body model id and version (``body_model_version``, the
+  :class:`~kinemesh_core.body_model.ModelId` content hash; absent in older files, read as unknown), joint names, output rate, counts, timing
   and quality summary (what a person or a dashboard reads first).
 * ``motion.npz`` — the resampled sequence and everything needed to rebuild the meshes:
 
@@ -39,6 +40,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from kinemesh_core.body_model import ModelId
+
 Array = NDArray[np.float64]
 
 __all__ = ["RESULT_FORMAT", "RESULT_VERSION", "TakeResult", "read_result", "result_dir", "write_result"]
@@ -71,6 +74,12 @@ class TakeResult:
     fit_poses: Array
     fit_transl: Array
     summary: dict[str, Any] = field(default_factory=dict)
+    body_model_version: str = ""  # ModelId.version of the model fitted; "" in results written before versions
+
+    @property
+    def model_id(self) -> ModelId:
+        """The model the betas belong to (version ``""`` when the result predates model versions)."""
+        return ModelId(self.body_model_id, self.body_model_version)
 
     @property
     def n_frames(self) -> int:
@@ -101,6 +110,7 @@ def write_result(session_dir: str | Path, result: TakeResult) -> Path:
         "version": RESULT_VERSION,
         "take": result.take,
         "body_model_id": result.body_model_id,
+        "body_model_version": result.body_model_version,
         "joint_names": list(result.joint_names),
         "rate_hz": result.rate_hz,
         "n_frames": result.n_frames,
@@ -127,6 +137,7 @@ def read_result(session_dir: str | Path, take: str) -> TakeResult:
     return TakeResult(
         take=str(h["take"]),
         body_model_id=str(h["body_model_id"]),
+        body_model_version=str(h.get("body_model_version", "") or ""),
         joint_names=tuple(h["joint_names"]),
         rate_hz=float(h["rate_hz"]),
         summary=dict(h.get("summary", {})),

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kinemesh_core.body_model import forward, synthetic_smpl_like
+from kinemesh_core.body_model import KnownShape, forward, synthetic_smpl_like
 from kinemesh_core.detection import Keypoints2D, PrescribedPoseDetector, ProjectedJointsDetector
 from kinemesh_core.initialization import (
     InitOptions,
@@ -218,3 +218,119 @@ def test_the_dress_draws_the_folds_that_the_layer_cannot(model) -> None:  # type
         InitOptions(dress_max_m=0.0)
     with pytest.raises(ValueError, match="dress_margin_m"):
         InitOptions(dress_margin_m=-0.001)
+
+
+# ---------------------------------------------------------------- a known shape seeds the next session
+
+# One shape + pose hypothesis (no one-sided, no prescribed-limbs retry): the shape fits are the coarse root + shape
+# rounds and one fine round, so the iteration counts compare like with like.
+_LEAN = InitOptions(
+    n_headings=4, shape_rounds=1, one_sided_shape_fit=None, always_prescribed_limbs=False, max_unexplained_fraction=1.0
+)
+
+
+def _counted_init(m, frames, monkeypatch, known=None):  # type: ignore[no-untyped-def]
+    """``initialize`` with the Gauss-Newton iterations of its shape fits counted -> (result, shape iterations)."""
+    import kinemesh_core.initialization as ini
+
+    counts: list[int] = []
+    real_fit = ini.fit
+
+    def counting_fit(*a, **k):  # type: ignore[no-untyped-def]
+        r = real_fit(*a, **k)
+        if k["options"].fit_shape:
+            counts.append(r.iterations)
+        return r
+
+    monkeypatch.setattr(ini, "fit", counting_fit)
+    res = initialize(m, frames, options=_LEAN, candidates=exterior_vertices(m)[::2], known_shape=known)
+    monkeypatch.undo()
+    return res, sum(counts)
+
+
+_ATHLETE = np.array([0.8, -0.5, 0.4, 0, 0, 0, 0, 0, 0, 0], dtype=np.float64)  # synthetic_smpl_like()'s 10 betas
+
+
+def _session_capture(m, betas, heading, xy):  # type: ignore[no-untyped-def]
+    pose = prescribed_pose(m, heading)
+    tr = _transl_for_pelvis(m, betas, pose, np.array([*xy, _standing_pelvis_height(m, betas)]))
+    truth = forward(m, betas, pose, tr)
+    K = kinect()
+    return truth, [[DepthProjector(K, T)(render_depth_mm(truth.vertices, m.faces, K, T)) for T in camera_ring(4)]]
+
+
+@pytest.fixture(scope="module")
+def two_sessions():  # type: ignore[no-untyped-def]
+    """One athlete in two sessions: the first's init (cold) is the shape the profile keeps; the second's capture
+    (standing elsewhere, facing another way) with its cold init."""
+    mp = pytest.MonkeyPatch()
+    m = synthetic_smpl_like()
+    betas = _ATHLETE
+    _, frames1 = _session_capture(m, betas, 0.15, (0.3, -0.2))
+    first, _ = _counted_init(m, frames1, mp)
+    assert first.ok and first.model_id == m.identity, first.reason
+    truth2, frames2 = _session_capture(m, betas, 0.05, (-0.2, 0.3))
+    cold, cold_iters = _counted_init(m, frames2, mp)
+    assert cold.ok and cold.shape_seed == "", cold.reason
+    return m, KnownShape(first.state.betas, first.model_id), truth2, frames2, cold, cold_iters
+
+
+def _errors_mm(m, res, truth, betas) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+    """(MPJPE, mean rest-shape vertex error) of an init against the athlete's truth, mm."""
+    got = forward(m, res.state.betas, res.state.pose, res.state.transl)
+    rest_err = np.linalg.norm(forward(m, res.state.betas).vertices - forward(m, betas).vertices, axis=1).mean()
+    return float(1000 * np.linalg.norm(got.joints - truth.joints, axis=1).mean()), float(1000 * rest_err)
+
+
+@pytest.mark.slow
+def test_the_stored_shape_seeds_the_next_sessions_init(two_sessions, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    m, stored, truth2, frames2, cold, cold_iters = two_sessions
+    seeded, seeded_iters = _counted_init(m, frames2, monkeypatch, known=stored)
+    assert seeded.ok and seeded.shape_seed == "known shape", (seeded.reason, seeded.shape_seed)
+    assert seeded.model_id == m.identity
+    (j_cold, s_cold), (j_seeded, s_seeded) = (_errors_mm(m, r, truth2, _ATHLETE) for r in (cold, seeded))
+    msg = (
+        f"shape-fit iterations {seeded_iters} seeded, {cold_iters} cold; MPJPE {j_seeded:.1f} / {j_cold:.1f} mm, "
+        f"rest-shape error {s_seeded:.1f} / {s_cold:.1f} mm"
+    )
+    # One coarse root + shape round instead of two (measured: 16 iterations against 21), no less accurate.
+    assert seeded_iters <= 0.8 * cold_iters, msg
+    assert j_seeded < j_cold + 1.0 and s_seeded < s_cold + 1.0, msg
+
+
+@pytest.mark.slow
+def test_a_shape_of_another_model_is_not_used(two_sessions, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    from kinemesh_core.body_model import ModelId, load_default
+
+    m, stored, _, frames2, cold, cold_iters = two_sessions
+    foreign = KnownShape(stored.betas, load_default().identity)  # same numbers, another model's
+    res, iters = _counted_init(m, frames2, monkeypatch, known=foreign)
+    assert res.ok and "not used" in res.shape_seed and "kinemesh-default" in res.shape_seed, res.shape_seed
+    assert iters == cold_iters and np.array_equal(res.state.betas, cold.state.betas), "the foreign shape was used"
+    unversioned = initialize(m, [[]], known_shape=KnownShape(stored.betas, ModelId(m.name)))
+    assert "no model version" in unversioned.shape_seed and not np.any(unversioned.state.betas)
+
+
+def test_result_files_carry_the_model_version_and_old_ones_still_load(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import json
+
+    from kinemesh_core.body_model import ModelId
+
+    m = synthetic_smpl_like()
+    T, J, K = 3, m.n_joints, 2
+    r = TakeResult(
+        take="t", body_model_id=m.name, body_model_version=m.identity.version, joint_names=m.joint_names,
+        rate_hz=60.0, t_master_ns=np.arange(T, dtype=np.int64), poses=np.zeros((T, J, 3)), transl=np.zeros((T, 3)),
+        joints=np.zeros((T, J, 3)), nearest_fit=np.zeros(T, dtype=np.int64), gap_s=np.zeros(T),
+        betas=np.zeros(m.n_betas), offsets=np.zeros(m.n_vertices), fit_t_master_ns=np.arange(K, dtype=np.int64),
+        fit_sensor=np.array(["a"] * K), fit_status=np.array(["ok"] * K), fit_rms_mm=np.ones(K),
+        fit_inlier_fraction=np.ones(K), fit_poses=np.zeros((K, J, 3)), fit_transl=np.zeros((K, 3)),
+    )  # fmt: skip
+    d = write_result(tmp_path, r)
+    back = read_result(tmp_path, "t")
+    assert back.model_id == m.identity and back.model_id.same_model(m.identity)
+    header = json.loads((d / "result.json").read_text())
+    del header["body_model_version"]  # a result written before model versions
+    (d / "result.json").write_text(json.dumps(header))
+    old = read_result(tmp_path, "t")
+    assert old.model_id == ModelId(m.name, "") and not old.model_id.same_model(m.identity)
