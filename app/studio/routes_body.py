@@ -1,4 +1,9 @@
-"""The initialization wizard's result: the athlete's fitted body, shown in 3D, accepted into the profile."""
+"""The initialization wizard's result: the athlete's fitted body, shown in 3D, accepted into the profile.
+
+The profile keeps the betas with the :class:`~kinemesh_core.body_model.ModelId` of the session's model; a later
+session of that athlete gets them as ``SESSION/athlete_shape.json`` (:func:`seed_session_shape`), which the
+session's initialization starts its shape fit from when the model is the same.
+"""
 
 from __future__ import annotations
 
@@ -36,10 +41,29 @@ def _body(request: Request, store: StoreDep, session_id: int) -> tuple[Path, str
 
 
 def _model(d: Path) -> Any:
-    from app.commands.process import load_body_model
-    from app.studio.live import _model_name_for
+    """The session's body model, chosen as every command chooses it (``app.body_model``)."""
+    from app.body_model import app_body_model
+    from kinemesh_core.body_model import ModelFileError
 
-    return load_body_model(_model_name_for(d))
+    try:
+        return app_body_model(None, d)[0]
+    except ModelFileError as exc:
+        raise HTTPException(409, str(exc)) from None
+
+
+def seed_session_shape(store: StoreDep, session: dict[str, Any]) -> bool:
+    """Write the athlete's kept shape (with its model id) into the session folder as ``athlete_shape.json``, for
+    the session's initialization to start from. False when the session has no athlete or the athlete no shape
+    stored with its model."""
+    from kinemesh_core.body_model import write_known_shape
+
+    if session.get("athlete_id") is None:
+        return False
+    shape = store.athlete_shape(int(session["athlete_id"]))
+    if shape is None:
+        return False
+    write_known_shape(Path(session["directory"]), shape, source=f"athlete {session['athlete_id']}")
+    return True
 
 
 @router.get("/sessions/{session_id}/body")
@@ -56,6 +80,7 @@ async def body(session_id: RowId, request: Request, store: StoreDep, user: Viewe
         out["height_m"] = round(float(np.ptp(rest[:, up])), 3)
         out["betas"] = [round(float(b), 5) for b in fitted.betas]
         out["heading_deg"] = round(float(np.degrees(fitted.heading_rad)), 1)
+        out["body_model"] = str(model.identity)
     return out
 
 
@@ -73,12 +98,14 @@ async def view_body(session_id: RowId, request: Request, store: StoreDep, user: 
 
 @router.post("/sessions/{session_id}/body/accept")
 async def accept_body(session_id: RowId, request: Request, store: StoreDep, user: OperatorDep) -> dict[str, Any]:
-    """Keep the fitted shape in the athlete's profile (later sessions of that athlete start from it)."""
+    """Keep the fitted shape, with its model's id, in the athlete's profile (later sessions of that athlete with
+    the same model start their initialization from it)."""
     s = store.get_session(session_id)
     _, state, fitted, reason = _body(request, store, session_id)
     if fitted is None:
         raise HTTPException(409, f"the body is not fitted yet ({state}{': ' + reason if reason else ''})")
     if s["athlete_id"] is None:
         raise HTTPException(409, "this session has no athlete: create the session for an athlete to keep the shape")
-    store.set_athlete_shape(int(s["athlete_id"]), [float(b) for b in fitted.betas])
-    return {"ok": True, "athlete_id": s["athlete_id"]}
+    model = _model(Path(s["directory"]))
+    store.set_athlete_shape(int(s["athlete_id"]), [float(b) for b in fitted.betas], model.identity)
+    return {"ok": True, "athlete_id": s["athlete_id"], "body_model": str(model.identity)}

@@ -101,7 +101,11 @@ async def add_session(body: SessionCreate, request: Request, store: StoreDep, us
         n += 1
         directory = root / f"{n:04d}-{_safe_dir_name(body.name)}"
     directory.mkdir(parents=True)
-    return store.add_session(body.name, str(directory.resolve()), body.athlete_id)
+    session = store.add_session(body.name, str(directory.resolve()), body.athlete_id)
+    from app.studio.routes_body import seed_session_shape
+
+    seed_session_shape(store, session)  # the athlete's shape from earlier sessions seeds this one's initialization
+    return session
 
 
 @router.get("/sessions/{session_id}")
@@ -312,10 +316,18 @@ async def process(
             return
         import numpy as np
 
-        motion = Path(str(result.get("result_dir") or d / "results" / body.take)) / "motion.npz"
-        with np.load(motion) as z:
+        from app.body_model import app_body_model
+        from kinemesh_core.body_model import ModelId
+
+        folder = Path(str(result.get("result_dir") or d / "results" / body.take))
+        with np.load(folder / "motion.npz") as z:
             betas = [round(float(b), 6) for b in np.asarray(z["betas"]).ravel()]
-        store.set_athlete_shape(int(athlete_id), betas)
+        header = json.loads((folder / "result.json").read_text())
+        mid = ModelId(str(header.get("body_model_id", "")), str(header.get("body_model_version", "") or ""))
+        if not mid.version:  # a result that names only its model: the session's model, if that is the one named
+            model = app_body_model(None, d)[0]
+            mid = model.identity if model.name == mid.name else mid
+        store.set_athlete_shape(int(athlete_id), betas, mid)
 
     argv = ["process", str(d), "--take", body.take, "--init", init]
     job = request.app.state.jobs.submit(session_id, "process", body.take, argv, on_done=keep_shape)

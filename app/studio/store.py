@@ -18,6 +18,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from kinemesh_core.body_model import KnownShape, ModelId
+
 MIGRATIONS: tuple[str, ...] = (
     # 1: the initial schema
     """
@@ -215,7 +219,13 @@ class Store:
         if r is None:
             raise StoreError(f"no athlete with id {athlete_id}")
         d = dict(r)
-        d["betas"] = json.loads(d["betas"]) if d["betas"] else None
+        # The betas column holds {"betas": [...], "body_model": {"name", "version"}}; a bare list (written before
+        # shapes named their model) reads with body_model None, and is never used to seed a fit.
+        shape = json.loads(d["betas"]) if d["betas"] else None
+        if isinstance(shape, dict):
+            d["betas"], d["body_model"] = shape.get("betas"), shape.get("body_model")
+        else:
+            d["betas"], d["body_model"] = shape, None
         return d
 
     def list_athletes(self) -> list[dict[str, Any]]:
@@ -223,11 +233,20 @@ class Store:
             ids = [r[0] for r in c.execute("SELECT id FROM athletes ORDER BY name, id")]
         return [self.get_athlete(i) for i in ids]
 
-    def set_athlete_shape(self, athlete_id: int, betas: list[float]) -> None:
+    def set_athlete_shape(self, athlete_id: int, betas: list[float], model_id: ModelId | None = None) -> None:
+        """Keep the athlete's shape with the model it belongs to (``model_id``: ``BodyModel.identity``)."""
+        body = {"betas": [float(b) for b in betas], "body_model": None if model_id is None else model_id.to_dict()}
         with self._conn() as c:
-            n = c.execute("UPDATE athletes SET betas = ? WHERE id = ?", (json.dumps(betas), athlete_id)).rowcount
+            n = c.execute("UPDATE athletes SET betas = ? WHERE id = ?", (json.dumps(body), athlete_id)).rowcount
         if n == 0:
             raise StoreError(f"no athlete with id {athlete_id}")
+
+    def athlete_shape(self, athlete_id: int) -> KnownShape | None:
+        """The athlete's kept shape with its model id, or None (no shape, or one stored without its model)."""
+        a = self.get_athlete(athlete_id)
+        if not a["betas"] or not a["body_model"]:
+            return None
+        return KnownShape(np.asarray(a["betas"], dtype=np.float64), ModelId.from_dict(a["body_model"]))
 
     # sessions, captures --------------------------------------------------------------------------
     def add_session(self, name: str, directory: str, athlete_id: int | None) -> dict[str, Any]:
