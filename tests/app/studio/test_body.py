@@ -13,7 +13,7 @@ from fastapi.testclient import TestClient
 from app.studio.live import LiveInit
 from app.studio.server import create_app
 from app.studio.settings import StudioSettings
-from kinemesh_core.body_model import Y_UP_TO_Z_UP_ROTVEC, synthetic_smpl_like
+from kinemesh_core.body_model import Y_UP_TO_Z_UP_ROTVEC, read_known_shape, synthetic_smpl_like
 
 SETUP = "setup-token-for-body"
 
@@ -92,8 +92,18 @@ def test_body_flow(client: tuple[TestClient, Any]) -> None:
     assert b["state"] == "ready" and 1.2 < b["height_m"] < 2.2 and len(b["betas"]) == len(live.body.betas)
     assert c.post(f"/api/v1/sessions/{sid}/body/view", headers=csrf).json() == {"ok": True}
     assert len(viewer.pushed) == 1
-    assert c.post(f"/api/v1/sessions/{sid}/body/accept", headers=csrf).status_code == 200
+    r = c.post(f"/api/v1/sessions/{sid}/body/accept", headers=csrf)
+    assert r.status_code == 200 and r.json()["body_model"] == b["body_model"]
     assert store.get_athlete(athlete["id"])["betas"] == pytest.approx(list(live.body.betas))
+    kept = store.athlete_shape(athlete["id"])
+    assert kept is not None and str(kept.model) == b["body_model"], "the shape is kept with its model id"
+    # The athlete's next session starts its initialization from that shape (SESSION/athlete_shape.json).
+    s2 = c.post("/api/v1/sessions", json={"name": "Tue", "athlete_id": athlete["id"]}, headers=csrf).json()
+    seed = read_known_shape(Path(s2["directory"]))
+    assert seed is not None and seed.model == kept.model and np.allclose(seed.betas, live.body.betas)
+    assert read_known_shape(Path(s["directory"])) is None, "the first session had no shape to start from"
+    alone = c.post("/api/v1/sessions", json={"name": "Wed"}, headers=csrf).json()
+    assert read_known_shape(Path(alone["directory"])) is None
     live.state = "failed"
     assert c.get(f"/api/v1/sessions/{sid}/body").json() == {
         "state": "failed",

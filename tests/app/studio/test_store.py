@@ -63,6 +63,7 @@ def test_athletes_sessions_captures_jobs(tmp_path: Path) -> None:
     a = s.add_athlete("Ana", "sprinter")
     s.set_athlete_shape(a["id"], [0.1, -0.2])
     assert s.get_athlete(a["id"])["betas"] == [0.1, -0.2]
+    assert s.athlete_shape(a["id"]) is None, "a shape without its model id seeds nothing"
     with pytest.raises(StoreError, match="no athlete"):
         s.add_session("x", str(tmp_path / "x"), 999)
     sess = s.add_session("Monday", str(tmp_path / "s1"), a["id"])
@@ -98,3 +99,23 @@ def test_schema_1_databases_migrate_to_check_captures(tmp_path: Path) -> None:
     assert [x["name"] for x in s.list_captures(1)] == ["calibration"], "migration 2 kept the captures"
     s.upsert_capture(1, "s1-calibration-check-1", "check", "recording", {})
     assert [x["kind"] for x in s.list_captures(1)] == ["calibration", "check"]
+
+
+def test_the_athletes_shape_keeps_its_model_id(tmp_path: Path) -> None:
+    import json
+
+    from kinemesh_core.body_model import ModelId, synthetic_smpl_like
+
+    db = tmp_path / "db.sqlite3"
+    s = Store(db)
+    a = s.add_athlete("Ana")
+    assert s.athlete_shape(a["id"]) is None and s.get_athlete(a["id"])["body_model"] is None
+    mid = synthetic_smpl_like().identity
+    s.set_athlete_shape(a["id"], [0.1, -0.2], mid)
+    got = s.get_athlete(a["id"])
+    assert got["betas"] == [0.1, -0.2] and ModelId.from_dict(got["body_model"]) == mid
+    shape = s.athlete_shape(a["id"])
+    assert shape is not None and shape.model == mid and list(shape.betas) == [0.1, -0.2]
+    with sqlite3.connect(db) as c:  # a profile written before shapes named their model: a bare list
+        c.execute("UPDATE athletes SET betas = ? WHERE id = ?", (json.dumps([0.3]), a["id"]))
+    assert s.get_athlete(a["id"])["betas"] == [0.3] and s.athlete_shape(a["id"]) is None
