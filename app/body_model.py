@@ -37,6 +37,17 @@ def app_body_model(spec: str | Path | None = None, session_dir: str | Path | Non
     return resolve_body_model(spec, session_dir=session_dir, fallback=body_model_setting() or "default")
 
 
+def command_body_model(spec: str | Path | None = None, session_dir: str | Path | None = None) -> tuple[BodyModel, str]:
+    """:func:`app_body_model` for the command line: a model that cannot be loaded is a :class:`CommandError`."""
+    from app.errors import CommandError
+    from kinemesh_core.body_model import ModelFileError
+
+    try:
+        return app_body_model(spec, session_dir)
+    except (ModelFileError, ValueError, OSError) as exc:
+        raise CommandError(f"cannot load the body model {str(spec or 'auto')!r}: {exc}") from None
+
+
 def model_for_session(session_dir: str | Path) -> BodyModel:
     """The body model ``kinemesh process`` picks for a session (:func:`app_body_model` with no spec)."""
     return app_body_model(None, session_dir)[0]

@@ -123,13 +123,13 @@ def replay(
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     from test_studio_live import FakeRelay
 
-    from app.commands.process import body_model_for_session
+    from app.body_model import command_body_model
     from app.studio.live import LiveInit, LiveOptions, LiveTracker
     from kinemesh_core.body_model import forward
     from kinemesh_core.deformation import DeformationState
     from kinemesh_core.recording import open_session
 
-    model, name = body_model_for_session(session_dir, None)
+    model, name = command_body_model(None, session_dir)
     take = sorted(p.name for p in (session_dir / "results").iterdir())[0]
     z = np.load(session_dir / "results" / take / "motion.npz")
     frames: dict[str, list[Any]] = {}
@@ -245,7 +245,7 @@ def sync(
     initialization, as the studio's live track does); else the bare body."""
     import numpy as np
 
-    from app.commands.process import body_model_for_session
+    from app.body_model import command_body_model
     from app.studio.live import live_tracking_options, scaled_intrinsics
     from kinemesh_core.body_model import forward_batch
     from kinemesh_core.calibration import load_calibration
@@ -256,7 +256,7 @@ def sync(
     from kinemesh_core.simulation.truth import read_truth
     from kinemesh_core.tracking import Tracker, TrackingOptions
 
-    model, _ = body_model_for_session(session_dir, None)
+    model, _ = command_body_model(None, session_dir)
     take = sorted(p.name for p in (session_dir / "results").iterdir())[0]
     z = np.load(session_dir / "results" / take / "motion.npz")
     cal = load_calibration(session_dir / "calibration.json")

@@ -147,9 +147,9 @@ def run_benchmark(model: Any, seconds: float = 1.0) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from app.commands.process import load_body_model
+    from app.body_model import command_body_model
 
-    model = load_body_model(args.model)
+    model, _ = command_body_model(args.model)
     # Time without the profiler first (cProfile slows NumPy-heavy Python ~10-20 %).
     from kinemesh_core.tracking import Tracker
 

@@ -125,10 +125,10 @@ def evaluate_take(session: Path, take: str, model: Any, *, surface_frames: int =
 
 
 def run(args: argparse.Namespace) -> int:
-    from app.commands.process import body_model_for_session
+    from app.body_model import command_body_model
 
     session = Path(args.session)
-    model, _ = body_model_for_session(session, None if args.model == "auto" else args.model)
+    model, _ = command_body_model(args.model, session)
     tr = evaluate_take(session, args.take, model, surface_frames=args.surface_frames)
     truth = tr.pop("_truth")
     fps = tr.pop("_fits_per_second")

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from app.body_model import command_body_model
 from app.errors import CommandError
 from kinemesh_core.processing import SMOOTH_HZ, ProcessingError, ProcessOptions, TakeProgress
 
@@ -22,7 +23,9 @@ def register(sub: Any) -> None:
     p.add_argument("session", type=Path, help="session folder")
     p.add_argument("--take", required=True, help="take (capture) name")
     p.add_argument("--init", default=None, help="init capture name (default: the session's first init capture)")
-    p.add_argument("--model", default="default", help="body model: default, synthetic or a model file")
+    p.add_argument("--model", default="auto",
+                   help="body model: auto (the one the session records, else KINEMESH_BODY_MODEL, else the default), "
+                   "default, synthetic or a model file")  # fmt: skip
     p.add_argument("--calibration", type=Path, default=None, help="calibration JSON (default SESSION/calibration.json)")
     p.add_argument("--rate", type=float, default=60.0, help="output rate in Hz (60 default, up to 120)")
     p.add_argument("--smooth-hz", type=float, default=SMOOTH_HZ,
@@ -32,34 +35,6 @@ def register(sub: Any) -> None:
     p.add_argument("--drop-after-s", type=float, default=0.0, help="(testing) seconds into the take of the dropout")
     p.add_argument("--json", action="store_true", help="print one JSON summary on stdout")
     p.set_defaults(func=run)
-
-
-def load_body_model(name: str) -> Any:
-    from kinemesh_core.body_model import ModelFileError, load_default, load_model, synthetic_smpl_like
-
-    try:
-        if name == "default":
-            return load_default()
-        if name == "synthetic":
-            return synthetic_smpl_like()
-        return load_model(Path(name).expanduser())
-    except (ModelFileError, ValueError, OSError) as exc:
-        raise CommandError(f"cannot load the body model {name!r}: {exc}") from None
-
-
-def body_model_for_session(session_dir: Path, name: str | None) -> tuple[Any, str]:
-    """The model named, or (for simulated sessions) the one the truth header says; else the default."""
-    if name not in (None, "", "auto"):
-        return load_body_model(str(name)), str(name)
-    hp = session_dir / "truth" / "truth.json"
-    if hp.is_file():
-        try:
-            mid = str(json.loads(hp.read_text()).get("body_model_id", ""))
-        except (OSError, ValueError):
-            mid = ""
-        if "synthetic" in mid:
-            return load_body_model("synthetic"), "synthetic"
-    return load_body_model("default"), "default"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -77,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
                                  drop_sensor=drop)  # fmt: skip
     except ValueError as exc:
         raise CommandError(str(exc)) from None
-    model, model_name = body_model_for_session(Path(args.session), None if args.model == "default" else args.model)
+    model, model_name = command_body_model(args.model, args.session)
     with tqdm(desc=f"tracking {args.take}", unit="frame", file=sys.stderr, mininterval=1.0) as bar:
 
         def progress(p: TakeProgress) -> None:

@@ -153,15 +153,20 @@ def next_sensor(pending: dict[str, tuple[int, Any]], turn: dict[str, int]) -> st
 
 def _initialize_session(session_dir: str, init_capture: str, model_name: str) -> AthleteBody:
     """Static initialization of ``init_capture`` (runs in a worker process): the same steps as ``kinemesh process``."""
-    from app.commands.process import load_body_model
+    from kinemesh_core.body_model import read_known_shape, resolve_body_model
     from kinemesh_core.processing import ProcessingError, initialize_capture
     from kinemesh_core.recording import open_session
 
-    model = load_body_model(model_name)
+    model, _ = resolve_body_model(model_name)
     try:
         session = open_session(Path(session_dir))
         rig = CalibratedRig.from_session(session)
-        init = initialize_capture(model, session, rig, init_capture)
+        try:
+            known = read_known_shape(session_dir)
+        except ValueError as exc:
+            log.warning("the athlete's stored shape is not used: %s", exc)
+            known = None
+        init = initialize_capture(model, session, rig, init_capture, known_shape=known)
     except ProcessingError:
         raise
     except (ValueError, OSError) as exc:
@@ -179,15 +184,16 @@ def _ignore_sigint() -> None:
 
 
 def _model_name_for(session_dir: Path) -> str:
-    """The body model ``kinemesh process`` picks for the session (``synthetic`` for simulated synthetic subjects)."""
-    import json
+    """The spec of the body model ``kinemesh process`` picks for the session (what the worker loads)."""
+    from app.body_model import app_body_model
 
-    hp = session_dir / "truth" / "truth.json"
-    try:
-        mid = str(json.loads(hp.read_text()).get("body_model_id", "")) if hp.is_file() else ""
-    except (OSError, ValueError):
-        mid = ""
-    return "synthetic" if "synthetic" in mid else "default"
+    return app_body_model(None, session_dir)[1]
+
+
+def _shape_mtime(session_dir: Path) -> float:
+    """When the athlete's stored shape of the session changed (0: none): a new one is a new initialization."""
+    p = Path(session_dir) / "athlete_shape.json"
+    return p.stat().st_mtime if p.is_file() else 0.0
 
 
 class LiveTracker:
@@ -235,7 +241,7 @@ class LiveTracker:
         self._state = "idle"
         self._reason = ""
         self._stats = _Stats()
-        self._inits: dict[tuple[str, str, float, str], Future[AthleteBody]] = {}
+        self._inits: dict[tuple[str, str, float, float, str], Future[AthleteBody]] = {}
         self._init_wait_s: float | None = None
         self._pool: ProcessPoolExecutor | None = None
         self._saved_settings: Any = None
@@ -289,7 +295,7 @@ class LiveTracker:
                     }
                 )
             )
-        key = (str(d.resolve()), init_capture, cal_path.stat().st_mtime, "")
+        key = (str(d.resolve()), init_capture, cal_path.stat().st_mtime, _shape_mtime(d), "")
         self._thread = threading.Thread(
             target=self._run, args=(d, init_capture, rig, key, self._stop), name="live-tracker", daemon=True
         )
@@ -396,10 +402,9 @@ class LiveTracker:
     # ------------------------------------------------------------------ body
     @staticmethod
     def _default_model_loader(session_dir: Path) -> tuple[Any, str]:
-        from app.commands.process import load_body_model
+        from app.body_model import app_body_model
 
-        name = _model_name_for(session_dir)
-        return load_body_model(name), name
+        return app_body_model(None, session_dir)
 
     def prepare(self, session_dir: Path, init_capture: str) -> bool:
         """Start the static initialization of ``init_capture`` now (the studio calls this when an init capture
@@ -409,11 +414,11 @@ class LiveTracker:
         cal_path = d / "calibration.json"
         if not cal_path.is_file() or self.initializer is not None or not self.options.init_in_process:
             return False  # only the worker process runs it off the caller's thread
-        key = (str(d.resolve()), init_capture, cal_path.stat().st_mtime, _model_name_for(d))
+        key = (str(d.resolve()), init_capture, cal_path.stat().st_mtime, _shape_mtime(d), _model_name_for(d))
         self._future(d, init_capture, key)
         return True
 
-    def _future(self, d: Path, init_capture: str, key: tuple[str, str, float, str]) -> Future[AthleteBody]:
+    def _future(self, d: Path, init_capture: str, key: tuple[str, str, float, float, str]) -> Future[AthleteBody]:
         with self._lock:
             fut = self._inits.get(key)
             if fut is not None and not (fut.done() and fut.exception() is not None):
@@ -421,7 +426,7 @@ class LiveTracker:
             if self.initializer is not None:
                 fut = Future()
                 try:
-                    fut.set_result(self.initializer(str(d), init_capture, key[3]))
+                    fut.set_result(self.initializer(str(d), init_capture, key[4]))
                 except Exception as exc:
                     fut.set_exception(exc)
             elif self.options.init_in_process:
@@ -430,21 +435,21 @@ class LiveTracker:
                 if self._pool is None:
                     ctx = multiprocessing.get_context("spawn")  # never fork a process that runs servers/threads
                     self._pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx, initializer=_ignore_sigint)
-                fut = self._pool.submit(_initialize_session, str(d), init_capture, key[3])
+                fut = self._pool.submit(_initialize_session, str(d), init_capture, key[4])
             else:
                 fut = Future()
                 try:
-                    fut.set_result(_initialize_session(str(d), init_capture, key[3]))
+                    fut.set_result(_initialize_session(str(d), init_capture, key[4]))
                 except Exception as exc:
                     fut.set_exception(exc)
             self._inits[key] = fut
             return fut
 
     def _initialize(
-        self, d: Path, init_capture: str, model_name: str, key: tuple[str, str, float, str], stop: threading.Event
+        self, d: Path, init_capture: str, model_name: str, key: tuple[str, str, float, float, str], stop: threading.Event
     ) -> AthleteBody:
         # A take that stops during the initialization leaves it running: its result serves the next take.
-        fut = self._future(d, init_capture, (*key[:3], model_name))
+        fut = self._future(d, init_capture, (*key[:4], model_name))
         t0 = time.monotonic()
         while not fut.done():
             if stop.wait(0.1):

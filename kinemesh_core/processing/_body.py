@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from kinemesh_core.body_model import BodyModel
+from kinemesh_core.body_model import BodyModel, KnownShape
 from kinemesh_core.deformation import DeformationState
 from kinemesh_core.fitting import BodyState
 from kinemesh_core.initialization import InitOptions, InitResult, initialize
@@ -92,14 +92,16 @@ def initialize_capture(
     *,
     n_steps: int = 3,
     options: InitOptions | None = None,
+    known_shape: KnownShape | None = None,
 ) -> InitResult:
     """The static initialization (:func:`~kinemesh_core.initialization.initialize`) on ``n_steps`` instants of
-    the init capture ``capture``, all calibrated sensors at each. Raises :class:`ProcessingError` when the
-    capture has no frame from a calibrated sensor; a failed fit is ``InitResult.ok`` False with its reason."""
+    the init capture ``capture``, all calibrated sensors at each; ``known_shape`` (the athlete's stored shape)
+    seeds the shape fit when it belongs to ``model``. Raises :class:`ProcessingError` when the capture has no
+    frame from a calibrated sensor; a failed fit is ``InitResult.ok`` False with its reason."""
     steps = init_observations(session, rig, capture, n_steps)
     if not any(steps):
         raise ProcessingError(
             f"the init capture {capture!r} has no depth frame from a calibrated sensor "
             f"({', '.join(rig.sensor_ids)}); record the athlete standing still again"
         )
-    return initialize(model, steps, options=options)
+    return initialize(model, steps, options=options, known_shape=known_shape)

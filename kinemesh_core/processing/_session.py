@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kinemesh_core.body_model import BodyModel
+from kinemesh_core.body_model import BodyModel, read_known_shape
 from kinemesh_core.initialization import InitResult
 from kinemesh_core.processing._body import AthleteBody, initialize_capture
 from kinemesh_core.processing._errors import ProcessingError
@@ -42,6 +42,7 @@ class ProcessOutcome:
             "init_capture": self.init_capture,
             "init_status": "poor" if self.init.poor else "ok",
             "init_unexplained_fraction": None if cov is None else cov.unexplained_fraction,
+            "init_shape_seed": self.init.shape_seed,
             **self.result.summary,
         }
 
@@ -77,6 +78,9 @@ def process_session(
 ) -> ProcessOutcome:
     """Initialize the athlete on the init capture, track ``take``, write ``SESSION/results/<take>/``.
 
+    The athlete's stored shape (``SESSION/athlete_shape.json``, written by the studio from the athlete's profile)
+    seeds the initialization when it belongs to ``model``.
+
     Raises :class:`ProcessingError` with what to do when the session cannot be processed (missing take or init
     capture, no calibrated sensor, a failed initialization, no usable frame)."""
     session, init_name = open_for_processing(session_dir, take, init_capture)
@@ -86,7 +90,12 @@ def process_session(
     log.info("initializing on %s with %d sensors (model %s)", init_name, len(rig.cameras), model.name)
     if progress is not None:
         progress(TakeProgress("initializing"))
-    init = initialize_capture(model, session, rig, init_name)
+    try:
+        known = read_known_shape(session.path)
+    except ValueError as exc:
+        log.warning("the athlete's stored shape is not used: %s", exc)
+        known = None
+    init = initialize_capture(model, session, rig, init_name, known_shape=known)
     if not init.ok:
         raise ProcessingError(f"initialization failed: {init.reason}")
     if init.poor:

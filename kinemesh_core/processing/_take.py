@@ -217,7 +217,8 @@ def process_take(
     )
     return TakeResult(
         take=take,
-        body_model_id=str(getattr(model, "name", "")),
+        body_model_id=model.identity.name,
+        body_model_version=model.identity.version,
         joint_names=tuple(model.joint_names),
         rate_hz=opt.rate_hz,
         t_master_ns=seq.t_master_ns,

@@ -11,8 +11,6 @@ import itertools
 from collections.abc import Iterable
 from pathlib import Path
 
-import pytest
-
 from tests._paths import ROOT
 
 PACKAGES = (
@@ -26,10 +24,6 @@ PACKAGES = (
     "app.batch",
     "app.cli",
 )
-
-#: Edges the pipeline's move into the core removes (the studio's live track and jobs, the body-model resolver
-#: import ``app.commands.process``); ``test_app_packages_form_a_dag`` passes once they are gone.
-KNOWN_EDGES = frozenset({("app.studio", "app.commands"), ("app.body_model", "app.commands")})
 
 Edges = dict[tuple[str, str], list[str]]
 
@@ -122,19 +116,10 @@ def test_the_graph_sees_lazy_and_relative_imports() -> None:
     edges = app_import_graph()
     assert ("app.studio", "app.viewer") in edges, "the studio starts the viewer (a lazy import in create_app)"
     assert ("app.commands", "app.daemon") in edges, "kinemesh daemon runs app.daemon"
+    assert ("app.commands", "app.studio") in edges, "kinemesh studio runs app.studio"
+    assert ("app.studio", "app.commands") not in edges, "the studio calls the core, never the command line"
 
 
-def test_app_packages_form_a_dag_apart_from_the_known_edges() -> None:
-    edges = app_import_graph()
-    cycle = find_cycle(e for e in edges if e not in KNOWN_EDGES)
-    assert cycle is None, _describe(cycle, edges)
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="app.studio and app.body_model still import app.commands.process until the pipeline moves to the core; "
-    "when this passes, delete KNOWN_EDGES and this mark",
-)
 def test_app_packages_form_a_dag() -> None:
     edges = app_import_graph()
     cycle = find_cycle(edges)
