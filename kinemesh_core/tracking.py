@@ -248,6 +248,12 @@ class Tracker:
             if ids.size:
                 self._limbs.append((limb, ids, np.isin(part, ids)))
 
+    @property
+    def t_last_ns(self) -> int | None:
+        """Master time (ns) of :attr:`state`: the last frame that moved it on (a late frame, one older than this,
+        does not), the :meth:`restart` time or ``t_start_ns``; None before any. Read-only."""
+        return self._t
+
     def _refresh_fit_offsets(self) -> None:
         # The surface the data term fits (``fit_offsets_max_m``): the body plus its clothing offsets, smoothed as
         # for display; negative offsets (measured points inside the body) are pose errors, not clothes.

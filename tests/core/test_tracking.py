@@ -89,12 +89,14 @@ def test_a_lost_track_is_detected(model) -> None:  # type: ignore[no-untyped-def
     p0, t0 = _motion(m, 0.0)
     opt = TrackingOptions(lost_after=3)
     tr = Tracker(m, BodyState(p0, t0, np.zeros(m.n_betas)), options=opt, candidates=exterior_vertices(m)[::3])
+    assert tr.t_last_ns is None
     statuses = [tr.integrate(o).status for o in frames[:6]]
     assert all(s == "ok" for s in statuses), statuses
     # A late frame (older than the last one integrated) is fitted but moves neither the clock nor the state.
     state_before = tr.state
     late = tr.integrate(frames[2])
     assert late.status == "ok" and tr.state is state_before, late.status
+    assert tr.t_last_ns == frames[5].t_master_ns
     # The subject leaves: every sensor now sees a small unrelated object 2 m away.
     rng = np.random.default_rng(1)
     blob = rng.normal([2.5, 2.0, 1.0], 0.05, (400, 3))
