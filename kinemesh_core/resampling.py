@@ -18,7 +18,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.signal import butter, filtfilt
 
 from kinemesh_core.transforms import quat_slerp, quat_wxyz_to_rotvec, rotvec_to_quat_wxyz
 
@@ -120,6 +119,8 @@ def smooth_sequence(seq: ResampledSequence, cutoff_hz: float, *, max_gap_s: floa
     nyquist = seq.rate_hz / 2.0
     if not 0 < cutoff_hz < nyquist:
         raise ValueError(f"cutoff_hz must be in (0, {nyquist:g}) at {seq.rate_hz:g} Hz, got {cutoff_hz}")
+    from scipy.signal import butter, filtfilt  # scipy.signal costs ~0.7 s to import: only when smoothing
+
     b, a = butter(2, cutoff_hz / nyquist)
     pad = 3 * max(len(a), len(b))
     poses = seq.poses.copy()

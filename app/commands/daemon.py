@@ -1,6 +1,6 @@
 """``kinemesh daemon``: one sensor daemon (HTTP control API, preview WebSocket, UDP clock sync, local recording).
 
-A shell over :mod:`app.daemon.runner`, which owns the options and the runner (``python -m app.daemon`` uses the
+A shell over :mod:`app.daemon.options` and :mod:`app.daemon.runner`, which own the options and the runner (``python -m app.daemon`` uses the
 same). Imports nothing heavy (no open3d, no viser): it runs on a small ARM board. See ``docs/daemon.md``.
 """
 
@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from app.daemon.runner import add_arguments, run_from_args
+from app.daemon.options import add_arguments
 from app.errors import CommandError
 
 
@@ -19,6 +19,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from app.daemon.runner import run_from_args
+
     try:
         run_from_args(args)
     except ValueError as exc:

@@ -5,18 +5,34 @@ Public API::
     from app.daemon import Daemon, DaemonSettings, DaemonClock, create_daemon_app, start_in_thread, run_forever
 """
 
-from app.daemon.clock import DaemonClock as DaemonClock
-from app.daemon.core import Daemon as Daemon
-from app.daemon.core import DaemonConfig as DaemonConfig
-from app.daemon.core import DaemonError as DaemonError
-from app.daemon.runner import RunningDaemon as RunningDaemon
-from app.daemon.runner import make_backend as make_backend
-from app.daemon.runner import run_forever as run_forever
-from app.daemon.runner import start_in_thread as start_in_thread
-from app.daemon.server import create_daemon_app as create_daemon_app
-from app.daemon.settings import DaemonSettings as DaemonSettings
-from app.daemon.sync_server import NetworkFaults as NetworkFaults
-from app.daemon.sync_server import SyncResponder as SyncResponder
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+# Loaded on first use (PEP 562): ``kinemesh daemon --help`` and the other commands must not pay for the server.
+_LAZY = {
+    "DaemonClock": "app.daemon.clock",
+    "Daemon": "app.daemon.core",
+    "DaemonConfig": "app.daemon.core",
+    "DaemonError": "app.daemon.core",
+    "RunningDaemon": "app.daemon.runner",
+    "make_backend": "app.daemon.runner",
+    "run_forever": "app.daemon.runner",
+    "start_in_thread": "app.daemon.runner",
+    "create_daemon_app": "app.daemon.server",
+    "DaemonSettings": "app.daemon.settings",
+    "NetworkFaults": "app.daemon.sync_server",
+    "SyncResponder": "app.daemon.sync_server",
+}
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'app.daemon' has no attribute {name!r}")
+    return getattr(importlib.import_module(module), name)
+
 
 __all__ = [
     "Daemon",

@@ -446,7 +446,12 @@ class LiveTracker:
             return fut
 
     def _initialize(
-        self, d: Path, init_capture: str, model_name: str, key: tuple[str, str, float, float, str], stop: threading.Event
+        self,
+        d: Path,
+        init_capture: str,
+        model_name: str,
+        key: tuple[str, str, float, float, str],
+        stop: threading.Event,
     ) -> AthleteBody:
         # A take that stops during the initialization leaves it running: its result serves the next take.
         fut = self._future(d, init_capture, (*key[:4], model_name))
@@ -603,7 +608,7 @@ class LiveTracker:
                     with self._lock:
                         self._stats.dropped += 1  # replaced before the tracker got to it
                 pending[sid] = (t, img)
-            for sid in [k for k, (t, _) in pending.items() if tracker._t is not None and t <= tracker._t]:
+            for sid in [k for k, (t, _) in pending.items() if tracker.t_last_ns is not None and t <= tracker.t_last_ns]:
                 del pending[sid]
                 with self._lock:
                     self._stats.late += 1
