@@ -22,15 +22,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
+
+from kinemesh_core.typed import Array
 
 from .body_model import BodyModel, rest_joints
 from .transforms import rotvec_to_matrix
 
 __all__ = ["ANGLE_JOINTS", "JointAngles", "joint_angles"]
 
-FloatArray = NDArray[np.float64]
 
 # (label, model joint, side, sign that turns the rotation about +x into anatomical flexion)
 # side: +1 left, -1 right, 0 midline.
@@ -74,13 +75,13 @@ class JointAngles:
     """
 
     names: tuple[str, ...]
-    values_rad: FloatArray
+    values_rad: Array
 
     @property
-    def values_deg(self) -> FloatArray:
+    def values_deg(self) -> Array:
         return np.degrees(self.values_rad)
 
-    def column(self, name: str) -> FloatArray:
+    def column(self, name: str) -> Array:
         """One angle over time (radians); raises KeyError naming the valid columns."""
         try:
             return self.values_rad[:, self.names.index(name)]
@@ -88,7 +89,7 @@ class JointAngles:
             raise KeyError(f"no joint angle {name!r}; available: {', '.join(self.names)}") from None
 
 
-def _min_rotation(a: FloatArray, b: FloatArray) -> FloatArray:
+def _min_rotation(a: Array, b: Array) -> Array:
     """Smallest rotation matrix taking unit vector a onto unit vector b."""
     a = a / np.linalg.norm(a)
     b = b / np.linalg.norm(b)
@@ -103,7 +104,7 @@ def _min_rotation(a: FloatArray, b: FloatArray) -> FloatArray:
     return rotvec_to_matrix(axis / s * np.arctan2(s, c))
 
 
-def neutral_corrections(model: BodyModel, betas: ArrayLike | None = None) -> FloatArray:
+def neutral_corrections(model: BodyModel, betas: ArrayLike | None = None) -> Array:
     """Per-joint constant rotations C_k (J, 3, 3) from the anatomical neutral to the model's rest pose."""
     J = rest_joints(model, betas)
     names = model.joint_names
@@ -137,7 +138,7 @@ def joint_angles(model: BodyModel, betas: ArrayLike | None, poses: ArrayLike) ->
     C = neutral_corrections(model, betas)
     R_local = rotvec_to_matrix(p)  # (T, J, 3, 3)
     names: list[str] = []
-    cols: list[FloatArray] = []
+    cols: list[Array] = []
     for label, joint, side, flex_sign in ANGLE_JOINTS:
         if joint not in model.joint_names:
             continue

@@ -32,7 +32,7 @@ from typing import Any, overload
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-IntArray = NDArray[np.int64]
+from kinemesh_core.typed import IntArray
 
 
 @dataclass(frozen=True)

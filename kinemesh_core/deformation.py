@@ -32,8 +32,7 @@ import numpy as np
 import scipy.sparse
 from numpy.typing import ArrayLike, NDArray
 
-Array = NDArray[np.float64]
-IntArray = NDArray[np.int64]
+from kinemesh_core.typed import Array, IntArray
 
 __all__ = [
     "DeformationOptions",

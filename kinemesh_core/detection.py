@@ -22,8 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinemesh_core.camera import CameraIntrinsics
-
-Array = NDArray[np.float64]
+from kinemesh_core.typed import Array
 
 __all__ = [
     "BlazePoseDetector",

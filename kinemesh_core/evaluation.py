@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from kinemesh_core.transforms import rotation_angle
+from kinemesh_core.typed import Array
 
 if TYPE_CHECKING:
     from kinemesh_core.body_model import BodyModel
@@ -58,8 +59,6 @@ __all__ = [
     "surface_error",
     "tracking_errors",
 ]
-
-Array = NDArray[np.float64]
 
 
 # --------------------------------------------------------------------------------------------- calibration

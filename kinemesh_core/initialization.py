@@ -56,8 +56,7 @@ from kinemesh_core.fitting import (
 )
 from kinemesh_core.observations import Observation
 from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
-
-Array = NDArray[np.float64]
+from kinemesh_core.typed import Array
 
 log = logging.getLogger(__name__)
 

@@ -27,8 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from kinemesh_core.camera import CameraIntrinsics
-
-Array = NDArray[np.float64]
+from kinemesh_core.typed import Array
 
 __all__ = [
     "DepthProjector",

@@ -20,8 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from kinemesh_core.transforms import quat_slerp, quat_wxyz_to_rotvec, rotvec_to_quat_wxyz
-
-Array = NDArray[np.float64]
+from kinemesh_core.typed import Array
 
 __all__ = ["ResampledSequence", "resample_poses", "smooth_sequence"]
 

@@ -41,8 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinemesh_core.body_model import ModelId
-
-Array = NDArray[np.float64]
+from kinemesh_core.typed import Array
 
 __all__ = ["RESULT_FORMAT", "RESULT_VERSION", "TakeResult", "read_result", "result_dir", "write_result"]
 

@@ -54,8 +54,7 @@ from kinemesh_core.fitting import (
 )
 from kinemesh_core.observations import Observation, crop_to_box
 from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
-
-Array = NDArray[np.float64]
+from kinemesh_core.typed import Array
 
 __all__ = ["TrackedFrame", "Tracker", "TrackingOptions", "track"]
 

@@ -16,7 +16,9 @@ half turn (the rotation-vector logarithm reads the axis from the symmetric part 
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
+
+from kinemesh_core.typed import Array
 
 __all__ = [
     "Array",
@@ -44,7 +46,6 @@ __all__ = [
     "small_angle_matrix",
 ]
 
-Array = NDArray[np.float64]
 
 # Below this angle (radians) the closed forms lose precision; Taylor series take over.
 _SMALL = 1e-6

@@ -34,13 +34,12 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
-from numpy.typing import NDArray
 
 from kinemesh_core.processing import AthleteBody, CalibratedRig, TakeStart, TakeStartOptions
+from kinemesh_core.typed import Array
 
 log = logging.getLogger(__name__)
 
-Array = NDArray[np.float64]
 
 #: ``state`` values of :meth:`LiveTracker.status`.
 LIVE_STATES = (

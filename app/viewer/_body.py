@@ -10,8 +10,7 @@ from numpy.typing import NDArray
 
 from app.viewer._scene import SkinnedBody, bone_wxyz_positions, skeleton_segments
 from app.viewer._viser_adapter import set_bones
-
-Array = NDArray[np.float64]
+from kinemesh_core.typed import Array
 
 
 class BodyLayer:

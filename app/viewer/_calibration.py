@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from app.viewer._context import SceneContext
-from app.viewer._scene import RawClouds, bone_wxyz_positions, preview_points, sensor_color, subsample
+from app.viewer._scene import RawClouds, bone_wxyz_positions, sensor_color, subsample
 
 log = logging.getLogger(__name__)
 
@@ -45,6 +45,7 @@ class CalibrationLayer:
         self.depth_source = depth_source
         self.calibration_source = calibration_source
         self.calibration: Any = None
+        self._rig: Any = None  # kinemesh_core.processing.CalibratedRig of ``calibration`` (None: none calibrated)
         self.frusta: dict[str, Any] = {}
         self.live_clouds: dict[str, Any] = {}
         self.markers: Any = None
@@ -56,8 +57,17 @@ class CalibrationLayer:
     def show(self, calibration: Any) -> None:
         """Frusta at each calibrated camera and the markers' estimated positions (``CalibrationResult``)."""
         server = self.ctx.server
+        from kinemesh_core.observations import ObservationOptions
+        from kinemesh_core.processing import CalibratedRig, ProcessingError
+
         with self.ctx.lock:
             self.calibration = calibration
+            try:
+                self._rig = CalibratedRig.from_calibration(
+                    calibration, options=ObservationOptions(compute_normals=False)
+                )
+            except ProcessingError:
+                self._rig = None
             for h in self.frusta.values():
                 h.remove()
             self.frusta.clear()
@@ -130,9 +140,9 @@ class CalibrationLayer:
 
     def show_live_clouds(self, *, in_review: bool) -> None:
         """The sensors' latest depth previews as point clouds at the calibrated poses (hidden in review)."""
-        src, cal = self.depth_source, self.calibration
+        src, cal, rig = self.depth_source, self.calibration, self._rig
         on = bool(self.ctx.panel.live_clouds.value) and not in_review
-        if src is None or cal is None or not on:
+        if src is None or cal is None or rig is None or not on:
             for h in self.live_clouds.values():
                 h.visible = False
             return
@@ -143,7 +153,8 @@ class CalibrationLayer:
             depth = src(cam.sensor_id)
             if depth is None:
                 continue
-            pts = subsample(preview_points(depth, cam.intrinsics, cam.T_world_camera), n)
+            obs = rig.observe(cam.sensor_id, np.asarray(depth), 0)
+            pts = subsample(obs.points_world if obs is not None else np.zeros((0, 3)), n)
             if pts.shape[0] == 0:
                 pts = np.zeros((1, 3), dtype=np.float32)
             h = self.live_clouds.get(cam.sensor_id)

@@ -12,14 +12,12 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
 from app.viewer._body import BodyLayer
 from app.viewer._context import SceneContext
 from app.viewer._scene import bone_transforms, rest_offset_vertices, sensor_color, skinned_body, subsample
 from kinemesh_core.body_model import BodyModel
-
-Array = NDArray[np.float64]
+from kinemesh_core.typed import Array
 
 LIVE_COLOR = (120, 210, 140)
 

@@ -10,7 +10,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from app.viewer._body import BodyLayer
 from app.viewer._calibration import CalibrationLayer
@@ -28,8 +27,7 @@ from app.viewer._scene import (
     vertex_residuals,
 )
 from kinemesh_core.body_model import BodyModel
-
-Array = NDArray[np.float64]
+from kinemesh_core.typed import Array
 
 BODY_COLOR = (90, 170, 230)
 COMPARE_COLOR = (240, 160, 60)

@@ -19,10 +19,10 @@ from numpy.typing import NDArray
 
 from kinemesh_core.body_model import BodyModel, global_transforms, rest_joints, shaped_vertices, vertex_normals
 from kinemesh_core.transforms import matrix_to_quat_wxyz, rotvec_to_matrix
+from kinemesh_core.typed import Array
 
 log = logging.getLogger(__name__)
 
-Array = NDArray[np.float64]
 
 #: Sensor colours (RGB), in the order sensors appear in the session manifest.
 SENSOR_COLORS: tuple[tuple[int, int, int], ...] = (
@@ -304,21 +304,6 @@ class RawClouds:
         return None if j is None or j >= len(thumbs) else thumbs[j]
 
 
-def preview_points(depth_small: NDArray[np.uint16], intrinsics: Any, T_world_camera: Array) -> Array:
-    """World points (n, 3) of a depth preview: every ``step``-th pixel of the full frame (the daemon's
-    ``downsample_preview``), so the pinhole model is the full one divided by ``step``."""
-    from kinemesh_core.observations import DepthProjector, ObservationOptions
-
-    d = np.asarray(depth_small)
-    if d.ndim != 2 or d.shape[1] == 0:
-        raise ValueError(f"depth preview must be (h, w), got {d.shape}")
-    K = intrinsics
-    step = max(1, round(K.width / d.shape[1]))
-    Ks = K.subsampled(step, d.shape[1], d.shape[0])  # keeps the lens distortion
-    opts = ObservationOptions(compute_normals=False, edge_jump_m=0.03 * step)
-    return DepthProjector(Ks, T_world_camera, opts)(d).points_world
-
-
 def depth_thumbnail(depth_mm: NDArray[np.uint16], step: int = 4) -> NDArray[np.uint8]:
     """A small colour-mapped depth image (near bright orange, far dark blue, invalid black): (H/step, W/step, 3)."""
     a = np.asarray(depth_mm)[::step, ::step].astype(np.float64)
@@ -333,35 +318,29 @@ def load_raw_clouds(session_dir: str | Path, take: str, *, points_per_cloud: int
     A session without recordings or calibration gives an empty :class:`RawClouds` whose ``reason`` says why
     (the review room then shows the body without clouds).
     """
-    from kinemesh_core.calibration import load_calibration
-    from kinemesh_core.observations import DepthProjector, ObservationOptions
+    from kinemesh_core.observations import ObservationOptions
+    from kinemesh_core.processing import CalibratedRig, ProcessingError
     from kinemesh_core.recording import RecordingError, open_session
 
     d = Path(session_dir)
     try:
         session = open_session(d)
-        cal = load_calibration(d / "calibration.json")
     except (ValueError, OSError, RecordingError) as exc:
         return RawClouds(reason=f"no raw point clouds: {exc}")
-    projectors: dict[str, DepthProjector] = {}
-    for s in session.manifest.sensors:
-        try:
-            cam = cal.camera(s.sensor_id)
-        except (KeyError, ValueError):
-            continue
-        if cam.T_world_camera is not None:
-            projectors[s.sensor_id] = DepthProjector(
-                s.depth, cam.T_world_camera, ObservationOptions(stride=stride, compute_normals=False), s.sensor_id
-            )
-    if not projectors:
-        return RawClouds(reason="no raw point clouds: no calibrated sensor")
-    out = RawClouds(sensors=tuple(projectors))
-    times: dict[str, list[int]] = {s: [] for s in projectors}
-    out.points = {s: [] for s in projectors}
-    out.thumbnails = {s: [] for s in projectors}
     try:
-        for fr in session.frames(take, sensors=list(projectors)):
-            obs = projectors[fr.sensor_id](fr.depth_mm, int(fr.t_master_ns))
+        rig = CalibratedRig.from_session(session, options=ObservationOptions(stride=stride, compute_normals=False))
+    except ProcessingError as exc:
+        return RawClouds(reason=f"no raw point clouds: {exc}")
+    sensors = rig.sensor_ids
+    out = RawClouds(sensors=sensors)
+    times: dict[str, list[int]] = {s: [] for s in sensors}
+    out.points = {s: [] for s in sensors}
+    out.thumbnails = {s: [] for s in sensors}
+    try:
+        for fr in session.frames(take, sensors=list(sensors)):
+            obs = rig.observe_frame(fr)
+            if obs is None:
+                continue
             times[fr.sensor_id].append(int(fr.t_master_ns))
             out.points[fr.sensor_id].append(subsample(obs.points_world, points_per_cloud, seed=len(times)))
             out.thumbnails[fr.sensor_id].append(depth_thumbnail(fr.depth_mm))

@@ -18,9 +18,6 @@ import threading
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-from numpy.typing import NDArray
-
 from app.viewer._calibration import CalibrationLayer, CalibrationSource, DepthSource, PreviewSource
 from app.viewer._context import SceneContext, ViewerStats
 from app.viewer._live import LiveChannel
@@ -30,10 +27,9 @@ from app.viewer._scene import RawClouds, Residuals, ReviewTake
 from app.viewer._settings import ViewerSettings
 from app.viewer._viser_adapter import refuse_share_links, scene_node_names
 from kinemesh_core.body_model import BodyModel
+from kinemesh_core.typed import Array
 
 log = logging.getLogger(__name__)
-
-Array = NDArray[np.float64]
 
 
 class ViewerServer:

@@ -21,12 +21,11 @@ import contextlib
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+
+from kinemesh_core.typed import Array
 
 #: The viser series these internals were read from (``pyproject.toml`` pins the same).
 PINNED_VISER = "1.1"
-
-Array = NDArray[np.float64]
 
 
 def set_bones(mesh: Any, wxyz: Array, positions: Array) -> bool:

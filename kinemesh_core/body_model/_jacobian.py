@@ -24,12 +24,12 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from kinemesh_core.typed import Array
+
 from ._lbs import PosedBody
 from ._model import BodyModel
 
 __all__ = ["point_to_plane_jacobian", "pose_jacobian", "shape_jacobian"]
-
-FloatArray = NDArray[np.float64]
 
 
 def _ids(model: BodyModel, posed: PosedBody, vertex_ids: ArrayLike) -> NDArray[np.intp]:
@@ -47,7 +47,7 @@ def _ids(model: BodyModel, posed: PosedBody, vertex_ids: ArrayLike) -> NDArray[n
     return ids
 
 
-def _lever_arms(model: BodyModel, posed: PosedBody, ids: NDArray[np.intp]) -> FloatArray:
+def _lever_arms(model: BodyModel, posed: PosedBody, ids: NDArray[np.intp]) -> Array:
     """d_ik = a_ik − s_ik c_k as (n, 3, J): the subtree-weighted vertex about each posed joint centre.
 
     Laid out (n, 3, J) so both products are single 2-D BLAS calls: x = [T_i; 1] · A (n × 4 @ 4 × 3J) and
@@ -72,13 +72,13 @@ def _lever_arms(model: BodyModel, posed: PosedBody, ids: NDArray[np.intp]) -> Fl
     return a
 
 
-def _rows_flat(posed: PosedBody) -> FloatArray:
+def _rows_flat(posed: PosedBody) -> Array:
     """(3, 3J) with ``[c, 3k + m] = G_k[c, m]`` (row c of each joint's global rotation, side by side)."""
     Rg = posed.T_world_joint[:, :3, :3]
     return np.ascontiguousarray(Rg.transpose(1, 0, 2).reshape(3, -1))
 
 
-def _out(out: FloatArray | None, shape: tuple[int, ...]) -> FloatArray:
+def _out(out: Array | None, shape: tuple[int, ...]) -> Array:
     if out is None:
         return np.empty(shape)
     if out.shape != shape or out.dtype != np.float64:
@@ -86,9 +86,7 @@ def _out(out: FloatArray | None, shape: tuple[int, ...]) -> FloatArray:
     return out
 
 
-def pose_jacobian(
-    model: BodyModel, posed: PosedBody, vertex_ids: ArrayLike, *, out: FloatArray | None = None
-) -> FloatArray:
+def pose_jacobian(model: BodyModel, posed: PosedBody, vertex_ids: ArrayLike, *, out: Array | None = None) -> Array:
     """∂v_i/∂(transl, δ_0..δ_{J−1}) for the chosen posed vertices.
 
     Parameters
@@ -129,8 +127,8 @@ def point_to_plane_jacobian(
     vertex_ids: ArrayLike,
     normals: ArrayLike,
     *,
-    out: FloatArray | None = None,
-) -> FloatArray:
+    out: Array | None = None,
+) -> Array:
     """∂(n_iᵀ v_i)/∂(transl, δ) with the normals held constant (point-to-plane residual rows).
 
     vertex_ids : (n,), normals : (n, 3) -> (n, 3 + 3J); column layout as :func:`pose_jacobian`.
@@ -160,7 +158,7 @@ def point_to_plane_jacobian(
     return res
 
 
-def shape_jacobian(model: BodyModel, posed: PosedBody, vertex_ids: ArrayLike) -> FloatArray:
+def shape_jacobian(model: BodyModel, posed: PosedBody, vertex_ids: ArrayLike) -> Array:
     """∂v_i/∂β for the chosen posed vertices (pose held fixed). vertex_ids : (n,) -> (n, 3, B).
 
     ``v_i = Σ_j w_ij (G_j (T_i − J_j) + g_j)``: betas move the rest vertex ``T_i`` (``shapedirs``)

@@ -8,6 +8,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from kinemesh_core.transforms import rotvec_to_matrix
+from kinemesh_core.typed import Array
 
 from ._model import BodyModel
 
@@ -21,10 +22,8 @@ __all__ = [
     "vertex_normals",
 ]
 
-FloatArray = NDArray[np.float64]
 
-
-def _betas(model: BodyModel, betas: ArrayLike | None) -> FloatArray:
+def _betas(model: BodyModel, betas: ArrayLike | None) -> Array:
     if betas is None:
         return np.zeros(model.n_betas)
     b = np.asarray(betas, dtype=np.float64)
@@ -37,7 +36,7 @@ def _betas(model: BodyModel, betas: ArrayLike | None) -> FloatArray:
     return b
 
 
-def _pose(model: BodyModel, pose: ArrayLike | None, batch: bool = False) -> FloatArray:
+def _pose(model: BodyModel, pose: ArrayLike | None, batch: bool = False) -> Array:
     J = model.n_joints
     if pose is None:
         return np.zeros((J, 3))
@@ -56,7 +55,7 @@ def _pose(model: BodyModel, pose: ArrayLike | None, batch: bool = False) -> Floa
     return p
 
 
-def _transl(t: ArrayLike | None, shape: tuple[int, ...]) -> FloatArray:
+def _transl(t: ArrayLike | None, shape: tuple[int, ...]) -> Array:
     if t is None:
         return np.zeros(shape)
     a = np.asarray(t, dtype=np.float64)
@@ -65,7 +64,7 @@ def _transl(t: ArrayLike | None, shape: tuple[int, ...]) -> FloatArray:
     return a
 
 
-def shaped_vertices(model: BodyModel, betas: ArrayLike | None) -> FloatArray:
+def shaped_vertices(model: BodyModel, betas: ArrayLike | None) -> Array:
     """Rest mesh of a shape, ``v_template + shapedirs @ betas``.
 
     betas : (B,) (fewer than the model's B are zero-padded) -> (V, 3) float64
@@ -83,14 +82,14 @@ def shaped_vertices(model: BodyModel, betas: ArrayLike | None) -> FloatArray:
     return v
 
 
-def rest_joints(model: BodyModel, betas: ArrayLike | None) -> FloatArray:
+def rest_joints(model: BodyModel, betas: ArrayLike | None) -> Array:
     """Rest joints of a shape: ``J_template + J_shapedirs @ betas`` when present, else the regressor
     on the shaped rest mesh (both linear in the betas, so computed the same way). -> (J, 3)"""
     b = _betas(model, betas)
     return model._derived("J_rest_mean") + model._derived("J_shape_basis") @ b
 
 
-def global_transforms(parents: NDArray[np.int64], R_local: FloatArray, joints_rest: FloatArray) -> FloatArray:
+def global_transforms(parents: NDArray[np.int64], R_local: Array, joints_rest: Array) -> Array:
     """Forward kinematics ``G_k = G_parent(k) · [R_k | J_k − J_parent(k)]``, ``G_0 = [R_0 | J_0]``.
 
     R_local : (..., J, 3, 3), joints_rest : (J, 3) -> G : (..., J, 4, 4) (no root translation)
@@ -109,7 +108,7 @@ def global_transforms(parents: NDArray[np.int64], R_local: FloatArray, joints_re
     return G
 
 
-def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+def _cross(a: Array, b: Array) -> Array:
     """Cross product over the last axis, written out (np.cross is several times slower on big arrays)."""
     out = np.empty(np.broadcast_shapes(a.shape, b.shape))
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
@@ -120,7 +119,7 @@ def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
     return out
 
 
-def _incidence_normals(incidence: object, vertices: FloatArray, faces: NDArray[np.int64]) -> FloatArray:
+def _incidence_normals(incidence: object, vertices: Array, faces: NDArray[np.int64]) -> Array:
     v0 = vertices[..., faces[:, 0], :]
     fn = _cross(vertices[..., faces[:, 1], :] - v0, vertices[..., faces[:, 2], :] - v0)  # 2 × area-weighted
     if vertices.ndim == 2:
@@ -135,7 +134,7 @@ def _incidence_normals(incidence: object, vertices: FloatArray, faces: NDArray[n
     return np.asarray(n * (1.0 / np.maximum(norm, 1e-300))[..., None])
 
 
-def vertex_normals(vertices: ArrayLike, faces: ArrayLike) -> FloatArray:
+def vertex_normals(vertices: ArrayLike, faces: ArrayLike) -> Array:
     """Unit vertex normals from area-weighted face normals.
 
     vertices : (..., V, 3), faces : (F, 3) int (counter-clockwise seen from outside) -> (..., V, 3);
@@ -175,26 +174,26 @@ class PosedBody:
     betas : (B,), pose : (J, 3), transl : (3,) the parameters.
     """
 
-    vertices: FloatArray
-    normals: FloatArray
-    joints: FloatArray
-    T_world_joint: FloatArray
-    skinning: FloatArray
-    rotations_local: FloatArray
-    rest_vertices: FloatArray
-    rest_joints: FloatArray
-    betas: FloatArray
-    pose: FloatArray
-    transl: FloatArray
+    vertices: Array
+    normals: Array
+    joints: Array
+    T_world_joint: Array
+    skinning: Array
+    rotations_local: Array
+    rest_vertices: Array
+    rest_joints: Array
+    betas: Array
+    pose: Array
+    transl: Array
 
 
-def _apply_blended(M: FloatArray, v: FloatArray) -> FloatArray:
+def _apply_blended(M: Array, v: Array) -> Array:
     """Apply per-vertex 3×4 matrices M (..., V, 3, 4) to points v (..., V, 3), written out for speed."""
     x, y, z = v[..., 0, None], v[..., 1, None], v[..., 2, None]
     return np.asarray(M[..., 0] * x + M[..., 1] * y + M[..., 2] * z + M[..., 3])
 
 
-def _pose_feature(R_local: FloatArray) -> FloatArray:
+def _pose_feature(R_local: Array) -> Array:
     """SMPL's pose-corrective input ``(R_k − I)`` for the non-root joints, flattened. (..., J, 3, 3) -> (..., 9(J−1))"""
     d = R_local[..., 1:, :, :] - np.eye(3)
     return d.reshape(*R_local.shape[:-3], -1)
@@ -262,7 +261,7 @@ def forward_batch(
     betas: ArrayLike | None,
     poses: ArrayLike,
     transl: ArrayLike | None = None,
-) -> tuple[FloatArray, FloatArray]:
+) -> tuple[Array, Array]:
     """Vectorised :func:`forward` over T frames of one subject (no normals).
 
     betas : (B,) one shape for all frames, or (T, B); poses : (T, J, 3); transl : (T, 3)

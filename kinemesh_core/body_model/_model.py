@@ -9,6 +9,8 @@ import numpy as np
 import scipy.sparse
 from numpy.typing import NDArray
 
+from kinemesh_core.typed import Array, IntArray
+
 if TYPE_CHECKING:
     from ._identity import ModelId
 
@@ -62,9 +64,6 @@ Y_UP_TO_Z_UP_MATRIX: NDArray[np.float64] = rotvec_to_matrix(Y_UP_TO_Z_UP_ROTVEC)
 Y_UP_TO_Z_UP_ROTVEC.setflags(write=False)
 Y_UP_TO_Z_UP_MATRIX.setflags(write=False)
 
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
-
 
 def _check(cond: bool, msg: str) -> None:
     if not cond:
@@ -112,23 +111,23 @@ class BodyModel:
         the shape space was fitted to; 0.5 each when ``None``).
     """
 
-    v_template: FloatArray
-    shapedirs: FloatArray
-    posedirs: FloatArray | None
+    v_template: Array
+    shapedirs: Array
+    posedirs: Array | None
     J_regressor: Any
-    J_template: FloatArray | None
-    J_shapedirs: FloatArray | None
-    weights: FloatArray
+    J_template: Array | None
+    J_shapedirs: Array | None
+    weights: Array
     parents: IntArray
     faces: IntArray
     joint_names: tuple[str, ...]
-    keypoint_regressor: FloatArray | None = None
+    keypoint_regressor: Array | None = None
     keypoint_names: tuple[str, ...] = ()
     up_axis: str = "y"
     name: str = "body model"
     phenotype_names: tuple[str, ...] = ()
-    phenotype_to_betas: FloatArray | None = None
-    phenotype_default: FloatArray | None = None
+    phenotype_to_betas: Array | None = None
+    phenotype_default: Array | None = None
     # Per-model precomputations (subtree masks, flattened blendshapes...), filled lazily.
     _cache: dict[str, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
 
@@ -220,7 +219,7 @@ class BodyModel:
 
         return model_identity(self)
 
-    def betas_from_phenotype(self, phenotype: dict[str, float] | NDArray[np.float64]) -> FloatArray:
+    def betas_from_phenotype(self, phenotype: dict[str, float] | NDArray[np.float64]) -> Array:
         """Betas for anny phenotype values in [0, 1] (e.g. ``{"gender": 0.2, "height": 0.7}``).
 
         Missing names take ``phenotype_default`` (0.5 when the model has none). For the default model

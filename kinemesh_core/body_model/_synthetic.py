@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from kinemesh_core.typed import Array
+
 from ._model import SMPL_JOINT_NAMES, SMPL_PARENTS, BodyModel
 
 __all__ = ["synthetic_model", "synthetic_smpl_like"]
 
-FloatArray = NDArray[np.float64]
 
-
-def _unit_sphere(n_lat: int, n_lon: int) -> tuple[FloatArray, NDArray[np.int64]]:
+def _unit_sphere(n_lat: int, n_lon: int) -> tuple[Array, NDArray[np.int64]]:
     """UV sphere with poles; faces counter-clockwise seen from outside. Symmetric about the centre."""
     verts = [np.array([0.0, 0.0, 1.0])]
     for i in range(1, n_lat + 1):
@@ -39,7 +39,7 @@ def _unit_sphere(n_lat: int, n_lon: int) -> tuple[FloatArray, NDArray[np.int64]]
     return V, np.array(faces, dtype=np.int64)
 
 
-def _frame(axis: FloatArray) -> FloatArray:
+def _frame(axis: Array) -> Array:
     """Rotation whose third column is ``axis`` (unit), determinant +1."""
     z = axis / np.linalg.norm(axis)
     helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
@@ -50,13 +50,13 @@ def _frame(axis: FloatArray) -> FloatArray:
 
 
 def _build(
-    joints: FloatArray,
+    joints: Array,
     parents: tuple[int, ...],
-    blob_radius: FloatArray,
-    seg_radius: FloatArray,
+    blob_radius: Array,
+    seg_radius: Array,
     n_lat: int,
     n_lon: int,
-) -> tuple[FloatArray, NDArray[np.int64], FloatArray, FloatArray, FloatArray]:
+) -> tuple[Array, NDArray[np.int64], Array, Array, Array]:
     """Vertices, faces, weights, per-vertex part centre (for radial shape directions), joint regressor.
 
     Each joint gets a rigid sphere (weight 1, centred on the joint, so its vertex mean is the joint);
@@ -65,10 +65,10 @@ def _build(
     """
     J = len(parents)
     us, uf = _unit_sphere(n_lat, n_lon)
-    verts: list[FloatArray] = []
+    verts: list[Array] = []
     faces: list[NDArray[np.int64]] = []
-    weights: list[FloatArray] = []
-    centres: list[FloatArray] = []
+    weights: list[Array] = []
+    centres: list[Array] = []
     regressor = np.zeros((J, 0))
     offset = 0
     reg_blocks = []
@@ -114,9 +114,7 @@ def _build(
     )
 
 
-def _shape_space(
-    verts: FloatArray, centres: FloatArray, joints: FloatArray, n_betas: int, seed: int
-) -> tuple[FloatArray, FloatArray]:
+def _shape_space(verts: Array, centres: Array, joints: Array, n_betas: int, seed: int) -> tuple[Array, Array]:
     """Shape directions: beta 0 scales about the origin (height), beta 1 changes girth, the others are
     random small linear warps; joints follow the same warps (girth leaves them in place)."""
     rng = np.random.default_rng(seed)

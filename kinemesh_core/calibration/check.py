@@ -14,15 +14,14 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
-from numpy.typing import NDArray
 
 from kinemesh_core.calibration.matching import match_grid
 from kinemesh_core.calibration.pipeline import CalibrationOptions, CameraCapture, observe_camera
 from kinemesh_core.calibration.report import CalibrationResult
 from kinemesh_core.calibration.solve import Observations, solve_cameras
 from kinemesh_core.transforms import invert_transform, rotation_angle
+from kinemesh_core.typed import Array
 
-Array = NDArray[np.float64]
 CheckStatus = Literal["ok", "moved", "failed", "not_calibrated"]
 
 

@@ -19,8 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinemesh_core.camera import CameraIntrinsics
-
-Array = NDArray[np.float64]
+from kinemesh_core.typed import Array
 
 
 @dataclass(frozen=True)

@@ -26,8 +26,7 @@ from kinemesh_core.calibration.geometry import Plane
 from kinemesh_core.camera import CameraIntrinsics
 from kinemesh_core.marker_grid import MarkerGrid
 from kinemesh_core.transforms import invert_transform, make_transform
-
-Array = NDArray[np.float64]
+from kinemesh_core.typed import Array
 
 
 @dataclass(frozen=True)

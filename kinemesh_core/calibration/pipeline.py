@@ -53,8 +53,7 @@ from kinemesh_core.calibration.solve import (
 from kinemesh_core.camera import CameraIntrinsics
 from kinemesh_core.marker_grid import MarkerGrid
 from kinemesh_core.transforms import invert_transform
-
-Array = NDArray[np.float64]
+from kinemesh_core.typed import Array
 
 
 @dataclass(frozen=True, eq=False)

@@ -15,12 +15,11 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from numpy.typing import NDArray
 
 from kinemesh_core.camera import CameraIntrinsics
 from kinemesh_core.marker_grid import MarkerGrid
+from kinemesh_core.typed import Array
 
-Array = NDArray[np.float64]
 Verdict = Literal["good", "poor", "failed"]
 VERDICTS: tuple[str, ...] = ("good", "poor", "failed")
 FORMAT_VERSION = 1

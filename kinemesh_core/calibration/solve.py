@@ -26,8 +26,7 @@ from numpy.typing import NDArray
 
 from kinemesh_core.camera import CameraIntrinsics
 from kinemesh_core.transforms import invert_transform, make_transform, rotvec_to_matrix
-
-Array = NDArray[np.float64]
+from kinemesh_core.typed import Array
 
 
 @dataclass(frozen=True)

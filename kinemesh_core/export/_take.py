@@ -8,12 +8,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from kinemesh_core.body_model import BodyModel, forward_batch, vertex_normals
 from kinemesh_core.results import TakeResult
-
-Array = NDArray[np.float64]
+from kinemesh_core.typed import Array
 
 __all__ = ["FORMATS", "ExportError", "ExportOutcome", "default_target", "export_result", "read_for_export"]
 

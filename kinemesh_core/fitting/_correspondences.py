@@ -18,11 +18,9 @@ from numpy.typing import NDArray
 
 from kinemesh_core.body_model import PosedBody
 from kinemesh_core.observations import Observation
+from kinemesh_core.typed import Array, IntArray
 
 from ._options import FitOptions
-
-Array = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 
 
 @dataclass(frozen=True, eq=False)

@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 from kinemesh_core.body_model import BodyModel, forward
 from kinemesh_core.observations import Observation
 from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
+from kinemesh_core.typed import Array, IntArray
 
 from ._correspondences import PreparedObservation, associate, build_kdtree, prepare_observations
 from ._options import FitOptions
@@ -32,9 +33,6 @@ from ._state import (
     default_joint_limits,
     posed_with_offsets,
 )
-
-Array = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 
 
 @dataclass(frozen=True)

@@ -9,16 +9,14 @@ right Jacobian of SO(3)), the joint limits (soft, stiff ``σ_lim``), the posture
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from kinemesh_core.body_model import BodyModel, PosedBody, shape_jacobian
 from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix, skew
+from kinemesh_core.typed import Array, IntArray
 
 from ._options import FitOptions
 from ._state import BodyState, JointLimits, carrying_sin, clothing_offsets, posed_with_offsets
-
-Array = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 
 
 def fast_point_to_plane_jacobian(model: BodyModel, posed: PosedBody, vertex_ids: IntArray, normals: Array) -> Array:

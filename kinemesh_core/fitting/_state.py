@@ -16,14 +16,12 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
 from kinemesh_core.body_model import BodyModel, PosedBody, forward, rest_joints
 from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
-
-Array = NDArray[np.float64]
-IntArray = NDArray[np.int64]
+from kinemesh_core.typed import Array
 
 
 @dataclass(frozen=True)

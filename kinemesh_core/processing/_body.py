@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
 from kinemesh_core.body_model import BodyModel, KnownShape
 from kinemesh_core.deformation import DeformationState
@@ -15,8 +14,7 @@ from kinemesh_core.observations import Observation
 from kinemesh_core.processing._errors import ProcessingError
 from kinemesh_core.processing._rig import CalibratedRig
 from kinemesh_core.recording import Session, TimedFrame
-
-Array = NDArray[np.float64]
+from kinemesh_core.typed import Array
 
 __all__ = ["AthleteBody", "init_observations", "initialize_capture"]
 

@@ -20,8 +20,7 @@ from kinemesh_core.camera import CameraIntrinsics
 from kinemesh_core.observations import DepthProjector, Observation, ObservationOptions
 from kinemesh_core.processing._errors import ProcessingError
 from kinemesh_core.recording import Session, TimedFrame
-
-Array = NDArray[np.float64]
+from kinemesh_core.typed import Array
 
 __all__ = ["CalibratedRig", "RigCamera", "preview_step"]
 

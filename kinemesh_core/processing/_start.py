@@ -26,15 +26,13 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
 
 from kinemesh_core.body_model import BodyModel
 from kinemesh_core.fitting import BodyState, FitOptions, data_energy, fit, prepare_observations
 from kinemesh_core.initialization import facing_heading, locate_body, prescribed_pose
 from kinemesh_core.observations import Observation
 from kinemesh_core.processing._body import AthleteBody
-
-Array = NDArray[np.float64]
+from kinemesh_core.typed import Array
 
 log = logging.getLogger(__name__)
 

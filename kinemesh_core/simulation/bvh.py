@@ -37,7 +37,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from kinemesh_core.body_model import BodyModel
 from kinemesh_core.resources import bundled_joint_maps, joint_map_path
@@ -49,6 +48,7 @@ from kinemesh_core.transforms import (
     quat_wxyz_to_matrix,
     rotvec_to_matrix,
 )
+from kinemesh_core.typed import Array
 
 __all__ = [
     "BvhError",
@@ -61,7 +61,6 @@ __all__ = [
     "write_bvh",
 ]
 
-FloatArray = NDArray[np.float64]
 
 _CHANNELS = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 _AXES = {"x": np.array([1.0, 0.0, 0.0]), "y": np.array([0.0, 1.0, 0.0]), "z": np.array([0.0, 0.0, 1.0])}
@@ -90,7 +89,7 @@ class BvhSkeleton:
 
     joints: tuple[BvhJoint, ...]
     frame_time_s: float
-    motion: FloatArray
+    motion: Array
     channel_index: tuple[tuple[int, ...], ...] = field(default=())
 
     def __post_init__(self) -> None:
@@ -117,7 +116,7 @@ class BvhSkeleton:
         except ValueError:
             raise ValueError(f"BVH has no joint {name!r}; joints: {list(self.names)}") from None
 
-    def local_transforms(self) -> tuple[FloatArray, FloatArray]:
+    def local_transforms(self) -> tuple[Array, Array]:
         """Local rotations (F, N, 3, 3) and translations (F, N, 3) of every joint and frame."""
         Fn, N = self.n_frames, len(self.joints)
         R = np.broadcast_to(np.eye(3), (Fn, N, 3, 3)).copy()
@@ -133,7 +132,7 @@ class BvhSkeleton:
                     R[:, k] = R[:, k] @ rotvec_to_matrix(np.radians(val)[:, None] * axis)
         return R, t
 
-    def global_transforms(self) -> tuple[FloatArray, FloatArray]:
+    def global_transforms(self) -> tuple[Array, Array]:
         """Global rotations (F, N, 3, 3) and positions (F, N, 3) in BVH world coordinates."""
         R, t = self.local_transforms()
         G = np.empty_like(R)
@@ -146,7 +145,7 @@ class BvhSkeleton:
                 p[:, k] = p[:, j.parent] + np.einsum("fab,fb->fa", G[:, j.parent], t[:, k])
         return G, p
 
-    def rest_positions(self) -> FloatArray:
+    def rest_positions(self) -> Array:
         """(N, 3) joint positions with all channels zero (offsets only)."""
         p = np.zeros((len(self.joints), 3))
         for k, j in enumerate(self.joints):
@@ -244,7 +243,7 @@ def write_bvh(skeleton: BvhSkeleton, *, precision: int = 6) -> str:
         children.setdefault(j.parent, []).append(k)
     lines = ["HIERARCHY"]
 
-    def fmt(v: tuple[float, ...] | FloatArray) -> str:
+    def fmt(v: tuple[float, ...] | Array) -> str:
         return " ".join(f"{float(x):.{precision}f}" for x in v)
 
     def emit(k: int, depth: int) -> None:
@@ -327,7 +326,7 @@ def default_joint_map() -> dict[str, str]:
 # ----------------------------------------------------------------------------------------------------
 
 
-def _min_rotation(a: FloatArray, b: FloatArray) -> FloatArray:
+def _min_rotation(a: Array, b: Array) -> Array:
     """Smallest rotation taking direction a onto direction b (3, 3)."""
     a = a / np.linalg.norm(a)
     b = b / np.linalg.norm(b)
@@ -342,10 +341,10 @@ def _min_rotation(a: FloatArray, b: FloatArray) -> FloatArray:
     return rotvec_to_matrix(c / s * np.arctan2(s, d))
 
 
-def _axis_change(up_axis: str, forward_axis: str, heading_rad: float) -> FloatArray:
+def _axis_change(up_axis: str, forward_axis: str, heading_rad: float) -> Array:
     """A: BVH world -> our world; BVH up -> +z, BVH forward -> (cos h, sin h, 0)."""
 
-    def vec(s: str) -> FloatArray:
+    def vec(s: str) -> Array:
         sign = -1.0 if s.startswith("-") else 1.0
         key = s.lstrip("+-").lower()
         if key not in _AXES:
@@ -383,7 +382,7 @@ class BvhMotion:
     position: tuple[float, float] | None = DEFAULT_POSITION
     ground: bool = True
     source: str = ""
-    _frames: dict[tuple[int, bytes], tuple[FloatArray, FloatArray]] = field(
+    _frames: dict[tuple[int, bytes], tuple[Array, Array]] = field(
         default_factory=dict, init=False, repr=False, compare=False
     )
 
@@ -429,7 +428,7 @@ class BvhMotion:
     def duration_s(self) -> float:
         return max(self.bvh_duration_s - self.start_s, 0.0)
 
-    def frames(self, model: BodyModel, betas: Any = None) -> tuple[FloatArray, FloatArray]:
+    def frames(self, model: BodyModel, betas: Any = None) -> tuple[Array, Array]:
         """Retargeted poses (F, J, 3) and translations (F, 3) at the BVH's own frames."""
         rig = rig_for(model, betas)
         sk = self.skeleton
@@ -496,7 +495,7 @@ class BvhMotion:
             transl[:, 2] += -(zmin[0] + transl[0, 2])
         return poses, transl
 
-    def sample(self, model: BodyModel, betas: Any, t_s: Any) -> tuple[FloatArray, FloatArray]:
+    def sample(self, model: BodyModel, betas: Any, t_s: Any) -> tuple[Array, Array]:
         """Poses (T, J, 3) and translations (T, 3) at times ``t_s`` after ``start_s``, by SLERP
         (the retargeted frames are cached per model and betas)."""
         b = rig_for(model, betas).betas
@@ -510,14 +509,14 @@ class BvhMotion:
     def motion(self) -> Motion:
         """This BVH as a :class:`~.motion.Motion` (to concatenate or blend with library motions)."""
 
-        def sampler(model: BodyModel, betas: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray]:
+        def sampler(model: BodyModel, betas: Array, t: Array) -> tuple[Array, Array]:
             return self.sample(model, betas, t)
 
         params = {"file": self.source, "start_s": self.start_s, "scale": self.scale, "heading_deg": self.heading_deg}
         return Motion("bvh", params, self.duration_s, _sampler=sampler)
 
 
-def _resample(poses: FloatArray, transl: FloatArray, dt: float, t: FloatArray) -> tuple[FloatArray, FloatArray]:
+def _resample(poses: Array, transl: Array, dt: float, t: Array) -> tuple[Array, Array]:
     Fn = poses.shape[0]
     x = np.clip(t / dt, 0.0, Fn - 1)
     i0 = np.minimum(np.floor(x).astype(np.int64), Fn - 1)

@@ -28,6 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 from kinemesh_core.body_model import BodyModel, global_transforms, rest_joints, shaped_vertices
 from kinemesh_core.simulation.motion import Motion, rig_for
 from kinemesh_core.transforms import rotvec_to_matrix
+from kinemesh_core.typed import Array
 
 __all__ = [
     "DEFAULT_MARKER_RADIUS_M",
@@ -39,7 +40,6 @@ __all__ = [
     "mhad_marker_set",
 ]
 
-FloatArray = NDArray[np.float64]
 
 #: Radius of a typical passive/active mocap marker (14 mm spheres), metres.
 DEFAULT_MARKER_RADIUS_M = 0.007
@@ -60,8 +60,8 @@ class MarkerSet:
 
     names: tuple[str, ...]
     face_ids: NDArray[np.int64]
-    barycentric: FloatArray
-    skin_offset_m: FloatArray
+    barycentric: Array
+    skin_offset_m: Array
     extremity: NDArray[np.bool_]
 
     def __post_init__(self) -> None:
@@ -126,7 +126,7 @@ _SIDED: tuple[_Spec, ...] = (
 MHAD_MARKER_NAMES: tuple[str, ...] = tuple([s[0] for s in _CENTRE] + [f"{p}{s[0]}" for s in _SIDED for p in ("L", "R")])
 
 
-def _ray_hits(origin: FloatArray, direction: FloatArray, tri: FloatArray) -> tuple[FloatArray, FloatArray]:
+def _ray_hits(origin: Array, direction: Array, tri: Array) -> tuple[Array, Array]:
     """Möller–Trumbore for one ray against triangles (F, 3, 3): distance (F,) (inf = miss), barycentric (F, 3)."""
     e1 = tri[:, 1] - tri[:, 0]
     e2 = tri[:, 2] - tri[:, 0]
@@ -165,20 +165,20 @@ def mhad_marker_set(
     tri = verts[faces]
     face_w = model.weights[faces].mean(axis=1)  # (F, J) skinning of each face
 
-    def j(name: str) -> FloatArray:
+    def j(name: str) -> Array:
         return np.asarray(J[ix[name]], dtype=np.float64)
 
-    def canon(v: tuple[float, float, float], sgn: float) -> FloatArray:
+    def canon(v: tuple[float, float, float], sgn: float) -> Array:
         return np.asarray(M @ np.array([sgn * v[0], v[1], v[2]]), dtype=np.float64)
 
-    def anchor(kind: str, side: str, sgn: float) -> tuple[FloatArray, FloatArray | None]:
+    def anchor(kind: str, side: str, sgn: float) -> tuple[Array, Array | None]:
         """Anchor point and the bone it lies on (directions are made perpendicular to that bone)."""
         s = side
 
-        def mid(a: str, b: str, f: float = 0.5) -> FloatArray:
+        def mid(a: str, b: str, f: float = 0.5) -> Array:
             return (1 - f) * j(a) + f * j(b)
 
-        table: dict[str, tuple[FloatArray, FloatArray | None]] = {
+        table: dict[str, tuple[Array, Array | None]] = {
             "neck": (j("neck"), None),
             "spine2": (j("spine2"), None),
             "clav": (mid("spine3", "neck", 0.6), None),
@@ -205,7 +205,7 @@ def mhad_marker_set(
 
     names: list[str] = []
     fids: list[int] = []
-    bary: list[FloatArray] = []
+    bary: list[Array] = []
     ext: list[bool] = []
     entries: list[tuple[str, _Spec, str, float]] = [(s[0], s, "left", 1.0) for s in _CENTRE]
     for s in _SIDED:
@@ -262,7 +262,7 @@ def _check_markers(model: BodyModel, markers: MarkerSet) -> NDArray[np.int64]:
     return np.asarray(model.faces[markers.face_ids], dtype=np.int64)  # (M, 3)
 
 
-def markers_from_surface(faces: ArrayLike, vertices: ArrayLike, normals: ArrayLike, markers: MarkerSet) -> FloatArray:
+def markers_from_surface(faces: ArrayLike, vertices: ArrayLike, normals: ArrayLike, markers: MarkerSet) -> Array:
     """Marker positions on given posed surfaces.
 
     faces : (F, 3) the mesh's faces; vertices, normals : (..., V, 3) posed vertices and unit vertex
@@ -289,7 +289,7 @@ def marker_positions(
     markers: MarkerSet,
     poses: ArrayLike,
     transl: ArrayLike,
-) -> FloatArray:
+) -> Array:
     """Marker positions for T poses, skinning only the vertices the markers need.
 
     Parameters
@@ -347,7 +347,7 @@ def marker_trajectories(
     t_start_s: float = 0.0,
     t_end_s: float | None = None,
     chunk: int = 2048,
-) -> tuple[FloatArray, FloatArray]:
+) -> tuple[Array, Array]:
     """Sample a motion at ``rate_hz`` (MHAD's mocap ran at 480 Hz) and return ``(t_s (T,), positions (T, M, 3))``."""
     if not rate_hz > 0:
         raise ValueError(f"rate_hz must be positive, got {rate_hz}")

@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from kinemesh_core.body_model import BodyModel, shaped_vertices
 from kinemesh_core.simulation.motion import rig_for, smootherstep
+from kinemesh_core.typed import Array
 
 __all__ = [
     "GARMENTS",
@@ -40,7 +41,6 @@ __all__ = [
     "subject_from_phenotype",
 ]
 
-FloatArray = NDArray[np.float64]
 
 #: Garment kinds understood by :class:`Garment`.
 GARMENTS = ("loose_shirt", "tight_shirt", "shorts", "trousers", "hair")
@@ -157,7 +157,7 @@ class Subject:
     betas : (B,) float64 shape coefficients of the body model.
     """
 
-    betas: FloatArray
+    betas: Array
     clothing: ClothingSpec = field(default_factory=ClothingSpec)
     name: str = "subject"
 
@@ -222,7 +222,7 @@ def _adjacency(faces: NDArray[np.int64], n: int) -> scipy.sparse.csr_matrix:
     return A
 
 
-def _smooth(A: scipy.sparse.csr_matrix, x: FloatArray, iterations: int) -> FloatArray:
+def _smooth(A: scipy.sparse.csr_matrix, x: Array, iterations: int) -> Array:
     """Mesh-neighbour averaging ``x_i ← (x_i + Σ_{j∈N(i)} x_j) / (1 + |N(i)|)``."""
     deg = np.asarray(A.sum(axis=1)).ravel() + 1.0
     for _ in range(iterations):
@@ -230,13 +230,13 @@ def _smooth(A: scipy.sparse.csr_matrix, x: FloatArray, iterations: int) -> Float
     return x
 
 
-def _bone_param(v: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
+def _bone_param(v: Array, a: Array, b: Array) -> Array:
     """Position of points along the segment a→b, 0 at a, 1 at b (unclamped)."""
     ab = b - a
     return np.asarray((v - a) @ ab / float(ab @ ab), dtype=np.float64)
 
 
-def _regions(model: BodyModel, betas: FloatArray, verts: FloatArray) -> dict[str, FloatArray]:
+def _regions(model: BodyModel, betas: Array, verts: Array) -> dict[str, Array]:
     """Raw (unsmoothed) region masks in [0, 1] per garment kind, from weights and bone gates."""
     rig = rig_for(model, betas)
     W = model.weights
@@ -246,10 +246,10 @@ def _regions(model: BodyModel, betas: FloatArray, verts: FloatArray) -> dict[str
     fwd = rig.M[:, 2]
     h = verts @ up
 
-    def w(*names: str) -> FloatArray:
+    def w(*names: str) -> Array:
         return np.asarray(W[:, [ix[n] for n in names if n in ix]].sum(axis=1), dtype=np.float64)
 
-    def gate(x: FloatArray, lo: float, hi: float, width: float = 0.03) -> FloatArray:
+    def gate(x: Array, lo: float, hi: float, width: float = 0.03) -> Array:
         """Soft window: 1 inside [lo, hi], smootherstep ramps of ``width`` outside (hems, not cliffs)."""
         return smootherstep((x - lo) / width + 1.0) * smootherstep((hi - x) / width + 1.0)
 
@@ -291,9 +291,7 @@ def _regions(model: BodyModel, betas: FloatArray, verts: FloatArray) -> dict[str
     }
 
 
-def _fold_field(
-    verts: FloatArray, up: FloatArray, freq: float, rng: np.random.Generator, phase: float = 0.0
-) -> FloatArray:
+def _fold_field(verts: Array, up: Array, freq: float, rng: np.random.Generator, phase: float = 0.0) -> Array:
     """Smooth pattern in [0, 1]: horizontal bands of ``freq`` cycles/m, modulated by random plane waves."""
     bands = 0.5 + 0.5 * np.sin(2 * np.pi * freq * (verts @ up) + rng.uniform(0, 2 * np.pi) + phase)
     waves = np.zeros(verts.shape[0])
@@ -304,7 +302,7 @@ def _fold_field(
     return np.asarray(np.clip(0.5 * bands + 0.5 * (0.5 + 0.125 * waves), 0.0, 1.0), dtype=np.float64)
 
 
-def _masks(model: BodyModel, betas: FloatArray, verts: FloatArray) -> dict[str, FloatArray]:
+def _masks(model: BodyModel, betas: Array, verts: Array) -> dict[str, Array]:
     A = _adjacency(np.asarray(model.faces), model.n_vertices)
     raw = _regions(model, betas, verts)
     # Smooth the region over mesh neighbours (diffusion spreads ~sqrt(n) edges: n is chosen so hems are
@@ -318,12 +316,12 @@ def _masks(model: BodyModel, betas: FloatArray, verts: FloatArray) -> dict[str, 
 
 def _offsets(
     model: BodyModel,
-    betas: FloatArray,
+    betas: Array,
     spec: ClothingSpec,
     seed: int,
     phase: float,
-    masks: dict[str, FloatArray] | None = None,
-) -> tuple[FloatArray, FloatArray]:
+    masks: dict[str, Array] | None = None,
+) -> tuple[Array, Array]:
     verts = shaped_vertices(model, betas)
     up = rig_for(model, betas).M[:, 1]
     if masks is None:
@@ -347,7 +345,7 @@ def _offsets(
     return d, covered
 
 
-def clothing_offsets(model: BodyModel, betas: ArrayLike | None, spec: ClothingSpec, *, seed: int = 0) -> FloatArray:
+def clothing_offsets(model: BodyModel, betas: ArrayLike | None, spec: ClothingSpec, *, seed: int = 0) -> Array:
     """Per-vertex clothing offsets along the vertex normals.
 
     Parameters
@@ -379,7 +377,7 @@ def clothing_offsets_over_time(
     seed: int = 0,
     sway_hz: float = 0.4,
     sway_fraction: float = 0.3,
-) -> FloatArray:
+) -> Array:
     """Offsets that move slowly: the fold pattern drifts with time (phase ``2π·sway_hz·t``) and the fold
     amplitude breathes by ``± sway_fraction``. Same regions, bounds and zero skin as
     :func:`clothing_offsets`; at ``t = 0`` with ``sway_fraction = 0`` they equal it.

@@ -6,15 +6,14 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from kinemesh_core.body_model import BodyModel
+from kinemesh_core.typed import Array
 
 from ._curves import smootherstep
 from ._library import MOTIONS
 from ._motion import Motion
-
-FloatArray = NDArray[np.float64]
 
 
 def make_motion(name: str, params: Mapping[str, Any] | None = None) -> Motion:
@@ -26,22 +25,22 @@ def make_motion(name: str, params: Mapping[str, Any] | None = None) -> Motion:
     return MOTIONS[name](params)
 
 
-def _slerp_poses(p0: FloatArray, p1: FloatArray, w: FloatArray) -> FloatArray:
+def _slerp_poses(p0: Array, p1: Array, w: Array) -> Array:
     from kinemesh_core.transforms import quat_slerp, quat_wxyz_to_rotvec, rotvec_to_quat_wxyz
 
     q = quat_slerp(rotvec_to_quat_wxyz(p0), rotvec_to_quat_wxyz(p1), w[:, None])
     return quat_wxyz_to_rotvec(q)
 
 
-def blend(a: Motion, b: Motion, weight: ArrayLike | Callable[[FloatArray], FloatArray]) -> Motion:
+def blend(a: Motion, b: Motion, weight: ArrayLike | Callable[[Array], Array]) -> Motion:
     """Per-joint SLERP of two motions (translation interpolated linearly); ``weight`` is a constant in
     [0, 1] or a function of time (0 = ``a``, 1 = ``b``). Duration = the shorter one."""
 
-    def wfn(t: FloatArray) -> FloatArray:
+    def wfn(t: Array) -> Array:
         w = weight(t) if callable(weight) else np.broadcast_to(np.asarray(weight, dtype=np.float64), t.shape)
         return np.clip(np.asarray(w, dtype=np.float64), 0.0, 1.0)
 
-    def sampler(model: BodyModel, betas: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray]:
+    def sampler(model: BodyModel, betas: Array, t: Array) -> tuple[Array, Array]:
         pa, ta = a.sample(model, betas, t)
         pb, tb = b.sample(model, betas, t)
         w = wfn(t)
@@ -60,7 +59,7 @@ def concatenate(motions: Sequence[Motion], *, transition_s: float = 0.5) -> Moti
         raise ValueError(f"transition_s must be >= 0, got {transition_s}")
     starts = np.concatenate([[0.0], np.cumsum([m.duration_s for m in motions])])
 
-    def sampler(model: BodyModel, betas: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray]:
+    def sampler(model: BodyModel, betas: Array, t: Array) -> tuple[Array, Array]:
         seg = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(motions) - 1)
         J = model.n_joints
         poses = np.zeros((t.shape[0], J, 3))

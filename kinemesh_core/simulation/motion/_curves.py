@@ -6,25 +6,25 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
-FloatArray = NDArray[np.float64]
+from kinemesh_core.typed import Array
 
 
-def smootherstep(x: ArrayLike) -> FloatArray:
+def smootherstep(x: ArrayLike) -> Array:
     """Quintic 0→1 ramp ``6x⁵ − 15x⁴ + 10x³`` on [0, 1] (clamped outside): C² with zero slope and
     curvature at both ends."""
     u = np.clip(np.asarray(x, dtype=np.float64), 0.0, 1.0)
     return u * u * u * (u * (u * 6.0 - 15.0) + 10.0)
 
 
-def window(t: FloatArray, t0: float, t1: float, ramp: float) -> FloatArray:
+def window(t: Array, t0: float, t1: float, ramp: float) -> Array:
     """1 on [t0 + ramp, t1 − ramp], smoothly 0 outside [t0, t1]."""
     ramp = max(min(ramp, 0.5 * (t1 - t0)), 1e-9)
     return smootherstep((t - t0) / ramp) * (1.0 - smootherstep((t - (t1 - ramp)) / ramp))
 
 
-def hermite(knots_t: Sequence[float], values: Sequence[float], slopes: Sequence[float], t: ArrayLike) -> FloatArray:
+def hermite(knots_t: Sequence[float], values: Sequence[float], slopes: Sequence[float], t: ArrayLike) -> Array:
     """Piecewise cubic Hermite spline through ``(knots_t[i], values[i])`` with the given slopes (C¹);
     constant outside the knot range. knots_t must increase strictly."""
     kt = np.asarray(knots_t, dtype=np.float64)
@@ -49,7 +49,7 @@ def hermite(knots_t: Sequence[float], values: Sequence[float], slopes: Sequence[
     return np.asarray(np.where(tt > kt[-1], kv[-1], out), dtype=np.float64)
 
 
-def sin2_bump(phase: FloatArray) -> FloatArray:
+def sin2_bump(phase: Array) -> Array:
     """``sin²(2π·phase)`` on the first half of each cycle, 0 on the second half (C¹)."""
     ph = np.mod(phase, 1.0)
     return np.where(ph < 0.5, np.sin(2.0 * np.pi * ph) ** 2, 0.0)

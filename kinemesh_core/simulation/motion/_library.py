@@ -12,18 +12,17 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+
+from kinemesh_core.typed import Array
 
 from ._curves import hermite, sin2_bump, smootherstep, window
 from ._motion import DEFAULT_POSITION, GRAVITY_M_S2, Motion, pose_and_ground
 from ._rig import DEG, Drive, DriveFn, PoseBuilder, Rig
 
-FloatArray = NDArray[np.float64]
-
 
 def _event_slopes(
     rig: Rig,
-    pose_fn: Callable[[FloatArray, FloatArray], Drive],
+    pose_fn: Callable[[Array, Array], Drive],
     flights: Sequence[tuple[float, float]],
     s_event: float,
 ) -> list[tuple[float, float]]:
@@ -63,7 +62,7 @@ def _flight_knots(
     return out
 
 
-def _spline(knots: list[tuple[float, float, float]], t: FloatArray) -> FloatArray:
+def _spline(knots: list[tuple[float, float, float]], t: Array) -> Array:
     k = sorted(knots, key=lambda x: x[0])
     return hermite([x[0] for x in k], [x[1] for x in k], [x[2] for x in k], t)
 
@@ -72,12 +71,12 @@ def _rad(deg: float) -> float:
     return float(deg) * DEG
 
 
-def _heading(p: Mapping[str, Any], t: FloatArray) -> FloatArray:
+def _heading(p: Mapping[str, Any], t: Array) -> Array:
     return np.full(t.shape[0], _rad(p["heading_deg"]))
 
 
 def _static(p: Mapping[str, Any], arms: str) -> DriveFn:
-    def drive(rig: Rig, t: FloatArray) -> Drive:
+    def drive(rig: Rig, t: Array) -> Drive:
         pose = PoseBuilder(rig, t)
         if arms == "t":
             for side in ("left", "right"):
@@ -99,7 +98,7 @@ def _reps_period(p: Mapping[str, Any], margin: float) -> tuple[float, float]:
 
 
 def _squat(p: Mapping[str, Any]) -> DriveFn:
-    def drive(rig: Rig, t: FloatArray) -> Drive:
+    def drive(rig: Rig, t: Array) -> Drive:
         start, period = _reps_period(p, 0.3)
         u = np.mod(np.clip(t - start, 0.0, period * int(p["repetitions"]) - 1e-12), period) / period
         # Down in 45 % of a repetition, 10 % hold, up in 45 % (smootherstep each way: C²).
@@ -118,7 +117,7 @@ def _squat(p: Mapping[str, Any]) -> DriveFn:
 
 
 def _forward_bend(p: Mapping[str, Any]) -> DriveFn:
-    def drive(rig: Rig, t: FloatArray) -> Drive:
+    def drive(rig: Rig, t: Array) -> Drive:
         start, period = _reps_period(p, 0.3)
         n = int(p["repetitions"])
         u = np.mod(np.clip(t - start, 0.0, period * n - 1e-12), period) / period
@@ -156,7 +155,7 @@ def _cmj(p: Mapping[str, Any]) -> DriveFn:
         )
     spare = (float(p["duration_s"]) - cycle * reps) / reps
 
-    def arms(pose: PoseBuilder, t: FloatArray, cycles: list[float]) -> None:
+    def arms(pose: PoseBuilder, t: Array, cycles: list[float]) -> None:
         # Arm swing: back during the countermovement, forward/up through push-off, down after landing.
         flex = np.zeros_like(t)
         for c0 in cycles:
@@ -167,12 +166,12 @@ def _cmj(p: Mapping[str, Any]) -> DriveFn:
             near = 1.0 - np.exp(-((flex / (30 * DEG)) ** 2))  # smooth in flex (no kink at 0)
             pose.set_arm(side, abduction=ab0 * (1.0 - 0.7 * near), flex=flex, elbow=15 * DEG * near)
 
-    def drive(rig: Rig, t: FloatArray) -> Drive:
+    def drive(rig: Rig, t: Array) -> Drive:
         cycles = [i * (cycle + spare) + 0.5 * spare for i in range(reps)]
         flights = [(c0 + 1.1, c0 + 1.1 + T_f) for c0 in cycles]
         s_event = 0.35
 
-        def pose_fn(tt: FloatArray, s: FloatArray) -> Drive:
+        def pose_fn(tt: Array, s: Array) -> Drive:
             pose = PoseBuilder(rig, tt)
             pose.squat_legs(s)
             arms(pose, tt, cycles)
@@ -197,7 +196,7 @@ def _running(p: Mapping[str, Any]) -> DriveFn:
     f = float(p["cadence_hz"]) / 2.0  # stride frequency (each leg)
     lift = _rad(p["knee_lift_deg"])
 
-    def drive(rig: Rig, t: FloatArray) -> Drive:
+    def drive(rig: Rig, t: Array) -> Drive:
         env = window(t, 0.0, float(p["duration_s"]), 0.6)
         bl = env * sin2_bump(f * t)
         br = env * sin2_bump(f * t + 0.5)
@@ -230,7 +229,7 @@ def _kick(p: Mapping[str, Any]) -> DriveFn:
         raise ValueError(f"kick.speed must be in [0.3, 2.0] (1 = a firm instep kick), got {speed}")
     height = _rad(p["height_deg"])
 
-    def drive(rig: Rig, t: FloatArray) -> Drive:
+    def drive(rig: Rig, t: Array) -> Drive:
         start, period = _reps_period(p, 0.2)
         reps = int(p["repetitions"])
         hip = np.zeros_like(t)
@@ -283,7 +282,7 @@ def _throw(p: Mapping[str, Any]) -> DriveFn:
         raise ValueError(f"throw.speed must be in [0.3, 2.0] (1 = a firm overarm throw), got {speed}")
     sg = 1.0 if side == "left" else -1.0  # twist towards the throwing side is +sg about up
 
-    def drive(rig: Rig, t: FloatArray) -> Drive:
+    def drive(rig: Rig, t: Array) -> Drive:
         start, period = _reps_period(p, 0.2)
         reps = int(p["repetitions"])
         ab0 = rig.rest_abduction[side]
@@ -328,7 +327,7 @@ def _jacks(p: Mapping[str, Any]) -> DriveFn:
         raise ValueError(f"jumping_jacks.rate_hz {rate} is too fast for hops of {hop} m (max {0.5 / (T_f + 0.2):.2f})")
     legs_deg = float(p["leg_abduction_deg"])
 
-    def drive(rig: Rig, t: FloatArray) -> Drive:
+    def drive(rig: Rig, t: Array) -> Drive:
         D = float(p["duration_s"])
         n_half = int(np.floor((D - 1.0) / half))
         if n_half < 2:
@@ -340,7 +339,7 @@ def _jacks(p: Mapping[str, Any]) -> DriveFn:
             (t_first + i * half + (half - T_f) * 0.5, t_first + i * half + (half + T_f) * 0.5) for i in range(n_half)
         ]
 
-        def pose_fn(tt: FloatArray, s: FloatArray) -> Drive:
+        def pose_fn(tt: Array, s: Array) -> Drive:
             op = np.zeros_like(tt)  # legs open/close in the air
             arm = np.zeros_like(tt)  # arms take longer, centred on the hop
             for i, (a, b) in enumerate(flights):
@@ -370,7 +369,7 @@ def _jacks(p: Mapping[str, Any]) -> DriveFn:
 def _turn(p: Mapping[str, Any]) -> DriveFn:
     total = _rad(p["turn_deg"])
 
-    def drive(rig: Rig, t: FloatArray) -> Drive:
+    def drive(rig: Rig, t: Array) -> Drive:
         D = float(p["duration_s"])
         u = smootherstep((t - 0.3) / max(D - 0.6, 1e-6))
         heading = _rad(p["heading_deg"]) + total * u

@@ -12,16 +12,14 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from kinemesh_core.body_model import BodyModel
 from kinemesh_core.marker_grid import MarkerGrid
 from kinemesh_core.transforms import matrix_to_rotvec
+from kinemesh_core.typed import Array
 
 from ._rig import Drive, DriveFn, Rig, rig_for
-
-FloatArray = NDArray[np.float64]
-
 
 #: Standard gravity used for flight phases.
 GRAVITY_M_S2 = 9.81
@@ -46,11 +44,9 @@ class Motion:
     params: Mapping[str, Any]
     duration_s: float
     _drive: DriveFn | None = field(default=None, repr=False)
-    _sampler: Callable[[BodyModel, FloatArray, FloatArray], tuple[FloatArray, FloatArray]] | None = field(
-        default=None, repr=False
-    )
+    _sampler: Callable[[BodyModel, Array, Array], tuple[Array, Array]] | None = field(default=None, repr=False)
 
-    def sample(self, model: BodyModel, betas: ArrayLike | None, t_s: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    def sample(self, model: BodyModel, betas: ArrayLike | None, t_s: ArrayLike) -> tuple[Array, Array]:
         """Poses and root translations at times ``t_s``.
 
         Parameters
@@ -77,7 +73,7 @@ class Motion:
         return ground_drive(rig, self._drive, t, (float(pos[0]), float(pos[1])))
 
 
-def pose_and_ground(rig: Rig, d: Drive, position: tuple[float, float]) -> tuple[FloatArray, FloatArray]:
+def pose_and_ground(rig: Rig, d: Drive, position: tuple[float, float]) -> tuple[Array, Array]:
     poses = d.local.copy()
     poses[:, 0] = matrix_to_rotvec(rig.root_matrix(d.heading, d.root_c))
     zmin, ank_l, ank_r = rig.ground(poses)
@@ -95,9 +91,7 @@ def pose_and_ground(rig: Rig, d: Drive, position: tuple[float, float]) -> tuple[
     return poses, transl
 
 
-def ground_drive(
-    rig: Rig, drive: DriveFn, t: FloatArray, position: tuple[float, float]
-) -> tuple[FloatArray, FloatArray]:
+def ground_drive(rig: Rig, drive: DriveFn, t: Array, position: tuple[float, float]) -> tuple[Array, Array]:
     d = drive(rig, t)
     poses, transl = pose_and_ground(rig, d, position)
     flights = [f for f in d.flights if np.any((t > f[0]) & (t < f[1]))]

@@ -14,13 +14,11 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from kinemesh_core.body_model import BodyModel, global_transforms, rest_joints, shaped_vertices
 from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
-
-FloatArray = NDArray[np.float64]
-
+from kinemesh_core.typed import Array
 
 DEG = np.pi / 180.0
 
@@ -50,7 +48,7 @@ _REQUIRED_JOINTS = (
 )
 
 
-def _axis_rot(axis: FloatArray, angle: FloatArray) -> FloatArray:
+def _axis_rot(axis: Array, angle: Array) -> Array:
     """Rotation matrices (T, 3, 3) about a fixed unit axis (3,) by angles (T,)."""
     return rotvec_to_matrix(np.asarray(angle, dtype=np.float64)[..., None] * axis)
 
@@ -68,7 +66,7 @@ _EF = np.array([0.0, 0.0, 1.0])
 class Rig:
     """Per-(model, betas) kinematic data shared by all motions."""
 
-    def __init__(self, model: BodyModel, betas: FloatArray) -> None:
+    def __init__(self, model: BodyModel, betas: Array) -> None:
         names = model.joint_names
         missing = [n for n in _REQUIRED_JOINTS if n not in names]
         if missing:
@@ -94,7 +92,7 @@ class Rig:
         # Arm rest-pose corrections: rotate each rest upper arm, about the forward axis, onto the hanging
         # direction; arm angles are then measured from hanging (abduction 0 = arm down).
         self.rest_abduction: dict[str, float] = {}
-        self.arm_corr: dict[str, FloatArray] = {}
+        self.arm_corr: dict[str, Array] = {}
         for side, sgn in (("left", 1.0), ("right", -1.0)):
             d = self.M.T @ (jr[self.idx[f"{side}_elbow"]] - jr[self.idx[f"{side}_shoulder"]])
             e = float(np.arctan2(sgn * d[0], -d[1]))
@@ -113,22 +111,22 @@ class Rig:
 
     # -- angle helpers: canonical rotations -> model rotation vectors --------------------------------
 
-    def to_model_rotvec(self, rotvec_c: FloatArray) -> FloatArray:
+    def to_model_rotvec(self, rotvec_c: Array) -> Array:
         """Canonical rotation vectors (..., 3) -> model-frame rotation vectors."""
         return np.asarray(rotvec_c @ self.M.T, dtype=np.float64)
 
-    def matrix_to_model_rotvec(self, R_c: FloatArray) -> FloatArray:
+    def matrix_to_model_rotvec(self, R_c: Array) -> Array:
         return self.to_model_rotvec(matrix_to_rotvec(R_c))
 
     def arm(
         self,
         side: str,
-        abduction: FloatArray,
-        plane: FloatArray,
-        twist: FloatArray,
-        elbow: FloatArray,
-        flex: FloatArray | None = None,
-    ) -> tuple[FloatArray, FloatArray]:
+        abduction: Array,
+        plane: Array,
+        twist: Array,
+        elbow: Array,
+        flex: Array | None = None,
+    ) -> tuple[Array, Array]:
         """Shoulder and elbow model rotvecs (T, 3) for a side.
 
         abduction : elevation from hanging, in the frontal plane (0 down, π/2 horizontal, π overhead);
@@ -149,13 +147,11 @@ class Rig:
         elbow_axis = self.arm_corr[side].T @ (-_EL)
         return self.matrix_to_model_rotvec(R), self.to_model_rotvec(np.asarray(elbow)[..., None] * elbow_axis)
 
-    def rest_arm(self, side: str, n: int) -> tuple[FloatArray, FloatArray]:
+    def rest_arm(self, side: str, n: int) -> tuple[Array, Array]:
         z = np.zeros(n)
         return self.arm(side, np.full(n, self.rest_abduction[side]), z, z, z)
 
-    def leg(
-        self, side: str, flexion: FloatArray, abduction: FloatArray, knee: FloatArray, ankle: FloatArray
-    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def leg(self, side: str, flexion: Array, abduction: Array, knee: Array, ankle: Array) -> tuple[Array, Array, Array]:
         """Hip, knee, ankle model rotvecs (T, 3): hip flexion (thigh forward), abduction (outwards),
         knee flexion (>= 0, shank backwards), ankle plantar flexion (toes down; negative = dorsiflexion)."""
         sgn = 1.0 if side == "left" else -1.0
@@ -164,7 +160,7 @@ class Rig:
         ankle_rv = np.asarray(ankle)[..., None] * _EL
         return self.matrix_to_model_rotvec(R_hip), self.to_model_rotvec(knee_rv), self.to_model_rotvec(ankle_rv)
 
-    def root_matrix(self, heading: FloatArray, R_c: FloatArray) -> FloatArray:
+    def root_matrix(self, heading: Array, R_c: Array) -> Array:
         """World root rotations (T, 3, 3): heading about world z (0 faces +x), then canonical R_c."""
         c, s = np.cos(heading), np.sin(heading)
         T = heading.shape[0]
@@ -176,7 +172,7 @@ class Rig:
 
     # -- grounding ------------------------------------------------------------------------------------
 
-    def ground(self, poses: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def ground(self, poses: Array) -> tuple[Array, Array, Array]:
         """Lowest foot-vertex height (T,) and ankle positions left/right (T, 3) with zero translation."""
         R = rotvec_to_matrix(poses)
         G = global_transforms(self.model.parents, R, self.joints_rest)
@@ -216,10 +212,10 @@ class Drive:
     """Model-frame local rotvecs (T, J, 3) (entry 0 ignored), canonical root rotation (T, 3, 3), heading
     (T,) rad, the weight of the left ankle in the floor anchor (T,), and flight windows (t0, t1)."""
 
-    local: FloatArray
-    root_c: FloatArray
-    heading: FloatArray
-    anchor_left: FloatArray
+    local: Array
+    root_c: Array
+    heading: Array
+    anchor_left: Array
     flights: tuple[tuple[float, float], ...] = ()
 
 
@@ -228,11 +224,11 @@ class PoseBuilder:
     """Mutable per-call pose builder used by the drive functions (canonical angles, radians)."""
 
     rig: Rig
-    t: FloatArray
-    local: FloatArray = field(init=False)
-    pitch: FloatArray = field(init=False)  # root forward lean about left
-    yaw: FloatArray = field(init=False)  # root twist about up (in addition to heading)
-    roll: FloatArray = field(init=False)
+    t: Array
+    local: Array = field(init=False)
+    pitch: Array = field(init=False)  # root forward lean about left
+    yaw: Array = field(init=False)  # root twist about up (in addition to heading)
+    roll: Array = field(init=False)
 
     def __post_init__(self) -> None:
         n = self.t.shape[0]
@@ -243,13 +239,13 @@ class PoseBuilder:
         for side in ("left", "right"):
             self.set_arm(side)
 
-    def zeros(self) -> FloatArray:
+    def zeros(self) -> Array:
         return np.zeros(self.t.shape[0])
 
-    def set(self, joint: str, rotvec_c: FloatArray) -> None:
+    def set(self, joint: str, rotvec_c: Array) -> None:
         self.local[:, self.rig.idx[joint]] = self.rig.to_model_rotvec(rotvec_c)
 
-    def set_spine(self, flex: FloatArray, twist: FloatArray | None = None, bend: FloatArray | None = None) -> None:
+    def set_spine(self, flex: Array, twist: Array | None = None, bend: Array | None = None) -> None:
         """Distribute trunk flexion (forward), twist (to the left) and side bend over spine1..3."""
         z = self.zeros()
         tw = z if twist is None else twist
@@ -257,7 +253,7 @@ class PoseBuilder:
         for j, share in (("spine1", 0.4), ("spine2", 0.3), ("spine3", 0.3)):
             self.set(j, share * np.stack([flex, tw, bd], axis=-1))
 
-    def set_head(self, flex: FloatArray, twist: FloatArray | None = None) -> None:
+    def set_head(self, flex: Array, twist: Array | None = None) -> None:
         z = self.zeros()
         tw = z if twist is None else twist
         self.set("neck", 0.5 * np.stack([flex, tw, z], axis=-1))
@@ -266,11 +262,11 @@ class PoseBuilder:
     def set_arm(
         self,
         side: str,
-        abduction: FloatArray | None = None,
-        plane: FloatArray | None = None,
-        twist: FloatArray | None = None,
-        elbow: FloatArray | None = None,
-        flex: FloatArray | None = None,
+        abduction: Array | None = None,
+        plane: Array | None = None,
+        twist: Array | None = None,
+        elbow: Array | None = None,
+        flex: Array | None = None,
     ) -> None:
         z = self.zeros()
         ab = np.full_like(z, self.rig.rest_abduction[side]) if abduction is None else abduction
@@ -288,17 +284,17 @@ class PoseBuilder:
     def set_leg(
         self,
         side: str,
-        flexion: FloatArray,
-        knee: FloatArray,
-        ankle: FloatArray,
-        abduction: FloatArray | None = None,
+        flexion: Array,
+        knee: Array,
+        ankle: Array,
+        abduction: Array | None = None,
     ) -> None:
         hip, kn, an = self.rig.leg(side, flexion, self.zeros() if abduction is None else abduction, knee, ankle)
         self.local[:, self.rig.idx[f"{side}_hip"]] = hip
         self.local[:, self.rig.idx[f"{side}_knee"]] = kn
         self.local[:, self.rig.idx[f"{side}_ankle"]] = an
 
-    def squat_legs(self, s: FloatArray, *, abduction: FloatArray | None = None) -> None:
+    def squat_legs(self, s: Array, *, abduction: Array | None = None) -> None:
         """Both legs and the pelvis for a squat depth s in [0, 1] (1 = thighs about parallel), feet flat.
 
         Sagittal angles add along the chain (all about the left axis): pelvis lean P, hip −h, knee +k,
@@ -316,8 +312,8 @@ class PoseBuilder:
 
     def drive(
         self,
-        heading: FloatArray,
-        anchor_left: FloatArray | None = None,
+        heading: Array,
+        anchor_left: Array | None = None,
         flights: Sequence[tuple[float, float]] = (),
     ) -> Drive:
         R_c = _axis_rot(_EU, self.yaw) @ _axis_rot(_EL, self.pitch) @ _axis_rot(_EF, self.roll)
@@ -325,4 +321,4 @@ class PoseBuilder:
         return Drive(self.local, R_c, heading, al, tuple(flights))
 
 
-DriveFn = Callable[[Rig, FloatArray], Drive]
+DriveFn = Callable[[Rig, Array], Drive]
