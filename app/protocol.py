@@ -22,7 +22,7 @@ path                        method  body → answer
                                     binary preview messages (:func:`encode_preview`)
 ==========================  ======  ===============================================================
 
-UDP sync (PTP-like, DESIGN 4.7): the master sends ``SYNC`` stamped ``t1`` on its clock; the daemon stamps
+UDP sync (PTP-like, ``docs/daemon.md``): the master sends ``SYNC`` stamped ``t1`` on its clock; the daemon stamps
 ``t2`` on receipt and ``t3`` just before it replies, both on the daemon's clock; the master stamps ``t4`` on
 receipt. The next ``SYNC`` carries the previous exchange's ``t4`` (a follow-up) so the daemon can write complete
 exchanges into its recording for the pipeline's own clock fit.
@@ -122,7 +122,7 @@ class CaptureSummary(_Model):
 
 
 class DaemonStatus(_Model):
-    """``GET /api/v1/status`` (DESIGN section 6)."""
+    """``GET /api/v1/status`` (``docs/daemon.md``)."""
 
     protocol_version: int
     sensor_id: str

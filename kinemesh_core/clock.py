@@ -1,4 +1,4 @@
-"""Clock models: map a sensor's free-running clock to the master clock (DESIGN 4.7).
+"""Clock models: map a sensor's free-running clock to the master clock (``docs/recording_format.md``).
 
 The master synchronises each sensor daemon with PTP-like exchanges: the master sends SYNC at ``t1`` (master
 clock), the daemon receives it at ``t2`` (its clock), answers with DELAY_REQ at ``t3`` (its clock), and the

@@ -1,4 +1,5 @@
-"""Static initialization of the body: rough pose, then shape + pose from all sensors, first deformations (DESIGN 4.3).
+"""Static initialization of the body: rough pose, then shape + pose from all sensors, first deformations
+(``docs/tracking.md``, Initialization).
 
 The subject holds the prescribed static pose (A-pose facing the +x axis marker) for the ``init`` capture.
 
@@ -93,7 +94,7 @@ class InitOptions:
     prescribed_heading_rad: float = 0.0
     # The athlete stands straight at init: a prior (radians) holding the spine and neck near the rest pose in the
     # shape fits, so that clothing goes into the shape rather than into a bent lumbar spine and a tilted pelvis.
-    # None (default): no prior. Measured in docs/tracking.md ("Joint angles and clothing").
+    # None (default): no prior (benchmarks/README.md, joint angles, has its ablation).
     posture_sigma_rad: float | None = None
     # Clothing layer (FitOptions.fit_clothing): the shape fits estimate one outward thickness per body part with
     # the shape and pose, and weigh the data by ``clothing_sigma_data_m`` instead of the fits' ``sigma_data``. At

@@ -1,4 +1,4 @@
-"""Tracking the body through asynchronous depth frames, one frame at a time (DESIGN 4.5).
+"""Tracking the body through asynchronous depth frames, one frame at a time (``docs/tracking.md``).
 
 Frames from all sensors are integrated in master-time order, each on its own:
 

@@ -1,6 +1,6 @@
 """``kinemesh evaluate SESSION --take NAME [--json]``: a processed take against the simulated ground truth.
 
-Prints DESIGN section 6's keys: calibration errors (estimated vs true ``T_world_camera``), tracking MPJPE,
+Prints the keys documented in ``docs/tracking.md`` (evaluation): calibration errors (estimated vs true ``T_world_camera``), tracking MPJPE,
 MHAD-style marker RMSE median, surface error of the deformed mesh (and of the bare model, to show what the
 deformations buy), output rate and frames fitted; writes the per-marker RMSE histogram PNG next to the result.
 """

@@ -1,4 +1,4 @@
-"""Sensor health (DESIGN section 6), previews and alerts."""
+"""Sensor health (``docs/studio.md``), previews and alerts."""
 
 from __future__ import annotations
 

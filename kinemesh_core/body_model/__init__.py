@@ -1,6 +1,6 @@
 """SMPL-format body models: data, forward kinematics/skinning, analytic Jacobians, model files.
 
-The math follows DESIGN 4.1/4.2 (SMPL's formulation):
+The math follows SMPL's formulation (``docs/body_model.md``):
 
 * rest mesh ``T(β, θ) = v_template + shapedirs·β + posedirs·(R(θ) − I)`` (pose correctives only when
   the model has them);

@@ -1,4 +1,4 @@
-"""Analytic Jacobians of posed vertices (DESIGN 4.2), for Gauss–Newton fitting.
+"""Analytic Jacobians of posed vertices (``docs/body_model.md``, Jacobians), for Gauss–Newton fitting.
 
 Parameterisation of the pose update (what the fitter applies):
 
@@ -132,7 +132,7 @@ def point_to_plane_jacobian(
     """∂(n_iᵀ v_i)/∂(transl, δ) with the normals held constant (point-to-plane residual rows).
 
     vertex_ids : (n,), normals : (n, 3) -> (n, 3 + 3J); column layout as :func:`pose_jacobian`.
-    Row i is ``[n_iᵀ, ((d_ik × n_i)ᵀ G_k)_k]`` (DESIGN 4.2's ``((a_ik − s_ik c_k) × n_i)ᵀ``, converted
+    Row i is ``[n_iᵀ, ((d_ik × n_i)ᵀ G_k)_k]`` (the documented ``((a_ik − s_ik c_k) × n_i)ᵀ``, converted
     to the local increment through the joint's global rotation). ``out``: optional (n, 3 + 3J) float64.
     """
     ids = _ids(model, posed, vertex_ids)

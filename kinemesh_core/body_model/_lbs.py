@@ -1,4 +1,4 @@
-"""Shape, linear blend skinning and normals (DESIGN 4.1), as pure functions of the model arrays."""
+"""Shape, linear blend skinning and normals (``docs/body_model.md``), as pure functions of the model arrays."""
 
 from __future__ import annotations
 

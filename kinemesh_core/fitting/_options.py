@@ -21,7 +21,7 @@ class FitOptions:
     ``sigma_posture`` (radians) pulls the local rotations of ``posture_joints`` (by name; the model's missing ones
     are skipped) toward the rest pose, ``‖log R_k‖² / σ_p²``. The torso's surface barely tells a tilted pelvis
     with a bent lumbar spine from an upright pelvis with a straight one, least of all while the shape is free
-    and the body is clothed. Off by default: measured in ``docs/tracking.md`` ("Joint angles and clothing").
+    and the body is clothed. Off by default (``benchmarks/README.md``, joint angles, has its ablation).
 
     ``fit_clothing`` estimates a clothing layer with the pose (and shape): one outward thickness ``c_k`` per body
     part, spread over the surface by the skinning weights, ``d_i = Σ_k W_ik c_k`` along the vertex normals

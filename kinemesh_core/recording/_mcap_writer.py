@@ -4,9 +4,8 @@ Why not ``mcap.writer.Writer``: it registers schemas and channels *inside* the f
 first chunk would orphan every later message of a crashed file; here they are written in the data section
 before any chunk (the spec allows it), so each chunk decodes on its own. It also builds each chunk in a
 growing ``BytesIO`` and copies it three to four times; this writer keeps the open chunk as a list of byte
-strings, joins it once, compresses it and writes header and payload straight to the file (measured CPU per
-full-size frame with colour, same process: none 1.08 vs 1.25 ms, zstd 6.3 vs 8.8 ms, lz4 about equal at
-~5 ms). Small records (header, schemas, channels, indexes, summary, footer) reuse the ``mcap.records``
+strings, joins it once, compresses it and writes header and payload straight to the file
+(``benchmarks/recording_throughput.py`` compares the two). Small records (header, schemas, channels, indexes, summary, footer) reuse the ``mcap.records``
 classes; the output is a standard chunked, indexed MCAP file (tests read it with ``mcap.reader.make_reader``).
 """
 

@@ -20,9 +20,8 @@ from kinemesh_core.camera import CameraIntrinsics
 
 LIVE_SUB_EXPOSURES = 1
 # The take's motion is sampled once at this rate when the sensor starts and interpolated per frame (SLERP of the
-# joint rotations, linear translation): the motion library costs ~2.6 ms a sample (a live frame cost 17.8 ms,
-# now 13.6), and the table's vertices are within 0.1 mm of the exact ones (measured on the default scenario).
-# Building it takes ~0.2 ms a sample (0.2 s for a 5 s take) when the sensor starts.
+# joint rotations, linear translation): evaluating the motion library per live frame costs milliseconds the
+# sensor loop does not have, and at 250 Hz the table's vertices stay within 0.1 mm of the exact ones.
 MOTION_TABLE_HZ = 250.0
 
 

@@ -76,7 +76,7 @@ class SimBackend(SensorBackend):
     resolution_scale : float
         Fraction of the full depth resolution to render (to keep up on a small CPU).
     frame_jitter_ns : float
-        σ of the exposure-time jitter (DESIGN 5: ≈0.4 ms).
+        σ of the exposure-time jitter (a Kinect v2's is ≈0.4 ms, ``docs/sensor_rendering.md``).
     epoch_host_ns : int
         Host time of scene time 0.
     """
