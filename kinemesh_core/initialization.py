@@ -64,11 +64,14 @@ log = logging.getLogger(__name__)
 __all__ = [
     "InitOptions",
     "InitResult",
+    "facing_heading",
     "heading_from_keypoints",
     "initialize",
     "lift_keypoints",
     "locate_body",
     "prescribed_pose",
+    "standing_pelvis_height",
+    "transl_for_pelvis",
 ]
 
 
@@ -169,12 +172,13 @@ def prescribed_pose(model: BodyModel, heading_rad: float = 0.0) -> Array:
     return pose
 
 
-def _transl_for_pelvis(model: BodyModel, betas: Array, pose: Array, target: Array) -> Array:
+def transl_for_pelvis(model: BodyModel, betas: Array, pose: Array, target: Array) -> Array:
+    """The root translation (3,) that puts the pelvis joint of the posed body at ``target`` (3,)."""
     p = forward(model, betas, pose, np.zeros(3), compute_normals=False)
     return np.asarray(target - p.joints[0])
 
 
-def _standing_pelvis_height(model: BodyModel, betas: Array) -> float:
+def standing_pelvis_height(model: BodyModel, betas: Array) -> float:
     """Height of the pelvis above the lowest vertex in the rest pose (the model's up axis)."""
     from kinemesh_core.body_model import shaped_vertices
 
@@ -287,7 +291,7 @@ def locate_body(
         near = pts[np.linalg.norm(pts[:, :2] - c, axis=1) < 0.8]
         centre_xy = np.median(near[:, :2], axis=0) if near.shape[0] > 50 else c
     hs = list(headings) if headings is not None else [2 * np.pi * k / 8 for k in range(8)]
-    h_pelvis = _standing_pelvis_height(model, betas)
+    h_pelvis = standing_pelvis_height(model, betas)
     prepared = prepare_observations(observations)
     best: FitResult | None = None
     best_e = np.inf
@@ -297,7 +301,7 @@ def locate_body(
         if base_pose is not None:
             pose[1:] = base_pose[1:]
         target = np.array([centre_xy[0], centre_xy[1], h_pelvis])
-        start = BodyState(pose, _transl_for_pelvis(model, betas, pose, target), betas)
+        start = BodyState(pose, transl_for_pelvis(model, betas, pose, target), betas)
         res = fit(model, prepared, start, limits=lim, options=opt, candidates=candidates, offsets=offsets)
         e, _ = data_energy(model, prepared, res.state, options=opt, candidates=candidates, offsets=offsets)
         scores.append((float(h), float(e)))

@@ -52,7 +52,7 @@ def synthetic_frames(model: Any, seconds: float, seed: int = 0) -> tuple[list[An
     from kinemesh_core.body_model import forward
     from kinemesh_core.camera import kinect_v2_depth
     from kinemesh_core.fitting import BodyState
-    from kinemesh_core.initialization import _standing_pelvis_height, _transl_for_pelvis, prescribed_pose
+    from kinemesh_core.initialization import prescribed_pose, standing_pelvis_height, transl_for_pelvis
     from kinemesh_core.observations import DepthProjector
 
     K = kinect_v2_depth()
@@ -61,7 +61,7 @@ def synthetic_frames(model: Any, seconds: float, seed: int = 0) -> tuple[list[An
             for a in np.linspace(0, 2 * np.pi, 4, endpoint=False) + 0.4]  # fmt: skip
     rays = K.pixel_grid_rays()
     names = model.joint_names
-    h = _standing_pelvis_height(model, np.zeros(model.n_betas))
+    h = standing_pelvis_height(model, np.zeros(model.n_betas))
 
     def state(t: float) -> Any:
         pose = prescribed_pose(model, 0.6 * t)
@@ -70,7 +70,7 @@ def synthetic_frames(model: Any, seconds: float, seed: int = 0) -> tuple[list[An
                 pose[names.index(f"{side}_hip"), 0] = -0.5 * s * np.sin(5.0 * t)
                 pose[names.index(f"{side}_knee"), 0] = 0.6 + 0.4 * s * np.sin(5.0 * t)
                 pose[names.index(f"{side}_shoulder"), 2] = 0.4 * s * np.sin(5.0 * t)
-        tr = _transl_for_pelvis(model, np.zeros(model.n_betas), pose, np.array([0.1 * t, 0.0, h]))
+        tr = transl_for_pelvis(model, np.zeros(model.n_betas), pose, np.array([0.1 * t, 0.0, h]))
         return BodyState(pose, tr, np.zeros(model.n_betas))
 
     obs, states, joints = [], [], []

@@ -9,11 +9,11 @@ from kinemesh_core.body_model import KnownShape, forward, synthetic_smpl_like
 from kinemesh_core.detection import Keypoints2D, PrescribedPoseDetector, ProjectedJointsDetector
 from kinemesh_core.initialization import (
     InitOptions,
-    _standing_pelvis_height,
-    _transl_for_pelvis,
     heading_from_keypoints,
     initialize,
     prescribed_pose,
+    standing_pelvis_height,
+    transl_for_pelvis,
 )
 from kinemesh_core.observations import DepthProjector, Observation
 from kinemesh_core.results import TakeResult, read_result, write_result
@@ -47,8 +47,8 @@ def test_initialization_finds_the_body_shape_and_heading(model) -> None:  # type
     betas = np.zeros(m.n_betas)
     betas[:2] = [0.8, -0.5]
     pose = prescribed_pose(m, 0.15)  # the subject stands roughly as asked
-    h = _standing_pelvis_height(m, betas)
-    tr = _transl_for_pelvis(m, betas, pose, np.array([0.3, -0.2, h]))
+    h = standing_pelvis_height(m, betas)
+    tr = transl_for_pelvis(m, betas, pose, np.array([0.3, -0.2, h]))
     truth = forward(m, betas, pose, tr)
     K = kinect()
     frames = [[DepthProjector(K, T)(render_depth_mm(truth.vertices, m.faces, K, T)) for T in camera_ring(4)]]
@@ -116,7 +116,7 @@ def _standing_athlete(m):  # type: ignore[no-untyped-def]
     betas = np.zeros(m.n_betas)
     betas[:2] = [0.8, -0.5]
     pose = prescribed_pose(m, 0.15)
-    tr = _transl_for_pelvis(m, betas, pose, np.array([0.3, -0.2, _standing_pelvis_height(m, betas)]))
+    tr = transl_for_pelvis(m, betas, pose, np.array([0.3, -0.2, standing_pelvis_height(m, betas)]))
     return betas, pose, forward(m, betas, pose, tr)
 
 
@@ -253,7 +253,7 @@ _ATHLETE = np.array([0.8, -0.5, 0.4, 0, 0, 0, 0, 0, 0, 0], dtype=np.float64)  # 
 
 def _session_capture(m, betas, heading, xy):  # type: ignore[no-untyped-def]
     pose = prescribed_pose(m, heading)
-    tr = _transl_for_pelvis(m, betas, pose, np.array([*xy, _standing_pelvis_height(m, betas)]))
+    tr = transl_for_pelvis(m, betas, pose, np.array([*xy, standing_pelvis_height(m, betas)]))
     truth = forward(m, betas, pose, tr)
     K = kinect()
     return truth, [[DepthProjector(K, T)(render_depth_mm(truth.vertices, m.faces, K, T)) for T in camera_ring(4)]]

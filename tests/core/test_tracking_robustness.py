@@ -13,7 +13,7 @@ import pytest
 
 from kinemesh_core.body_model import forward, synthetic_smpl_like
 from kinemesh_core.fitting import BodyState, coverage
-from kinemesh_core.initialization import InitOptions, _standing_pelvis_height, _transl_for_pelvis, prescribed_pose
+from kinemesh_core.initialization import InitOptions, prescribed_pose, standing_pelvis_height, transl_for_pelvis
 from kinemesh_core.observations import DepthProjector
 from kinemesh_core.tracking import Tracker, TrackingOptions
 from tests._fitting_fixtures import camera_ring, exterior_vertices, kinect, render_depth_mm, subdivided
@@ -24,7 +24,7 @@ def scene():  # type: ignore[no-untyped-def]
     m = subdivided(synthetic_smpl_like(), 2)
     b = np.zeros(m.n_betas)
     pose = prescribed_pose(m, 0.0)
-    tr = _transl_for_pelvis(m, b, pose, np.array([0.0, 0.0, _standing_pelvis_height(m, b)]))
+    tr = transl_for_pelvis(m, b, pose, np.array([0.0, 0.0, standing_pelvis_height(m, b)]))
     truth = forward(m, b, pose, tr)
     K = kinect()
     obs = [
