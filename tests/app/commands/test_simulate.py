@@ -10,6 +10,7 @@ import yaml
 
 from app.cli import main
 from kinemesh_core.resources import bundled_scenarios
+from tests._e2e_session import E2ESession
 
 
 def _write(tmp_path: Path, data: dict) -> Path:
@@ -84,22 +85,24 @@ def test_scenario_is_a_bundled_name_or_a_file(tmp_path: Path, capsys: pytest.Cap
 
 
 @pytest.mark.slow
-def test_default_scenario_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """The acceptance: 4 sensors, calibration + init + one 5 s take, ~30 Hz per sensor in `kinemesh inspect`."""
-    out = tmp_path / "session"
-    assert main(["simulate", "default", "--out", str(out), "--json"]) == 0  # the bundled name
-    summary = json.loads(capsys.readouterr().out)
-    assert summary["frames_rendered"] > 0
-    assert all(c["markers_in_view"] >= 12 and c["body_points_in_view"] == 1.0 for c in summary["coverage"])
+def test_default_scenario_end_to_end(e2e_session: E2ESession, capsys: pytest.CaptureFixture[str]) -> None:
+    """The acceptance on the shared session (the default studio, a shorter take): 4 sensors, calibration + init +
+    one take, ~30 Hz per sensor in `kinemesh inspect`, ground truth written."""
+    out, summary = e2e_session.path, e2e_session.simulated
+    assert int(summary["frames_rendered"]) > 0  # type: ignore[call-overload]
+    coverage = summary["coverage"]
+    assert isinstance(coverage, list) and len(coverage) == 4
+    assert all(c["markers_in_view"] >= 12 and c["body_points_in_view"] == 1.0 for c in coverage), coverage
     assert main(["inspect", str(out), "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
     caps = {c["name"]: c for c in rep["captures"]}
-    assert set(caps) == {"calibration", "init", "take-001"}, set(caps)
+    assert set(caps) == {"calibration", "init", e2e_session.take}, set(caps)
     assert len(rep["sensors"]) == 4
-    take = caps["take-001"]
+    take = caps[e2e_session.take]
     assert len(take["sensors"]) == 4
+    n = round(30 * e2e_session.take_s)
     for s in take["sensors"]:
-        assert s["frames"] + s["dropped_frames"] in range(148, 152), s
+        assert s["frames"] + s["dropped_frames"] in range(n - 2, n + 2), (n, s)
         assert 29.0 < s["rate_hz"] < 31.0, s["rate_hz"]
         assert s["clock"] is not None and s["clock_error"] is None
-    assert (out / "truth" / "truth.json").is_file() and (out / "truth" / "take-001.npz").is_file()
+    assert (out / "truth" / "truth.json").is_file() and (out / "truth" / f"{e2e_session.take}.npz").is_file()
