@@ -80,13 +80,13 @@ class CalibratedRig:
         """The sensors ``sensors`` (default: every calibrated one) with their poses from ``calibration`` and
         their depth cameras from ``intrinsics`` (default: the calibration's). Raises :class:`ProcessingError`
         when none is calibrated."""
-        wanted = sensors if sensors is not None else tuple(c.sensor_id for c in calibration.cameras)
+        by_id = {c.sensor_id: c for c in calibration.cameras}
+        wanted = sensors if sensors is not None else tuple(by_id)
         cams: dict[str, RigCamera] = {}
         skipped: dict[str, str] = {}
         for sid in wanted:
-            try:
-                cam = calibration.camera(sid)
-            except (KeyError, ValueError):
+            cam = by_id.get(sid)
+            if cam is None:
                 skipped[sid] = "not in the calibration"
                 continue
             if cam.T_world_camera is None:

@@ -308,7 +308,7 @@ def test_studio_routes_give_the_viewer_url_and_load_a_review(tmp_path: Path) -> 
 
 
 def test_raw_clouds_are_the_projected_depth_frames_of_the_take(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import kinemesh_core.calibration as calibration
+    import kinemesh_core.processing._rig as rig_module
     import tests._recording_fixtures as rf
     from app.viewer import load_raw_clouds
     from kinemesh_core.clock import ClockModel
@@ -328,8 +328,13 @@ def test_raw_clouds_are_the_projected_depth_frames_of_the_take(tmp_path: Path, m
     )
     T = np.diag([1.0, -1.0, -1.0, 1.0])  # looking straight down from 3 m
     T[:3, 3] = [0.0, 0.0, 3.0]
-    cal = SimpleNamespace(camera=lambda sid: SimpleNamespace(T_world_camera=T if sid == "k1" else None))
-    monkeypatch.setattr(calibration, "load_calibration", lambda _path: cal)
+    cal = SimpleNamespace(
+        cameras=[
+            SimpleNamespace(sensor_id="k1", T_world_camera=T, intrinsics=tiny_intrinsics()),
+            SimpleNamespace(sensor_id="k2", T_world_camera=None, intrinsics=tiny_intrinsics()),
+        ]
+    )
+    monkeypatch.setattr(rig_module, "load_calibration", lambda _path: cal)  # fmt: skip
     clouds = load_raw_clouds(tmp_path, "take-001", points_per_cloud=50, stride=1)
     assert clouds.reason == "" and clouds.sensors == ("k1",), "the uncalibrated sensor is left out"
     assert clouds.times_ns["k1"].shape == (12,) and np.all(np.diff(clouds.times_ns["k1"]) > 0)
