@@ -42,6 +42,7 @@ def test_prescribed_pose_faces_plus_x() -> None:
     assert j[m.joint_names.index("head")][2] > j[0][2] + 0.3, "head is not above the pelvis"
 
 
+@pytest.mark.slow
 def test_initialization_finds_the_body_shape_and_heading(model) -> None:  # type: ignore[no-untyped-def]
     m = model
     betas = np.zeros(m.n_betas)
@@ -128,6 +129,7 @@ def _init_capture(m, offsets: np.ndarray) -> list[list[Observation]]:  # type: i
     return [[DepthProjector(K, T)(render_depth_mm(dressed, m.faces, K, T)) for T in camera_ring(4)]]
 
 
+@pytest.mark.slow
 def test_posture_prior_keeps_the_spine_straight_under_a_jacket(model) -> None:  # type: ignore[no-untyped-def]
     # 30 mm of clothing on the front of the torso: the free shape + pose fit bends the spine into it; the
     # "stand straight" prior of InitOptions.posture_sigma_rad keeps the spine near the rest pose.
@@ -150,6 +152,7 @@ def test_posture_prior_keeps_the_spine_straight_under_a_jacket(model) -> None:  
         InitOptions(posture_sigma_rad=-1.0)
 
 
+@pytest.mark.slow
 def test_the_clothing_layer_keeps_shape_and_posture_out_of_the_clothes(model) -> None:  # type: ignore[no-untyped-def]
     # A shirt and shorts (one thickness per body part): fitted bare, the shape and posture absorb them; with the
     # clothing layer (the default) the joints stay nearer the athlete's and the layer is the clothes. (On this
@@ -183,6 +186,7 @@ def test_the_clothing_layer_keeps_shape_and_posture_out_of_the_clothes(model) ->
         InitOptions(clothing_sigma_data_m=0.0)
 
 
+@pytest.mark.slow
 def test_the_dress_draws_the_folds_that_the_layer_cannot(model) -> None:  # type: ignore[no-untyped-def]
     # A loose shirt with folds and shorts, as the simulator dresses its athletes: the layer has one thickness per
     # body part, the dress (InitResult.dress: the init's deformations smoothed over the mesh, in [0, 5 cm] and at

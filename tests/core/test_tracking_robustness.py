@@ -105,6 +105,7 @@ def test_moved_pelvis_follows_the_points_not_their_centre(scene) -> None:  # typ
     assert centre_fwd > 0.005 or centre_off > 0.005, "this test can fail: the centre differs from the pelvis"
 
 
+@pytest.mark.slow
 def test_a_track_that_began_wrong_comes_back_through_its_anchor(scene) -> None:  # type: ignore[no-untyped-def]
     from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
 

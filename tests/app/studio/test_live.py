@@ -180,6 +180,7 @@ def run_live(
     return relay, viewer, status
 
 
+@pytest.mark.slow
 def test_live_poses_follow_the_motion(model: Any, rendered: Any) -> None:
     m = model
     session, frames = rendered
@@ -200,6 +201,7 @@ def test_live_poses_follow_the_motion(model: Any, rendered: Any) -> None:
     assert st["fits"] == len(viewer.pushed) and st["last_rms_mm"] is not None and st["last_rms_mm"] < 30.0, st
 
 
+@pytest.mark.slow
 def test_a_track_lost_for_long_is_placed_again(model: Any, rendered: Any) -> None:
     """A track that began 60 cm off, with re-initializations that never accept: after ``replace_after_s`` lost,
     the body is placed on every sensor's last preview as at a take's start, and the track goes on."""

@@ -249,6 +249,7 @@ def test_live_keeps_only_the_newest_pose(viewer: ViewerServer) -> None:
     viewer.stop_live()
 
 
+@pytest.mark.slow
 def test_a_client_that_never_reads_does_not_grow_the_server_buffer(viewer: ViewerServer) -> None:
     """Slow browsers get the newest state, not a backlog: viser replaces pending bone updates by key."""
     import viser

@@ -154,6 +154,7 @@ def test_camera_moved_during_capture_fails() -> None:
     assert result.camera("k1").verdict == "good"
 
 
+@pytest.mark.slow
 def test_check_mode_detects_a_moved_camera() -> None:
     grid = MarkerGrid()
     cams = ring_rig(grid, seed=10)
