@@ -668,7 +668,7 @@ class LiveTracker:
                         "reason": fr.reason,
                     }
                 st.fit_times = [x for x in st.fit_times if done - x <= opt.stats_window_s] + [done]
-                st.latencies_s = [*st.latencies_s[-99:], done - float(img.received_mono)]
+                st.latencies_s = [*st.latencies_s[-99:], done - img.received_mono_ns * 1e-9]
                 rec_ns = int(getattr(img, "received_ns", 0))
                 if rec_ns:
                     st.ages_s = [*st.ages_s[-99:], (rec_ns - t) * 1e-9]

@@ -38,7 +38,7 @@ class PreviewImage:
     encoding: str
     payload: bytes
     frame_index: int
-    received_mono: float
+    received_mono_ns: int  # time.monotonic_ns() at receipt (latency)
     t_sensor_ns: int = 0  # capture time on the sensor's clock (the live tracker maps it to master time)
     full_width: int = 0  # the full frame's size (a preview is every step-th pixel of it)
     full_height: int = 0
@@ -128,7 +128,7 @@ class PreviewRelay:
                             head.encoding,
                             payload,
                             head.frame_index,
-                            time.monotonic(),
+                            time.monotonic_ns(),
                             head.t_sensor_ns,
                             head.full_width,
                             head.full_height,

@@ -51,7 +51,7 @@ class Preview:
     encoding: str
     payload: bytes
     frame_index: int
-    received_mono: float
+    received_mono_ns: int  # time.monotonic_ns() at receipt (latency)
     t_sensor_ns: int
     full_width: int
     full_height: int
@@ -96,7 +96,7 @@ class FakeRelay:
                 tk, d = lst[k]
                 self.latest[sid] = Preview(
                     "depth", d.shape[1], d.shape[0], "u16le", d.astype("<u2").tobytes(), k,
-                    time.monotonic(), self.t0_ns + round(tk * 1e9), self.full[0], self.full[1],
+                    time.monotonic_ns(), self.t0_ns + round(tk * 1e9), self.full[0], self.full[1],
                     time.time_ns(), seq[sid],
                 )  # fmt: skip
                 self.published += 1
