@@ -2,7 +2,9 @@
 # Lint, type-check and run the test suite.
 #   scripts/test.sh            everything (what CI runs)
 #   scripts/test.sh --fast     the fast lane: lint, types and the tests not marked slow or browser (a few minutes)
-# Other arguments go to pytest (e.g. scripts/test.sh tests/core -k transforms).
+#   scripts/test.sh ARGS...    lint, types, then pytest ARGS (e.g. scripts/test.sh tests/core -k transforms)
+# The whole run uses both cores: the browser tests (a studio with four simulated sensors and chromium, mostly
+# waiting on them) run beside the core tests (pure computation, one core), then the rest of the app's tests.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
@@ -14,11 +16,29 @@ done
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 .venv/bin/mypy
-[ "$fast" = 1 ] && args=(-m "not slow and not browser" "${args[@]}")
-set +e
-.venv/bin/python -m pytest "${args[@]}"
-rc=$?
-set -e
+
 # pytest exits 5 when it collected no test: that is a failure here, not a pass.
-if [ "$rc" = 5 ]; then echo "test.sh: no tests were collected" >&2; exit 1; fi
-exit "$rc"
+pytest_rc() { if [ "$1" = 5 ]; then echo "test.sh: no tests were collected" >&2; echo 1; else echo "$1"; fi; }
+
+set +e
+if [ "$fast" = 1 ] || [ "${#args[@]}" -gt 0 ]; then
+  [ "$fast" = 1 ] && args=(-m "not slow and not browser" "${args[@]}")
+  .venv/bin/python -m pytest "${args[@]}"
+  exit "$(pytest_rc $?)"
+fi
+browser=(tests/app/studio/test_browser.py tests/app/viewer/test_browser.py)
+log=$(mktemp)
+.venv/bin/python -m pytest -p no:cacheprovider "${browser[@]}" >"$log" 2>&1 &
+pid=$!
+.venv/bin/python -m pytest tests/core
+core=$(pytest_rc $?)
+wait "$pid"
+web=$(pytest_rc $?)
+echo "---- browser tests (run beside tests/core) ----"
+cat "$log"
+rm -f "$log"
+.venv/bin/python -m pytest tests/app "${browser[@]/#/--ignore=}"
+app=$(pytest_rc $?)
+set -e
+echo "test.sh: tests/core exit $core, browser tests exit $web, tests/app exit $app" >&2
+[ "$core" = 0 ] && [ "$web" = 0 ] && [ "$app" = 0 ]

@@ -3,7 +3,8 @@ resampling — what ``kinemesh process``, the studio's jobs and its live track a
 
 * :class:`CalibratedRig` — per sensor the depth camera and pose; depth images (full frames and previews) → points.
 * :func:`initialize_capture` — the static initialization on an init capture → :class:`AthleteBody`.
-* :class:`TakeStart` — the one take-start policy (placing, catch-up, placing again), offline and live.
+* :func:`start_take` / :class:`TakeStart` — the one take-start policy (placing, catch-up, placing again),
+  offline and live.
 * :func:`process_take` / :func:`process_session` — track a take and resample it (and write it).
 
 Failures the user can act on raise :class:`ProcessingError`.
@@ -24,6 +25,7 @@ from kinemesh_core.processing._start import CatchUp as CatchUp
 from kinemesh_core.processing._start import TakeStart as TakeStart
 from kinemesh_core.processing._start import TakeStartOptions as TakeStartOptions
 from kinemesh_core.processing._start import pose_hypotheses as pose_hypotheses
+from kinemesh_core.processing._start import start_take as start_take
 from kinemesh_core.processing._take import SMOOTH_HZ as SMOOTH_HZ
 from kinemesh_core.processing._take import ProcessOptions as ProcessOptions
 from kinemesh_core.processing._take import TakeProgress as TakeProgress
@@ -53,4 +55,5 @@ __all__ = [
     "preview_step",
     "process_session",
     "process_take",
+    "start_take",
 ]

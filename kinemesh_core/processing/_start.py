@@ -36,7 +36,7 @@ from kinemesh_core.typed import Array
 
 log = logging.getLogger(__name__)
 
-__all__ = ["QUARTER_TURNS", "CatchUp", "TakeStart", "TakeStartOptions", "pose_hypotheses"]
+__all__ = ["QUARTER_TURNS", "CatchUp", "TakeStart", "TakeStartOptions", "pose_hypotheses", "start_take"]
 
 #: Headings tried about the init's when a take starts offline: the athlete may face any wall.
 QUARTER_TURNS: tuple[float, ...] = tuple(k * np.pi / 2 for k in range(4))
@@ -186,3 +186,15 @@ class TakeStart:
     def place_again(self, latest: Sequence[Observation], anchor: BodyState) -> BodyState | None:
         """Place the body again on every sensor's ``latest`` frame, at the heading of ``anchor``."""
         return self.place(latest, facing_heading(self.model, anchor))
+
+
+def start_take(
+    model: BodyModel,
+    body: AthleteBody,
+    first_frames: Sequence[Observation],
+    options: TakeStartOptions | None = None,
+) -> BodyState:
+    """Where a take starts offline: the body placed on the first frame of every sensor (:meth:`TakeStart.place`),
+    or as it stood at init when no hypothesis fits. The live track uses :class:`TakeStart` itself (it also
+    catches up and places again)."""
+    return TakeStart(model, body, options).start_or_init(first_frames)

@@ -15,7 +15,7 @@ from kinemesh_core.observations import Observation
 from kinemesh_core.processing._body import AthleteBody
 from kinemesh_core.processing._errors import ProcessingError
 from kinemesh_core.processing._rig import CalibratedRig
-from kinemesh_core.processing._start import TakeStart, TakeStartOptions
+from kinemesh_core.processing._start import TakeStartOptions, start_take
 from kinemesh_core.recording import Session, TimedFrame
 from kinemesh_core.resampling import resample_poses, smooth_sequence
 from kinemesh_core.results import TakeResult
@@ -141,7 +141,7 @@ def process_take(
         if len(first) == len(rig.cameras) or len(pending) > 4 * len(rig.cameras):
             break
     first_obs = [o for o in (rig.observe_frame(f) for f in first.values()) if o is not None]
-    start = TakeStart(model, athlete, opt.take_start).start_or_init(first_obs)
+    start = start_take(model, athlete, first_obs, opt.take_start)
     tracker = Tracker(model, start, options=opt.tracking, deformation=athlete.deformation, dress=athlete.dress)
 
     def all_frames() -> Iterator[TimedFrame]:
