@@ -166,9 +166,7 @@ def _initialize_session(session_dir: str, init_capture: str, model_name: str) ->
             log.warning("the athlete's stored shape is not used: %s", exc)
             known = None
         init = initialize_capture(model, session, rig, init_capture, known_shape=known)
-    except ProcessingError:
-        raise
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError) as exc:  # a damaged recording (ProcessingError passes through as it is)
         raise ProcessingError(f"cannot read the init capture {init_capture}: {exc}") from None
     if not init.ok:
         raise ProcessingError(f"the initialization of {init_capture} failed: {init.reason}")
