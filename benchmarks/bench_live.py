@@ -120,14 +120,14 @@ def replay(
 
     import numpy as np
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-    from test_studio_live import FakeRelay
-
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from app.body_model import command_body_model
-    from app.studio.live import LiveInit, LiveOptions, LiveTracker
+    from app.studio.live import LiveOptions, LiveTracker
     from kinemesh_core.body_model import forward
     from kinemesh_core.deformation import DeformationState
+    from kinemesh_core.processing import AthleteBody
     from kinemesh_core.recording import open_session
+    from tests.app.studio.test_live import FakeRelay
 
     model, name = command_body_model(None, session_dir)
     take = sorted(p.name for p in (session_dir / "results").iterdir())[0]
@@ -144,7 +144,7 @@ def replay(
     step = max(1, round(30.0 / preview_hz))
     frames = {sid: lst[::step] for sid, lst in frames.items()}  # the relay's previews, ``preview_hz`` per sensor
     betas = z["betas"]
-    init = LiveInit(betas, z["fit_poses"][0], z["fit_transl"][0], 0.0, DeformationState.zeros(model.n_vertices))
+    init = AthleteBody(betas, z["fit_poses"][0], z["fit_transl"][0], 0.0, DeformationState.zeros(model.n_vertices))
     pushed: list[tuple[Any, Any, int]] = []
 
     class Sink:
@@ -246,12 +246,11 @@ def sync(
     import numpy as np
 
     from app.body_model import command_body_model
-    from app.studio.live import live_tracking_options, scaled_intrinsics
     from kinemesh_core.body_model import forward_batch
     from kinemesh_core.calibration import load_calibration
     from kinemesh_core.deformation import DeformationState
     from kinemesh_core.fitting import BodyState
-    from kinemesh_core.observations import DepthProjector, ObservationOptions
+    from kinemesh_core.processing import CalibratedRig, initialize_capture
     from kinemesh_core.recording import open_session
     from kinemesh_core.simulation.truth import read_truth
     from kinemesh_core.tracking import Tracker, TrackingOptions
@@ -260,18 +259,15 @@ def sync(
     take = sorted(p.name for p in (session_dir / "results").iterdir())[0]
     z = np.load(session_dir / "results" / take / "motion.npz")
     cal = load_calibration(session_dir / "calibration.json")
-    cams = {c.sensor_id: c for c in cal.cameras if c.T_world_camera is not None}
-    opts = TrackingOptions() if process_options else live_tracking_options()
+    rig = CalibratedRig.from_calibration(cal)  # the previews' projection, as the live track does
+    opts = TrackingOptions() if process_options else TrackingOptions.live()
     if damping is not None:
         opts = replace(opts, velocity_damping=damping)
     worn, deformation = None, DeformationState.zeros(model.n_vertices)
     if dress:
-        from app.commands.process import initialize_from_capture, load_rig
-
         session = open_session(session_dir)
-        init = initialize_from_capture(model, session, load_rig(session, None), "init")
+        init = initialize_capture(model, session, CalibratedRig.from_session(session), "init")
         worn, deformation = init.dress, init.deformation
-    projs: dict[str, Any] = {}
     counts: dict[str, int] = {}
     t0 = None
     tracker = None
@@ -283,7 +279,7 @@ def sync(
         if (t - t0) * 1e-9 > take_s:
             break
         sid = fr.sensor_id
-        if sid not in cams:
+        if sid not in rig.cameras:
             continue
         counts[sid] = counts.get(sid, 0) + 1
         if rate_hz is not None:
@@ -292,13 +288,12 @@ def sync(
         elif (counts[sid] - 1) % every:
             continue
         d = np.ascontiguousarray(fr.depth_mm[::step, ::step])
-        if sid not in projs:
-            K, st = scaled_intrinsics(cams[sid].intrinsics, d.shape[1], d.shape[0], fr.depth_mm.shape[1])
-            projs[sid] = DepthProjector(K, cams[sid].T_world_camera, ObservationOptions(edge_jump_m=0.03 * st), sid)
         if tracker is None:
             start = BodyState(z["fit_poses"][0], z["fit_transl"][0], z["betas"])
             tracker = Tracker(model, start, options=opts, deformation=deformation, t_start_ns=t, dress=worn)
-        out.append(tracker.integrate(projs[sid](d, t)))
+        obs = rig.observe(sid, d, t)
+        assert obs is not None
+        out.append(tracker.integrate(obs))
     elapsed = time.perf_counter() - t_start
     _, joints = forward_batch(model, z["betas"], np.stack([f.state.pose for f in out]),
                               np.stack([f.state.transl for f in out]))  # fmt: skip
