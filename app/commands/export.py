@@ -10,7 +10,7 @@ Formats (details and axes/units per format in ``docs/exports.md``):
 * ``csv`` — joint angles, joint centres and their velocities per output frame; ``json`` — the same and more;
 * ``report`` — a PNG + PDF summary (angle curves, fit quality over time).
 
-The export itself is :func:`kinemesh_core.export.export_result`; this module parses the arguments and prints.
+The export itself is :func:`kinemesh_core.export.export_take`; this module parses the arguments and prints.
 """
 
 from __future__ import annotations
@@ -23,7 +23,8 @@ from typing import Any
 
 from app.body_model import model_for_result
 from app.errors import CommandError
-from kinemesh_core.export import FORMATS, ExportError, default_target, export_result, read_for_export
+from kinemesh_core.export import FORMATS, ExportError
+from kinemesh_core.export import export_take as export_session_take
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -41,9 +42,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 def export_take(session_dir: Path, take: str, fmt: str, out: Path | None) -> dict[str, Any]:
     """Write one format of a processed take; returns what was written (paths, frames, rate)."""
     try:
-        result = read_for_export(session_dir, take, fmt)
-        model = model_for_result(result, session_dir)
-        return export_result(result, model, fmt, out or default_target(session_dir, take, fmt), take=take).as_dict()
+        outcome = export_session_take(session_dir, take, fmt, out, model_for=lambda r: model_for_result(r, session_dir))
+        return outcome.as_dict()
     except ExportError as exc:
         raise CommandError(str(exc)) from None
 

@@ -53,18 +53,24 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CommandError(str(exc)) from None
     model, model_name = command_body_model(args.model, args.session)
-    with tqdm(desc=f"tracking {args.take}", unit="frame", file=sys.stderr, mininterval=1.0) as bar:
+    bars: list[tqdm[None]] = []  # opened on the first tracked frame: a refused session prints no bar
 
-        def progress(p: TakeProgress) -> None:
-            if p.frames_expected is not None and bar.total != p.frames_expected:
-                bar.total = p.frames_expected
-            bar.update(p.frames_done - bar.n)
+    def progress(p: TakeProgress) -> None:
+        if p.stage != "tracking":
+            return
+        if not bars:
+            bars.append(tqdm(total=p.frames_expected, desc=f"tracking {args.take}", unit="frame", file=sys.stderr,
+                             mininterval=1.0))  # fmt: skip
+        bars[0].update(p.frames_done - bars[0].n)
 
-        try:
-            outcome = process_session(args.session, args.take, model, init_capture=args.init,
-                                      calibration=args.calibration, options=options, progress=progress)  # fmt: skip
-        except ProcessingError as exc:
-            raise CommandError(str(exc)) from None
+    try:
+        outcome = process_session(args.session, args.take, model, init_capture=args.init,
+                                  calibration=args.calibration, options=options, progress=progress)  # fmt: skip
+    except ProcessingError as exc:
+        raise CommandError(str(exc)) from None
+    finally:
+        for bar in bars:
+            bar.close()
     summary = {**outcome.summary(), "body_model": model_name}
     if args.json:
         print(json.dumps(summary, default=float))

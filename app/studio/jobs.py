@@ -4,7 +4,7 @@ A spawned process per job keeps open3d and the fitting off the server's threads 
 crash in the pipeline cannot take the studio down. A job is a typed task (:class:`ProcessTask`,
 :class:`CalibrateTask`, :class:`CheckTask`, :class:`ExportTask`) whose ``run(report)`` calls the core
 (:func:`kinemesh_core.processing.process_session`, :func:`kinemesh_core.calibration.session.calibrate_session`,
-:func:`kinemesh_core.export.export_result`) and returns a JSON-able dict; the worker sends its
+:func:`kinemesh_core.export.export_take`) and returns a JSON-able dict; the worker sends its
 :class:`JobProgress` and the outcome back over a pipe. A failure the user can act on is a :class:`JobFailed`
 whose message is one sentence for the console; anything else is an internal error, logged with its traceback
 and shown as "see the studio log".
@@ -149,13 +149,12 @@ class ExportTask:
 
     def run(self, report: Reporter) -> JobValue:
         from app.body_model import model_for_result
-        from kinemesh_core.export import ExportError, default_target, export_result, read_for_export
+        from kinemesh_core.export import ExportError, export_take
 
         d = Path(self.session_dir)
         try:
-            result = read_for_export(d, self.take, self.format)
-            target = Path(self.out) if self.out else default_target(d, self.take, self.format)
-            return export_result(result, model_for_result(result, d), self.format, target, take=self.take).as_dict()
+            outcome = export_take(d, self.take, self.format, self.out, model_for=lambda r: model_for_result(r, d))
+            return outcome.as_dict()
         except ExportError as exc:
             raise JobFailed(f"the export failed: {exc}") from None
 

@@ -152,24 +152,17 @@ def next_sensor(pending: dict[str, tuple[int, Any]], turn: dict[str, int]) -> st
 
 def _initialize_session(session_dir: str, init_capture: str, model_name: str) -> AthleteBody:
     """Static initialization of ``init_capture`` (runs in a worker process): the same steps as ``kinemesh process``."""
-    from kinemesh_core.body_model import read_known_shape, resolve_body_model
-    from kinemesh_core.processing import ProcessingError, initialize_capture
+    from kinemesh_core.body_model import resolve_body_model
+    from kinemesh_core.processing import ProcessingError, initialize_athlete
     from kinemesh_core.recording import open_session
 
     model, _ = resolve_body_model(model_name)
     try:
         session = open_session(Path(session_dir))
         rig = CalibratedRig.from_session(session)
-        try:
-            known = read_known_shape(session_dir)
-        except ValueError as exc:
-            log.warning("the athlete's stored shape is not used: %s", exc)
-            known = None
-        init = initialize_capture(model, session, rig, init_capture, known_shape=known)
+        init = initialize_athlete(model, session, rig, init_capture)
     except (ValueError, OSError) as exc:  # a damaged recording (ProcessingError passes through as it is)
         raise ProcessingError(f"cannot read the init capture {init_capture}: {exc}") from None
-    if not init.ok:
-        raise ProcessingError(f"the initialization of {init_capture} failed: {init.reason}")
     return AthleteBody.from_init(init)
 
 

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -13,7 +14,15 @@ from kinemesh_core.body_model import BodyModel, forward_batch, vertex_normals
 from kinemesh_core.results import TakeResult
 from kinemesh_core.typed import Array
 
-__all__ = ["FORMATS", "ExportError", "ExportOutcome", "default_target", "export_result", "read_for_export"]
+__all__ = [
+    "FORMATS",
+    "ExportError",
+    "ExportOutcome",
+    "default_target",
+    "export_result",
+    "export_take",
+    "read_for_export",
+]
 
 #: Every format ``kinemesh export`` writes (``docs/exports.md``).
 FORMATS: tuple[str, ...] = ("c3d", "trc", "mot", "bvh", "glb", "ply", "obj", "csv", "json", "report")
@@ -182,3 +191,19 @@ def export_result(
     except OSError as exc:
         raise ExportError(f"cannot write {target}: {exc}") from None
     return ExportOutcome(name, fmt, tuple(written), result.n_frames, rate)
+
+
+def export_take(
+    session_dir: str | Path,
+    take: str,
+    fmt: str,
+    out: str | Path | None = None,
+    *,
+    model_for: Callable[[TakeResult], BodyModel],
+) -> ExportOutcome:
+    """Read the processed ``take`` of a session and write it as ``fmt`` to ``out`` (default
+    :func:`default_target`), drawn with ``model_for(result)`` (the model it was fitted with). :class:`ExportError`
+    with what to do when it cannot."""
+    result = read_for_export(session_dir, take, fmt)
+    target = Path(out) if out is not None else default_target(session_dir, take, fmt)
+    return export_result(result, model_for(result), fmt, target, take=take)

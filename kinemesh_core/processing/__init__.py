@@ -12,6 +12,7 @@ Failures the user can act on raise :class:`ProcessingError`.
 
 from kinemesh_core.processing._body import AthleteBody as AthleteBody
 from kinemesh_core.processing._body import init_observations as init_observations
+from kinemesh_core.processing._body import initialize_athlete as initialize_athlete
 from kinemesh_core.processing._body import initialize_capture as initialize_capture
 from kinemesh_core.processing._errors import ProcessingError as ProcessingError
 from kinemesh_core.processing._rig import CalibratedRig as CalibratedRig
@@ -49,6 +50,7 @@ __all__ = [
     "TakeSummary",
     "expected_frames",
     "init_observations",
+    "initialize_athlete",
     "initialize_capture",
     "open_for_processing",
     "pose_hypotheses",

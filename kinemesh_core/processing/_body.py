@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
 
-from kinemesh_core.body_model import BodyModel, KnownShape
+from kinemesh_core.body_model import BodyModel, KnownShape, read_known_shape
 from kinemesh_core.deformation import DeformationState
 from kinemesh_core.fitting import BodyState
 from kinemesh_core.initialization import InitOptions, InitResult, initialize
@@ -16,7 +17,9 @@ from kinemesh_core.processing._rig import CalibratedRig
 from kinemesh_core.recording import Session, TimedFrame
 from kinemesh_core.typed import Array
 
-__all__ = ["AthleteBody", "init_observations", "initialize_capture"]
+__all__ = ["AthleteBody", "init_observations", "initialize_athlete", "initialize_capture"]
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -103,3 +106,17 @@ def initialize_capture(
             f"({', '.join(rig.sensor_ids)}); record the athlete standing still again"
         )
     return initialize(model, steps, options=options, known_shape=known_shape)
+
+
+def initialize_athlete(model: BodyModel, session: Session, rig: CalibratedRig, capture: str) -> InitResult:
+    """:func:`initialize_capture` seeded by the athlete's stored shape (``SESSION/athlete_shape.json``, ignored
+    with a logged reason when it cannot be read). Raises :class:`ProcessingError` when the body is not found."""
+    try:
+        known = read_known_shape(session.path)
+    except ValueError as exc:
+        log.warning("the athlete's stored shape is not used: %s", exc)
+        known = None
+    init = initialize_capture(model, session, rig, capture, known_shape=known)
+    if not init.ok:
+        raise ProcessingError(f"the initialization of {capture} failed: {init.reason}")
+    return init

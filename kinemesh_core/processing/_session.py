@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from kinemesh_core.body_model import BodyModel, read_known_shape
+from kinemesh_core.body_model import BodyModel
 from kinemesh_core.initialization import InitResult
-from kinemesh_core.processing._body import AthleteBody, initialize_capture
+from kinemesh_core.processing._body import AthleteBody, initialize_athlete
 from kinemesh_core.processing._errors import ProcessingError
 from kinemesh_core.processing._rig import CalibratedRig
 from kinemesh_core.processing._take import ProcessOptions, TakeProgress, process_take
@@ -90,14 +90,7 @@ def process_session(
     log.info("initializing on %s with %d sensors (model %s)", init_name, len(rig.cameras), model.name)
     if progress is not None:
         progress(TakeProgress("initializing"))
-    try:
-        known = read_known_shape(session.path)
-    except ValueError as exc:
-        log.warning("the athlete's stored shape is not used: %s", exc)
-        known = None
-    init = initialize_capture(model, session, rig, init_name, known_shape=known)
-    if not init.ok:
-        raise ProcessingError(f"initialization failed: {init.reason}")
+    init = initialize_athlete(model, session, rig, init_name)
     if init.poor:
         log.warning("%s; tracking anyway (the tracker re-initializes lost frames), re-record the init capture "
                     "with the athlete in the A-pose if the result is wrong", init.reason)  # fmt: skip
