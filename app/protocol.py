@@ -3,8 +3,8 @@
 Every HTTP request from the master carries ``X-Kinemesh-Protocol: <PROTOCOL_VERSION>`` and
 ``Authorization: Bearer <token>``. A daemon refuses any other version with HTTP 409 and a message naming both
 versions; the master refuses a daemon whose ``/api/v1/status`` (or ``/api/v1/health``) reports another version.
-UDP sync packets carry the version too; a daemon answers a packet of another version with a ``REJECT`` packet
-naming its own, so the master can report the mismatch instead of timing out.
+UDP sync packets carry the version too; a daemon answers an authentic packet of another version with a ``REJECT``
+packet naming its own, so the master can report the mismatch instead of timing out.
 
 HTTP endpoints (daemon; all under ``/api/v1``; all but ``health`` need the token):
 
@@ -27,12 +27,20 @@ UDP sync (PTP-like, ``docs/daemon.md``): the master sends ``SYNC`` stamped ``t1`
 receipt. The next ``SYNC`` carries the previous exchange's ``t4`` (a follow-up) so the daemon can write complete
 exchanges into its recording for the pipeline's own clock fit.
 
+Every sync packet ends with an HMAC-SHA256 (:func:`sync_key` of the daemon's token) over all bytes before it, and
+carries the master's random ``session`` (one per sync client) and an increasing ``seq``; each side drops a packet
+whose MAC does not verify (forged) or whose ``(session, seq)`` it has already seen (replayed), counts it and never
+applies it. Replies echo the daemon's random boot ``epoch``; the daemon records a follow-up exchange only from a
+packet carrying its current epoch, so packets captured before a daemon restart cannot feed its recordings.
+
 Units: every timestamp, offset and delay on the wire is an int64 number of nanoseconds and says so in its name
 (``*_ns``); drift is in ppm, rates in Hz; only durations of the daemon's own (uptime, timeouts) are float seconds.
 """
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import json
 import re
 import struct
@@ -42,9 +50,9 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-#: v2: times are int ns throughout (``clock_model``'s ``*_ns`` fields included) and the start request no longer
-#: carries the master's offset estimate (the recording gets the master's model at stop, and its own exchanges).
-PROTOCOL_VERSION = 2
+#: v3: sync packets are authenticated (HMAC-SHA256 with the daemon token, session + sequence against replay) and
+#: the status reports refused sync packets and the capture's last alert. v2: times are int ns throughout.
+PROTOCOL_VERSION = 3
 PROTOCOL_HEADER = "X-Kinemesh-Protocol"
 API_PREFIX = "/api/v1"
 
@@ -139,6 +147,11 @@ class DaemonStatus(_Model):
     capture: CaptureSummary | None = None
     last_stop_reason: str = ""
     error: str = ""
+    #: Why the last capture ended by itself (disk full, write error, no word from the master); "" after a clean
+    #: stop and once the next capture starts. The studio shows it as an alert.
+    alert: str = ""
+    sync_forged: int = 0  # sync packets whose MAC did not verify (dropped, never answered)
+    sync_replayed: int = 0  # authentic sync packets seen before (dropped)
 
 
 class ConfigureRequest(_Model):
@@ -256,6 +269,16 @@ def decode_preview(message: bytes) -> tuple[PreviewHeader, bytes]:
 # ---------------------------------------------------------------------------------------------------------------
 
 SYNC_MAGIC = b"KMSY"
+SYNC_MAC_BYTES = 32
+
+
+def sync_key(token: str) -> bytes:
+    """The HMAC key of the sync packets: derived from the daemon token (never the token itself on the wire)."""
+    return hmac.new(token.encode(), b"kinemesh clock sync", hashlib.sha256).digest()
+
+
+class SyncAuthError(ValueError):
+    """A sync packet whose MAC does not verify: forged, corrupted, or made with another token."""
 
 
 class SyncKind(int, Enum):
@@ -264,17 +287,20 @@ class SyncKind(int, Enum):
     REJECT = 3  # daemon → master: version mismatch (``version`` carries the daemon's)
 
 
-# magic(4) version(u16) kind(u8) pad(1) seq(u32) t1(i64) t2(i64) t3(i64) prev_seq(u32) pad(4) prev_t4(i64)
-_SYNC_STRUCT = struct.Struct("!4sHBxIqqqI4xq")
-SYNC_PACKET_BYTES = _SYNC_STRUCT.size
+# magic(4) version(u16) kind(u8) pad(1) seq(u32) session(u64) epoch(u64) t1(i64) t2(i64) t3(i64) prev_seq(u32)
+# pad(4) prev_t4(i64), then the MAC
+_SYNC_STRUCT = struct.Struct("!4sHBxIQQqqqI4xq")
+SYNC_PACKET_BYTES = _SYNC_STRUCT.size + SYNC_MAC_BYTES
 
 
 @dataclass(frozen=True)
 class SyncPacket:
-    """One UDP sync packet (fixed size :data:`SYNC_PACKET_BYTES`, network byte order).
+    """One UDP sync packet (fixed size :data:`SYNC_PACKET_BYTES`, network byte order, HMAC-SHA256 at the end).
 
     ``t1`` is on the master clock; ``t2``/``t3`` on the daemon clock (0 in a ``SYNC``); ``prev_seq``/``prev_t4``
-    carry the master's receive time of the previous exchange (0/0 when there is none).
+    carry the master's receive time of the previous exchange (0/0 when there is none). ``session`` is the
+    master's random id of this run of its sync client; ``epoch`` the daemon's random boot id (0 in a ``SYNC``
+    until the master has heard it).
     """
 
     kind: SyncKind
@@ -285,31 +311,40 @@ class SyncPacket:
     prev_seq: int = 0
     prev_t4_master_ns: int = 0
     version: int = PROTOCOL_VERSION
+    session: int = 0
+    epoch: int = 0
 
-    def pack(self) -> bytes:
-        return _SYNC_STRUCT.pack(
+    def pack(self, key: bytes) -> bytes:
+        body = _SYNC_STRUCT.pack(
             SYNC_MAGIC,
             self.version,
             int(self.kind),
             self.seq & 0xFFFFFFFF,
+            self.session & 0xFFFFFFFFFFFFFFFF,
+            self.epoch & 0xFFFFFFFFFFFFFFFF,
             self.t1_master_ns,
             self.t2_sensor_ns,
             self.t3_sensor_ns,
             self.prev_seq & 0xFFFFFFFF,
             self.prev_t4_master_ns,
         )
+        return body + hmac.new(key, body, hashlib.sha256).digest()
 
     @classmethod
-    def unpack(cls, data: bytes) -> SyncPacket:
-        """Parse a packet; raises ``ValueError`` for a wrong size, magic or kind (the version is checked by the
-        caller so it can answer ``REJECT``)."""
+    def unpack(cls, data: bytes, key: bytes) -> SyncPacket:
+        """Parse and authenticate a packet; raises :class:`SyncAuthError` when the MAC does not verify and
+        ``ValueError`` for a wrong size, magic or kind (the version is checked by the caller so it can answer
+        ``REJECT``)."""
         if len(data) != SYNC_PACKET_BYTES:
             raise ValueError(f"sync packet must be {SYNC_PACKET_BYTES} bytes, got {len(data)}")
-        magic, version, kind, seq, t1, t2, t3, prev_seq, prev_t4 = _SYNC_STRUCT.unpack(data)
+        body, mac = data[:-SYNC_MAC_BYTES], data[-SYNC_MAC_BYTES:]
+        magic, version, kind, seq, session, epoch, t1, t2, t3, prev_seq, prev_t4 = _SYNC_STRUCT.unpack(body)
         if magic != SYNC_MAGIC:
             raise ValueError(f"bad sync magic {magic!r}")
+        if not hmac.compare_digest(mac, hmac.new(key, body, hashlib.sha256).digest()):
+            raise SyncAuthError("sync packet MAC does not verify (forged, or another token)")
         try:
             k = SyncKind(kind)
         except ValueError:
             raise ValueError(f"unknown sync packet kind {kind}") from None
-        return cls(k, seq, t1, t2, t3, prev_seq, prev_t4, version)
+        return cls(k, seq, t1, t2, t3, prev_seq, prev_t4, version, session, epoch)

@@ -148,7 +148,7 @@ def bench_sync(tmp: Path, seconds: float, jitter_in: float, jitter_out: float) -
         sync_outbound_jitter_ms=jitter_out,
     )
     est = ClockSyncEstimator()
-    sc = SyncClient("127.0.0.1", rd.udp_port, est, interval_s=0.02)
+    sc = SyncClient("127.0.0.1", rd.udp_port, est, token=TOKEN, interval_s=0.02)
     sc.start()
     errs = []
     try:

@@ -3,6 +3,12 @@
 One acquisition thread reads the backend; each frame updates the rate counters and the preview slot and, while a
 capture is on and the frame's sensor time is inside ``[start_at, stop_at)``, goes to the capture's writer queue.
 A backend that fails is closed, logged and reopened with backoff; the HTTP server keeps answering meanwhile.
+
+Capture invariant: the state is ``armed``/``recording`` exactly while a :class:`CaptureRecorder` is current, and
+every way a capture ends (the master's stop, a write failure, the master watchdog, shutdown) goes through
+:meth:`Daemon._finish_capture`, which always leaves the daemon idle with the file closed, whatever failed on the
+way; a later stop of that capture answers its final file. The watchdog ends a capture the master has not spoken
+to (an authorized request or an authentic sync packet) for ``master_timeout_s``.
 """
 
 from __future__ import annotations
@@ -24,8 +30,10 @@ from app.daemon.recorder import (
     DiskFree,
     _Meta,
     capture_dir,
+    is_disk_full,
     read_meta,
     recover_interrupted,
+    write_meta,
 )
 from app.protocol import (
     PROTOCOL_VERSION,
@@ -71,6 +79,7 @@ class DaemonConfig:
     min_free_bytes_run: int = 256 << 20  # stop a capture below 256 MiB free
     writer_queue_frames: int = 300  # 10 s at 30 Hz of slack for a slow SD card
     max_stop_wait_s: float = 3.0
+    master_timeout_s: float = 30.0  # end a capture after this long without word from the master (0: never)
 
 
 class Daemon:
@@ -109,26 +118,41 @@ class Daemon:
         self._run = threading.Event()
         self._thread: threading.Thread | None = None
         self._reopen = threading.Event()
+        self._alert = ""
+        self._last_master_mono = time.monotonic()
+        self._sync_refused = {"forged": 0, "replayed": 0}
+        self._watchdog: threading.Thread | None = None
+        self._unsaved: dict[Path, _Meta] = {}  # metadata a full disk could not take (written again later)
         config.data_dir.mkdir(parents=True, exist_ok=True)
         (config.data_dir / "captures").mkdir(exist_ok=True)
-        recovered = recover_interrupted(config.data_dir, config.sensor_id)
+        recovered = recover_interrupted(config.data_dir, config.sensor_id, self._unsaved)
         if recovered:
             self._last_stop_reason = f"captures interrupted by a restart: {', '.join(recovered)}"
+        if self._unsaved:
+            self._alert = (
+                f"the disk of {config.sensor_id} is full: the metadata of "
+                f"{', '.join(m.capture for m in self._unsaved.values())} could not be updated (kept in memory); "
+                "download and delete old captures"
+            )
 
     # -- lifecycle ---------------------------------------------------------------------------------------------
     def start(self) -> None:
         self._run.set()
         self._thread = threading.Thread(target=self._acquire, name="acquisition", daemon=True)
         self._thread.start()
+        self._watchdog = threading.Thread(target=self._watch_master, name="master-watchdog", daemon=True)
+        self._watchdog.start()
 
     def close(self) -> None:
         with self._lock:
             rec = self._recorder
         if rec is not None:
-            self._finish_capture(rec, t_master_stop_ns=None, reason="the daemon was shut down")
+            self._finish_capture(rec, t_master_stop_ns=None, ended_by="the daemon was shut down")
         self._run.clear()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
+        if self._watchdog is not None:
+            self._watchdog.join(timeout=2.0)
         try:
             self.backend.close()
         except Exception as exc:
@@ -173,6 +197,31 @@ class Daemon:
                     self.backend.close()
                 except Exception as exc:
                     log.warning("closing the backend failed: %s", exc)
+
+    # -- the master --------------------------------------------------------------------------------------------
+    def heard_from_master(self) -> None:
+        """An authorized request or an authentic sync packet arrived: the master is alive."""
+        self._last_master_mono = time.monotonic()
+
+    def count_sync_refused(self, kind: str) -> None:
+        """A forged or replayed sync packet was dropped (shown in the status)."""
+        with self._lock:
+            self._sync_refused[kind] = self._sync_refused.get(kind, 0) + 1
+
+    def _watch_master(self) -> None:
+        timeout = self.config.master_timeout_s
+        while self._run.is_set():
+            time.sleep(0.2)
+            if timeout <= 0:
+                continue
+            with self._lock:
+                rec = self._recorder
+                silent_s = time.monotonic() - self._last_master_mono
+            if rec is not None and silent_s > timeout:
+                log.error("no word from the master for %.0f s: ending capture %s", silent_s, rec.meta.capture)
+                self._finish_capture(
+                    rec, None, ended_by=f"capture ended by the daemon: no word from the master for {timeout:g} s"
+                )
 
     def _sleep(self, s: float) -> None:
         end = time.monotonic() + s
@@ -269,6 +318,9 @@ class Daemon:
                 capture=capture,
                 last_stop_reason=self._last_stop_reason,
                 error=self._error,
+                alert=self._alert,
+                sync_forged=self._sync_refused.get("forged", 0),
+                sync_replayed=self._sync_refused.get("replayed", 0),
             )
 
     def configure(self, req: ConfigureRequest) -> DaemonStatus:
@@ -326,61 +378,95 @@ class Daemon:
                     on_stopped=self._on_recorder_failed,
                 )
             except OSError as exc:
-                raise DaemonError(507, f"cannot create the capture file: {exc}") from None
+                if is_disk_full(exc):
+                    raise DaemonError(
+                        507, f"disk full on {self.config.sensor_id}: cannot create the capture file"
+                    ) from None
+                raise DaemonError(500, f"cannot create the capture file: {exc}") from None
             self._recorder = rec
             self._stop_at_sensor_ns = None
             self._state = DaemonState.armed
-            self.backend.on_capture(req.capture, start_at)
-            log.info("capture %s armed, starts at sensor %d", req.capture, start_at)
-            return CaptureStartResponse(
-                capture=req.capture, state="armed", t_sensor_received_ns=t_recv, start_at_sensor_ns=start_at
-            )
+            self._alert = ""
+            self._last_master_mono = time.monotonic()
+            refused = ""
+            try:
+                self.backend.on_capture(req.capture, start_at)
+            except Exception as exc:
+                log.exception("the backend refused the capture")
+                refused = str(exc) or type(exc).__name__
+            else:
+                log.info("capture %s armed, starts at sensor %d", req.capture, start_at)
+        if refused:
+            f = self._finish_capture(rec, None, ended_by=f"the sensor backend refused the capture ({refused})")
+            raise DaemonError(500, f"the sensor backend refused the capture: {refused}; {f.reason}")
+        return CaptureStartResponse(
+            capture=req.capture, state="armed", t_sensor_received_ns=t_recv, start_at_sensor_ns=start_at
+        )
 
-    def _on_recorder_failed(self, reason: str) -> None:
+    def _on_recorder_failed(self, kind: str) -> None:
         # Called from the writer thread: finish on another thread so the writer can be joined.
         with self._lock:
             rec = self._recorder
         if rec is not None:
-            threading.Thread(
-                target=self._finish_capture, args=(rec, None, reason), name="recorder-stop", daemon=True
-            ).start()
+            threading.Thread(target=self._finish_capture, args=(rec, None), name="recorder-stop", daemon=True).start()
 
     def _finish_capture(
         self,
         rec: CaptureRecorder,
         t_master_stop_ns: int | None,
-        reason: str = "",
         clock_model: ClockModel | None = None,
+        ended_by: str = "",
     ) -> CaptureFile:
+        """End ``rec`` (idempotent: a second caller waits for and gets the same file). Whatever happens on the
+        way, the daemon ends idle with no current capture and the status saying how the capture ended."""
         with self._lock:
-            if self._recorder is not rec:  # already finished by someone else
-                m = read_meta(rec.meta_path)
-                return m.to_file() if m else rec.meta.to_file()
-            self._stop_at_sensor_ns = -1  # no more frames; the capture stays current until its file is final
-        # Idempotent: a second caller (stop request racing a disk-full stop) waits and gets the same file.
-        f = rec.finish(t_master_stop_ns=t_master_stop_ns, clock_model=clock_model)
-        with self._lock:
-            if self._recorder is not rec:
-                return f
-            self._recorder = None
-            self._stop_at_sensor_ns = None
-            self._state = DaemonState.idle if not self._error else DaemonState.error
-            self.backend.on_capture(None, None)
-            self._dropped_closed += rec.dropped
-            self._last_stop_reason = f.reason or reason or f"capture {f.capture} {f.state}"
-        log.info("capture %s %s: %d frames, %s", f.capture, f.state, f.frames_written, f.reason)
+            if self._recorder is rec:
+                self._stop_at_sensor_ns = -1  # no more frames; the capture stays current until its file is final
+        f = rec.meta.to_file()
+        try:
+            f = rec.finish(t_master_stop_ns=t_master_stop_ns, clock_model=clock_model, ended_by=ended_by)
+        finally:
+            with self._lock:
+                if self._recorder is rec:
+                    self._recorder = None
+                    self._stop_at_sensor_ns = None
+                    self._state = DaemonState.idle if not self._error else DaemonState.error
+                    self._dropped_closed += rec.dropped
+                    if not rec.meta_saved:
+                        self._unsaved[rec.meta_path] = rec.meta
+                    self._last_stop_reason = f.reason or f"capture {f.capture} {f.state}"
+                    if f.state != "complete":
+                        self._alert = f.reason or f"capture {f.capture} {f.state}"
+                    log.info("capture %s %s: %d frames, %s", f.capture, f.state, f.frames_written, f.reason)
+                    try:
+                        self.backend.on_capture(None, None)
+                    except Exception as exc:
+                        log.warning("the backend failed to leave the capture: %s", exc)
         return f
+
+    def _read_meta(self, path: Path) -> _Meta | None:
+        """A capture's metadata: from memory when a full disk refused it (and written again when it can be)."""
+        m = self._unsaved.get(path)
+        if m is None:
+            return read_meta(path)
+        try:
+            write_meta(path, m)
+            self._unsaved.pop(path, None)
+        except OSError:
+            pass
+        return m
 
     def stop_capture(self, req: CaptureStopRequest) -> CaptureStopResponse:
         with self._lock:
             rec = self._recorder
             if rec is None or rec.meta.capture != req.capture:
-                # Idempotent: a stop for a capture already finished returns its file.
+                # Idempotent: a stop for a capture already finished (by a stop, a write failure, the watchdog)
+                # returns its file and how it ended.
                 try:
                     d = capture_dir(self.config.data_dir, req.capture)
                 except ValueError as exc:
                     raise DaemonError(400, str(exc)) from None
-                m = read_meta(d / f"{self.config.sensor_id}.json")
+                m = self._read_meta(d / f"{self.config.sensor_id}.json")
                 if m is None:
                     raise DaemonError(404, f"no capture {req.capture!r} on this daemon")
                 return CaptureStopResponse(capture=req.capture, file=m.to_file())
@@ -413,7 +499,7 @@ class Daemon:
                 )
                 out.append(f)
                 continue
-            meta = read_meta(p)
+            meta = self._read_meta(p)
             if meta is not None:
                 out.append(meta.to_file())
         return CaptureList(sensor_id=self.config.sensor_id, captures=out)
@@ -428,7 +514,7 @@ class Daemon:
             rec = self._recorder
         if rec is not None and rec.meta.capture == capture:
             raise DaemonError(409, f"capture {capture!r} is still recording; stop it before downloading")
-        meta = read_meta(d / f"{self.config.sensor_id}.json")
+        meta = self._read_meta(d / f"{self.config.sensor_id}.json")
         path = d / f"{self.config.sensor_id}.mcap"
         if meta is None or not path.is_file():
             raise DaemonError(404, f"no capture {capture!r} on this daemon")

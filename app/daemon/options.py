@@ -17,6 +17,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data-dir", type=Path, default=None, help="recordings folder (default ./daemon-data/ID)")
     p.add_argument("--min-free-mb", type=float, default=1024.0, help="refuse to start a capture below this")
     p.add_argument("--reserve-mb", type=float, default=256.0, help="stop a capture below this much free space")
+    p.add_argument(
+        "--master-timeout-s",
+        type=float,
+        default=30.0,
+        help="end a capture after this long without word from the master (0: never; default 30)",
+    )
+    p.add_argument(
+        "--header-timeout-s", type=float, default=10.0, help="close a connection whose request head is late (10)"
+    )
+    p.add_argument(
+        "--max-client-connections",
+        type=int,
+        default=16,
+        help="connections per client address before it carries the token (default 16; the oldest is closed)",
+    )
     g = p.add_argument_group("sim backend")
     g.add_argument("--sim-index", type=int, default=0, help="which sensor of the simulated rig (0-based)")
     g.add_argument("--sim-count", type=int, default=4)

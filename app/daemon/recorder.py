@@ -8,16 +8,24 @@ Layout under the daemon's data folder::
 Crash safety: the MCAP writer flushes every chunk, so a SIGKILL or power loss loses at most the chunk being
 filled; on restart :func:`recover_interrupted` marks a capture left in ``recording`` as ``interrupted``, counts
 the frames that are readable and hashes the file so the master can still fetch and verify it.
+
+Write failures: any ``OSError`` while writing (``ENOSPC`` or ``EDQUOT``: "disk full"; anything else: "write
+error") ends the capture. The file is then cut back to the end of the last chunk that was flushed completely, so it
+is a valid MCAP file without its footer (the reader reads those) holding every frame counted durable, and the
+reason says when and how many: ``disk full on k3 at 12:04:31, 209 frames kept``. A metadata file that cannot be
+written (the disk is full) is kept in memory by the daemon and written again later.
 """
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import logging
 import os
 import queue
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +38,16 @@ from kinemesh_core.clock import ClockExchange, ClockModel
 log = logging.getLogger(__name__)
 
 DiskFree = Callable[[Path], int]
+
+
+def is_disk_full(exc: BaseException) -> bool:
+    """Whether ``exc`` says the file system (or the user's quota) is full."""
+    return isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT)
+
+
+def clock_hms() -> str:
+    """The daemon's local wall-clock time as ``HH:MM:SS``: when a problem happened, for the operator."""
+    return time.strftime("%H:%M:%S")
 
 
 def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
@@ -127,8 +145,9 @@ def count_readable_frames(path: Path) -> tuple[int, int | None, int | None]:
     return report.n_frames, report.t_first_sensor_ns, report.t_last_sensor_ns
 
 
-def recover_interrupted(data_dir: Path, sensor_id: str) -> list[str]:
-    """Mark captures left ``recording``/``armed`` by a crash as ``interrupted``; returns their names."""
+def recover_interrupted(data_dir: Path, sensor_id: str, unsaved: dict[Path, _Meta] | None = None) -> list[str]:
+    """Mark captures left ``recording``/``armed`` by a crash as ``interrupted``; returns their names. Metadata
+    that cannot be written (full disk) goes to ``unsaved`` (path → metadata) instead of failing the start."""
     root = data_dir / "captures"
     recovered: list[str] = []
     if not root.is_dir():
@@ -150,10 +169,31 @@ def recover_interrupted(data_dir: Path, sensor_id: str) -> list[str]:
                 meta.reason += f"; the file could not be checked: {exc}"
             meta.size_bytes = mcap.stat().st_size
             meta.sha256 = sha256_file(mcap)
-        write_meta(meta_path, meta)
+        try:
+            write_meta(meta_path, meta)
+        except OSError as exc:  # a full disk: the daemon keeps the metadata in memory and says so
+            log.error("cannot update the metadata of capture %s: %s", meta.capture, exc)
+            if unsaved is not None:
+                unsaved[meta_path] = meta
         recovered.append(meta.capture)
         log.warning("capture %s was interrupted: %d frames kept", meta.capture, meta.frames_written)
     return recovered
+
+
+@dataclass(frozen=True)
+class _Problem:
+    """Why a capture ended by itself: ``kind`` ``disk_full`` / ``write_error`` (the file was cut back to its last
+    complete chunk) or ``reserve`` (free space below the reserve: the file was closed normally)."""
+
+    kind: str
+    at: str  # HH:MM:SS, the daemon's local time
+    detail: str = ""
+
+
+def _problem_of(exc: BaseException) -> _Problem:
+    kind = "disk_full" if is_disk_full(exc) else "write_error"
+    detail = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+    return _Problem(kind, clock_hms(), detail or type(exc).__name__)
 
 
 class CaptureRecorder:
@@ -183,20 +223,47 @@ class CaptureRecorder:
         self.min_free_bytes = int(min_free_bytes)
         self.dropped = 0
         self.flush_every = 6  # 0.2 s at 30 Hz: what a kill can lose
+        self.meta_saved = True  # False once the final metadata could not be written (the daemon keeps it)
         self._finish_lock = threading.Lock()
         self._result: CaptureFile | None = None
         self._q: queue.Queue[tuple[str, Any] | None] = queue.Queue(maxsize=queue_frames)
         self._on_stopped = on_stopped
-        self._stop_reason = ""
+        self._problem: _Problem | None = None
         self._failed = threading.Event()
         self._sensor_info = sensor_info or {}
+        self._durable_size = 0  # file size after the last complete flush: what a write failure cuts back to
         from kinemesh_core.recording import RecordingWriter  # kinemesh_core.recording: mcap + numpy only
 
-        self._writer = RecordingWriter(self.path, sensor_id=sensor_id, capture=meta.capture, chunk_max_s=1.0)
-        # A second descriptor on the same file: fsync through it flushes the writer's pages (power loss).
-        self._sync_fd = os.open(self.path, os.O_RDONLY)
-        self.meta.state = "recording"
-        write_meta(self.meta_path, self.meta)
+        writer: RecordingWriter | None = None
+        sync_fd: int | None = None
+        try:
+            writer = RecordingWriter(self.path, sensor_id=sensor_id, capture=meta.capture, chunk_max_s=1.0)
+            # A second descriptor on the same file: fsync through it flushes the writer's pages (power loss).
+            sync_fd = os.open(self.path, os.O_RDONLY)
+            self._durable_size = os.fstat(sync_fd).st_size
+            self.meta.state = "recording"
+            write_meta(self.meta_path, self.meta)
+        except BaseException:
+            # Nothing was recorded: leave no half-made capture behind (its name stays free for a retry).
+            if writer is not None:
+                try:
+                    writer.close()
+                except Exception:
+                    pass
+            if sync_fd is not None:
+                os.close(sync_fd)
+            for p in (self.path, self.meta_path, self.meta_path.with_suffix(".json.tmp")):
+                try:
+                    p.unlink(missing_ok=True)
+                except OSError:
+                    pass
+            try:
+                self.dir.rmdir()
+            except OSError:
+                pass
+            raise
+        self._writer = writer
+        self._sync_fd = sync_fd
         self._thread = threading.Thread(target=self._run, name=f"recorder-{meta.capture}", daemon=True)
         self._thread.start()
 
@@ -222,13 +289,29 @@ class CaptureRecorder:
             except queue.Full:
                 pass  # exchanges are redundant; frames have priority
 
-    def _fail(self, reason: str) -> None:
+    def _fail(self, problem: _Problem) -> None:
         if not self._failed.is_set():
-            self._stop_reason = reason
+            self._problem = problem
             self._failed.set()
-            log.error("capture %s stopped: %s", self.meta.capture, reason)
+            log.error("capture %s stopped: %s at %s %s", self.meta.capture, problem.kind, problem.at, problem.detail)
             if self._on_stopped is not None:
-                self._on_stopped(reason)
+                self._on_stopped(problem.kind)
+
+    def _fail_on(self, exc: BaseException) -> None:
+        self._fail(_problem_of(exc))
+
+    def _reason(self, frames_kept: int, ended_by: str) -> str:
+        """The one sentence the status, the capture list and the studio show for how this capture ended."""
+        p = self._problem
+        sid = self.sensor_id
+        if p is not None and p.kind in ("disk_full", "reserve"):
+            extra = f" ({p.detail})" if p.kind == "reserve" else ""
+            return f"disk full on {sid} at {p.at}, {frames_kept} frames kept{extra}"
+        if p is not None:
+            return f"write error on {sid} at {p.at} ({p.detail}), {frames_kept} frames kept"
+        if ended_by:
+            return f"{ended_by}; {frames_kept} frames kept"
+        return ""
 
     def _run(self) -> None:
         from kinemesh_core.recording import Frame
@@ -253,8 +336,11 @@ class CaptureRecorder:
                     free = self.disk_free(self.dir)
                     if free < self.min_free_bytes:
                         self._fail(
-                            f"disk full: {free / 2**20:.0f} MiB free < {self.min_free_bytes / 2**20:.0f} MiB "
-                            f"reserve; {index} frames were recorded and kept"
+                            _Problem(
+                                "reserve",
+                                clock_hms(),
+                                f"{free / 2**20:.0f} MiB free, below the {self.min_free_bytes / 2**20:.0f} MiB reserve",
+                            )
                         )
                         continue
                 f: RawFrame = obj
@@ -277,47 +363,88 @@ class CaptureRecorder:
                 if index % self.flush_every == 0 or self._q.empty():
                     # Close the chunk: everything counted in frames_durable survives a kill from now on.
                     self._writer.flush()
+                    self._durable_size = os.fstat(self._sync_fd).st_size
                     self.meta.frames_durable = index
-            except OSError as exc:
-                self._fail(f"writing failed ({exc.strerror or exc}); {index} frames were recorded and kept")
             except Exception as exc:
-                log.exception("recording %s failed", self.meta.capture)
-                self._fail(f"writing failed ({exc}); {index} frames were recorded and kept")
+                if not isinstance(exc, OSError):
+                    log.exception("recording %s failed", self.meta.capture)
+                self._fail_on(exc)
 
-    def finish(self, *, t_master_stop_ns: int | None, clock_model: ClockModel | None = None) -> CaptureFile:
+    def finish(
+        self, *, t_master_stop_ns: int | None, clock_model: ClockModel | None = None, ended_by: str = ""
+    ) -> CaptureFile:
         """Drain the queue, close the file, hash it and write the final metadata (once; later calls wait for and
-        return the same result)."""
+        return the same result). Never raises: whatever fails is reported in the result's ``reason``.
+
+        ``ended_by`` names who ended the capture when it was not the master's stop (e.g. the daemon's watchdog).
+        """
         with self._finish_lock:
             if self._result is None:
-                self._result = self._finish(t_master_stop_ns, clock_model)
+                try:
+                    self._result = self._finish(t_master_stop_ns, clock_model, ended_by)
+                except Exception as exc:  # last resort: the capture still ends, with the truth in its reason
+                    log.exception("finishing capture %s failed", self.meta.capture)
+                    m = self.meta
+                    m.state = "interrupted" if m.frames_durable else "failed"
+                    m.frames_written = m.frames_durable
+                    m.reason = f"finishing the capture failed ({exc}); {m.frames_durable} frames kept"
+                    self.meta_saved = False
+                    self._result = m.to_file()
             return self._result
 
-    def _finish(self, t_master_stop_ns: int | None, clock_model: ClockModel | None) -> CaptureFile:
-        self._q.put(None)
-        self._thread.join()
+    def _close_file(self, clock_model: ClockModel | None) -> None:
+        """Close the MCAP file: with its footer when writing works, else cut back to its last complete chunk."""
+        if self._problem is None or self._problem.kind == "reserve":
+            try:
+                if clock_model is not None and self._problem is None:
+                    self._writer.write_clock_model(clock_model)
+                self._writer.close()
+                return
+            except Exception as exc:  # the disk filled while closing: the chunks written are still good
+                log.error("closing %s failed: %s", self.path, exc)
+                # (below the reserve and now failing too: reported as the write failure it is)
+                self._problem = _problem_of(exc)
+                self._failed.set()
         try:
-            if clock_model is not None and not self._failed.is_set():
-                self._writer.write_clock_model(clock_model)
-            self._writer.close()
+            self._writer.close()  # releases the file; whatever it still tries to write is cut away below
+        except Exception:
+            pass
+        try:
+            os.truncate(self.path, self._durable_size)  # never needs space
+        except OSError as exc:
+            log.error("cannot cut %s back to its last complete chunk: %s", self.path, exc)
+        self.meta.frames_written = self.meta.frames_durable
+
+    def _finish(self, t_master_stop_ns: int | None, clock_model: ClockModel | None, ended_by: str) -> CaptureFile:
+        if self._thread.is_alive():
+            self._q.put(None)
+            self._thread.join()
+        self._close_file(clock_model)
+        try:
             os.fsync(self._sync_fd)
-        except Exception as exc:  # a full disk can fail the footer; the chunks written are still readable
-            log.error("closing %s failed: %s", self.path, exc)
-            self._stop_reason = self._stop_reason or f"closing the file failed ({exc})"
-            self._failed.set()
+        except OSError as exc:
+            log.error("fsync of %s failed: %s", self.path, exc)
         finally:
             os.close(self._sync_fd)
         m = self.meta
-        if not self._failed.is_set():
+        if self._problem is None or self._problem.kind == "reserve":
             m.frames_durable = m.frames_written
         m.t_master_stop_ns = t_master_stop_ns
-        if self._failed.is_set():
-            m.state = "failed" if m.frames_written == 0 else "interrupted"
-            m.reason = self._stop_reason
+        m.reason = self._reason(m.frames_durable, ended_by)
+        if self._problem is not None or ended_by:
+            m.state = "failed" if m.frames_durable == 0 else "interrupted"
         else:
             m.state = "complete"
             if self.dropped:
                 m.reason = f"{self.dropped} frames could not be queued for writing (disk too slow)"
-        m.size_bytes = self.path.stat().st_size if self.path.exists() else 0
-        m.sha256 = sha256_file(self.path) if self.path.exists() else ""
-        write_meta(self.meta_path, m)
+        try:
+            m.size_bytes = self.path.stat().st_size
+            m.sha256 = sha256_file(self.path)
+        except OSError as exc:
+            log.error("cannot hash %s: %s", self.path, exc)
+        try:
+            write_meta(self.meta_path, m)
+        except OSError as exc:
+            log.error("cannot write the metadata of capture %s: %s", m.capture, exc)
+            self.meta_saved = False
         return m.to_file()

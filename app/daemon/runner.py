@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import logging
 import os
 import secrets
 import signal
+import socket
 import sys
 import threading
 import time
@@ -19,11 +21,13 @@ import uvicorn
 
 from app.daemon.backends.base import SensorBackend
 from app.daemon.clock import DaemonClock
+from app.daemon.connections import ConnectionGuard, ConnectionLimits, guarded_h11_protocol
 from app.daemon.core import Daemon, DaemonConfig, DiskFree, disk_free_bytes
 from app.daemon.options import add_arguments
 from app.daemon.server import create_daemon_app
 from app.daemon.settings import DaemonSettings
 from app.daemon.sync_server import NetworkFaults, SyncResponder
+from app.protocol import sync_key
 
 log = logging.getLogger(__name__)
 
@@ -94,6 +98,7 @@ class RunningDaemon:
     sync: SyncResponder
     server: uvicorn.Server
     thread: threading.Thread
+    guard: ConnectionGuard | None = None
 
     @property
     def port(self) -> int:
@@ -110,70 +115,132 @@ class RunningDaemon:
         self.daemon.close()
 
 
+def _listen_tcp(host: str, port: int) -> socket.socket:
+    """The daemon's HTTP socket, bound here so that a refusal names its real cause; ``ValueError`` when the
+    address cannot be used."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+    except OSError as exc:
+        sock.close()
+        raise ValueError(_listen_error("tcp", host, port, exc)) from None
+    sock.set_inheritable(True)
+    return sock
+
+
+def _listen_error(proto: str, host: str, port: int, exc: OSError) -> str:
+    why = exc.strerror or str(exc)
+    if exc.errno == errno.EADDRINUSE:
+        return f"cannot listen on {proto} {host}:{port} ({why}: another program uses it); choose another --port"
+    if exc.errno == errno.EADDRNOTAVAIL:
+        return f"cannot listen on {proto} {host}:{port} ({why}: no interface has that address); check --host"
+    if exc.errno == errno.EACCES:
+        return (
+            f"cannot listen on {proto} {host}:{port} ({why}: ports below 1024 need privileges); choose another --port"
+        )
+    return f"cannot listen on {proto} {host}:{port} ({why})"
+
+
 def build(
     settings: DaemonSettings, *, disk_free: DiskFree = disk_free_bytes, backend: SensorBackend | None = None
-) -> tuple[Daemon, SyncResponder, uvicorn.Server]:
+) -> tuple[Daemon, SyncResponder, uvicorn.Server, socket.socket, ConnectionGuard]:
+    """Assemble a daemon; ``ValueError`` with the real reason (port taken, recordings folder unusable)."""
     clock = backend.clock if backend is not None and hasattr(backend, "clock") else make_clock(settings)
     be = backend or make_backend(settings, clock)
-    daemon = Daemon(
-        DaemonConfig(
-            sensor_id=settings.sensor_id,
-            data_dir=settings.data_dir,
-            backend_name=settings.backend,
-            min_free_bytes_start=settings.min_free_bytes_start,
-            min_free_bytes_run=settings.min_free_bytes_run,
+    sock = _listen_tcp(settings.host, settings.port)
+    try:
+        try:
+            daemon = Daemon(
+                DaemonConfig(
+                    sensor_id=settings.sensor_id,
+                    data_dir=settings.data_dir,
+                    backend_name=settings.backend,
+                    min_free_bytes_start=settings.min_free_bytes_start,
+                    min_free_bytes_run=settings.min_free_bytes_run,
+                    master_timeout_s=settings.master_timeout_s,
+                ),
+                be,
+                clock,
+                disk_free=disk_free,
+            )
+        except OSError as exc:
+            full = " (the disk is full)" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else ""
+            raise ValueError(
+                f"cannot use the recordings folder {settings.data_dir}: {exc.strerror or exc}{full}; "
+                "check --data-dir, its permissions and free space"
+            ) from None
+        udp_port = settings.udp_port or settings.port
+        try:
+            sync = SyncResponder(
+                clock,
+                settings.host,
+                udp_port,
+                key=sync_key(settings.token),
+                faults=NetworkFaults(
+                    settings.sync_inbound_jitter_ms,
+                    settings.sync_outbound_jitter_ms,
+                    seed=settings.seed + settings.sim_index,
+                ),
+                on_exchange=daemon.on_clock_exchange,
+                on_master=daemon.heard_from_master,
+                on_refused=daemon.count_sync_refused,
+            )
+        except OSError as exc:
+            raise ValueError(_listen_error("udp", settings.host, udp_port, exc) + " or --udp-port") from None
+    except BaseException:
+        sock.close()
+        raise
+    guard = ConnectionGuard(
+        settings.token,
+        ConnectionLimits(
+            header_timeout_s=settings.header_timeout_s, max_untrusted_per_client=settings.max_client_connections
         ),
-        be,
-        clock,
-        disk_free=disk_free,
     )
-    udp_port = settings.udp_port or settings.port
-    sync = SyncResponder(
-        clock,
-        settings.host,
-        udp_port,
-        faults=NetworkFaults(
-            settings.sync_inbound_jitter_ms, settings.sync_outbound_jitter_ms, seed=settings.seed + settings.sim_index
-        ),
-        on_exchange=daemon.on_clock_exchange,
-    )
-    app = create_daemon_app(daemon, token=settings.token)
+    app = create_daemon_app(daemon, token=settings.token, guard=guard)
     config = uvicorn.Config(
         app,
         host=settings.host,
-        port=settings.port,
+        port=int(sock.getsockname()[1]),
         log_level="warning",
         access_log=False,
+        http=guarded_h11_protocol(guard),
         ws_max_size=1 << 16,
         # Previews are raw depth: permessage-deflate costs ~2.5 ms of CPU per 256 px preview (108 -> 29 KB) on
         # the sensor's board, to save 0.8 MB/s of a wired link at 10 Hz; the live tracker needs the CPU more.
         ws_per_message_deflate=False,
-        limit_concurrency=64,
+        # No limit_concurrency: at its cap uvicorn answers 503 to everyone, the master included; the guard caps
+        # the connections that do not carry the token instead.
         timeout_keep_alive=30,
+        h11_max_incomplete_event_size=16 * 1024,  # a request head above 16 KiB is refused
     )
-    return daemon, sync, uvicorn.Server(config)
+    return daemon, sync, uvicorn.Server(config), sock, guard
 
 
 def start_in_thread(
     settings: DaemonSettings, *, disk_free: DiskFree = disk_free_bytes, backend: SensorBackend | None = None
 ) -> RunningDaemon:
     """Start a daemon in this process and return once its HTTP server listens."""
-    daemon, sync, server = build(settings, disk_free=disk_free, backend=backend)
+    daemon, sync, server, sock, guard = build(settings, disk_free=disk_free, backend=backend)
     daemon.start()
     sync.start()
-    t = threading.Thread(target=server.run, name=f"daemon-{settings.sensor_id}", daemon=True)
+    t = threading.Thread(
+        target=server.run, kwargs={"sockets": [sock]}, name=f"daemon-{settings.sensor_id}", daemon=True
+    )
     t.start()
     deadline = time.monotonic() + 10.0
     while not server.started:
         if not t.is_alive() or time.monotonic() > deadline:
             raise RuntimeError(f"daemon {settings.sensor_id} did not start its HTTP server")
         time.sleep(0.01)
-    return RunningDaemon(daemon, sync, server, t)
+    return RunningDaemon(daemon, sync, server, t, guard)
 
 
 def run_forever(settings: DaemonSettings) -> None:
-    """Run a daemon in the foreground until SIGINT/SIGTERM (``kinemesh daemon``)."""
-    daemon, sync, server = build(settings)
+    """Run a daemon in the foreground until SIGINT/SIGTERM (``kinemesh daemon``); ``ValueError`` with the real
+    reason when it cannot start."""
+    daemon, sync, server, sock, _ = build(settings)
     daemon.start()
     sync.start()
     log.info(
@@ -181,7 +248,7 @@ def run_forever(settings: DaemonSettings) -> None:
         settings.sensor_id,
         settings.backend,
         settings.host,
-        settings.port,
+        int(sock.getsockname()[1]),
         sync.port,
         settings.data_dir,
     )
@@ -191,10 +258,11 @@ def run_forever(settings: DaemonSettings) -> None:
 
     signal.signal(signal.SIGTERM, _term)
     try:
-        server.run()
+        server.run(sockets=[sock])
     finally:
         sync.close()
         daemon.close()
+        sock.close()
 
 
 def settings_from_args(args: argparse.Namespace) -> DaemonSettings:
@@ -219,6 +287,9 @@ def settings_from_args(args: argparse.Namespace) -> DaemonSettings:
             data_dir=args.data_dir or Path("daemon-data") / args.sensor_id,
             min_free_bytes_start=int(args.min_free_mb * 2**20),
             min_free_bytes_run=int(args.reserve_mb * 2**20),
+            master_timeout_s=args.master_timeout_s,
+            header_timeout_s=args.header_timeout_s,
+            max_client_connections=args.max_client_connections,
             sim_index=args.sim_index,
             sim_count=args.sim_count,
             scenario=args.scenario,
@@ -245,10 +316,7 @@ def settings_from_args(args: argparse.Namespace) -> DaemonSettings:
 def run_from_args(args: argparse.Namespace) -> None:
     """Run the daemon the options describe in the foreground; ``ValueError`` with a sentence when it cannot."""
     settings = settings_from_args(args)
-    try:
-        run_forever(settings)
-    except OSError as exc:
-        raise ValueError(f"cannot listen on {settings.host}:{settings.port} ({exc}); choose another --port") from None
+    run_forever(settings)  # its ValueErrors name the real cause (port taken, recordings folder unusable)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

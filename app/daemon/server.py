@@ -3,6 +3,8 @@
 Security model: every route but ``GET /api/v1/health`` needs ``Authorization: Bearer <token>`` (compared in
 constant time) and ``X-Kinemesh-Protocol: <version>``; request bodies above :data:`MAX_REQUEST_BYTES` are refused
 (413) before they are read; the only files served are finished captures resolved inside the recordings folder.
+Every authorized request tells the engine the master is alive (its capture watchdog); with a
+:class:`~app.daemon.connections.ConnectionGuard` the connections that carry the token are kept through floods.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from fastapi.responses import JSONResponse, Response, StreamingResponse
 from pydantic import ValidationError
 
 from app.daemon.backends.base import RawFrame
+from app.daemon.connections import ConnectionGuard, GuardMiddleware
 from app.daemon.core import Daemon, DaemonError
 from app.protocol import (
     API_PREFIX,
@@ -171,8 +174,9 @@ def downsample_preview(frame: RawFrame, settings: PreviewSettings, sensor_id: st
     return out
 
 
-def create_daemon_app(daemon: Daemon, *, token: str) -> FastAPI:
-    """The daemon's FastAPI app. ``token`` must be non-empty."""
+def create_daemon_app(daemon: Daemon, *, token: str, guard: ConnectionGuard | None = None) -> FastAPI:
+    """The daemon's FastAPI app. ``token`` must be non-empty; ``guard`` (when given) learns which connections
+    carry it."""
     if not token:
         raise ValueError("the daemon needs a non-empty token")
     app = FastAPI(title=f"kinemesh daemon {daemon.config.sensor_id}", docs_url=None, redoc_url=None, openapi_url=None)
@@ -182,6 +186,7 @@ def create_daemon_app(daemon: Daemon, *, token: str) -> FastAPI:
         x_kinemesh_protocol: Annotated[str | None, Header(alias=PROTOCOL_HEADER)] = None,
     ) -> None:
         _check_auth(token, authorization, x_kinemesh_protocol)
+        daemon.heard_from_master()
 
     Auth = Depends(authorized)
     api = APIRouter(prefix=API_PREFIX)
@@ -247,6 +252,7 @@ def create_daemon_app(daemon: Daemon, *, token: str) -> FastAPI:
         except HTTPException as exc:
             await ws.close(code=1008, reason=str(exc.detail)[:120])
             return
+        daemon.heard_from_master()
         await ws.accept()
         settings = daemon.preview_settings
         stop = asyncio.Event()
@@ -271,6 +277,7 @@ def create_daemon_app(daemon: Daemon, *, token: str) -> FastAPI:
                         await ws.close(code=1008, reason=msg[:120])
                         break
                     settings = sub.settings
+                    daemon.heard_from_master()
             except (WebSocketDisconnect, RuntimeError):
                 pass
             finally:
@@ -301,4 +308,6 @@ def create_daemon_app(daemon: Daemon, *, token: str) -> FastAPI:
 
     app.include_router(api)
     app.add_middleware(BodyLimit, limit=MAX_REQUEST_BYTES)
+    if guard is not None:
+        app.add_middleware(GuardMiddleware, guard=guard)  # outermost: sees every request head first
     return app

@@ -27,6 +27,9 @@ class DaemonSettings(BaseModel):
     data_dir: Path
     min_free_bytes_start: int = Field(default=1 << 30, ge=0)
     min_free_bytes_run: int = Field(default=256 << 20, ge=0)
+    master_timeout_s: float = Field(default=30.0, ge=0)  # end a capture without word from the master (0: never)
+    header_timeout_s: float = Field(default=10.0, gt=0, le=600)  # a connection's request head must arrive by then
+    max_client_connections: int = Field(default=16, ge=1, le=1024)  # untrusted connections per client address
     # sim backend
     sim_index: int = Field(default=0, ge=0)
     sim_count: int = Field(default=4, ge=1)

@@ -4,19 +4,33 @@ The thread sends a ``SYNC`` every ``interval_s``, stamps ``t1``/``t4`` on the ma
 ``timeout_s`` for the reply; each exchange goes to a :class:`ClockSyncEstimator`, which refits
 :func:`kinemesh_core.clock.fit_clock_model` (lowest-delay exchanges per window, robust offset + drift line) over
 a sliding window. The fit is the one the pipeline uses on the exchanges stored in each recording.
+
+Only authentic replies are applied: the socket is bound to the local address that routes to the daemon (not every
+interface), a datagram from any other address is counted as ``wrong_source``, one whose HMAC does not verify as
+``forged``, and an authentic one for another session or for an exchange already applied as ``replayed``; none of
+them moves the estimate, and only an authentic ``REJECT`` for the outstanding SYNC marks the daemon incompatible.
 """
 
 from __future__ import annotations
 
 import collections
 import logging
+import secrets
 import socket
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from app.protocol import PROTOCOL_VERSION, SYNC_PACKET_BYTES, SyncKind, SyncPacket, version_mismatch_message
+from app.protocol import (
+    PROTOCOL_VERSION,
+    SYNC_PACKET_BYTES,
+    SyncAuthError,
+    SyncKind,
+    SyncPacket,
+    sync_key,
+    version_mismatch_message,
+)
 from kinemesh_core.clock import ClockExchange, ClockFitOptions, ClockModel, fit_clock_model
 
 log = logging.getLogger(__name__)
@@ -140,10 +154,24 @@ class ClockSyncEstimator:
         )
 
 
-class SyncClient:
-    """Sends SYNC packets to one daemon from a thread and feeds an estimator.
+def _route_to(host: str, port: int) -> tuple[str, tuple[str, int]]:
+    """``(local address, daemon address)``: the IPv4 address of this host's interface towards ``host`` (what the
+    sync socket binds to) and the daemon's resolved address (the only source a reply is accepted from)."""
+    info = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)
+    peer = info[0][4]
+    peer_addr = (str(peer[0]), int(peer[1]))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.connect(peer_addr)  # no packet is sent: the kernel only picks the route
+        local = str(probe.getsockname()[0])
+    return local, peer_addr
 
-    ``on_incompatible(message)`` is called once when the daemon answers ``REJECT`` (protocol mismatch).
+
+class SyncClient:
+    """Sends authenticated SYNC packets to one daemon from a thread and feeds an estimator.
+
+    ``token`` is the daemon's token (the packets' HMAC key is derived from it). ``on_incompatible(message)`` is
+    called once when the daemon answers an authentic ``REJECT`` (protocol mismatch). :attr:`forged`,
+    :attr:`replayed` and :attr:`wrong_source` count the datagrams refused.
     """
 
     def __init__(
@@ -152,6 +180,7 @@ class SyncClient:
         port: int,
         estimator: ClockSyncEstimator,
         *,
+        token: str,
         interval_s: float = 0.05,
         timeout_s: float = 0.2,
         master_ns: Callable[[], int] = time.time_ns,
@@ -159,6 +188,7 @@ class SyncClient:
         version: int = PROTOCOL_VERSION,
     ) -> None:
         self.addr = (host, port)
+        self.key = sync_key(token)
         self.estimator = estimator
         self.interval_s = interval_s
         self.timeout_s = timeout_s
@@ -166,9 +196,15 @@ class SyncClient:
         self.on_incompatible = on_incompatible
         self.version = version
         self.incompatible = ""
+        self.session = secrets.randbits(64)
+        self.epoch = 0  # the daemon's, from its first authentic reply
+        self._applied: collections.deque[int] = collections.deque(maxlen=256)  # seqs of exchanges applied
         self._run = threading.Event()
         self._thread: threading.Thread | None = None
         self.sent = 0
+        self.forged = 0
+        self.replayed = 0
+        self.wrong_source = 0
 
     def start(self) -> None:
         self._run.set()
@@ -180,8 +216,30 @@ class SyncClient:
         if self._thread is not None:
             self._thread.join(timeout=2.0)
 
-    def _loop(self) -> None:
+    def refused(self) -> dict[str, int]:
+        """Datagrams refused so far, by reason (shown in the sensor's health)."""
+        return {"forged": self.forged, "replayed": self.replayed, "wrong_source": self.wrong_source}
+
+    def _open(self) -> tuple[socket.socket, tuple[str, int]] | None:
+        try:
+            local, peer = _route_to(*self.addr)
+        except OSError as exc:  # no route / unknown host yet: try again next interval
+            log.debug("sync to %s: no route: %s", self.addr, exc)
+            return None
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind((local, 0))
+        return sock, peer
+
+    def _loop(self) -> None:
+        opened = None
+        while self._run.is_set() and opened is None:
+            opened = self._open()
+            if opened is None:
+                self.estimator.lost += 1
+                time.sleep(max(self.interval_s, 0.5))
+        if opened is None:
+            return
+        sock, peer = opened
         sock.settimeout(self.timeout_s)
         seq = 0
         prev: tuple[int, int] = (0, 0)  # (seq, t4) of the last completed exchange: the follow-up
@@ -190,12 +248,19 @@ class SyncClient:
                 seq = (seq + 1) & 0xFFFFFFFF
                 t1 = self.master_ns()
                 pkt = SyncPacket(
-                    SyncKind.SYNC, seq, t1, prev_seq=prev[0], prev_t4_master_ns=prev[1], version=self.version
+                    SyncKind.SYNC,
+                    seq,
+                    t1,
+                    prev_seq=prev[0],
+                    prev_t4_master_ns=prev[1],
+                    version=self.version,
+                    session=self.session,
+                    epoch=self.epoch,
                 )
                 try:
-                    sock.sendto(pkt.pack(), self.addr)
+                    sock.sendto(pkt.pack(self.key), peer)
                     self.sent += 1
-                    reply = self._await_reply(sock, seq)
+                    reply = self._await_reply(sock, peer, seq, t1)
                 except OSError as exc:  # e.g. ECONNREFUSED from a closed port: the daemon is down
                     log.debug("sync to %s failed: %s", self.addr, exc)
                     reply = None
@@ -213,13 +278,17 @@ class SyncClient:
                     try:
                         self.estimator.add(ClockExchange(r.t1_master_ns, r.t2_sensor_ns, r.t3_sensor_ns, t4))
                         prev = (r.seq, t4)
+                        self._applied.append(r.seq)
+                        self.epoch = r.epoch
                     except ValueError as exc:
                         log.debug("dropped an inconsistent exchange: %s", exc)
                 time.sleep(self.interval_s)
         finally:
             sock.close()
 
-    def _await_reply(self, sock: socket.socket, seq: int) -> tuple[SyncPacket, int] | None:
+    def _await_reply(
+        self, sock: socket.socket, peer: tuple[str, int], seq: int, t1: int
+    ) -> tuple[SyncPacket, int] | None:
         deadline = time.monotonic() + self.timeout_s
         while True:
             left = deadline - time.monotonic()
@@ -227,13 +296,28 @@ class SyncClient:
                 return None
             sock.settimeout(left)
             try:
-                data, _ = sock.recvfrom(SYNC_PACKET_BYTES + 1)
+                data, addr = sock.recvfrom(SYNC_PACKET_BYTES + 1)
             except TimeoutError:
                 return None
             t4 = self.master_ns()
+            if (str(addr[0]), int(addr[1])) != peer:
+                self.wrong_source += 1
+                log.warning("sync %s:%d: ignored a datagram from %s:%d", *self.addr, *addr)
+                continue
             try:
-                p = SyncPacket.unpack(data)
+                p = SyncPacket.unpack(data, self.key)
+            except SyncAuthError:
+                self.forged += 1
+                log.warning("sync %s:%d: refused a forged reply", *self.addr)
+                continue
             except ValueError:
+                continue
+            if p.kind not in (SyncKind.REPLY, SyncKind.REJECT):
+                self.replayed += 1  # our own SYNC sent back at us
+                continue
+            if p.session != self.session or p.seq in self._applied or (p.seq == seq and p.t1_master_ns != t1):
+                self.replayed += 1
+                log.warning("sync %s:%d: refused a replayed reply (seq %d)", *self.addr, p.seq)
                 continue
             if p.seq != seq:
                 continue  # a late reply to an earlier SYNC: its delay is unknown-biased, skip it

@@ -84,8 +84,12 @@ class SensorLink:
                 "capture": None if st.capture is None else st.capture.model_dump(),
                 "last_stop_reason": st.last_stop_reason,
                 "error": st.error,
+                "alert": st.alert,
+                "sync_refused": {"forged": st.sync_forged, "replayed": st.sync_replayed},
             },
             "clock": est.to_dict(),
+            # Clock-sync datagrams this master refused from the daemon's side (never applied to the estimate).
+            "sync_refused": None if self.sync is None else self.sync.refused(),
         }
 
 
@@ -128,6 +132,7 @@ class SensorManager:
                     ep.host,
                     ep.sync_port,
                     est,
+                    token=ep.token,
                     interval_s=sync_interval_s,
                     on_incompatible=link.mark_incompatible,
                     version=version,

@@ -27,14 +27,18 @@ from app.protocol import (
     SYNC_PACKET_BYTES,
     PreviewSettings,
     PreviewSubscribe,
+    SyncAuthError,
     SyncKind,
     SyncPacket,
     decode_preview,
+    sync_key,
 )
 from kinemesh_core.clock import ClockModel
 from kinemesh_core.recording import check_recording, iter_frames, read_clock_models
 from kinemesh_core.resources import scenario_path
 from tests._daemon_fixtures import HEADERS, ROOT, TOKEN
+
+KEY = sync_key(TOKEN)
 
 
 class FakeDisk:
@@ -156,8 +160,11 @@ def test_bad_protocol_version_is_refused_with_a_clear_message(daemon: RunningDae
     # UDP: a SYNC of another version gets a REJECT naming the daemon's version.
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.settimeout(2.0)
-        s.sendto(SyncPacket(SyncKind.SYNC, 7, time.time_ns(), version=99).pack(), ("127.0.0.1", daemon.udp_port))
-        reply = SyncPacket.unpack(s.recvfrom(SYNC_PACKET_BYTES)[0])
+        s.sendto(
+            SyncPacket(SyncKind.SYNC, 7, time.time_ns(), version=99, session=5).pack(KEY),
+            ("127.0.0.1", daemon.udp_port),
+        )
+        reply = SyncPacket.unpack(s.recvfrom(SYNC_PACKET_BYTES)[0], KEY)
     assert reply.kind == SyncKind.REJECT and reply.version == PROTOCOL_VERSION and reply.seq == 7
 
 
@@ -167,8 +174,8 @@ def test_sync_responder_stamps_on_the_daemon_clock(daemon: RunningDaemon) -> Non
         s.settimeout(2.0)
         for seq in range(10, 30):
             t1 = time.time_ns()
-            s.sendto(SyncPacket(SyncKind.SYNC, seq, t1).pack(), ("127.0.0.1", daemon.udp_port))
-            reply = SyncPacket.unpack(s.recvfrom(SYNC_PACKET_BYTES)[0])
+            s.sendto(SyncPacket(SyncKind.SYNC, seq, t1, session=6).pack(KEY), ("127.0.0.1", daemon.udp_port))
+            reply = SyncPacket.unpack(s.recvfrom(SYNC_PACKET_BYTES)[0], KEY)
             t4 = time.time_ns()
             assert reply.kind == SyncKind.REPLY and reply.t1_master_ns == t1 and reply.seq == seq
             offset = ((reply.t2_sensor_ns - t1) - (t4 - reply.t3_sensor_ns)) / 2
@@ -176,8 +183,8 @@ def test_sync_responder_stamps_on_the_daemon_clock(daemon: RunningDaemon) -> Non
             if best is None or delay < best[0]:
                 best = (delay, offset)
         s.sendto(b"garbage", ("127.0.0.1", daemon.udp_port))  # ignored, the responder survives
-        s.sendto(SyncPacket(SyncKind.SYNC, 2, time.time_ns()).pack(), ("127.0.0.1", daemon.udp_port))
-        assert SyncPacket.unpack(s.recvfrom(SYNC_PACKET_BYTES)[0]).seq == 2
+        s.sendto(SyncPacket(SyncKind.SYNC, 2, time.time_ns(), session=7).pack(KEY), ("127.0.0.1", daemon.udp_port))
+        assert SyncPacket.unpack(s.recvfrom(SYNC_PACKET_BYTES)[0], KEY).seq == 2
     assert best is not None
     assert abs(best[1] - 1.5e9) < 1e6, f"offset {best[1] / 1e6:.3f} ms, injected 1500 ms"
 
@@ -432,12 +439,21 @@ def test_daemon_clock_round_trip() -> None:
 
 
 def test_sync_packet_round_trip() -> None:
-    p = SyncPacket(SyncKind.REPLY, 2**32 - 1, 1_797_000_000_123_456_789, 5, 6, 3, 1_797_000_000_999_999_999)
-    assert SyncPacket.unpack(p.pack()) == p
+    p = SyncPacket(
+        SyncKind.REPLY, 2**32 - 1, 1_797_000_000_123_456_789, 5, 6, 3, 1_797_000_000_999_999_999, session=2**64 - 1
+    )
+    assert SyncPacket.unpack(p.pack(KEY), KEY) == p
     with pytest.raises(ValueError, match="bytes"):
-        SyncPacket.unpack(p.pack()[:-1])
+        SyncPacket.unpack(p.pack(KEY)[:-1], KEY)
     with pytest.raises(ValueError, match="magic"):
-        SyncPacket.unpack(b"XXXX" + p.pack()[4:])
+        SyncPacket.unpack(b"XXXX" + p.pack(KEY)[4:], KEY)
+    # One changed bit, or another token, and the MAC no longer verifies.
+    data = bytearray(p.pack(KEY))
+    data[20] ^= 1
+    with pytest.raises(SyncAuthError):
+        SyncPacket.unpack(bytes(data), KEY)
+    with pytest.raises(SyncAuthError):
+        SyncPacket.unpack(p.pack(sync_key("another-token-0123456")), KEY)
 
 
 @pytest.mark.skipif(os.environ.get("CI_NO_PLAYBACK") == "1", reason="opt-out")

@@ -316,7 +316,9 @@ def test_wrong_token_and_bad_protocol_version(inproc: RunningDaemon) -> None:
     # The UDP side refuses too, with a message rather than silence.
     est = ClockSyncEstimator()
     got: list[str] = []
-    sc = SyncClient("127.0.0.1", inproc.udp_port, est, interval_s=0.02, version=OTHER, on_incompatible=got.append)
+    sc = SyncClient(
+        "127.0.0.1", inproc.udp_port, est, token=TOKEN, interval_s=0.02, version=OTHER, on_incompatible=got.append
+    )
     sc.start()
     end = time.monotonic() + 3
     while not got and time.monotonic() < end:
