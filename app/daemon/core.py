@@ -125,14 +125,14 @@ class Daemon:
         self._unsaved: dict[Path, _Meta] = {}  # metadata a full disk could not take (written again later)
         config.data_dir.mkdir(parents=True, exist_ok=True)
         (config.data_dir / "captures").mkdir(exist_ok=True)
-        recovered = recover_interrupted(config.data_dir, config.sensor_id, self._unsaved)
+        errors: list[str] = []
+        recovered = recover_interrupted(config.data_dir, config.sensor_id, self._unsaved, errors)
         if recovered:
             self._last_stop_reason = f"captures interrupted by a restart: {', '.join(recovered)}"
-        if self._unsaved:
+        if errors:
             self._alert = (
-                f"the disk of {config.sensor_id} is full: the metadata of "
-                f"{', '.join(m.capture for m in self._unsaved.values())} could not be updated (kept in memory); "
-                "download and delete old captures"
+                f"{config.sensor_id} cannot update the metadata of interrupted captures ({'; '.join(errors)}); "
+                "they are listed from memory: free space on the daemon's disk"
             )
 
     # -- lifecycle ---------------------------------------------------------------------------------------------

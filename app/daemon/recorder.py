@@ -145,9 +145,12 @@ def count_readable_frames(path: Path) -> tuple[int, int | None, int | None]:
     return report.n_frames, report.t_first_sensor_ns, report.t_last_sensor_ns
 
 
-def recover_interrupted(data_dir: Path, sensor_id: str, unsaved: dict[Path, _Meta] | None = None) -> list[str]:
+def recover_interrupted(
+    data_dir: Path, sensor_id: str, unsaved: dict[Path, _Meta] | None = None, errors: list[str] | None = None
+) -> list[str]:
     """Mark captures left ``recording``/``armed`` by a crash as ``interrupted``; returns their names. Metadata
-    that cannot be written (full disk) goes to ``unsaved`` (path → metadata) instead of failing the start."""
+    that cannot be written (full disk) goes to ``unsaved`` (path → metadata) and the reason to ``errors`` instead
+    of failing the start."""
     root = data_dir / "captures"
     recovered: list[str] = []
     if not root.is_dir():
@@ -175,6 +178,8 @@ def recover_interrupted(data_dir: Path, sensor_id: str, unsaved: dict[Path, _Met
             log.error("cannot update the metadata of capture %s: %s", meta.capture, exc)
             if unsaved is not None:
                 unsaved[meta_path] = meta
+            if errors is not None:
+                errors.append(f"{meta.capture}: {exc.strerror or exc}")
         recovered.append(meta.capture)
         log.warning("capture %s was interrupted: %d frames kept", meta.capture, meta.frames_written)
     return recovered

@@ -57,6 +57,23 @@ def sensor_alerts(sensors: list[dict[str, Any]]) -> list[dict[str, str]]:
             )
         if d.get("error"):
             alerts.append({"level": "warning", "sensor_id": sid, "message": f"sensor {sid}: {d['error']}"})
+        if d.get("alert"):  # the last capture ended by itself: disk full, write error, no word from the studio
+            alerts.append({"level": "error", "sensor_id": sid, "message": f"sensor {sid}: {d['alert']}"})
+        refused: dict[str, int] = {}  # the studio's count and the daemon's, by reason
+        for part in (s.get("sync_refused"), d.get("sync_refused")):
+            for k, v in (part or {}).items():
+                refused[k] = refused.get(k, 0) + int(v)
+        n_bad = sum(refused.values())
+        if n_bad:
+            alerts.append(
+                {
+                    "level": "warning",
+                    "sensor_id": sid,
+                    "message": f"sensor {sid}: {n_bad} clock-sync packets refused ("
+                    + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in refused.items() if v)
+                    + "): something on the network sends them; the clock was not changed",
+                }
+            )
     return alerts
 
 
