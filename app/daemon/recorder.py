@@ -58,15 +58,6 @@ def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
-def _write_json_atomic(path: Path, data: dict[str, Any]) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with tmp.open("w") as f:
-        json.dump(data, f, indent=1)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def capture_dir(data_dir: Path, capture: str) -> Path:
     """The folder of ``capture``; ``ValueError`` for a name that could leave the recordings folder."""
     if not valid_capture_name(capture):
@@ -131,8 +122,38 @@ def read_meta(path: Path) -> _Meta | None:
         return None
 
 
-def write_meta(path: Path, meta: _Meta) -> None:
-    _write_json_atomic(path, meta.__dict__)
+#: Size the metadata file of a running capture is padded to (with JSON whitespace): its blocks are allocated at
+#: the start, so the final metadata can still be written over them when the disk has filled up meanwhile.
+META_RESERVE_BYTES = 16 * 1024
+
+
+def write_meta(path: Path, meta: _Meta, *, pad_to: int = 0) -> None:
+    """Write ``meta`` atomically (temporary file + rename), padded with trailing spaces to ``pad_to`` bytes.
+
+    When the disk is full (the temporary file cannot be written) and the current file is large enough, the
+    metadata is written over it in place instead: that needs no new block.
+    """
+    text = json.dumps(meta.__dict__, indent=1).encode()
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    try:
+        with tmp.open("wb") as f:
+            f.write(text + b" " * max(0, pad_to - len(text)))
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        return
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        try:
+            size = path.stat().st_size
+        except OSError:
+            raise exc from None
+        if not is_disk_full(exc) or size < len(text):
+            raise
+    with path.open("r+b") as f:  # over the blocks the padded file already holds
+        f.write(text + b" " * (size - len(text)))
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def count_readable_frames(path: Path) -> tuple[int, int | None, int | None]:
@@ -247,7 +268,7 @@ class CaptureRecorder:
             sync_fd = os.open(self.path, os.O_RDONLY)
             self._durable_size = os.fstat(sync_fd).st_size
             self.meta.state = "recording"
-            write_meta(self.meta_path, self.meta)
+            write_meta(self.meta_path, self.meta, pad_to=META_RESERVE_BYTES)
         except BaseException:
             # Nothing was recorded: leave no half-made capture behind (its name stays free for a retry).
             if writer is not None:

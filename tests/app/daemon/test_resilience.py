@@ -358,3 +358,118 @@ def test_restart_with_metadata_it_cannot_write_still_serves_and_says_why(
         assert httpx.get(url(rd, "/captures/cut/file"), headers=HEADERS).status_code == 200
     finally:
         rd.stop()
+
+
+# -- a real full disk: a 1 MiB tmpfs in a private mount namespace -----------------------------------------------
+
+
+def _private_tmpfs_works() -> bool:
+    if sys.platform != "linux" or not Path("/usr/bin/unshare").exists():
+        return False
+    probe = subprocess.run(
+        ["unshare", "--user", "--map-root-user", "--mount", "sh", "-c", "mount -t tmpfs -o size=64k tmpfs /mnt"],
+        capture_output=True,
+        timeout=20,
+    )
+    return probe.returncode == 0
+
+
+def _child_pids(pid: int) -> list[int]:
+    try:
+        return [int(p) for p in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
+@pytest.mark.skipif(not _private_tmpfs_works(), reason="needs unprivileged user + mount namespaces (unshare)")
+def test_a_real_full_disk_ends_the_take_and_a_restart_on_it_says_so(tmp_path: Path) -> None:
+    """A daemon process records onto a 1 MiB tmpfs until the kernel answers ENOSPC (no reserve to warn it):
+    the take ends by itself with every durable frame readable after download; killed, the rest of the disk filled,
+    restarted on it, the daemon starts, lists the take, and refuses a new one for lack of space (not "port busy")."""
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    port = free_port()
+    daemon_cmd = (
+        f'"{sys.executable}" -m app.daemon --id k3 --port {port} --token {TOKEN} --data-dir "$1/data" '
+        "--resolution-scale 0.25 --min-free-mb 0.01 --reserve-mb 0"
+    )
+    script = (
+        'mount -t tmpfs -o size=1m tmpfs "$1" || exit 97\n'
+        f"{daemon_cmd}\n"
+        'head -c 10000000 /dev/zero > "$1/filler" 2>/dev/null\n'
+        f"exec {daemon_cmd}\n"
+    )
+    log = (tmp_path / "daemon.log").open("wb")
+    proc = subprocess.Popen(
+        ["unshare", "--user", "--map-root-user", "--mount", "sh", "-c", script, "sh", str(mnt)],
+        cwd=ROOT,
+        env=dict(os.environ, PYTHONUNBUFFERED="1", OMP_NUM_THREADS="1"),
+        stdout=log,
+        stderr=log,
+    )
+    base = f"http://127.0.0.1:{port}/api/v1"
+
+    def status(timeout_s: float = 20.0) -> dict[str, Any]:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            assert proc.poll() is None, (tmp_path / "daemon.log").read_text()[-2000:]
+            try:
+                r = httpx.get(base + "/status", headers=HEADERS, timeout=1)
+                if r.status_code == 200 and r.json()["state"] != "starting":
+                    d: dict[str, Any] = r.json()
+                    return d
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.1)
+        raise AssertionError(f"no daemon status: {(tmp_path / 'daemon.log').read_text()[-2000:]}")
+
+    try:
+        status()
+        r = httpx.post(base + "/captures/start", headers=HEADERS, json={"capture": "fill-up", "t_master_ns": 1})
+        assert r.status_code == 200, r.text
+        end = time.monotonic() + 30
+        st = status()
+        while st["capture"] is not None and time.monotonic() < end:
+            time.sleep(0.3)
+            st = status()
+        m = re.fullmatch(r"disk full on k3 at \d\d:\d\d:\d\d, (\d+) frames kept", st["alert"])
+        assert m and st["state"] == "idle", st
+        kept = int(m.group(1))
+        assert kept >= 5, st
+        r = httpx.post(
+            base + "/captures/stop", headers=HEADERS, json={"capture": "fill-up", "t_master_ns": 2}, timeout=20
+        )
+        assert r.status_code == 200, r.text
+        f = r.json()["file"]
+        assert f["state"] == "interrupted" and f["frames_written"] == kept and f["reason"] == st["alert"], f
+        got = tmp_path / "fill-up.mcap"
+        got.write_bytes(httpx.get(base + "/captures/fill-up/file", headers=HEADERS, timeout=20).content)
+        assert len(list(iter_frames(got))) == kept and check_recording(got).corrupt_chunks == 0
+
+        (daemon1,) = _child_pids(proc.pid)
+        os.kill(daemon1, 9)  # the script fills the rest of the disk and restarts the daemon on it
+        end = time.monotonic() + 20
+        while time.monotonic() < end:
+            try:
+                again = httpx.get(base + "/status", headers=HEADERS, timeout=1).json()
+                if again["uptime_s"] < st["uptime_s"]:  # a new process answers
+                    break
+            except httpx.HTTPError:
+                pass
+            assert proc.poll() is None, (tmp_path / "daemon.log").read_text()[-2000:]
+            time.sleep(0.2)
+        else:
+            raise AssertionError(f"the daemon did not restart: {(tmp_path / 'daemon.log').read_text()[-2000:]}")
+        assert again["disk_free_bytes"] < 10 * 1024, again
+        listed = httpx.get(base + "/captures", headers=HEADERS).json()["captures"]
+        assert [(c["capture"], c["state"], c["frames_written"]) for c in listed] == [("fill-up", "interrupted", kept)]
+        assert listed[0]["reason"] == st["alert"], "the final metadata must have reached the full disk"
+        r = httpx.post(base + "/captures/start", headers=HEADERS, json={"capture": "next", "t_master_ns": 3})
+        assert r.status_code == 507 and "not enough disk space" in r.json()["detail"], r.text
+        assert "choose another --port" not in (tmp_path / "daemon.log").read_text()
+    finally:
+        for pid in _child_pids(proc.pid):
+            os.kill(pid, 9)
+        proc.kill()
+        proc.wait(timeout=10)
+        log.close()
