@@ -311,7 +311,7 @@ class Daemon:
                 nominal_fps=self._sensor.fps if self._sensor else 0.0,
                 frames_total=self._frames_total,
                 frames_dropped=dropped,
-                disk_free_bytes=self.disk_free(self.config.data_dir),
+                disk_free_bytes=self._disk_free_or_zero(),
                 sensor_time_ns=self.clock.now_ns(),
                 uptime_s=round(time.monotonic() - self._started_mono, 3),
                 sensor=self._sensor,
@@ -322,6 +322,13 @@ class Daemon:
                 sync_forged=self._sync_refused.get("forged", 0),
                 sync_replayed=self._sync_refused.get("replayed", 0),
             )
+
+    def _disk_free_or_zero(self) -> int:
+        try:
+            return self.disk_free(self.config.data_dir)
+        except OSError as exc:  # the recordings folder's disk failed or vanished: the status still answers
+            log.warning("cannot read the free space of %s: %s", self.config.data_dir, exc)
+            return 0
 
     def configure(self, req: ConfigureRequest) -> DaemonStatus:
         with self._lock:
