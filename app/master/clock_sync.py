@@ -202,6 +202,7 @@ class SyncClient:
         self._run = threading.Event()
         self._thread: threading.Thread | None = None
         self.sent = 0
+        self.bound: tuple[str, int] | None = None  # the socket's local address, once open
         self.forged = 0
         self.replayed = 0
         self.wrong_source = 0
@@ -228,6 +229,7 @@ class SyncClient:
             return None
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.bind((local, 0))
+        self.bound = (str(sock.getsockname()[0]), int(sock.getsockname()[1]))
         return sock, peer
 
     def _loop(self) -> None:
@@ -261,9 +263,14 @@ class SyncClient:
                     sock.sendto(pkt.pack(self.key), peer)
                     self.sent += 1
                     reply = self._await_reply(sock, peer, seq, t1)
-                except OSError as exc:  # e.g. ECONNREFUSED from a closed port: the daemon is down
+                except OSError as exc:  # a local problem (the interface's address went away): bind again
                     log.debug("sync to %s failed: %s", self.addr, exc)
                     reply = None
+                    reopened = self._open()
+                    if reopened is not None:
+                        sock.close()
+                        sock, peer = reopened
+                        sock.settimeout(self.timeout_s)
                 if reply is None:
                     self.estimator.lost += 1
                 elif reply[0].kind == SyncKind.REJECT:

@@ -155,6 +155,9 @@ def test_forged_replayed_and_wrong_source_sync_packets_are_counted_never_applied
             )
             assert r.status_code == 200, r.text
             await asyncio.sleep(0.5)  # one more status poll carries the daemon's counts
+            for link in m.links.values():  # bound to the interface towards the daemon, not every interface
+                assert link.sync is not None and link.sync.bound is not None
+                assert link.sync.bound[0] == "127.0.0.1", link.sync.bound
             return errors, drift, m.sensors()
 
     try:
