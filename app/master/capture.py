@@ -146,15 +146,10 @@ class CaptureController:
         missing: list[str] = []
         frames: dict[str, int] = {}
         listed: dict[str, CaptureFile] = {}
-        for link in self._usable(sensors):
-            try:
-                lst = await link.client.captures()
-            except DaemonCallError as exc:
-                log.error("cannot list captures of %s: %s", link.sensor_id, exc.message)
-                missing.append(link.sensor_id)
-                continue
-            info = next((c for c in lst.captures if c.capture == capture), None)
-            if info is None or info.state in ("armed", "recording") or not info.sha256:
+        links = self._usable(sensors)
+        infos = await asyncio.gather(*(self._listing(link, capture) for link in links))
+        for link, info in zip(links, infos, strict=True):
+            if info is None:
                 missing.append(link.sensor_id)
                 continue
             listed[link.sensor_id] = info
@@ -175,6 +170,40 @@ class CaptureController:
                 marker_grid=marker_grid,
             )
         return AssembledCapture(Path(session_dir), capture, tuple(results), tuple(missing), frames)
+
+    async def _listing(self, link: SensorLink, capture: str) -> CaptureFile | None:
+        """The daemon's listing of ``capture``, waiting out an unreachable daemon as a transfer does (backoff,
+        up to ``transfers.retry_for_s``). None when the daemon does not hold a finished file of it."""
+        tm = self.transfers
+        prog = tm.track(capture, link.sensor_id)
+        prog.state = "listing"
+        t0 = time.monotonic()
+        failures = 0
+        while True:
+            try:
+                lst = await link.client.captures()
+                break
+            except DaemonCallError as exc:
+                failures += 1
+                waited = time.monotonic() - t0
+                if exc.kind in ("unauthorized", "incompatible") or waited >= tm.retry_for_s:
+                    log.error("cannot list captures of %s: %s", link.sensor_id, exc.message)
+                    prog.state, prog.error, prog.retry_at = (
+                        "failed",
+                        f"{link.sensor_id} unreachable: {exc.message}",
+                        None,
+                    )
+                    return None
+                delay = min(tm.backoff_s * 2 ** (failures - 1), tm.max_backoff_s, tm.retry_for_s - waited)
+                prog.state, prog.error, prog.retry_at = "waiting", exc.message, time.monotonic() + delay
+                await asyncio.sleep(delay)
+        info = next((c for c in lst.captures if c.capture == capture), None)
+        if info is None or info.state in ("armed", "recording") or not info.sha256:
+            what = "does not hold" if info is None else f"has not finished ({info.state})"
+            prog.state, prog.error, prog.retry_at = "failed", f"{link.sensor_id} {what} {capture}", None
+            return None
+        prog.state, prog.error, prog.retry_at, prog.size_bytes = "pending", "", None, info.size_bytes
+        return info
 
 
 def _sensor_info(link: SensorLink, listed: CaptureFile | None) -> Any:

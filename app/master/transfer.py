@@ -4,6 +4,11 @@ A download writes ``<dest>.part``; after a dropped link the next attempt asks fo
 appends (the running sha256 is re-read from the part file, so resume costs one local read). The file is renamed
 to ``<dest>`` only when its size and sha256 match the daemon's listing; a mismatch discards the part file and
 starts over once.
+
+A daemon or network outage is waited out: attempts back off exponentially (``backoff_s`` doubling up to
+``max_backoff_s``) and the download gives up only after ``retry_for_s`` seconds without a byte arriving (default
+10 minutes), so a sensor rebooting or a cable re-plugged mid-transfer costs time, not the take. While it waits
+the progress says so (``state`` ``waiting``, :meth:`TransferProgress.message`: "waiting for k3 (retry in 8 s)").
 """
 
 from __future__ import annotations
@@ -35,13 +40,25 @@ class TransferProgress:
     done_bytes: int = 0
     attempts: int = 0
     resumed_from: list[int] = field(default_factory=list)
-    state: str = "pending"  # pending | downloading | verified | failed
+    state: str = "pending"  # pending | downloading | waiting | verified | failed
     error: str = ""
     seconds: float = 0.0
+    retry_at: float | None = None  # time.monotonic() of the next attempt while ``waiting``
 
     @property
     def fraction(self) -> float:
         return self.done_bytes / self.size_bytes if self.size_bytes else 1.0
+
+    def message(self, now: float | None = None) -> str:
+        """What the console shows for this file: progress, the wait for an unreachable sensor, or the failure."""
+        if self.state == "waiting" and self.retry_at is not None:
+            left = max(0.0, self.retry_at - (time.monotonic() if now is None else now))
+            return f"waiting for {self.sensor_id} (retry in {left:.0f} s): {self.error}"
+        if self.state == "failed":
+            return f"{self.sensor_id}: {self.error}; retry the transfer when the sensor is back"
+        if self.state == "verified":
+            return f"{self.sensor_id}: transferred and verified"
+        return f"{self.sensor_id}: {self.state} {100 * self.fraction:.1f} %"
 
 
 @dataclass(frozen=True)
@@ -76,13 +93,18 @@ async def download_capture(
     info: CaptureFile,
     dest: Path,
     *,
-    max_attempts: int = 8,
+    max_attempts: int | None = None,
     backoff_s: float = 0.2,
+    max_backoff_s: float = 30.0,
+    retry_for_s: float = 600.0,
     chunk_timeout_s: float = 10.0,
     progress: TransferProgress | None = None,
     on_progress: Callable[[TransferProgress], None] | None = None,
 ) -> TransferResult:
-    """Download ``info``'s file from ``client`` to ``dest``, resuming and verifying."""
+    """Download ``info``'s file from ``client`` to ``dest``, resuming and verifying.
+
+    Gives up after ``retry_for_s`` seconds without progress (or after ``max_attempts`` attempts when given);
+    a refused token, another protocol version or a capture the daemon does not hold end it at once."""
     prog = progress or TransferProgress(info.sensor_id, info.capture, info.size_bytes)
     part = dest.with_name(dest.name + ".part")
     dest.parent.mkdir(parents=True, exist_ok=True)
@@ -93,7 +115,9 @@ async def download_capture(
         prog.state, prog.done_bytes = "verified", info.size_bytes
         return TransferResult(info.sensor_id, info.capture, dest, True, info.sha256, info.size_bytes, 0, (), 0.0)
     url = f"/captures/{info.capture}/file"
-    while prog.attempts < max_attempts:
+    last_progress = time.monotonic()
+    failures = 0  # consecutive attempts that brought no byte
+    while max_attempts is None or prog.attempts < max_attempts:
         prog.attempts += 1
         have = part.stat().st_size if part.exists() else 0
         if have > info.size_bytes:
@@ -104,12 +128,13 @@ async def download_capture(
         if have:
             headers["Range"] = f"bytes={have}-"
             prog.resumed_from.append(have)
-        prog.state = "downloading"
+        prog.state, prog.retry_at = "downloading", None
         prog.done_bytes = have
         try:
             if have < info.size_bytes or info.size_bytes == 0:
                 async with client.http.stream("GET", url, headers=headers, timeout=httpx.Timeout(chunk_timeout_s)) as r:
-                    if r.status_code == 416:
+                    if r.status_code == 416:  # our part file does not match the daemon's: start it again
+                        part.unlink(missing_ok=True)
                         raise DaemonCallError(info.sensor_id, "refused", "the daemon refused our byte range", 416)
                     if r.status_code >= 400:
                         await r.aread()
@@ -157,22 +182,34 @@ async def download_capture(
                 prog.seconds,
             )
         except (httpx.TransportError, httpx.TimeoutException, DaemonCallError) as exc:
-            if isinstance(exc, DaemonCallError) and exc.kind in ("unauthorized", "incompatible"):
+            if isinstance(exc, DaemonCallError) and (
+                exc.kind in ("unauthorized", "incompatible") or exc.status in (400, 403, 404)
+            ):
                 last_error = exc.message
                 break
-            last_error = str(exc) or type(exc).__name__
+            last_error = (exc.message if isinstance(exc, DaemonCallError) else str(exc)) or type(exc).__name__
+            now = time.monotonic()
+            if prog.done_bytes > have:  # this attempt brought bytes: the outage clock starts again
+                last_progress, failures = now, 0
+            failures += 1
+            if now - last_progress >= retry_for_s:
+                last_error = f"no byte from {info.sensor_id} for {now - last_progress:.0f} s ({last_error})"
+                break
+            delay = min(backoff_s * 2 ** (failures - 1), max_backoff_s, max(0.0, retry_for_s - (now - last_progress)))
+            prog.state, prog.error, prog.retry_at = "waiting", last_error, now + delay
             log.warning(
-                "%s/%s: transfer interrupted at %d bytes (%s); retrying",
+                "%s/%s: transfer interrupted at %d bytes (%s); retrying in %.1f s",
                 info.sensor_id,
                 info.capture,
                 part.stat().st_size if part.exists() else 0,
                 last_error,
+                delay,
             )
-            await asyncio.sleep(backoff_s * min(2 ** (prog.attempts - 1), 16))
+            await asyncio.sleep(delay)
         except RuntimeError as exc:
             last_error = str(exc)
             break
-    prog.state, prog.error = "failed", last_error
+    prog.state, prog.error, prog.retry_at = "failed", last_error, None
     prog.seconds = time.monotonic() - t0
     return TransferResult(
         info.sensor_id,
@@ -191,18 +228,46 @@ async def download_capture(
 class TransferManager:
     """Downloads many files at once (at most ``parallel``), keeping a progress table for the UI."""
 
-    def __init__(self, *, parallel: int = 4, max_attempts: int = 8) -> None:
+    def __init__(
+        self,
+        *,
+        parallel: int = 4,
+        max_attempts: int | None = None,
+        retry_for_s: float = 600.0,
+        backoff_s: float = 0.5,
+        max_backoff_s: float = 30.0,
+    ) -> None:
         self.parallel = parallel
         self.max_attempts = max_attempts
+        self.retry_for_s = retry_for_s
+        self.backoff_s = backoff_s
+        self.max_backoff_s = max_backoff_s
         self.progress: dict[tuple[str, str], TransferProgress] = {}
+
+    def track(self, capture: str, sensor_id: str, size_bytes: int = 0) -> TransferProgress:
+        """A fresh progress entry for ``sensor_id``'s file of ``capture`` (replacing an earlier one)."""
+        prog = TransferProgress(sensor_id, capture, size_bytes)
+        self.progress[(capture, sensor_id)] = prog
+        return prog
 
     async def download_all(self, jobs: list[tuple[DaemonClient, CaptureFile, Path]]) -> list[TransferResult]:
         sem = asyncio.Semaphore(self.parallel)
 
         async def one(client: DaemonClient, info: CaptureFile, dest: Path) -> TransferResult:
-            prog = TransferProgress(info.sensor_id, info.capture, info.size_bytes)
-            self.progress[(info.capture, info.sensor_id)] = prog
+            prog = self.progress.get((info.capture, info.sensor_id))
+            if prog is None or prog.state in ("verified", "failed"):
+                prog = self.track(info.capture, info.sensor_id, info.size_bytes)
+            prog.size_bytes = info.size_bytes
             async with sem:
-                return await download_capture(client, info, dest, max_attempts=self.max_attempts, progress=prog)
+                return await download_capture(
+                    client,
+                    info,
+                    dest,
+                    max_attempts=self.max_attempts,
+                    backoff_s=self.backoff_s,
+                    max_backoff_s=self.max_backoff_s,
+                    retry_for_s=self.retry_for_s,
+                    progress=prog,
+                )
 
         return list(await asyncio.gather(*(one(c, i, d) for c, i, d in jobs)))

@@ -266,6 +266,9 @@ function captureText(c) {
   if (!c) return "not captured yet";
   const d = c.detail || {};
   if (c.state === "transferred") return `captured and transferred (${Object.values(d.frames || {}).reduce((a, b) => a + b, 0)} frames)`;
+  if ((c.state === "transfer_incomplete" || c.state === "transfer_failed" || c.state === "transferring") && d.message) {
+    return c.state === "transfer_incomplete" ? `transferred, but ${d.message}` : d.message;
+  }
   if (c.state === "transfer_incomplete") {
     const parts = [];
     if (d.missing && d.missing.length) parts.push(`nothing came from ${d.missing.join(", ")}`);
@@ -350,6 +353,12 @@ function setStep(detail) {
   });
 }
 
+// A capture whose files did not all arrive (a sensor or the network was down): pull them again.
+function canRetry(c) { return c.state === "transfer_incomplete" || c.state === "transfer_failed"; }
+async function retryTransfer(name) {
+  if (await guarded(() => api("POST", `/api/v1/sessions/${state.sessionId}/captures/${name}/retry-transfer`))) showMessage("Transferring again …");
+}
+
 function renderTakes(detail) {
   const takes = detail.captures.filter((c) => c.kind === "take");
   $("#take-table tbody").replaceChildren(...takes.map((c) => {
@@ -359,7 +368,8 @@ function renderTakes(detail) {
     return el("tr", { "data-take": c.name },
       el("td", {}, shortName(c.name)), el("td", {}, captureText(c)), el("td", {}, frames || "–"),
       el("td", {}, j ? jobText(j) : "–"),
-      el("td", {}, canProcess ? el("button", { class: "operator-only", onclick: () => processTake(c.name) }, "Process") : ""));
+      el("td", {}, canProcess ? el("button", { class: "operator-only", onclick: () => processTake(c.name) }, "Process") : "",
+        canRetry(c) ? el("button", { class: "operator-only btn-retry-transfer", onclick: () => retryTransfer(c.name) }, "Retry transfer") : ""));
   }));
   const rec = detail.recording;
   $("#btn-record").disabled = !!rec; $("#btn-stop").disabled = !rec;
@@ -463,7 +473,7 @@ async function refreshSession() {
   if (t) {
     const active = t.transfers.filter((x) => x.state !== "verified");
     $("#transfer-status").replaceChildren(...active.map((x) => el("div", {}, `${x.capture} from ${x.sensor_id}: `,
-      el("progress", { max: 1, value: x.fraction }), ` ${x.state}${x.error ? " – " + x.error : ""}`)));
+      el("progress", { max: 1, value: x.fraction }), ` ${x.state === "waiting" ? x.message : x.state + (x.error ? " – " + x.error : "")}`)));
   }
 }
 

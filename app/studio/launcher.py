@@ -290,6 +290,9 @@ def run_studio(
             )
         setup_token = secrets.token_urlsafe(18) if Store(settings.database_path).user_count() == 0 else None
         app = create_app(settings, setup_token=setup_token, viewer=True)
+        from app.studio.reconcile import install as reconcile_on_start
+
+        reconcile_on_start(app)  # captures a killed studio left recording/transferring: stopped, resumed, cleaned
         server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning", lifespan="on"))
         url = f"http://{'127.0.0.1' if host in ('0.0.0.0', '::') else host}:{port}/"
         print(f"kinemesh studio: open {url}", file=sys.stderr, flush=True)

@@ -6,6 +6,7 @@ import asyncio
 import json
 import logging
 import re
+import time
 from pathlib import Path
 from typing import Any, Literal
 
@@ -224,7 +225,44 @@ async def _stop_and_transfer(app: Any, store: Any, session_id: RowId, name: str,
         state.live.stop()
     outcome = await state.captures.stop(name)
     stopped = {o.sensor_id: (o.message or "complete") for o in outcome.sensors}
-    store.upsert_capture(session_id, name, kind, "transferring", {"stopped": stopped})
+    start_transfer(app, store, session_id, name, kind, {"stopped": stopped})
+    return {"capture": name, "state": "transferring", "stopped": stopped}
+
+
+def _running_transfers(app: Any) -> set[tuple[int, str]]:
+    """(session id, capture) of the transfers in flight in this studio process."""
+    try:
+        running: set[tuple[int, str]] = app.state.running_transfers
+    except AttributeError:
+        running = app.state.running_transfers = set()
+    return running
+
+
+def transfer_message(assembled: Any, progress: dict[tuple[str, str], Any]) -> str:
+    """One sentence for the console: which sensors' files are missing and why, and what to do."""
+    parts = []
+    for sid in assembled.missing:
+        p = progress.get((assembled.capture, sid))
+        parts.append(p.error if p is not None and p.error else f"nothing came from {sid}")
+    parts += [f"{t.sensor_id}: {t.error}" for t in assembled.transfers if not t.ok]
+    if not parts:
+        return "transferred and verified"
+    return "; ".join(parts) + ": retry the transfer when the sensor is back"
+
+
+def start_transfer(
+    app: Any, store: Any, session_id: int, name: str, kind: str, detail: dict[str, Any], note: str = ""
+) -> bool:
+    """Pull ``name`` from the daemons in the background (resuming any ``.part`` file, skipping files already
+    verified) and record the outcome on the capture. ``note`` says why it runs (a restart, a retry) and stays
+    in the capture's message. False when a transfer of it already runs."""
+    running = _running_transfers(app)
+    if (session_id, name) in running:
+        return False
+    running.add((session_id, name))
+    state = app.state
+    message = note or "transferring from the sensors"
+    store.upsert_capture(session_id, name, kind, "transferring", {**detail, "message": message})
     session_dir = Path(store.get_session(session_id)["directory"])
 
     async def transfer() -> None:
@@ -238,21 +276,32 @@ async def _stop_and_transfer(app: Any, store: Any, session_id: RowId, name: str,
             )
         except Exception as exc:
             log.exception("transfer of %s failed", name)
-            store.upsert_capture(session_id, name, kind, "transfer_failed", {"error": str(exc)})
+            store.upsert_capture(
+                session_id,
+                name,
+                kind,
+                "transfer_failed",
+                {**detail, "error": str(exc), "message": f"the transfer failed ({exc}): retry the transfer"},
+            )
             return
-        detail = {
+        finally:
+            running.discard((session_id, name))
+        done = {
+            **detail,
             "frames": assembled.frames,
             "missing": list(assembled.missing),
             "failed": {t.sensor_id: t.error for t in assembled.transfers if not t.ok},
+            "resumed": {t.sensor_id: list(t.resumed_from) for t in assembled.transfers if t.ok and t.resumed_from},
+            "message": (f"{note}; " if note else "") + transfer_message(assembled, state.captures.transfers.progress),
         }
-        store.upsert_capture(session_id, name, kind, "transferred" if assembled.ok else "transfer_incomplete", detail)
+        store.upsert_capture(session_id, name, kind, "transferred" if assembled.ok else "transfer_incomplete", done)
         if kind == "init" and assembled.frames and getattr(state, "live", None) is not None:
             state.live.prepare(session_dir, name)  # the athlete's body for the live track, fitted ahead of the take
         if kind == "check" and assembled.frames:  # the re-check runs by itself once its capture is in
             state.jobs.submit(session_id, "check", name, CheckTask(str(session_dir), name))
 
     _spawn(app, transfer())
-    return {"capture": name, "state": "transferring", "stopped": stopped}
+    return True
 
 
 @router.post("/sessions/{session_id}/captures/{name}/stop")
@@ -266,6 +315,26 @@ async def stop_capture(
     return await _stop_and_transfer(request.app, store, session_id, name, kind)
 
 
+@router.post("/sessions/{session_id}/captures/{name}/retry-transfer", status_code=202)
+async def retry_transfer(
+    session_id: RowId, name: str, request: Request, store: StoreDep, user: OperatorDep
+) -> dict[str, Any]:
+    """Pull the capture's files again from the daemons (after an outage): verified files are kept, ``.part``
+    files resume where they stopped."""
+    _session(store, session_id)
+    caps = {c["name"]: c for c in store.list_captures(session_id)}
+    if name not in caps:
+        raise HTTPException(404, f"this session has no capture {name!r}")
+    c = caps[name]
+    if c["state"] == "recording":
+        raise HTTPException(409, f"{name} is still recording: stop it first")
+    if (session_id, name) in _running_transfers(request.app):
+        raise HTTPException(409, f"{name} is being transferred right now")
+    keep = {k: v for k, v in c["detail"].items() if k in ("sensors", "not_started", "stopped", "restarted")}
+    start_transfer(request.app, store, session_id, name, c["kind"], keep, note="transfer retried by the operator")
+    return {"capture": name, "state": "transferring"}
+
+
 @router.get("/sessions/{session_id}/transfers")
 async def transfers(session_id: RowId, request: Request, store: StoreDep, user: ViewerDep) -> dict[str, Any]:
     _session(store, session_id)
@@ -273,7 +342,15 @@ async def transfers(session_id: RowId, request: Request, store: StoreDep, user: 
     prog = request.app.state.captures.transfers.progress
     return {
         "transfers": [
-            {"capture": cap, "sensor_id": sid, "state": p.state, "fraction": round(p.fraction, 4), "error": p.error}
+            {
+                "capture": cap,
+                "sensor_id": sid,
+                "state": p.state,
+                "fraction": round(p.fraction, 4),
+                "error": p.error,
+                "message": p.message(),
+                "retry_in_s": None if p.retry_at is None else round(max(0.0, p.retry_at - time.monotonic()), 1),
+            }
             for (cap, sid), p in prog.items()
             if cap in names
         ]

@@ -41,6 +41,8 @@ class StudioSettings(BaseSettings):
     sync_interval_s: float = Field(default=0.05, gt=0)
     max_request_bytes: int = Field(default=1 << 20, gt=0)
     job_workers: int = Field(default=1, ge=1, le=16)
+    # A transfer waits out a sensor or network outage this long without a byte before it gives up (then: retry it).
+    transfer_retry_s: float = Field(default=600.0, gt=0)
     dask_scheduler: str | None = None  # run pipeline jobs on this Dask cluster instead of locally
     # The floor markers calibration looks for: a grid layout YAML or a bundled name (kinemesh_core.resources), or the
     # layout itself (MarkerGrid.to_dict(): what the launcher passes for a simulated scenario).
