@@ -1,4 +1,6 @@
-"""``kinemesh inspect SESSION [--json]``: sensors, captures, frame counts, rates, clocks and damage of a session."""
+"""``kinemesh inspect SESSION [--json] [--fast]``: sensors, captures, frame counts, rates, clocks and damage of a
+session. Every chunk of every recording is read (CRCs, decompression) unless ``--fast`` trusts the summaries of
+complete files, which the output then says."""
 
 from __future__ import annotations
 
@@ -19,8 +21,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("session", metavar="SESSION", help="session folder (with session.json) or one .mcap file")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument(
-        "--verify", action="store_true", help="read every chunk of every recording (CRCs), not only the summaries"
+        "--fast",
+        action="store_true",
+        help="trust the summary of complete recordings instead of reading every chunk (no CRC check; instant)",
     )
+    p.add_argument("--verify", action="store_true", help=argparse.SUPPRESS)  # the default now; kept for scripts
     p.add_argument("--strict", action="store_true", help="exit with status 1 when problems are found")
     p.set_defaults(func=run)
 
@@ -30,26 +35,40 @@ def run(args: argparse.Namespace) -> int:
 
     path = Path(args.session)
     if path.is_file():
-        rec = check_recording(path, verify=args.verify)
+        rec = check_recording(path, verify=not args.fast)
         if rec.error is not None:
             raise CommandError(rec.error)
-        d = rec.to_dict()
+        d = {**rec.to_dict(), "check": _check_mode(args.fast)}
         if args.json:
             print(json.dumps(d))
         else:
             _print_recording(d)
+            print(_check_line(args.fast))
         return 1 if args.strict and not rec.ok else 0
     try:
         session = open_session(path)
     except RecordingError as exc:
         raise CommandError(f"{exc}; pass a session folder written by `kinemesh simulate` or a studio") from None
-    report = session.report(verify=args.verify)
-    d = report.to_dict()
+    report = session.report(verify=not args.fast)
+    d = {**report.to_dict(), "check": _check_mode(args.fast)}
     if args.json:
         print(json.dumps(d))
     else:
         _print_session(d)
+        print(_check_line(args.fast))
     return 1 if args.strict and not report.ok else 0
+
+
+def _check_mode(fast: bool) -> str:
+    return "fast: summaries trusted, chunk CRCs not read" if fast else "verified: every chunk read and its CRC checked"
+
+
+def _check_line(fast: bool) -> str:
+    if fast:
+        return (
+            "fast check: the recordings' summaries were trusted, their chunks not read (run without --fast to verify)"
+        )
+    return "verified: every chunk of every recording read and its CRC checked"
 
 
 def _fmt_offset(clock: dict[str, Any] | None) -> tuple[str, str, str]:

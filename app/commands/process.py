@@ -14,6 +14,7 @@ from typing import Any
 from app.body_model import command_body_model
 from app.errors import CommandError
 from kinemesh_core.processing import SMOOTH_HZ, ProcessingError, ProcessOptions, TakeProgress
+from kinemesh_core.recording import RecordingError
 
 log = logging.getLogger(__name__)
 
@@ -66,7 +67,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         outcome = process_session(args.session, args.take, model, init_capture=args.init,
                                   calibration=args.calibration, options=options, progress=progress)  # fmt: skip
-    except ProcessingError as exc:
+    except (ProcessingError, RecordingError) as exc:  # one line, exit 2 (and one JSON object with --json)
+        if args.json:
+            print(json.dumps({"error": str(exc), "take": args.take, "session": str(args.session)}))
         raise CommandError(str(exc)) from None
     finally:
         for bar in bars:
@@ -76,6 +79,8 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(summary, default=float))
     else:
         s = outcome.result.summary
+        for sid, why in outcome.skipped_sensors.items():
+            print(f"warning: sensor {sid} left out: {why}", file=sys.stderr)
         print(f"wrote {outcome.result_dir}: {s['frames_fitted']} frames fitted ({s['fits_per_second']:.1f}/s), "
               f"{s['output_frames']} output frames at {args.rate:g} Hz, {s['frames_lost']} lost")  # fmt: skip
     return 0

@@ -6,8 +6,8 @@ command line, the studio and batch runs share one implementation.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +15,7 @@ import numpy as np
 
 from kinemesh_core.calibration.check import CheckOptions, CheckResult, check_calibration
 from kinemesh_core.calibration.pipeline import CalibrationOptions, CameraCapture, calibrate
-from kinemesh_core.calibration.report import CalibrationResult, load_calibration, save_calibration
+from kinemesh_core.calibration.report import CalibrationResult, CameraCalibration, load_calibration, save_calibration
 from kinemesh_core.marker_grid import MarkerGrid
 
 CALIBRATION_FILE = "calibration.json"
@@ -31,6 +31,18 @@ def read_capture(
     Returns the captures, the session's marker grid (None when the manifest has none) and the capture name.
     ``capture`` None picks the session's last capture of ``kind``. ValueError when there is nothing to read.
     """
+    caps, grid, name, _ = read_capture_skipping(
+        session_dir, capture, kind=kind, max_frames=max_frames, sensors=sensors, skip_bad=False
+    )
+    return caps, grid, name
+
+
+def read_capture_skipping(
+    session_dir: str | Path, capture: str | None = None, *, kind: str = "calibration", max_frames: int = 8,
+    sensors: Sequence[str] | None = None, skip_bad: bool = True,
+) -> tuple[list[CameraCapture], MarkerGrid | None, str, dict[str, str]]:  # fmt: skip
+    """:func:`read_capture` that leaves out (``skip_bad``) a sensor whose recording cannot be read or holds no
+    IR frame, returning ``{sensor id: why}`` last; ValueError when no sensor is left."""
     from kinemesh_core.recording import RecordingError, open_session
 
     if max_frames < 1:
@@ -50,21 +62,45 @@ def read_capture(
         raise ValueError(f"session {session_dir}: {exc}") from None
     chosen = list(sensors) if sensors is not None else list(ids)
     out: list[CameraCapture] = []
+    skipped: dict[str, str] = {}
     for sid in chosen:
         info = session.manifest.sensor(sid)
         try:
             frames = [f for f in session.frames(capture, [sid]) if f.ir is not None]
-        except RecordingError as exc:
-            raise ValueError(f"{sid}/{capture}: {exc}") from None
+        except (RecordingError, OSError, ValueError) as exc:
+            if not skip_bad:
+                raise ValueError(f"{sid}/{capture}: {exc}") from None
+            skipped[sid] = f"its recording of {capture} cannot be read ({exc})"
+            continue
         if not frames:
-            raise ValueError(f"{sid}/{capture}: no frames with an IR image; calibration needs IR + depth")
+            if not skip_bad:
+                raise ValueError(f"{sid}/{capture}: no frames with an IR image; calibration needs IR + depth")
+            skipped[sid] = f"its recording of {capture} holds no frame with an IR image"
+            continue
         pick = np.unique(np.linspace(0, len(frames) - 1, min(max_frames, len(frames))).round().astype(int))
         ir = np.stack([np.asarray(frames[i].ir) for i in pick])
         depth = np.stack([np.asarray(frames[i].depth_mm) for i in pick])
         if info.depth_scale_mm != 1.0:
             depth = np.clip(np.rint(depth * info.depth_scale_mm), 0, 65535).astype(np.uint16)
         out.append(CameraCapture(sid, info.depth, ir, depth))
-    return out, session.manifest.marker_grid, capture
+    if not out:
+        raise ValueError(
+            f"session {session_dir}: no sensor's recording of {capture} can be read: "
+            + "; ".join(f"{k}: {v}" for k, v in skipped.items())
+        )
+    return out, session.manifest.marker_grid, capture, skipped
+
+
+def _unreadable_camera(sensor_id: str, intrinsics: Any, why: str) -> CameraCalibration:
+    """The report entry of a camera left out because its data could not be read (no pose, verdict failed)."""
+    nan = float("nan")
+    return CameraCalibration(
+        sensor_id=sensor_id, verdict="failed", T_world_camera=None, intrinsics=intrinsics, n_frames=0,
+        n_candidates=0, n_markers_used=0, n_axis_markers=0, residual_rms_mm=nan, residual_max_mm=nan,
+        reprojection_rms_px=nan, held_out=None, depth_bias_mm=nan, height_m=nan, view_tilt_deg=nan,
+        upside_down=False, image_coverage=0.0, observations=(), rejected=(), issues=("unreadable_recording",),
+        advice=(f"camera {sensor_id} was left out: {why}; record the calibration capture again",),
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -78,6 +114,7 @@ class SessionCalibration:
     written_to: Path
     capture: str
     kept_previous: bool = False
+    skipped: Mapping[str, str] = field(default_factory=dict)  # cameras left out (unreadable data), and why
 
 
 def calibrate_session(
@@ -90,18 +127,30 @@ def calibrate_session(
 ) -> SessionCalibration:
     """Calibrate the session's cameras from ``capture`` (default its last calibration capture) with ``grid``
     (default the session's marker grid, else the default layout) and write ``SESSION/calibration.json``.
-    ValueError when the capture cannot be read."""
+
+    A camera whose recording cannot be read is left out: the others are calibrated, and the left-out one appears
+    in the result as a failed camera (no pose) whose advice says why. ValueError when no camera can be read."""
     from kinemesh_core.calibration.grids import load_grid
+    from kinemesh_core.recording import open_session
 
     d = Path(session_dir)
-    caps, grid_manifest, name = read_capture(d, capture, max_frames=frames)
+    caps, grid_manifest, name, skipped = read_capture_skipping(d, capture, max_frames=frames)
     result = calibrate(caps, grid or grid_manifest or load_grid("default"), options)
+    if skipped:
+        manifest = open_session(d).manifest
+        left_out = tuple(_unreadable_camera(sid, manifest.sensor(sid).depth, why) for sid, why in skipped.items())
+        result = replace(
+            result,
+            verdict="failed",
+            cameras=result.cameras + left_out,
+            advice=tuple(c.advice[0] for c in left_out) + result.advice,
+        )
     target = d / CALIBRATION_FILE
     kept = result.verdict == "failed" and target.exists()
     if kept:
         target = d / FAILED_CALIBRATION_FILE
     save_calibration(target, result)
-    return SessionCalibration(result, target, name, kept)
+    return SessionCalibration(result, target, name, kept, skipped)
 
 
 def check_session(

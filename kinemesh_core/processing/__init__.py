@@ -18,7 +18,9 @@ from kinemesh_core.processing._errors import ProcessingError as ProcessingError
 from kinemesh_core.processing._rig import CalibratedRig as CalibratedRig
 from kinemesh_core.processing._rig import RigCamera as RigCamera
 from kinemesh_core.processing._rig import preview_step as preview_step
+from kinemesh_core.processing._session import MIN_SENSORS as MIN_SENSORS
 from kinemesh_core.processing._session import ProcessOutcome as ProcessOutcome
+from kinemesh_core.processing._session import check_recordings as check_recordings
 from kinemesh_core.processing._session import open_for_processing as open_for_processing
 from kinemesh_core.processing._session import process_session as process_session
 from kinemesh_core.processing._start import QUARTER_TURNS as QUARTER_TURNS
@@ -35,6 +37,7 @@ from kinemesh_core.processing._take import expected_frames as expected_frames
 from kinemesh_core.processing._take import process_take as process_take
 
 __all__ = [
+    "MIN_SENSORS",
     "QUARTER_TURNS",
     "SMOOTH_HZ",
     "AthleteBody",
@@ -48,6 +51,7 @@ __all__ = [
     "TakeStart",
     "TakeStartOptions",
     "TakeSummary",
+    "check_recordings",
     "expected_frames",
     "init_observations",
     "initialize_athlete",

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -15,12 +15,14 @@ from kinemesh_core.processing._body import AthleteBody, initialize_athlete
 from kinemesh_core.processing._errors import ProcessingError
 from kinemesh_core.processing._rig import CalibratedRig
 from kinemesh_core.processing._take import ProcessOptions, TakeProgress, process_take
-from kinemesh_core.recording import RecordingError, Session, open_session
+from kinemesh_core.recording import RecordingError, Session, check_recording, open_session
 from kinemesh_core.results import TakeResult, write_result
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ProcessOutcome", "open_for_processing", "process_session"]
+__all__ = ["MIN_SENSORS", "ProcessOutcome", "check_recordings", "open_for_processing", "process_session"]
+
+MIN_SENSORS = 2  # a take goes on without a damaged sensor only while this many good ones remain
 
 
 @dataclass(frozen=True)
@@ -31,6 +33,7 @@ class ProcessOutcome:
     result_dir: Path
     init: InitResult
     init_capture: str
+    skipped_sensors: Mapping[str, str] = field(default_factory=dict)  # damaged recordings left out, and why
 
     def summary(self) -> dict[str, object]:
         """What ``kinemesh process --json`` prints: the take, where it went, the init's status, the take summary."""
@@ -43,6 +46,7 @@ class ProcessOutcome:
             "init_status": "poor" if self.init.poor else "ok",
             "init_unexplained_fraction": None if cov is None else cov.unexplained_fraction,
             "init_shape_seed": self.init.shape_seed,
+            "skipped_sensors": dict(self.skipped_sensors),
             **self.result.summary,
         }
 
@@ -66,6 +70,47 @@ def open_for_processing(session_dir: str | Path, take: str, init_capture: str | 
     return session, name
 
 
+def check_recordings(session: Session, captures: tuple[str, ...], sensors: tuple[str, ...]) -> dict[str, str]:
+    """The ``sensors`` whose recording of any of ``captures`` cannot be used, with the reason: missing, empty,
+    not an MCAP file, no readable frame, or no clock model. Reads every chunk (CRCs) of every recording once;
+    a truncated file or one with corrupt chunks keeps its readable frames and is not listed here."""
+    bad: dict[str, str] = {}
+    for cap in captures:
+        recorded = set(session.sensors(cap))
+        for sid in sensors:
+            if sid in bad:
+                continue
+            if sid not in recorded:
+                bad[sid] = f"it did not record {cap}"
+                continue
+            path = session.recording_path(cap, sid)
+            if not path.is_file():
+                bad[sid] = f"its recording of {cap} is missing ({path.name})"
+                continue
+            rep = check_recording(path, verify=True)
+            if rep.error is not None:
+                bad[sid] = f"its recording of {cap} is unreadable: {rep.error}"
+            elif rep.n_frames == 0:
+                bad[sid] = f"its recording of {cap} holds no readable frame"
+            else:
+                for problem in rep.problems:
+                    log.warning("sensor %s, %s: %s (its readable frames are used)", sid, cap, problem)
+                try:
+                    session.clock_model(cap, sid)
+                except RecordingError as exc:
+                    bad[sid] = f"its recording of {cap} has no usable clock: {exc}"
+    return bad
+
+
+def _without(session: Session, bad: Mapping[str, str], captures: tuple[str, ...]) -> Session:
+    """The session with the ``bad`` sensors taken out of ``captures``."""
+    manifest = session.manifest
+    for cap in captures:
+        c = manifest.capture(cap)
+        manifest = manifest.with_capture(replace(c, sensors=tuple(s for s in session.sensors(cap) if s not in bad)))
+    return Session(session.path, manifest)
+
+
 def process_session(
     session_dir: str | Path,
     take: str,
@@ -75,6 +120,7 @@ def process_session(
     calibration: str | Path | None = None,
     options: ProcessOptions | None = None,
     progress: Callable[[TakeProgress], None] | None = None,
+    min_sensors: int = MIN_SENSORS,
 ) -> ProcessOutcome:
     """Initialize the athlete on the init capture, track ``take``, write ``SESSION/results/<take>/``.
 
@@ -82,9 +128,27 @@ def process_session(
     seeds the initialization when it belongs to ``model``.
 
     Raises :class:`ProcessingError` with what to do when the session cannot be processed (missing take or init
-    capture, no calibrated sensor, a failed initialization, no usable frame)."""
+    capture, no calibrated sensor, a failed initialization, no usable frame).
+
+    Every recording of the init capture and the take is checked first (:func:`check_recordings`): a damaged
+    sensor is left out with a warning while ``min_sensors`` good ones remain, else :class:`ProcessingError`
+    before any work starts."""
     session, init_name = open_for_processing(session_dir, take, init_capture)
+    captures = (init_name, take)
+    sensors = tuple(dict.fromkeys(sid for cap in captures for sid in session.sensors(cap)))
+    bad = check_recordings(session, captures, sensors)
+    need = min(min_sensors, len(sensors))
+    if len(sensors) - len(bad) < need:
+        why = "; ".join(f"{sid}: {r}" for sid, r in bad.items())
+        raise ProcessingError(
+            f"only {len(sensors) - len(bad)} of {len(sensors)} sensors have usable recordings ({need} needed): {why}"
+        )
+    if bad:
+        session = _without(session, bad, captures)
     rig = CalibratedRig.from_session(session, calibration)
+    if bad:
+        cams = {sid: cam for sid, cam in rig.cameras.items() if sid not in bad}
+        rig = replace(rig, cameras=cams, skipped={**rig.skipped, **bad})
     for sid, why in rig.skipped.items():
         log.warning("sensor %s: %s; its frames are ignored", sid, why)
     log.info("initializing on %s with %d sensors (model %s)", init_name, len(rig.cameras), model.name)
@@ -99,4 +163,4 @@ def process_session(
     if progress is not None:
         progress(TakeProgress("writing", result.fit_status.shape[0], result.fit_status.shape[0]))
     out = write_result(session.path, result)
-    return ProcessOutcome(result, out, init, init_name)
+    return ProcessOutcome(result, out, init, init_name, dict(bad))
