@@ -143,6 +143,8 @@ def process_session(
         raise ProcessingError(
             f"only {len(sensors) - len(bad)} of {len(sensors)} sensors have usable recordings ({need} needed): {why}"
         )
+    for sid, why in bad.items():
+        log.warning("sensor %s: %s; it is left out of %s", sid, why, take)
     if bad:
         session = _without(session, bad, captures)
     rig = CalibratedRig.from_session(session, calibration)
@@ -150,7 +152,8 @@ def process_session(
         cams = {sid: cam for sid, cam in rig.cameras.items() if sid not in bad}
         rig = replace(rig, cameras=cams, skipped={**rig.skipped, **bad})
     for sid, why in rig.skipped.items():
-        log.warning("sensor %s: %s; its frames are ignored", sid, why)
+        if sid not in bad:
+            log.warning("sensor %s: %s; its frames are ignored", sid, why)
     log.info("initializing on %s with %d sensors (model %s)", init_name, len(rig.cameras), model.name)
     if progress is not None:
         progress(TakeProgress("initializing"))

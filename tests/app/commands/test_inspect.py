@@ -72,3 +72,30 @@ def test_inspect_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixtu
     bad.write_bytes(b"garbage" * 10)
     assert main(["inspect", str(bad)]) == 2
     assert "not an MCAP recording" in capsys.readouterr().err
+
+
+def _flip_inside_a_chunk(p: Path) -> None:
+    """Damage one byte in the middle of the file (inside a chunk's data; the summary at the end stays intact)."""
+    data = bytearray(p.read_bytes())
+    i = len(data) * 2 // 5
+    data[i : i + 8] = bytes(b ^ 0xFF for b in data[i : i + 8])
+    p.write_bytes(bytes(data))
+
+
+def test_inspect_verifies_chunk_crcs_by_default_and_fast_says_it_did_not(
+    session: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    _flip_inside_a_chunk(recording_path(session, "take-001", "k1"))
+    assert main(["inspect", str(session), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert not d["ok"] and d["check"].startswith("verified")
+    assert any("k1" in m and "corrupt" in m for m in d["problems"]), d["problems"]
+    assert main(["inspect", str(session)]) == 0
+    text = capsys.readouterr().out
+    assert "no problems found" not in text and "verified: every chunk" in text
+    # --fast trusts the summaries: it misses the damage, and says that it did not look.
+    assert main(["inspect", str(session), "--fast"]) == 0
+    text = capsys.readouterr().out
+    assert "fast check: the recordings' summaries were trusted" in text
+    assert main(["inspect", str(session), "--fast", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["check"].startswith("fast")
