@@ -211,7 +211,9 @@ def _frames_lost(path: Path, durable_before: int, listed: CaptureFile) -> int:
     """Durable frames (reported flushed before the fault) that the session's file does not hold."""
     rep = check_recording(path)
     assert rep.error is None and rep.corrupt_chunks == 0, rep
-    assert hashlib.sha256(path.read_bytes()).hexdigest() == listed.sha256, "the file must be the daemon's, byte for byte"
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == listed.sha256, (
+        "the file must be the daemon's, byte for byte"
+    )
     assert rep.n_frames == listed.frames_written
     return max(0, durable_before - rep.n_frames)
 
@@ -255,9 +257,8 @@ def test_studio_and_a_daemon_killed_mid_take_then_restarted_lose_no_durable_fram
             c = wait_for(lambda: (c := api.capture(sid, take))["state"] == "transferred" and c, 60, "transferred")
             assert "transfer retried by the operator" in c["detail"]["message"], c["detail"]
             lost = {
-                d.sensor_id: _frames_lost(_session_file(data, take, d.sensor_id), durable[d.sensor_id],
-                                          _listing(d, take))  # fmt: skip
-                for d in (a, b)
+                d.sensor_id: _frames_lost(_session_file(data, take, d.sensor_id), n, _listing(d, take))
+                for d, n in ((a, durable["k1"]), (b, durable["k2"]))
             }
             assert lost == {"k1": 0, "k2": 0}, lost
             assert _listing(b, take).state == "interrupted" and _listing(a, take).state == "complete"
