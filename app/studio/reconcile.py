@@ -81,7 +81,7 @@ def remove_stale_parts(sessions: list[dict[str, Any]], captures: dict[int, list[
     return removed
 
 
-async def _stop_orphans(app: Any, recorded: set[str]) -> dict[str, list[str]]:
+async def _stop_orphans(app: Any) -> dict[str, list[str]]:
     """Stop every daemon still recording a capture this studio does not record: {capture: [sensor ids]}."""
     ctl = app.state.captures
     stopped: dict[str, list[str]] = {}
@@ -90,8 +90,8 @@ async def _stop_orphans(app: Any, recorded: set[str]) -> dict[str, list[str]]:
             st = await link.client.status()
         except DaemonCallError:
             continue
-        cap = st.capture
-        if cap is None or cap.state not in ("armed", "recording") or cap.name in recorded:
+        cap = st.capture  # app.state.recording is read now: a take started since the restart is left alone
+        if cap is None or cap.state not in ("armed", "recording") or cap.name in app.state.recording.values():
             continue
         out = await ctl.stop(cap.name, [link.sensor_id])
         if out.sensors and out.sensors[0].file is not None:
@@ -119,7 +119,7 @@ async def reconcile(app: Any) -> dict[str, Any]:
         log.warning("removed %d partial download(s) that will not be resumed", len(removed))
     if manager.links:
         await manager.wait_online(ONLINE_WAIT_S)
-    stopped = await _stop_orphans(app, set(app.state.recording.values()))
+    stopped = await _stop_orphans(app)
     resumed: list[tuple[int, str]] = []
     now = datetime.now(UTC).strftime("%H:%M:%S UTC")
     for sid, caps in captures.items():

@@ -241,13 +241,17 @@ def _running_transfers(app: Any) -> set[tuple[int, str]]:
 def transfer_message(assembled: Any, progress: dict[tuple[str, str], Any]) -> str:
     """One sentence for the console: which sensors' files are missing and why, and what to do."""
     parts = []
+    retry = False
     for sid in assembled.missing:
         p = progress.get((assembled.capture, sid))
-        parts.append(p.error if p is not None and p.error else f"nothing came from {sid}")
-    parts += [f"{t.sensor_id}: {t.error}" for t in assembled.transfers if not t.ok]
+        why = p.error if p is not None and p.error else f"nothing came from {sid}"
+        retry = retry or "unreachable" in why
+        parts.append(why)
+    failed = [f"{t.sensor_id}: {t.error}" for t in assembled.transfers if not t.ok]
+    parts += failed
     if not parts:
         return "transferred and verified"
-    return "; ".join(parts) + ": retry the transfer when the sensor is back"
+    return "; ".join(parts) + (": retry the transfer when the sensor is back" if retry or failed else "")
 
 
 def start_transfer(
