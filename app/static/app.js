@@ -359,6 +359,10 @@ async function retryTransfer(name) {
   if (await guarded(() => api("POST", `/api/v1/sessions/${state.sessionId}/captures/${name}/retry-transfer`))) showMessage("Transferring again …");
 }
 
+function retryButton(c) {
+  return c && canRetry(c) ? el("button", { class: "operator-only btn-retry-transfer", onclick: () => retryTransfer(c.name) }, " Retry transfer") : "";
+}
+
 function renderTakes(detail) {
   const takes = detail.captures.filter((c) => c.kind === "take");
   $("#take-table tbody").replaceChildren(...takes.map((c) => {
@@ -369,7 +373,7 @@ function renderTakes(detail) {
       el("td", {}, shortName(c.name)), el("td", {}, captureText(c)), el("td", {}, frames || "–"),
       el("td", {}, j ? jobText(j) : "–"),
       el("td", {}, canProcess ? el("button", { class: "operator-only", onclick: () => processTake(c.name) }, "Process") : "",
-        canRetry(c) ? el("button", { class: "operator-only btn-retry-transfer", onclick: () => retryTransfer(c.name) }, "Retry transfer") : ""));
+        retryButton(c)));
   }));
   const rec = detail.recording;
   $("#btn-record").disabled = !!rec; $("#btn-stop").disabled = !rec;
@@ -459,10 +463,11 @@ async function refreshSession() {
   if (!d) return;
   $("#session-title").textContent = `Session · ${d.session.name}`;
   const calCap = latestCapture(d, "calibration"), calJob = latestJob(d, "calibrate");
-  $("#calibration-status").textContent = [captureText(calCap), jobText(calJob)].filter(Boolean).join(" · ");
+  $("#calibration-status").replaceChildren([captureText(calCap), jobText(calJob)].filter(Boolean).join(" · "), retryButton(calCap));
   $("#btn-calibrate").disabled = !(calCap && (calCap.state === "transferred" || calCap.state === "transfer_incomplete"))
     || !!(calJob && (calJob.state === "running" || calJob.state === "queued"));
-  $("#init-status").textContent = captureText(latestCapture(d, "init"));
+  const initCap = latestCapture(d, "init");
+  $("#init-status").replaceChildren(captureText(initCap), retryButton(initCap));
   renderInitBody(d);
   renderCheck(d);
   renderCalibration(d.calibration);
