@@ -16,7 +16,8 @@ links are up, :func:`reconcile` goes through them:
 
 A daemon that stays unreachable is waited for with the transfer's backoff; if it never comes back the capture ends
 ``transfer_incomplete`` with "k2 unreachable: … retry the transfer when the sensor is back" (the console's
-"Retry transfer" button, ``POST …/captures/{name}/retry-transfer``).
+"Retry transfer" button, ``POST …/captures/{name}/retry-transfer``, which first stops the capture on a daemon
+that came back still recording it).
 """
 
 from __future__ import annotations
@@ -127,13 +128,14 @@ async def reconcile(app: Any) -> dict[str, Any]:
             if c["state"] not in UNFINISHED or c["name"] in app.state.recording.values():
                 continue
             detail = {k: v for k, v in c["detail"].items() if k in ("sensors", "not_started", "stopped")}
-            if c["state"] == "recording":
+            recording = c["state"] == "recording"
+            if recording:
                 note = f"the studio restarted during this take: stopped at {now}"
                 detail["restarted"] = "stopped"
             else:
                 note = "transfer resumed after the studio restarted"
                 detail["restarted"] = "resumed"
             log.warning("%s: %s", c["name"], note)
-            if start_transfer(app, store, sid, c["name"], c["kind"], detail, note=note):
+            if start_transfer(app, store, sid, c["name"], c["kind"], detail, note=note, stop_first=recording):
                 resumed.append((sid, c["name"]))
     return {"stopped": stopped, "resumed": resumed, "removed_parts": [str(p) for p in removed]}

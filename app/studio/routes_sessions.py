@@ -255,11 +255,21 @@ def transfer_message(assembled: Any, progress: dict[tuple[str, str], Any]) -> st
 
 
 def start_transfer(
-    app: Any, store: Any, session_id: int, name: str, kind: str, detail: dict[str, Any], note: str = ""
+    app: Any,
+    store: Any,
+    session_id: int,
+    name: str,
+    kind: str,
+    detail: dict[str, Any],
+    note: str = "",
+    *,
+    stop_first: bool = False,
 ) -> bool:
     """Pull ``name`` from the daemons in the background (resuming any ``.part`` file, skipping files already
     verified) and record the outcome on the capture. ``note`` says why it runs (a restart, a retry) and stays
-    in the capture's message. False when a transfer of it already runs."""
+    in the capture's message; ``stop_first`` first stops ``name`` on any daemon still recording it (a daemon
+    that was unreachable when the studio stopped it; a stop of a finished capture only returns its file).
+    False when a transfer of it already runs."""
     running = _running_transfers(app)
     if (session_id, name) in running:
         return False
@@ -271,6 +281,8 @@ def start_transfer(
 
     async def transfer() -> None:
         try:
+            if stop_first:
+                await state.captures.stop(name)
             assembled = await state.captures.assemble(
                 session_dir,
                 name,
@@ -335,7 +347,8 @@ async def retry_transfer(
     if (session_id, name) in _running_transfers(request.app):
         raise HTTPException(409, f"{name} is being transferred right now")
     keep = {k: v for k, v in c["detail"].items() if k in ("sensors", "not_started", "stopped", "restarted")}
-    start_transfer(request.app, store, session_id, name, c["kind"], keep, note="transfer retried by the operator")
+    note = "transfer retried by the operator"
+    start_transfer(request.app, store, session_id, name, c["kind"], keep, note=note, stop_first=True)
     return {"capture": name, "state": "transferring"}
 
 
