@@ -184,12 +184,13 @@ class ClockModel:
     def to_master(self, t_sensor_ns: int | ArrayLike) -> int | IntArray:
         """Master time (int64 ns, rounded) of sensor time(s); an int gives an int, an array an int64 array."""
         if isinstance(t_sensor_ns, int | np.integer):
+            # The (possibly epoch-sized) offset stays an exact integer; only drift * u is a float.
             u = int(t_sensor_ns) - self.t_ref_sensor_ns
-            return self.t_ref_sensor_ns + u + round(-(self.offset_ns + self.drift * u))
+            return self.t_ref_sensor_ns + u - self.offset_ns + round(-(self.drift * u))
         t = _as_int64(t_sensor_ns, "t_sensor_ns")
         ua = t - np.int64(self.t_ref_sensor_ns)
-        corr = np.rint(-(self.offset_ns + self.drift * ua.astype(np.float64))).astype(np.int64)
-        return t + corr
+        corr = np.rint(-(self.drift * ua.astype(np.float64))).astype(np.int64)
+        return t - np.int64(self.offset_ns) + corr
 
     @overload
     def to_sensor(self, t_master_ns: int) -> int: ...
@@ -223,6 +224,23 @@ class ClockModel:
             if req not in d:
                 raise ValueError(f"clock model is missing the field {req!r}")
         return cls(**d)
+
+
+def declared_clock_model(offset_ns: int, drift_ppm: float) -> ClockModel:
+    """The clock model of a clock declared as ``t_sensor_ns = (1 + drift_ppm·1e-6)·t_master_ns + offset_ns``.
+
+    That is the convention of rig descriptions (``rig.yaml`` of ``kinemesh import``): the sensor clock reads
+    ``offset_ns`` at master time 0 and runs ``drift_ppm`` fast. In :class:`ClockModel`'s convention
+    (``t_sensor = t_master + offset + drift·(t_sensor − t_ref)``) it is exactly ``t_ref_sensor_ns = offset_ns``
+    (the sensor time at master 0), ``offset_ns = offset_ns`` and ``drift = d / (1 + d)`` with ``d = drift_ppm·1e-6``,
+    since ``dt_sensor/dt_master = 1 / (1 − drift) = 1 + d``. Both offsets stay integers: the map is exact to the
+    nanosecond even for epoch-sized offsets.
+    """
+    off = _as_ns(offset_ns, "offset_ns")
+    d = float(drift_ppm) * 1e-6
+    if not (np.isfinite(d) and abs(d) < 0.01):
+        raise ValueError(f"drift_ppm must be finite and below 10000 ppm, got {drift_ppm!r}")
+    return ClockModel(offset_ns=off, drift=d / (1.0 + d), t_ref_sensor_ns=off, drift_fitted=False)
 
 
 _NS_FIELDS = ("offset_ns", "t_ref_sensor_ns", "residual_rms_ns", "jitter_ns", "delay_min_ns", "delay_median_ns")

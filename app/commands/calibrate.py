@@ -1,4 +1,7 @@
-"""``kinemesh calibrate SESSION [--json] [--check CAPTURE] [--grid FILE]``: floor-marker calibration.
+"""``kinemesh calibrate SESSION [--json] [--check CAPTURE] [--grid FILE] [--from FILE]``: floor-marker calibration.
+
+``--from FILE`` takes the camera poses from a file instead (a ``rig.yaml``-style ``cameras:`` block with
+``T_world_camera``, or OpenCV ``rvec``/``tvec`` per camera; ``docs/calibration.md``): no marker grid needed.
 
 Writes ``SESSION/calibration.json`` and prints a report table (verdict per camera, errors in mm, advice).
 A calibration that failed never replaces a working one: it goes to ``calibration.failed.json`` instead.
@@ -31,6 +34,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument(
         "--grid", metavar="FILE", help="grid layout YAML or bundled name (default: the session's, else default)"
     )
+    p.add_argument("--from", dest="from_file", metavar="FILE", type=Path,
+                   help="take the poses from FILE (cameras: {CAM: {T_world_camera: 4x4}} or {CAM: {rvec, tvec}})")  # fmt: skip
     p.add_argument("--frames", type=int, default=8, metavar="N", help="frames per camera to use (default 8)")
     p.add_argument("--max-rotation-deg", type=float, default=0.2, help="check: rotation that counts as moved")
     p.add_argument("--max-translation-mm", type=float, default=4.0, help="check: translation that counts as moved")
@@ -51,7 +56,12 @@ def _clean(x: Any) -> Any:
 def run(args: argparse.Namespace) -> int:
     from kinemesh_core.calibration import CheckOptions, format_report
     from kinemesh_core.calibration.grids import load_grid
-    from kinemesh_core.calibration.session import CALIBRATION_FILE, calibrate_session, check_session
+    from kinemesh_core.calibration.session import (
+        CALIBRATION_FILE,
+        calibrate_session,
+        calibrate_session_from,
+        check_session,
+    )
 
     session: Path = args.session
     if not (session / "session.json").is_file():
@@ -60,8 +70,12 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.frames < 1:
         raise CommandError(f"--frames must be at least 1, got {args.frames}")
+    if args.from_file is not None and (args.check or args.capture or args.grid):
+        raise CommandError("--from takes the poses from a file: it cannot be combined with --check, --capture or --grid")
     try:
-        if args.check:
+        if args.from_file is not None:
+            done = calibrate_session_from(session, args.from_file)
+        elif args.check:
             opts = CheckOptions(max_rotation_deg=args.max_rotation_deg, max_translation_mm=args.max_translation_mm)
             res, name = check_session(session, args.check, frames=args.frames, options=opts)
         else:

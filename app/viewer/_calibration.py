@@ -92,7 +92,7 @@ class CalibrationLayer:
             if self.markers is not None:
                 self.markers.remove()
             pts = np.array([m.position_world for m in calibration.markers], dtype=np.float32).reshape(-1, 3)
-            if pts.shape[0] == 0:
+            if pts.shape[0] == 0 and calibration.grid is not None:
                 pts = np.asarray(calibration.grid.all_points_world(), dtype=np.float32).reshape(-1, 3)
             self.markers = server.scene.add_point_cloud(
                 "/markers", pts, (20, 20, 20), point_size=0.05, point_shape="circle", precision="float32"

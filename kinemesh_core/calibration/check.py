@@ -104,6 +104,11 @@ def check_calibration(
     if not captures:
         raise ValueError("check_calibration needs at least one camera capture")
     grid = stored.grid
+    if grid is None:
+        raise ValueError(
+            "the stored calibration was given from outside (no marker grid); a capture can only be checked "
+            "against a floor-marker calibration"
+        )
     model = grid.all_points_world()
     for m in stored.markers:
         model[m.index] = m.position_world

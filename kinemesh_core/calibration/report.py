@@ -118,12 +118,15 @@ class MarkerReport:
 
 @dataclass(frozen=True)
 class CalibrationResult:
-    """Calibration of a whole rig. ``verdict`` is the worst camera's; ``advice`` lists what to do first."""
+    """Calibration of a whole rig. ``verdict`` is the worst camera's; ``advice`` lists what to do first.
+
+    ``grid`` is the marker grid the poses were fitted to, None for poses given from outside
+    (``kinemesh calibrate --from``, a ``rig.yaml`` with ``T_world_camera``)."""
 
     verdict: Verdict
     cameras: tuple[CameraCalibration, ...]
     markers: tuple[MarkerReport, ...]
-    grid: MarkerGrid
+    grid: MarkerGrid | None
     residual_rms_mm: float
     held_out_rms_mm: float
     advice: tuple[str, ...]
@@ -152,7 +155,7 @@ class CalibrationResult:
             "held_out_rms_mm": _num(self.held_out_rms_mm),
             "elapsed_s": round(self.elapsed_s, 4),
             "advice": list(self.advice),
-            "grid": self.grid.to_dict(),
+            "grid": None if self.grid is None else self.grid.to_dict(),
             "cameras": [_camera_to_dict(c) for c in self.cameras],
             "markers": [
                 {
@@ -169,6 +172,9 @@ class CalibrationResult:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> CalibrationResult:
+        """Inverse of :meth:`to_dict`. Only ``format``, ``verdict``, ``cameras`` and per camera ``sensor_id``,
+        ``verdict``, ``T_world_camera`` and ``intrinsics`` are required (every missing one is named at once); the
+        marker grid, the markers and the error numbers are optional (poses given from outside have none)."""
         if d.get("format") != "kinemesh.calibration":
             raise ValueError(f"not a kinemesh calibration (format field is {d.get('format')!r})")
         if int(d.get("version", -1)) > FORMAT_VERSION:
@@ -176,29 +182,43 @@ class CalibrationResult:
                 f"calibration format version {d.get('version')} is newer than this kinemesh reads "
                 f"({FORMAT_VERSION}); upgrade kinemesh"
             )
+        missing = [k for k in ("verdict", "cameras") if k not in d]
+        cams_raw = d.get("cameras", [])
+        if not isinstance(cams_raw, list):
+            raise ValueError(f"calibration field 'cameras' must be a list, got {type(cams_raw).__name__}")
+        for i, c in enumerate(cams_raw):
+            if not isinstance(c, dict):
+                raise ValueError(f"calibration field 'cameras[{i}]' must be an object, got {type(c).__name__}")
+            missing += [f"cameras[{i}].{k}" for k in _CAMERA_REQUIRED if k not in c]
+        if missing:
+            raise ValueError(f"calibration file is missing the field{'s' if len(missing) > 1 else ''} {', '.join(missing)}")
         try:
+            grid_raw = d.get("grid")
             return cls(
                 verdict=_verdict(d["verdict"]),
-                cameras=tuple(_camera_from_dict(c) for c in d["cameras"]),
+                cameras=tuple(_camera_from_dict(c) for c in cams_raw),
                 markers=tuple(
                     MarkerReport(
                         str(m["marker"]),
                         int(m["index"]),
                         tuple(float(v) for v in m["position_world"]),  # type: ignore[arg-type]
-                        _unnum(m["offset_from_nominal_mm"]),
-                        int(m["n_cameras"]),
-                        _unnum(m["residual_rms_mm"]),
+                        _unnum(m.get("offset_from_nominal_mm")),
+                        int(m.get("n_cameras", 0)),
+                        _unnum(m.get("residual_rms_mm")),
                     )
                     for m in d.get("markers", [])
                 ),
-                grid=MarkerGrid.from_dict(d["grid"]),
-                residual_rms_mm=_unnum(d["residual_rms_mm"]),
-                held_out_rms_mm=_unnum(d["held_out_rms_mm"]),
+                grid=None if grid_raw is None else MarkerGrid.from_dict(grid_raw),
+                residual_rms_mm=_unnum(d.get("residual_rms_mm")),
+                held_out_rms_mm=_unnum(d.get("held_out_rms_mm")),
                 advice=tuple(str(a) for a in d.get("advice", [])),
                 elapsed_s=float(d.get("elapsed_s", 0.0)),
             )
         except KeyError as exc:
             raise ValueError(f"calibration file is missing the field {exc.args[0]!r}") from None
+
+
+_CAMERA_REQUIRED = ("sensor_id", "verdict", "T_world_camera", "intrinsics")
 
 
 def _num(x: float) -> float | None:
@@ -271,7 +291,7 @@ def _camera_from_dict(d: dict[str, Any]) -> CameraCalibration:
         intrinsics=CameraIntrinsics.from_dict(d["intrinsics"]),
         n_frames=int(d.get("n_frames", 0)),
         n_candidates=int(d.get("n_candidates", 0)),
-        n_markers_used=int(d["n_markers_used"]),
+        n_markers_used=int(d.get("n_markers_used", 0)),
         n_axis_markers=int(d.get("n_axis_markers", 0)),
         residual_rms_mm=_unnum(d.get("residual_rms_mm")),
         residual_max_mm=_unnum(d.get("residual_max_mm")),

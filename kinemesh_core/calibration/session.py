@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from kinemesh_core.calibration.check import CheckOptions, CheckResult, check_calibration
+from kinemesh_core.calibration.external import CameraPose, ExtrinsicsError, external_calibration, parse_poses
 from kinemesh_core.calibration.pipeline import CalibrationOptions, CameraCapture, calibrate
 from kinemesh_core.calibration.report import CalibrationResult, load_calibration, save_calibration
 from kinemesh_core.marker_grid import MarkerGrid
@@ -69,7 +70,8 @@ def read_capture(
 
 @dataclass(frozen=True)
 class SessionCalibration:
-    """A session calibrated: the result, the file it went to and the capture it came from.
+    """A session calibrated: the result, the file it went to and the capture it came from ("" for poses given
+    from a file).
 
     A failed calibration never replaces a working one: it goes to ``calibration.failed.json`` instead
     (``kept_previous`` True)."""
@@ -102,6 +104,42 @@ def calibrate_session(
         target = d / FAILED_CALIBRATION_FILE
     save_calibration(target, result)
     return SessionCalibration(result, target, name, kept)
+
+
+def read_poses_file(path: str | Path, sensors: Sequence[str] | None = None) -> dict[str, CameraPose]:
+    """The camera poses of a YAML or JSON file (:mod:`kinemesh_core.calibration.external` layouts).
+
+    Raises :class:`ExtrinsicsError` (a ValueError) naming the file and every bad field."""
+    import yaml
+
+    p = Path(path)
+    if not p.is_file():
+        raise ExtrinsicsError(str(p), ["no such file"])
+    try:
+        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise ExtrinsicsError(str(p), [f"not valid YAML or JSON ({' '.join(str(exc).split())})"]) from None
+    return parse_poses(data, file=str(p), sensors=sensors)
+
+
+def calibrate_session_from(session_dir: str | Path, poses_file: str | Path) -> SessionCalibration:
+    """Write ``SESSION/calibration.json`` from camera poses given in ``poses_file`` (no marker grid needed).
+
+    The session's depth intrinsics go with each pose. ValueError (:class:`ExtrinsicsError` for the file) naming
+    what is wrong: the session cannot be read, a field is missing or malformed, a camera is not in the rig."""
+    from kinemesh_core.recording import RecordingError, open_session
+
+    d = Path(session_dir)
+    try:
+        session = open_session(d)
+    except RecordingError as exc:
+        raise ValueError(str(exc)) from None
+    ids = session.manifest.sensor_ids
+    poses = read_poses_file(poses_file, ids)
+    intrinsics = {s.sensor_id: s.depth for s in session.manifest.sensors}
+    result = external_calibration(poses, intrinsics, source=Path(poses_file).name)
+    target = save_calibration(d / CALIBRATION_FILE, result)
+    return SessionCalibration(result, target, capture="")
 
 
 def check_session(

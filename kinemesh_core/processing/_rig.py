@@ -38,11 +38,13 @@ def preview_step(full_width: int, width: int) -> int:
 
 @dataclass(frozen=True)
 class RigCamera:
-    """One calibrated sensor: its depth camera (full resolution) and ``T_world_camera`` (4, 4)."""
+    """One calibrated sensor: its depth camera (full resolution), ``T_world_camera`` (4, 4) and the depth bias
+    the calibration estimated (mm, measured minus true z; 0 when none was estimated)."""
 
     sensor_id: str
     intrinsics: CameraIntrinsics
     T_world_camera: Array
+    depth_bias_mm: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -93,7 +95,8 @@ class CalibratedRig:
                 skipped[sid] = "failed calibration"
                 continue
             K = intrinsics[sid] if intrinsics is not None and sid in intrinsics else cam.intrinsics
-            cams[sid] = RigCamera(sid, K, np.asarray(cam.T_world_camera, dtype=np.float64))
+            bias = float(cam.depth_bias_mm) if np.isfinite(cam.depth_bias_mm) else 0.0
+            cams[sid] = RigCamera(sid, K, np.asarray(cam.T_world_camera, dtype=np.float64), bias)
         return cls(cams, skipped, options or ObservationOptions())
 
     @classmethod
@@ -143,12 +146,20 @@ class CalibratedRig:
 
     def observe(self, sensor_id: str, depth_mm: NDArray[np.uint16], t_master_ns: int) -> Observation | None:
         """World points (with normals) of one depth image (H, W) uint16 mm of ``sensor_id``, full frame or
-        preview; None for a sensor not in the rig."""
+        preview; None for a sensor not in the rig.
+
+        The camera's calibrated depth bias is subtracted from every valid pixel first (0 stays "no data"), so the
+        points agree with the poses the calibration fitted with that bias removed."""
         d = np.asarray(depth_mm)
         if d.ndim != 2:
             raise ValueError(f"depth image must be (H, W), got {d.shape}")
         proj = self.projector(sensor_id, d.shape[1], d.shape[0])
-        return None if proj is None else proj(d, int(t_master_ns))
+        if proj is None:
+            return None
+        bias = self.cameras[sensor_id].depth_bias_mm
+        if bias != 0.0:
+            d = np.where(d > 0, d.astype(np.float32) - np.float32(bias), np.float32(0.0))
+        return proj(d, int(t_master_ns))
 
     def observe_frame(self, frame: TimedFrame) -> Observation | None:
         """:meth:`observe` of a recorded frame at its master time."""

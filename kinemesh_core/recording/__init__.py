@@ -16,6 +16,7 @@ from kinemesh_core.recording._manifest import read_manifest as read_manifest
 from kinemesh_core.recording._manifest import take_name as take_name
 from kinemesh_core.recording._manifest import write_manifest as write_manifest
 from kinemesh_core.recording._reader import check_recording as check_recording
+from kinemesh_core.recording._reader import iter_color as iter_color
 from kinemesh_core.recording._reader import iter_frames as iter_frames
 from kinemesh_core.recording._reader import read_clock_exchanges as read_clock_exchanges
 from kinemesh_core.recording._reader import read_clock_models as read_clock_models
@@ -30,6 +31,7 @@ from kinemesh_core.recording._session import Session as Session
 from kinemesh_core.recording._session import SessionReport as SessionReport
 from kinemesh_core.recording._session import open_session as open_session
 from kinemesh_core.recording._session import recording_path as recording_path
+from kinemesh_core.recording._types import ColorFrame as ColorFrame
 from kinemesh_core.recording._types import Frame as Frame
 from kinemesh_core.recording._types import FrameGap as FrameGap
 from kinemesh_core.recording._types import RecordingContents as RecordingContents
@@ -48,6 +50,7 @@ __all__ = [
     "SENSOR_MODELS",
     "TRUTH_DIR",
     "CaptureInfo",
+    "ColorFrame",
     "FormatError",
     "Frame",
     "FrameGap",
@@ -62,6 +65,7 @@ __all__ = [
     "SessionReport",
     "TimedFrame",
     "check_recording",
+    "iter_color",
     "iter_frames",
     "open_session",
     "read_clock_exchanges",

@@ -17,6 +17,10 @@ the IR image (optional) and the colour JPEG (optional), back to back::
     44     4     reserved (0)
 
 A clock-exchange message is ``b"KMC1"``, uint16 header_size (= 40), uint16 flags (0), then t1, t2, t3, t4 as int64.
+
+A colour message (channel ``/kinemesh/color``: colour images with their own exposure time) is ``b"KMJ1"``,
+uint16 header_size (= 24), uint16 flags (0), int64 t_sensor_ns (the sensor's own clock), uint32 JPEG bytes,
+uint32 reserved (0), then the JPEG.
 """
 
 from __future__ import annotations
@@ -34,13 +38,16 @@ RECORDING_METADATA_NAME = "kinemesh.recording"
 TOPIC_FRAMES = "/kinemesh/frames"
 TOPIC_CLOCK_EXCHANGE = "/kinemesh/clock/exchange"
 TOPIC_CLOCK_MODEL = "/kinemesh/clock/model"
+TOPIC_COLOR = "/kinemesh/color"
 
 ENCODING_FRAME = "kinemesh.frame.v1"
 ENCODING_CLOCK_EXCHANGE = "kinemesh.clock_exchange.v1"
+ENCODING_COLOR = "kinemesh.color.v1"
 ENCODING_JSON = "json"
 
 SCHEMA_FRAME = "kinemesh.Frame"
 SCHEMA_CLOCK_EXCHANGE = "kinemesh.ClockExchange"
+SCHEMA_COLOR = "kinemesh.Color"
 
 # Written by RecordingWriter.close(): summaries that make reading an intact file cheap.
 ATTACHMENT_FRAME_INDEX = "kinemesh.frame_index.i64"  # (n, 2) int64: frame_index, t_sensor_ns
@@ -51,11 +58,14 @@ FRAME_MAGIC = b"KMF1"
 CLOCK_MAGIC = b"KMC1"
 FRAME_HEADER = struct.Struct("<4sHHqqHHHHIIII")
 CLOCK_HEADER = struct.Struct("<4sHHqqqq")
+COLOR_MAGIC = b"KMJ1"
+COLOR_HEADER = struct.Struct("<4sHHqII")
 FLAG_IR = 1
 FLAG_COLOR = 2
 
 assert FRAME_HEADER.size == 48
 assert CLOCK_HEADER.size == 40
+assert COLOR_HEADER.size == 24
 
 FRAME_SCHEMA_TEXT = (__doc__ or "").encode()
 
@@ -160,3 +170,18 @@ def decode_clock_exchange(data: bytes | memoryview) -> ClockExchange:
         raise FormatError(f"clock exchange message of {len(data)} bytes is malformed")
     _, _, _, t1, t2, t3, t4 = CLOCK_HEADER.unpack_from(data, 0)
     return ClockExchange(int(t1), int(t2), int(t3), int(t4))
+
+
+def encode_color(t_sensor_ns: int, jpeg: bytes) -> list[bytes]:
+    """A colour message as (header, JPEG) parts."""
+    return [COLOR_HEADER.pack(COLOR_MAGIC, COLOR_HEADER.size, 0, t_sensor_ns, len(jpeg), 0), bytes(jpeg)]
+
+
+def decode_color(data: bytes | memoryview) -> tuple[int, bytes]:
+    """Parse a colour message into (t_sensor_ns, JPEG bytes)."""
+    if len(data) < COLOR_HEADER.size or bytes(data[:4]) != COLOR_MAGIC:
+        raise FormatError(f"colour message of {len(data)} bytes is malformed")
+    _, hsize, _, ts, n, _ = COLOR_HEADER.unpack_from(data, 0)
+    if hsize < COLOR_HEADER.size or len(data) != hsize + n:
+        raise FormatError(f"colour message is {len(data)} bytes, its header announces {hsize + n}")
+    return int(ts), bytes(memoryview(data)[hsize : hsize + n])

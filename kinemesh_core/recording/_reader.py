@@ -293,6 +293,23 @@ def iter_frames(path: str | os.PathLike[str], *, strict: bool = False) -> Genera
         log.warning("%s", "; ".join(sc.state.problems))
 
 
+def iter_color(path: str | os.PathLike[str]) -> Generator[tuple[int, bytes], None, None]:
+    """``(t_sensor_ns, jpeg)`` of every colour image of the ``/kinemesh/color`` channel, in file order.
+
+    Files written before that channel existed have none (their colour sits in the frames' own slot).
+    """
+    sc = _Scanner(path)
+    for topic, msg in sc.messages():
+        if topic != F.TOPIC_COLOR:
+            continue
+        try:
+            yield F.decode_color(msg.data)
+        except ValueError as exc:
+            sc.state.problems.append(f"{sc.path.name}: a colour message is malformed ({exc}); skipped")
+    if sc.state.problems:
+        log.warning("%s", "; ".join(sc.state.problems))
+
+
 def read_clock_exchanges(path: str | os.PathLike[str]) -> tuple[ClockExchange, ...]:
     """All clock-sync exchanges in a recording (from its summary when intact, else by scanning)."""
     arr = _summary_attachment(Path(path), F.ATTACHMENT_CLOCK_EXCHANGES)

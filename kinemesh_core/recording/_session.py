@@ -12,8 +12,14 @@ from typing import Any
 
 from kinemesh_core.clock import ClockFitOptions, ClockModel, fit_clock_model
 from kinemesh_core.recording._manifest import CaptureInfo, SessionManifest, read_manifest
-from kinemesh_core.recording._reader import check_recording, iter_frames, read_clock_exchanges, read_clock_models
-from kinemesh_core.recording._types import RecordingError, RecordingReport, TimedFrame
+from kinemesh_core.recording._reader import (
+    check_recording,
+    iter_color,
+    iter_frames,
+    read_clock_exchanges,
+    read_clock_models,
+)
+from kinemesh_core.recording._types import ColorFrame, RecordingError, RecordingReport, TimedFrame
 
 log = logging.getLogger(__name__)
 
@@ -208,6 +214,29 @@ class Session:
             raise RecordingError(f"capture {capture!r} has no recordings under {self.path / CAPTURES_DIR / capture}")
         for _, _, tf in heapq.merge(*streams, key=lambda x: (x[0], x[1])):
             yield tf
+
+    def color_frames(self, capture: str, sensor_id: str) -> Iterator[ColorFrame]:
+        """The colour images of one sensor in one capture, each with its own sensor and master time.
+
+        Reads the ``/kinemesh/color`` channel (colour with its own timestamps); a recording without it (written
+        before the channel existed) gives the colour slot of its depth frames instead, at the depth frame's time.
+        Yields in sensor-time order.
+        """
+        if sensor_id not in self.sensors(capture):
+            raise RecordingError(f"sensor {sensor_id!r} did not record capture {capture!r}")
+        path = self.recording_path(capture, sensor_id)
+        if not path.is_file():
+            raise RecordingError(f"{sensor_id}/{capture}: the recording {path} is missing")
+        model = self.clock_model(capture, sensor_id)
+        any_color = False
+        for t, jpeg in iter_color(path):
+            any_color = True
+            yield ColorFrame(sensor_id, capture, t, model.to_master(t), jpeg)
+        if any_color:
+            return
+        for f in iter_frames(path):
+            if f.color_jpeg is not None:
+                yield ColorFrame(sensor_id, capture, f.t_sensor_ns, model.to_master(f.t_sensor_ns), bytes(f.color_jpeg))
 
     def report(self, *, verify: bool = False) -> SessionReport:
         """Check every recording of every capture; ``verify=True`` reads every chunk of complete files too."""

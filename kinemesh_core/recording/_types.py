@@ -89,6 +89,18 @@ class TimedFrame(Frame):
 
 
 @dataclass(frozen=True)
+class ColorFrame:
+    """One colour image with its own exposure time: ``t_sensor_ns`` on the sensor's clock, ``t_master_ns`` on
+    the master clock (from the session's clock model), ``jpeg`` the image as JPEG bytes."""
+
+    sensor_id: str
+    capture: str
+    t_sensor_ns: int
+    t_master_ns: int
+    jpeg: bytes
+
+
+@dataclass(frozen=True)
 class FrameGap:
     """``missing`` frames were dropped between ``after_index`` and the next recorded frame."""
 

@@ -97,6 +97,10 @@ class RecordingWriter:
             F.TOPIC_CLOCK_EXCHANGE, F.ENCODING_CLOCK_EXCHANGE, clock_schema, meta
         )
         self._ch_model = self._mcap.register_channel(F.TOPIC_CLOCK_MODEL, F.ENCODING_JSON, 0, meta)
+        color_schema = self._mcap.register_schema(F.SCHEMA_COLOR, "text/plain", F.FRAME_SCHEMA_TEXT)
+        self._ch_color = self._mcap.register_channel(F.TOPIC_COLOR, F.ENCODING_COLOR, color_schema, meta)
+        self._colors_written = 0
+        self._last_color_t: int | None = None
         self._index: list[tuple[int, int]] = []
         self._exchanges: list[tuple[int, int, int, int]] = []
         self._chunk_bytes = 0
@@ -132,6 +136,30 @@ class RecordingWriter:
         n = sum(len(p) for p in parts)
         self.bytes_written_frames += n
         self._account(n, t)
+
+    @property
+    def colors_written(self) -> int:
+        return self._colors_written
+
+    def write_color(self, t_sensor_ns: int, jpeg: bytes) -> None:
+        """Append one colour image (JPEG bytes) exposed at ``t_sensor_ns`` on the sensor's clock.
+
+        Colour cameras are not triggered with the depth camera: each image keeps its own time (channel
+        ``/kinemesh/color``). ``t_sensor_ns`` must not go backwards between colour images.
+        """
+        self._check_open()
+        if isinstance(t_sensor_ns, bool) or not isinstance(t_sensor_ns, int | np.integer) or t_sensor_ns < 0:
+            raise ValueError(f"t_sensor_ns must be an int >= 0, got {t_sensor_ns!r}")
+        if not isinstance(jpeg, bytes | bytearray | memoryview) or len(jpeg) == 0:
+            raise ValueError("write_color needs non-empty JPEG bytes")
+        t = int(t_sensor_ns)
+        if self._last_color_t is not None and t < self._last_color_t:
+            raise ValueError(f"colour t_sensor_ns went backwards: {t} after {self._last_color_t}")
+        parts = F.encode_color(t, bytes(jpeg))
+        self._mcap.add_message(self._ch_color, t, t, self._colors_written & 0xFFFFFFFF, parts)
+        self._colors_written += 1
+        self._last_color_t = t
+        self._account(sum(len(p) for p in parts), t)
 
     def write_clock_exchange(self, exchange: ClockExchange) -> None:
         """Append one clock-sync exchange (log time = its sensor receive time ``t2``)."""
