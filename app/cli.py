@@ -20,6 +20,7 @@ COMMANDS: tuple[str, ...] = (
     "studio",
     "daemon",
     "simulate",
+    "import",
     "inspect",
     "calibrate",
     "process",
@@ -36,7 +37,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging on stderr")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
-        importlib.import_module(f"app.commands.{name}").register(sub)
+        # `import` is a keyword: its module is import_.py.
+        importlib.import_module(f"app.commands.{name}_" if name == "import" else f"app.commands.{name}").register(sub)
     return parser
 
 

@@ -71,7 +71,9 @@ def run(args: argparse.Namespace) -> int:
     if args.frames < 1:
         raise CommandError(f"--frames must be at least 1, got {args.frames}")
     if args.from_file is not None and (args.check or args.capture or args.grid):
-        raise CommandError("--from takes the poses from a file: it cannot be combined with --check, --capture or --grid")
+        raise CommandError(
+            "--from takes the poses from a file: it cannot be combined with --check, --capture or --grid"
+        )
     try:
         if args.from_file is not None:
             done = calibrate_session_from(session, args.from_file)

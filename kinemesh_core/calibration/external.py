@@ -71,13 +71,13 @@ def _vec3(x: Any) -> Array | None:
 def rigid_problem(T: Array) -> str | None:
     """Why ``T`` (4, 4) is not a rigid transform, or None when it is one (within :data:`RIGID_TOLERANCE`)."""
     if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
-        return f"last row is {T[3].tolist()}, not [0, 0, 0, 1]"
+        return f"is not a rigid transform (last row {T[3].tolist()}, not [0, 0, 0, 1])"
     R = T[:3, :3]
     dev = float(np.max(np.abs(R @ R.T - np.eye(3))))
     if dev > RIGID_TOLERANCE:
         return f"is not a rigid transform (R·Rᵀ deviates from the identity by {dev:.3g})"
     if np.linalg.det(R) < 0:
-        return "is a reflection (det R < 0), not a rotation"
+        return "is not a rigid transform (a reflection: det R < 0)"
     return None
 
 

@@ -191,7 +191,9 @@ class CalibrationResult:
                 raise ValueError(f"calibration field 'cameras[{i}]' must be an object, got {type(c).__name__}")
             missing += [f"cameras[{i}].{k}" for k in _CAMERA_REQUIRED if k not in c]
         if missing:
-            raise ValueError(f"calibration file is missing the field{'s' if len(missing) > 1 else ''} {', '.join(missing)}")
+            raise ValueError(
+                f"calibration file is missing the field{'s' if len(missing) > 1 else ''} {', '.join(missing)}"
+            )
         try:
             grid_raw = d.get("grid")
             return cls(

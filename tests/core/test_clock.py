@@ -219,3 +219,26 @@ def test_a_recording_holding_a_float_ns_clock_model_still_reads(tmp_path):
     (m,) = read_clock_models(path)
     assert type(m) is ClockModel and type(m.offset_ns) is int and type(m.jitter_ns) is int, m
     assert (m.offset_ns, m.jitter_ns, m.delay_min_ns) == (1_000_000_000, 4_000, 150_000), m
+
+
+@pytest.mark.parametrize("offset_ns", [0, 2_500_000_000, -7_000_000, 1_734_000_000_123_456_789])
+@pytest.mark.parametrize("drift_ppm", [0.0, 40.0, -25.5, 999.9])
+def test_declared_clock_matches_rig_yaml_convention_exactly(offset_ns: int, drift_ppm: float) -> None:
+    """``t_camera = (1 + drift_ppm·1e-6)·t_master + offset`` as a ClockModel, both ways, to 1 ns, epochs included."""
+    from fractions import Fraction
+
+    from kinemesh_core.clock import declared_clock_model
+
+    m = declared_clock_model(offset_ns, drift_ppm)
+    d = Fraction(drift_ppm * 1e-6)
+    t_master = [0, 1, 33_333_333, 10**12, 1_734_000_000_000_000_000, 4 * 10**18]
+    for tm in t_master:
+        tc = round((1 + d) * tm + offset_ns)  # exact rational arithmetic
+        assert abs(m.to_sensor(tm) - tc) <= 1, f"to_sensor({tm}) = {m.to_sensor(tm)}, exact {tc}"
+        assert abs(m.to_master(tc) - tm) <= 1, f"to_master({tc}) = {m.to_master(tc)}, exact {tm}"
+    arr = np.array(t_master, dtype=np.int64)
+    exact = np.array([round((1 + d) * tm + offset_ns) for tm in t_master], dtype=np.int64)
+    assert np.max(np.abs(m.to_master(exact) - arr)) <= 1
+    assert np.max(np.abs(m.to_sensor(arr) - exact)) <= 1
+    again = type(m).from_dict(m.to_dict())
+    assert again == m
