@@ -76,3 +76,24 @@ def test_rig_leaves_out_uncalibrated_sensors_and_refuses_an_empty_one(tmp_path: 
     assert rig.skipped == {"k2": "failed calibration", "k7": "not in the calibration"}
     with pytest.raises(ProcessingError, match="no calibrated sensor"):
         CalibratedRig.from_calibration(cal, sensors=("k2", "k7"))
+
+
+def test_calibrated_depth_bias_is_removed_before_points_are_made() -> None:
+    """A camera whose depth reads 7 mm long (what calibration estimates as depth_bias_mm = 7) gives the points of
+    the true surface once the rig applies the bias; without the bias they sit 7 mm further away."""
+    from kinemesh_core.calibration.external import CameraPose, external_calibration
+    from kinemesh_core.camera import CameraIntrinsics
+
+    K = CameraIntrinsics(64, 48, 50.0, 50.0, 31.5, 23.5)
+    T = np.eye(4)
+    T[:3, 3] = [0.0, 0.0, 2.0]
+    T[:3, :3] = [[1, 0, 0], [0, -1, 0], [0, 0, -1]]  # looking down at the floor from 2 m
+    true_mm = np.full((48, 64), 1500, dtype=np.uint16)  # a plane 0.5 m above the floor
+    measured = true_mm + np.uint16(7)
+    measured[0, 0] = 0  # no data stays no data
+    for bias, want_z in ((7.0, 0.5), (0.0, 0.493)):
+        cal = external_calibration({"c": CameraPose("c", T, bias)}, {"c": K}, source="test")
+        obs = CalibratedRig.from_calibration(cal).observe("c", measured, 0)
+        assert obs is not None and obs.n_points > 1000
+        err = float(np.max(np.abs(obs.points_world[:, 2] - want_z)))
+        assert err < 1e-6, f"bias {bias} mm: plane at z off by {err * 1000:.3f} mm from {want_z} m"
