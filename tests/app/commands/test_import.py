@@ -98,8 +98,15 @@ def test_calibrate_from_a_bad_file_names_every_problem(tmp_path: Path, capsys: p
 
 def test_process_without_any_clock_is_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """A recording with neither clock exchanges nor a stored clock model: a sentence, not a traceback."""
-    from kinemesh_core.recording import CaptureInfo, Frame, RecordingWriter, SensorInfo, SessionManifest
-    from kinemesh_core.recording import recording_path, write_manifest
+    from kinemesh_core.recording import (
+        CaptureInfo,
+        Frame,
+        RecordingWriter,
+        SensorInfo,
+        SessionManifest,
+        recording_path,
+        write_manifest,
+    )
     from tests._recording_fixtures import tiny_intrinsics
 
     s = tmp_path / "s"
