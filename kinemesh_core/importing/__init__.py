@@ -55,22 +55,57 @@ def import_source(
     if out_p.exists() and (not out_p.is_dir() or any(out_p.iterdir())):
         raise ImportFailure(str(out_p), "--out: already exists and is not empty; choose a new session folder")
     if src.is_dir():
-        return write_folder_session(read_folder(src, session_id=_session_id(out_p)), out_p, workers=workers,
-                                    progress=progress)  # fmt: skip
+        devices = sorted(p for p in src.iterdir() if p.is_file() and p.suffix.lower() in BAG_SUFFIXES + MKV_SUFFIXES)
+        if not devices:
+            return write_folder_session(read_folder(src, session_id=_session_id(out_p)), out_p, workers=workers,
+                                        progress=progress)  # fmt: skip
+        return _import_staged(src, devices, out_p, workers=workers, progress=progress)
     if not src.exists():
         raise ImportFailure(str(src), "no such file or folder")
-    suffix = src.suffix.lower()
-    if suffix in BAG_SUFFIXES:
-        from kinemesh_core.importing._bag import import_bag
-
-        return import_bag(src, out_p, session_id=_session_id(out_p), progress=progress)
-    if suffix in MKV_SUFFIXES:
-        from kinemesh_core.importing._mkv import import_mkv
-
-        return import_mkv(src, out_p, session_id=_session_id(out_p), progress=progress)
+    if src.suffix.lower() in BAG_SUFFIXES + MKV_SUFFIXES:
+        return _import_staged(None, [src], out_p, workers=workers, progress=progress)
     raise ImportFailure(
         str(src), "unknown source: give a folder with rig.yaml, a RealSense .bag/.db3 or an Azure Kinect/Orbbec .mkv"
     )
+
+
+def _import_staged(
+    root: Path | None, devices: list[Path], out: Path, *, workers: int, progress: Callable[[int], None] | None
+) -> ImportResult:
+    """Unpack device recordings into a staging folder beside ``out`` (camera folders of ``root`` linked in), then
+    import that folder. A single device file with no ``root`` becomes one camera named after the file, on its own
+    clock (``shared``), in one take spanning the recording."""
+    import os
+    import shutil
+    import tempfile
+
+    import yaml
+
+    from kinemesh_core.importing._devices import unpack_k4a, unpack_realsense
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.unpacking-", dir=out.parent))
+    try:
+        spans = []
+        for dev in devices:
+            cam = _session_id(Path(dev.stem))
+            unpack = unpack_realsense if dev.suffix.lower() in BAG_SUFFIXES else unpack_k4a
+            spans.append(unpack(dev, stage / cam))
+        if root is not None:
+            for p in root.iterdir():
+                if p.is_dir() and not (stage / p.name).exists():
+                    os.symlink(p.resolve(), stage / p.name, target_is_directory=True)
+            shutil.copyfile(root / "rig.yaml", stage / "rig.yaml") if (root / "rig.yaml").is_file() else None
+        else:
+            t0, t1 = spans[0]
+            rig = {"clock": {"kind": "shared"},
+                   "captures": [{"name": "take-001", "kind": "take", "start_s": (t0 // 1000) / 1e6,
+                                 "end_s": (t1 // 1000 + 1000) / 1e6}]}  # fmt: skip
+            (stage / "rig.yaml").write_text(yaml.safe_dump(rig))
+        rec = read_folder(stage, session_id=_session_id(out))
+        return write_folder_session(rec, out, workers=workers, progress=progress)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
 
 
 def _session_id(out: Path) -> str:
