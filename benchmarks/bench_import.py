@@ -40,7 +40,7 @@ def make_folder(root: Path, cameras: int, frames: int, w: int, h: int) -> int:
         intr = {"width": w, "height": h, "fx": 365.0, "fy": 365.0, "cx": (w - 1) / 2, "cy": (h - 1) / 2,
                 "distortion": [0.09, -0.27, 0.0, 0.0, 0.09], "depth_unit_m": 0.001}  # fmt: skip
         (cam / "intrinsics.json").write_text(json.dumps(intr))
-        ok, jpg = cv2.imencode(".jpg", rng.integers(0, 255, (h, w, 3), dtype=np.uint8))
+        _, jpg = cv2.imencode(".jpg", rng.integers(0, 255, (h, w, 3), dtype=np.uint8))
         for k in range(frames):
             cx = w / 2 + 40 * np.sin(k / 15)
             body = 2500 - 300 * np.exp(-((xx - cx) ** 2 / 2000 + (yy - h / 2) ** 2 / 8000))

@@ -11,6 +11,7 @@ import yaml
 
 from app.cli import main
 from kinemesh_core.calibration import load_calibration
+from tests._e2e_session import E2ESession, kinemesh
 from tests.core.importing._folders import make_folder
 
 
@@ -118,3 +119,46 @@ def test_process_without_any_clock_is_one_line_exit_2(tmp_path: Path, capsys: py
     assert main(["process", str(s), "--take", "take-001", "--model", "synthetic"]) == 2
     line = _err_line(capsys.readouterr().err)
     assert "k1/init-001: cannot map its frames to master time" in line and "clock" in line, line
+
+
+@pytest.mark.slow
+def test_process_an_imported_session_end_to_end(e2e_session: E2ESession, tmp_path: Path) -> None:
+    """The shared simulated session written out as a generic folder (PNG depth named by master time, a shared
+    clock, the calibration's poses and depth biases in rig.yaml, the init and the first 0.8 s of the take), imported,
+    then `kinemesh process`: the imported session is an ordinary one."""
+    import cv2
+
+    from kinemesh_core.recording import open_session
+
+    s = open_session(e2e_session.path)
+    cal = load_calibration(e2e_session.path / "calibration.json")
+    src = tmp_path / "rec"
+    init = s.captures("init")[0].name
+    rig: dict = {"clock": {"kind": "shared"}, "cameras": {}, "captures": []}
+    for cap, keep_s in ((init, 10.0), (e2e_session.take, 0.8)):
+        t_lo = t_hi = None
+        for f in s.frames(cap):
+            if t_lo is not None and f.t_master_ns > t_lo + keep_s * 1e9:
+                break
+            t_lo = f.t_master_ns if t_lo is None else t_lo
+            t_hi = f.t_master_ns
+            (src / f.sensor_id / "depth").mkdir(parents=True, exist_ok=True)
+            cv2.imwrite(str(src / f.sensor_id / "depth" / f"{f.t_master_ns}.png"), f.depth_mm)
+        assert t_lo is not None and t_hi is not None
+        rig["captures"].append({"name": cap, "kind": s.manifest.capture(cap).kind, "start_s": (t_lo - 1e6) / 1e9,
+                                "end_s": (t_hi + 1e6) / 1e9})  # fmt: skip
+    for info in s.manifest.sensors:
+        d = info.depth.to_dict()
+        (src / info.sensor_id / "intrinsics.json").write_text(json.dumps({**d, "depth_unit_m": 0.001}))
+        c = cal.camera(info.sensor_id)
+        rig["cameras"][info.sensor_id] = {"T_world_camera": np.asarray(c.T_world_camera).tolist(),
+                                          "depth_bias_mm": float(c.depth_bias_mm)}  # fmt: skip
+    (src / "rig.yaml").write_text(yaml.safe_dump(rig))
+    out = tmp_path / "imported"
+    r = kinemesh("import", str(src), "--out", str(out), "--json")
+    assert r.returncode == 0, r.stderr[-2000:]
+    p = kinemesh("process", str(out), "--take", e2e_session.take, "--json")
+    assert p.returncode == 0, p.stderr[-3000:]
+    summary = json.loads(p.stdout)
+    assert summary["frames_fitted"] >= 60 and summary["frames_lost"] == 0, summary
+    assert (out / "results" / e2e_session.take).is_dir()
