@@ -17,10 +17,6 @@ the IR image (optional) and the colour JPEG (optional), back to back::
     44     4     reserved (0)
 
 A clock-exchange message is ``b"KMC1"``, uint16 header_size (= 40), uint16 flags (0), then t1, t2, t3, t4 as int64.
-
-A colour message (channel ``/kinemesh/color``: colour images with their own exposure time) is ``b"KMJ1"``,
-uint16 header_size (= 24), uint16 flags (0), int64 t_sensor_ns (the sensor's own clock), uint32 JPEG bytes,
-uint32 reserved (0), then the JPEG.
 """
 
 from __future__ import annotations
@@ -68,6 +64,12 @@ assert CLOCK_HEADER.size == 40
 assert COLOR_HEADER.size == 24
 
 FRAME_SCHEMA_TEXT = (__doc__ or "").encode()
+# The module docstring is the frame schema stored in every file; the colour message (channel ``/kinemesh/color``:
+# colour images with their own exposure time) has its own, shorter one.
+COLOR_SCHEMA_TEXT = (
+    b'colour message: b"KMJ1", uint16 header_size (24), uint16 flags (0), int64 t_sensor_ns, uint32 JPEG bytes, '
+    b"uint32 reserved, then the JPEG (little-endian; docs/recording_format.md)"
+)
 
 
 class FormatError(ValueError):

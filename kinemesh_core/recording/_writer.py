@@ -97,8 +97,8 @@ class RecordingWriter:
             F.TOPIC_CLOCK_EXCHANGE, F.ENCODING_CLOCK_EXCHANGE, clock_schema, meta
         )
         self._ch_model = self._mcap.register_channel(F.TOPIC_CLOCK_MODEL, F.ENCODING_JSON, 0, meta)
-        color_schema = self._mcap.register_schema(F.SCHEMA_COLOR, "text/plain", F.FRAME_SCHEMA_TEXT)
-        self._ch_color = self._mcap.register_channel(F.TOPIC_COLOR, F.ENCODING_COLOR, color_schema, meta)
+        self._meta = meta
+        self._ch_color: int | None = None  # registered with the first colour image: files without colour are as before
         self._colors_written = 0
         self._last_color_t: int | None = None
         self._index: list[tuple[int, int]] = []
@@ -155,6 +155,9 @@ class RecordingWriter:
         t = int(t_sensor_ns)
         if self._last_color_t is not None and t < self._last_color_t:
             raise ValueError(f"colour t_sensor_ns went backwards: {t} after {self._last_color_t}")
+        if self._ch_color is None:
+            schema = self._mcap.register_schema(F.SCHEMA_COLOR, "text/plain", F.COLOR_SCHEMA_TEXT)
+            self._ch_color = self._mcap.register_channel(F.TOPIC_COLOR, F.ENCODING_COLOR, schema, self._meta)
         parts = F.encode_color(t, bytes(jpeg))
         self._mcap.add_message(self._ch_color, t, t, self._colors_written & 0xFFFFFFFF, parts)
         self._colors_written += 1
