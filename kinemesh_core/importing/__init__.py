@@ -103,7 +103,8 @@ def _import_staged(
                                  "end_s": (t1 // 1000 + 1000) / 1e6}]}  # fmt: skip
             (stage / "rig.yaml").write_text(yaml.safe_dump(rig))
         rec = read_folder(stage, session_id=_session_id(out))
-        return write_folder_session(rec, out, workers=workers, progress=progress)
+        label = str(root if root is not None else devices[0])
+        return write_folder_session(rec, out, workers=workers, progress=progress, source=label)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
 

@@ -195,12 +195,15 @@ def write_folder_session(
     *,
     workers: int = 2,
     progress: Callable[[int], None] | None = None,
+    source: str | None = None,
 ) -> ImportResult:
     """Write ``rec`` as the session folder ``out`` (recordings, ``session.json``, ``calibration.json`` when the
     rig gave poses). All or nothing: ``out`` appears only when everything was written.
 
-    ``progress`` is called with the number of depth frames written after each camera's capture.
+    ``progress`` is called with the number of depth frames written after each camera's capture; ``source`` names
+    the source in the session's description (default ``rec.root``).
     """
+    label = source or str(rec.root)
     t_start = time.perf_counter()
     out_p = Path(out)
     tmp = prepare_out(out_p)
@@ -224,7 +227,7 @@ def write_folder_session(
                     progress(n_total)
             all_cams = len(sensors) == len(rec.cameras)
             caps.append(CaptureInfo(cap.name, cap.kind, () if all_cams else tuple(sensors), duration_s=cap.duration_s,
-                                    notes=f"imported from {rec.root.name}"))  # fmt: skip
+                                    notes=f"imported from {Path(label).name}"))  # fmt: skip
             done.append(ImportedCapture(cap.name, cap.kind, cap.duration_s, nd, nc))
         sensors_info = tuple(
             SensorInfo(
@@ -244,7 +247,7 @@ def write_folder_session(
                 session_id=rec.session_id,
                 sensors=sensors_info,
                 captures=tuple(caps),
-                description=f"imported from {rec.root} (clock: {rec.clock_kind})",
+                description=f"imported from {label} (clock: {rec.clock_kind})",
             ),
         )
         have_poses = all(c.pose is not None for c in rec.cameras)
@@ -258,7 +261,7 @@ def write_folder_session(
         raise
     return ImportResult(
         session_dir=out_p,
-        source=str(rec.root),
+        source=label,
         sensors=tuple(c.name for c in rec.cameras),
         captures=tuple(done),
         calibration_written=have_poses,
