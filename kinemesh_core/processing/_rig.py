@@ -95,7 +95,8 @@ class CalibratedRig:
                 skipped[sid] = "failed calibration"
                 continue
             K = intrinsics[sid] if intrinsics is not None and sid in intrinsics else cam.intrinsics
-            bias = float(cam.depth_bias_mm) if np.isfinite(cam.depth_bias_mm) else 0.0
+            raw = getattr(cam, "depth_bias_mm", None)  # None: a camera record without the estimate
+            bias = float(raw) if raw is not None and np.isfinite(raw) else 0.0
             cams[sid] = RigCamera(sid, K, np.asarray(cam.T_world_camera, dtype=np.float64), bias)
         return cls(cams, skipped, options or ObservationOptions())
 
