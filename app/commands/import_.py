@@ -33,10 +33,22 @@ def run(args: argparse.Namespace) -> int:
 
     if args.workers < 1:
         raise CommandError(f"--workers must be at least 1, got {args.workers}")
+    from tqdm import tqdm
+
+    bars: list[tqdm[None]] = []  # opened on the first written capture: a refused source prints no bar
+
+    def progress(n_done: int) -> None:
+        if not bars:
+            bars.append(tqdm(desc="importing", unit="frame", file=sys.stderr, mininterval=1.0))
+        bars[0].update(n_done - bars[0].n)
+
     try:
-        res = import_source(args.source, args.out, workers=args.workers)
+        res = import_source(args.source, args.out, workers=args.workers, progress=progress)
     except ImportFailure as exc:
         raise CommandError(str(exc)) from None
+    finally:
+        for bar in bars:
+            bar.close()
     if args.json:
         print(json.dumps(res.to_dict()))
     else:
