@@ -67,17 +67,6 @@ def open_for_processing(session_dir: str | Path, take: str, init_capture: str | 
         raise ProcessingError("session has no init capture; record the athlete in the static pose first")
     if name not in inits:
         raise ProcessingError(f"session has no init capture {name!r}; init captures: {inits}")
-    for capture in (name, take):
-        for sid in session.sensors(capture):
-            if not session.recording_path(capture, sid).is_file():
-                continue  # a missing recording is skipped (with a warning) when the frames are merged
-            try:
-                session.clock_model(capture, sid)
-            except RecordingError as exc:
-                raise ProcessingError(
-                    f"{exc}; record clock exchanges, or store the sensor's clock model in its recording "
-                    "(docs/recording_format.md, 'Clocks')"
-                ) from None
     return session, name
 
 
@@ -109,7 +98,10 @@ def check_recordings(session: Session, captures: tuple[str, ...], sensors: tuple
                 try:
                     session.clock_model(cap, sid)
                 except RecordingError as exc:
-                    bad[sid] = f"its recording of {cap} has no usable clock: {exc}"
+                    bad[sid] = (
+                        f"its recording of {cap} has no usable clock: {exc}; record clock exchanges, or store the "
+                        "sensor's clock model in its recording (docs/recording_format.md, 'Clocks without exchanges')"
+                    )
     return bad
 
 
