@@ -3,24 +3,27 @@
 from __future__ import annotations
 
 import hmac
+import math
 from typing import Any, Literal
 
 from fastapi import APIRouter, HTTPException, Request, Response
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.studio.auth import (
+    LoginThrottle,
+    PasswordHasher,
     PasswordPolicyError,
     check_password_policy,
-    hash_password,
     new_token,
     token_hash,
-    verify_password,
 )
 from app.studio.deps import COOKIE, AdminDep, SettingsDep, StoreDep, UserDep
 
 router = APIRouter(prefix="/api/v1/auth", tags=["auth"])
 
 USERNAME = r"^[A-Za-z0-9_.@-]{2,64}$"
+# Same scrypt cost as a real hash: unknown users take as long to refuse as known ones.
+_DUMMY_HASH = "scrypt$16384$8$1$00$00"
 
 
 class SetupRequest(BaseModel):
@@ -48,6 +51,17 @@ def _policy(password: str, username: str) -> None:
         check_password_policy(password, username)
     except PasswordPolicyError as exc:
         raise HTTPException(422, str(exc)) from None
+
+
+def _hasher(request: Request) -> PasswordHasher:
+    hasher: PasswordHasher = request.app.state.password_hasher
+    return hasher
+
+
+def _client_address(request: Request) -> str:
+    # uvicorn puts the X-Forwarded-For address here when the request comes from a trusted proxy
+    # (--forwarded-allow-ips, loopback by default): behind a reverse proxy this is the real client.
+    return request.client.host if request.client else "unknown"
 
 
 def _start_login(response: Response, store: StoreDep, settings: SettingsDep, user_id: int) -> dict[str, str]:
@@ -81,27 +95,51 @@ async def setup(
     if not expected or not hmac.compare_digest(body.setup_token.encode(), expected.encode()):
         raise HTTPException(403, "wrong setup token: use the one printed when the studio started")
     _policy(body.password, body.username)
-    user = store.add_user(body.username, hash_password(body.password), "admin")
+    user = store.add_user(body.username, await _hasher(request).hash(body.password), "admin")
     request.app.state.setup_token = None  # one-time
     return {"user": {"username": user.username, "role": user.role}, **_start_login(response, store, settings, user.id)}
 
 
 @router.post("/login")
-async def login(body: LoginRequest, response: Response, store: StoreDep, settings: SettingsDep) -> dict[str, Any]:
+async def login(
+    body: LoginRequest, request: Request, response: Response, store: StoreDep, settings: SettingsDep
+) -> dict[str, Any]:
+    users: LoginThrottle = request.app.state.login_throttle_users
+    addresses: LoginThrottle = request.app.state.login_throttle_addresses
+    user_key, addr_key = f"user:{body.username.lower()}", f"addr:{_client_address(request)}"
+    # Locked out: refused before the hash is computed, whatever the password (the right one too).
+    wait = max(users.retry_after(user_key), addresses.retry_after(addr_key))
+    if wait > 0:
+        seconds = math.ceil(wait)
+        raise HTTPException(
+            429,
+            f"too many failed logins: try again in {seconds} s",
+            headers={"Retry-After": str(seconds)},
+        )
     user = store.get_user(body.username)
     # Verify against a dummy hash for unknown users so timing does not reveal which names exist.
-    stored = user.password_hash if user else "scrypt$16384$8$1$00$00"
-    if not verify_password(body.password, stored) or user is None:
+    stored = user.password_hash if user else _DUMMY_HASH
+    if not await _hasher(request).verify(body.password, stored) or user is None:
+        users.failed(user_key)
+        addresses.failed(addr_key)
         raise HTTPException(401, "wrong user name or password")
+    users.succeeded(user_key)
+    addresses.succeeded(addr_key)
     return {"user": {"username": user.username, "role": user.role}, **_start_login(response, store, settings, user.id)}
 
 
 @router.post("/logout")
 async def logout(request: Request, response: Response, store: StoreDep, user: UserDep) -> dict[str, bool]:
+    """End the login that made this request: its bearer token or its cookie stops working now."""
+    auth = request.headers.get("authorization", "")
+    if auth.lower().startswith("bearer "):
+        store.delete_login(token_hash(auth[7:].strip()))
     cookie = request.cookies.get(COOKIE)
     if cookie:
         store.delete_login(token_hash(cookie))
-    response.delete_cookie(COOKIE, path="/")
+    response.delete_cookie(
+        COOKIE, path="/", httponly=True, samesite="strict", secure=request.app.state.settings.cookie_secure
+    )
     return {"ok": True}
 
 
@@ -121,7 +159,7 @@ async def users(store: StoreDep, user: AdminDep) -> dict[str, Any]:
 
 
 @router.post("/users", status_code=201)
-async def add_user(body: UserCreate, store: StoreDep, user: AdminDep) -> dict[str, Any]:
+async def add_user(body: UserCreate, request: Request, store: StoreDep, user: AdminDep) -> dict[str, Any]:
     _policy(body.password, body.username)
-    u = store.add_user(body.username, hash_password(body.password), body.role)
+    u = store.add_user(body.username, await _hasher(request).hash(body.password), body.role)
     return {"username": u.username, "role": u.role}

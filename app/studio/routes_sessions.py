@@ -101,8 +101,14 @@ async def add_session(body: SessionCreate, request: Request, store: StoreDep, us
     while directory.exists():
         n += 1
         directory = root / f"{n:04d}-{_safe_dir_name(body.name)}"
+    if body.athlete_id is not None:
+        store.get_athlete(body.athlete_id)  # a refused request leaves no folder behind
     directory.mkdir(parents=True)
-    session = store.add_session(body.name, str(directory.resolve()), body.athlete_id)
+    try:
+        session = store.add_session(body.name, str(directory.resolve()), body.athlete_id)
+    except BaseException:
+        directory.rmdir()
+        raise
     from app.studio.routes_body import seed_session_shape
 
     seed_session_shape(store, session)  # the athlete's shape from earlier sessions seeds this one's initialization

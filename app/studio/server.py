@@ -9,18 +9,20 @@ its traceback and answered with a 500 that says where to look, never the traceba
 
 from __future__ import annotations
 
+import json
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
-from typing import Any
 
-from fastapi import FastAPI, Request
+from fastapi import FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, JSONResponse, Response
+from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from app.studio.auth import LoginThrottle, PasswordHasher
 from app.studio.jobs import JobRunner
 from app.studio.previews import PreviewRelay
 from app.studio.settings import StudioSettings
@@ -38,6 +40,103 @@ def _validation_message(exc: RequestValidationError) -> str:
         loc = ".".join(str(x) for x in e.get("loc", ()) if x not in ("body", "query", "path"))
         parts.append(f"{loc}: {e.get('msg', 'invalid')}" if loc else str(e.get("msg", "invalid")))
     return "invalid request: " + "; ".join(parts)
+
+
+class RequestTooLarge(HTTPException):
+    """The body went past the limit while it was being received (an HTTP 413 wherever it surfaces)."""
+
+    def __init__(self, max_bytes: int) -> None:
+        super().__init__(413, f"request too large (limit {max_bytes} bytes)")
+
+
+class BodyLimit:
+    """ASGI middleware: HTTP request bodies of at most ``max_bytes``, with or without a ``Content-Length``.
+
+    A declared length over the limit is answered 413 before anything is read. A streamed (chunked) body is
+    counted as its chunks arrive and cut off with 413 at the first byte past the limit, so no more than
+    ``max_bytes`` of it is ever held, whatever the client sends.
+    """
+
+    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+        self.app, self.max_bytes = app, max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        headers = dict(scope.get("headers") or ())
+        length = headers.get(b"content-length")
+        if length is not None and (not length.isdigit() or int(length) > self.max_bytes):
+            await self._refuse(send)
+            return
+        received = 0
+        response_started = False
+
+        async def limited_receive() -> Message:
+            nonlocal received
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > self.max_bytes:
+                    raise RequestTooLarge(self.max_bytes)
+            return message
+
+        async def tracking_send(message: Message) -> None:
+            nonlocal response_started
+            if message["type"] == "http.response.start":
+                response_started = True
+            await send(message)
+
+        try:
+            await self.app(scope, limited_receive, tracking_send)
+        except RequestTooLarge:
+            if not response_started:
+                await self._refuse(send)
+
+    async def _refuse(self, send: Send) -> None:
+        body = json.dumps({"detail": f"request too large (limit {self.max_bytes} bytes)"}).encode()
+        await send(
+            {
+                "type": "http.response.start",
+                "status": 413,
+                # The rest of the body is never read: close the connection rather than drain it.
+                "headers": [
+                    (b"content-type", b"application/json"),
+                    (b"content-length", str(len(body)).encode()),
+                    (b"connection", b"close"),
+                ],
+            }
+        )
+        await send({"type": "http.response.body", "body": body})
+
+
+_SECURITY_HEADERS = (
+    (b"x-content-type-options", b"nosniff"),
+    (b"x-frame-options", b"SAMEORIGIN"),
+    (b"referrer-policy", b"no-referrer"),
+)
+
+
+class SecurityHeaders:
+    """ASGI middleware: the browser-hardening headers on every HTTP response (unless the response set them)."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+
+        async def with_headers(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                headers = list(message.get("headers", ()))
+                present = {k.lower() for k, _ in headers}
+                headers += [(k, v) for k, v in _SECURITY_HEADERS if k not in present]
+                message = {**message, "headers": headers}
+            await send(message)
+
+        await self.app(scope, receive, with_headers)
 
 
 def create_app(
@@ -104,6 +203,7 @@ def create_app(
                 app.state.viewer.close()
                 app.state.viewer = None
             jobs.shutdown()
+            app.state.password_hasher.close()
             if previews is not None:
                 await previews.close()
             await manager.close()
@@ -118,19 +218,16 @@ def create_app(
     app.state.viewer = None  # the 3D viewer (app.viewer.ViewerServer) while the app runs with viewer=True
     app.state.live = None  # app.studio.live.LiveTracker while the app runs with live tracking
     app.state.setup_token = setup_token
+    app.state.password_hasher = PasswordHasher(settings.password_hash_workers)
+    lockout = (settings.login_lockout_s, settings.login_lockout_max_s, settings.login_failure_window_s)
+    app.state.login_throttle_users = LoginThrottle(
+        free=settings.login_free_failures, base_s=lockout[0], max_s=lockout[1], window_s=lockout[2]
+    )
+    app.state.login_throttle_addresses = LoginThrottle(
+        free=settings.login_free_failures_per_address, base_s=lockout[0], max_s=lockout[1], window_s=lockout[2]
+    )
     app.state.recording = {}  # session id -> capture name being recorded
     app.state.background = set()  # transfer tasks in flight
-
-    @app.middleware("http")
-    async def limit_body(request: Request, call_next: Any) -> Response:
-        length = request.headers.get("content-length")
-        if length is not None and (not length.isdigit() or int(length) > settings.max_request_bytes):
-            return JSONResponse({"detail": f"request too large (limit {settings.max_request_bytes} bytes)"}, 413)
-        response: Response = await call_next(request)
-        response.headers.setdefault("X-Content-Type-Options", "nosniff")
-        response.headers.setdefault("X-Frame-Options", "SAMEORIGIN")
-        response.headers.setdefault("Referrer-Policy", "no-referrer")
-        return response
 
     @app.exception_handler(StoreError)
     async def store_error(_: Request, exc: StoreError) -> JSONResponse:
@@ -150,6 +247,10 @@ def create_app(
         return JSONResponse(
             {"detail": "something went wrong inside the studio; the details are in the studio log"}, 500
         )
+
+    app.add_middleware(SecurityHeaders)
+    # Outermost: refuses an oversized body before any route (or the other middleware) reads it.
+    app.add_middleware(BodyLimit, max_bytes=settings.max_request_bytes)
 
     app.include_router(routes_auth.router)
     app.include_router(routes_sensors.router)

@@ -24,8 +24,15 @@ def is_loopback(host: str) -> bool:
 class StudioSettings(BaseSettings):
     """Everything the studio server needs.
 
-    Authentication is always on (there is no switch to turn it off), so binding beyond loopback is
-    allowed; the launcher warns when that happens without ``cookie_secure`` (HTTPS in front).
+    Every route but ``/api/v1/health``, the login page and its assets needs a login, the 3D viewer included (it
+    listens on loopback only and is reached through the studio's authenticated ``/viewer/`` proxy). Binding
+    beyond loopback is allowed; the launcher warns when that happens without ``cookie_secure`` (HTTPS in front).
+
+    ``cookie_secure`` (``KINEMESH_COOKIE_SECURE``) marks the login cookie ``Secure``: the browser then sends it
+    over HTTPS only. Turn it on whenever the console is reached through TLS (a reverse proxy in front).
+    Logins: a user name may fail ``login_free_failures`` times (an address ``login_free_failures_per_address``
+    times) within ``login_failure_window_s``; each further failure locks it out for ``login_lockout_s``,
+    doubling up to ``login_lockout_max_s`` (429 with ``Retry-After``).
     """
 
     model_config = SettingsConfigDict(env_prefix="KINEMESH_", extra="forbid", frozen=True)
@@ -37,6 +44,12 @@ class StudioSettings(BaseSettings):
     rig: RigConfig | None = None
     session_ttl_s: float = Field(default=12 * 3600.0, gt=0)
     cookie_secure: bool = False
+    login_free_failures: int = Field(default=5, ge=1)
+    login_free_failures_per_address: int = Field(default=20, ge=1)
+    login_lockout_s: float = Field(default=2.0, gt=0)
+    login_lockout_max_s: float = Field(default=900.0, gt=0)
+    login_failure_window_s: float = Field(default=900.0, gt=0)
+    password_hash_workers: int = Field(default=2, ge=1, le=16)
     poll_interval_s: float = Field(default=1.0, gt=0)
     sync_interval_s: float = Field(default=0.05, gt=0)
     max_request_bytes: int = Field(default=1 << 20, gt=0)
