@@ -403,7 +403,7 @@ function renderReview(detail) {
     })))));
 }
 
-// The 3D viewer (viser) runs on its own port; the iframe talks to it directly over its websocket.
+// The 3D viewer (viser) is served by the studio at /viewer/ (page and websocket, behind the login).
 async function reviewTake(take) {
   $("#viewer-status").textContent = `Loading ${shortName(take)} into the 3D viewer …`;
   $("#viewer-box").hidden = false;

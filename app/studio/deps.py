@@ -7,6 +7,7 @@ from collections.abc import Callable
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Path, Request
+from starlette.requests import HTTPConnection
 
 from app.studio.auth import role_allows, token_hash
 from app.studio.settings import StudioSettings
@@ -29,6 +30,19 @@ def get_settings(request: Request) -> StudioSettings:
 
 StoreDep = Annotated[Store, Depends(get_store)]
 SettingsDep = Annotated[StudioSettings, Depends(get_settings)]
+
+
+def login_of(connection: HTTPConnection, store: Store) -> tuple[User, str | None] | None:
+    """The user of a request's Bearer token or login cookie, and the login's CSRF token (None for a Bearer
+    token); None without a valid login. Checks no CSRF: :func:`current_user` does for state changes."""
+    auth = connection.headers.get("authorization", "")
+    if auth.lower().startswith("bearer "):
+        found = store.get_login(token_hash(auth[7:].strip()))
+        return None if found is None else (found[0], None)
+    cookie = connection.cookies.get(COOKIE)
+    if not cookie:
+        return None
+    return store.get_login(token_hash(cookie))
 
 
 def current_user(request: Request, store: StoreDep) -> User:

@@ -2,26 +2,45 @@
 studio gives the viewer (preview images, depth previews, the rig's calibration).
 
 ``app.state.viewer`` holds the running :class:`~app.viewer.ViewerServer` (``None`` when the studio runs without
-one). The browser embeds the viewer's own page in an iframe with ``?websocket=ws://HOST:PORT``: the 3D data
-goes straight from viser to the browser, never through the studio's server.
+one). viser listens on loopback only and answers nobody but this module: ``/viewer/`` on the studio's own port is
+an authenticated reverse proxy for its page (HTTP) and its websocket (``/viewer``), both directions streamed.
+The proxy adds the key that viser checks and the user's role, which the viewer reads to keep read-only users
+from making the server write files (the clip export). The browser's iframe loads ``/viewer/``; viser's client
+opens its websocket at the page's own URL, so nothing in its page needs rewriting.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import io
+import logging
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote, urlsplit
 
+import httpx
 import numpy as np
-from fastapi import APIRouter, HTTPException, Request
+from fastapi import APIRouter, HTTPException, Request, WebSocket, WebSocketDisconnect
+from fastapi.responses import RedirectResponse, Response, StreamingResponse
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
+from starlette.background import BackgroundTask
+from starlette.requests import HTTPConnection
 
-from app.studio.deps import MAX_ID, RowId, StoreDep, ViewerDep
-from app.viewer import CalibrationSource, DepthSource, PreviewSource, ViewerServer
+from app.studio.deps import MAX_ID, RowId, StoreDep, ViewerDep, login_of
+from app.viewer import PROXY_KEY_HEADER, ROLE_HEADER, CalibrationSource, DepthSource, PreviewSource, ViewerServer
+
+log = logging.getLogger(__name__)
 
 router = APIRouter(prefix="/api/v1", tags=["viewer"])
+proxy = APIRouter(tags=["viewer"])
+
+#: Where the studio serves the viewer (page and websocket) on its own port.
+VIEWER_PATH = "/viewer"
+#: How often an open viewer websocket re-checks its login (a logout closes it within this time).
+LOGIN_RECHECK_S = 5.0
+_UPSTREAM_HEADERS = ("content-type", "content-encoding", "content-length", "cache-control", "last-modified", "etag")
 
 
 _TAKE = r"^(s\d{1,9}-)?take-\d{3}$"  # the studio's take names
@@ -44,11 +63,10 @@ def _viewer(request: Request) -> ViewerServer:
 
 
 def _urls(request: Request, viewer: ViewerServer) -> dict[str, Any]:
-    # The browser reaches the viewer on the host it used for the studio, at the port viser actually bound.
-    host = request.url.hostname or "127.0.0.1"
-    port = viewer.get_port()
-    ws = f"ws://{host}:{port}"
-    return {"url": f"http://{host}:{port}/", "websocket": ws, "embed_url": f"http://{host}:{port}/?websocket={ws}"}
+    # The browser reaches the viewer through the studio's own origin (scheme, host and port as it came).
+    base = str(request.base_url).rstrip("/")
+    ws = ("wss" if base.startswith("https:") else "ws") + base[base.index(":") :] + VIEWER_PATH
+    return {"url": f"{base}{VIEWER_PATH}/", "websocket": ws, "embed_url": f"{VIEWER_PATH}/"}
 
 
 @router.get("/viewer")
@@ -56,7 +74,106 @@ async def viewer_info(request: Request, user: ViewerDep) -> dict[str, Any]:
     v = _viewer(request)
     rt = v.review
     review = None if rt is None else {"take": rt.take, "n_frames": rt.n_frames, "rate_hz": rt.rate_hz}
-    return {**_urls(request, v), "port": v.get_port(), "clients": v.client_count(), "review": review}
+    return {**_urls(request, v), "clients": v.client_count(), "review": review, "may_export": user.role != "viewer"}
+
+
+# the proxy ---------------------------------------------------------------------------------------------------
+def _upstream_headers(viewer: ViewerServer, role: str) -> dict[str, str]:
+    return {PROXY_KEY_HEADER: viewer.proxy_key or "", ROLE_HEADER: role}
+
+
+@proxy.get(VIEWER_PATH, include_in_schema=False)
+async def viewer_root(user: ViewerDep) -> RedirectResponse:
+    return RedirectResponse(f"{VIEWER_PATH}/", status_code=307)
+
+
+@proxy.api_route(VIEWER_PATH + "/{path:path}", methods=["GET", "HEAD"], include_in_schema=False)
+async def viewer_page(path: str, request: Request, user: ViewerDep) -> Response:
+    """viser's page (one self-contained HTML file) through the login, streamed as viser sends it."""
+    viewer = _viewer(request)
+    client: httpx.AsyncClient = request.app.state.viewer_http
+    headers = _upstream_headers(viewer, user.role)
+    headers["Accept-Encoding"] = request.headers.get("accept-encoding", "identity")
+    url = f"http://127.0.0.1:{viewer.get_port()}/{quote(path)}"
+    try:
+        upstream = await client.send(client.build_request(request.method, url, headers=headers), stream=True)
+    except httpx.HTTPError as exc:
+        raise HTTPException(502, f"the 3D viewer did not answer: {exc}") from None
+    kept = {k: v for k, v in upstream.headers.items() if k.lower() in _UPSTREAM_HEADERS}
+    return StreamingResponse(
+        upstream.aiter_raw(), status_code=upstream.status_code, headers=kept, background=BackgroundTask(upstream.aclose)
+    )
+
+
+def _same_origin(connection: HTTPConnection) -> bool:
+    """A browser's websocket from another site's page is refused (the Origin must name the studio's host)."""
+    origin = connection.headers.get("origin")
+    return origin is None or urlsplit(origin).netloc == connection.headers.get("host", "")
+
+
+@proxy.websocket(VIEWER_PATH)
+@proxy.websocket(VIEWER_PATH + "/")
+async def viewer_socket(websocket: WebSocket) -> None:
+    """viser's websocket through the login: frames streamed both ways, unchanged; closed when the login ends."""
+    from websockets.asyncio.client import connect
+    from websockets.exceptions import WebSocketException
+    from websockets.typing import Subprotocol
+
+    store = websocket.app.state.store
+    viewer: ViewerServer | None = getattr(websocket.app.state, "viewer", None)
+    login = login_of(websocket, store)
+    if login is None or viewer is None or not _same_origin(websocket):
+        await websocket.close(code=1008)  # before accept: the browser's handshake is refused (HTTP 403)
+        return
+    user = login[0]
+    try:
+        upstream = await connect(
+            f"ws://127.0.0.1:{viewer.get_port()}/",
+            additional_headers=_upstream_headers(viewer, user.role),
+            subprotocols=[Subprotocol(p) for p in websocket.scope.get("subprotocols", [])] or None,
+            max_size=None,  # viser's own limit applies to what it sends; the browser's is uvicorn's
+            compression=None,
+            open_timeout=10,
+        )
+    except (OSError, TimeoutError, WebSocketException) as exc:
+        log.warning("viewer proxy: cannot reach the 3D viewer: %s", exc)
+        await websocket.close(code=1011)
+        return
+    await websocket.accept(subprotocol=upstream.subprotocol)
+
+    async def to_browser() -> None:
+        async for message in upstream:
+            if isinstance(message, bytes):
+                await websocket.send_bytes(message)
+            else:
+                await websocket.send_text(message)
+
+    async def to_viewer() -> None:
+        while True:
+            message = await websocket.receive()
+            if message["type"] == "websocket.disconnect":
+                return
+            if message.get("bytes") is not None:
+                await upstream.send(message["bytes"])
+            elif message.get("text") is not None:
+                await upstream.send(message["text"])
+
+    async def login_lasts() -> None:
+        while True:
+            await asyncio.sleep(LOGIN_RECHECK_S)
+            if login_of(websocket, store) is None:
+                return
+
+    tasks = [asyncio.create_task(c()) for c in (to_browser, to_viewer, login_lasts)]
+    try:
+        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        await upstream.close()
+        with contextlib.suppress(RuntimeError, WebSocketDisconnect):
+            await websocket.close()
 
 
 @router.post("/sessions/{session_id}/review")

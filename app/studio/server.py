@@ -11,10 +11,12 @@ from __future__ import annotations
 
 import json
 import logging
+import secrets
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
 
+import httpx
 from fastapi import FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
@@ -23,6 +25,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.studio.auth import LoginThrottle, PasswordHasher
+from app.studio.deps import ViewerDep
 from app.studio.jobs import JobRunner
 from app.studio.previews import PreviewRelay
 from app.studio.settings import StudioSettings
@@ -169,6 +172,7 @@ def create_app(
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        app.state.viewer_http = httpx.AsyncClient(timeout=30.0, trust_env=False)
         await manager.start()
         if previews is not None:
             previews.start()
@@ -176,9 +180,12 @@ def create_app(
             from app.studio.routes_viewer import depth_source_for, latest_calibration_for, preview_source_for
             from app.viewer import ViewerServer
 
+            # Loopback only, whatever the studio's host: browsers reach it through the authenticated /viewer/
+            # proxy on the studio's port, which alone holds the key viser checks.
             app.state.viewer = ViewerServer(
-                settings.host,
+                "127.0.0.1",
                 settings.viewer_port,
+                proxy_key=secrets.token_urlsafe(32),
                 preview_source=preview_source_for(previews),
                 depth_source=depth_source_for(previews),
                 calibration_source=latest_calibration_for(settings.sessions_dir),
@@ -202,19 +209,24 @@ def create_app(
             if app.state.viewer is not None:
                 app.state.viewer.close()
                 app.state.viewer = None
+            await app.state.viewer_http.aclose()
             jobs.shutdown()
             app.state.password_hasher.close()
             if previews is not None:
                 await previews.close()
             await manager.close()
 
-    app = FastAPI(title="Kinemesh studio", version="1", lifespan=lifespan)
+    # No /docs or /redoc (they load scripts from an outside CDN); the OpenAPI schema needs a login like the rest.
+    app = FastAPI(
+        title="Kinemesh studio", version="1", lifespan=lifespan, docs_url=None, redoc_url=None, openapi_url=None
+    )
     app.state.settings = settings
     app.state.store = store
     app.state.sensor_manager = manager
     app.state.captures = CaptureController(manager)
     app.state.jobs = jobs
     app.state.previews = previews
+    app.state.viewer_http = None  # httpx.AsyncClient of the /viewer/ proxy while the app runs
     app.state.viewer = None  # the 3D viewer (app.viewer.ViewerServer) while the app runs with viewer=True
     app.state.live = None  # app.studio.live.LiveTracker while the app runs with live tracking
     app.state.setup_token = setup_token
@@ -257,6 +269,11 @@ def create_app(
     app.include_router(routes_sessions.router)
     app.include_router(routes_body.router)
     app.include_router(routes_viewer.router)
+    app.include_router(routes_viewer.proxy)
+
+    @app.get("/api/v1/openapi.json", include_in_schema=False)
+    async def openapi(user: ViewerDep) -> JSONResponse:
+        return JSONResponse(app.openapi())
 
     # StaticFiles refuses a missing folder: an install without the console fails here, not as a blank page.
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")

@@ -21,10 +21,14 @@ from app.viewer._scene import load_review_take as load_review_take
 from app.viewer._scene import skinned_body as skinned_body
 from app.viewer._scene import top4_weights as top4_weights
 from app.viewer._scene import vertex_residuals as vertex_residuals
+from app.viewer._server import PROXY_KEY_HEADER as PROXY_KEY_HEADER
+from app.viewer._server import ROLE_HEADER as ROLE_HEADER
 from app.viewer._server import ViewerServer as ViewerServer
 from app.viewer._settings import ViewerSettings as ViewerSettings
 
 __all__ = [
+    "PROXY_KEY_HEADER",
+    "ROLE_HEADER",
     "CalibrationSource",
     "DepthSource",
     "PreviewSource",

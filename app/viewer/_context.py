@@ -21,6 +21,8 @@ class ViewerStats:
     mesh_vertex_updates: int = 0
     live_send_s: float = 0.0
     """Wall time spent preparing and queueing live frames (server-side cost; divide by ``live_sent``)."""
+    writes_refused: int = 0
+    """Exports a read-only (viewer role) browser asked for and was refused."""
 
 
 @dataclass

@@ -49,9 +49,13 @@ class ReviewInfo:
 class ReviewRoom:
     """The loaded take, the cursor and playback, the compared take; owns the timeline, compare and export controls."""
 
-    def __init__(self, ctx: SceneContext, calibration: CalibrationLayer) -> None:
+    def __init__(
+        self, ctx: SceneContext, calibration: CalibrationLayer, may_write: Callable[[Any], bool] = lambda _: True
+    ) -> None:
+        """``may_write(client)``: whether a connected browser may make the server write files (the export)."""
         self.ctx = ctx
         self.calibration = calibration
+        self.may_write = may_write
         self.review: ReviewTake | None = None
         self.compare: ReviewTake | None = None
         self.clouds = RawClouds()
@@ -99,6 +103,13 @@ class ReviewRoom:
 
         @panel.export.on_click
         def _(event: Any) -> None:
+            if not self.may_write(event.client):
+                self.ctx.stats.writes_refused += 1
+                if event.client is not None:
+                    event.client.add_notification(
+                        "Export not allowed", "Your account is read-only: an operator can export clips.", color="red"
+                    )
+                return
             a, b = (int(x) for x in panel.range.value)
             try:
                 data, path = self.export_clip(a, b)

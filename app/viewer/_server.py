@@ -13,8 +13,10 @@ in :mod:`app.viewer._viser_adapter`. See ``docs/viewer.md``.
 
 from __future__ import annotations
 
+import hmac
 import logging
 import threading
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -25,11 +27,16 @@ from app.viewer._panel import ViewerPanel
 from app.viewer._review import ReviewInfo, ReviewRoom
 from app.viewer._scene import RawClouds, Residuals, ReviewTake
 from app.viewer._settings import ViewerSettings
-from app.viewer._viser_adapter import refuse_share_links, scene_node_names
+from app.viewer._viser_adapter import client_request_headers, guard_handshakes, refuse_share_links, scene_node_names
 from kinemesh_core.body_model import BodyModel
 from kinemesh_core.typed import Array
 
 log = logging.getLogger(__name__)
+
+#: Headers the studio's proxy adds to every request it forwards to viser: the key that proves it is the proxy,
+#: and the logged-in user's role.
+PROXY_KEY_HEADER = "X-Kinemesh-Viewer-Key"
+ROLE_HEADER = "X-Kinemesh-Role"
 
 
 class ViewerServer:
@@ -43,6 +50,10 @@ class ViewerServer:
     preview_source : optional ``sensor_id -> RGB image`` for the frusta (refreshed every ``preview_interval_s``).
     depth_source : optional ``sensor_id -> depth preview`` shown as live point clouds before a take is loaded.
     calibration_source : optional ``-> calibration.json`` of the rig, followed until a take is loaded.
+    proxy_key : when given, viser answers only requests that carry it in ``X-Kinemesh-Viewer-Key`` (what the
+        studio's authenticated proxy adds), HTTP and websocket alike, everything else gets 401; each browser's role
+        is then the ``X-Kinemesh-Role`` its websocket opened with, and only ``operator`` and ``admin`` may make the
+        server write files (the clip export). Without it (a standalone viewer on loopback) every browser may.
     """
 
     def __init__(
@@ -55,12 +66,25 @@ class ViewerServer:
         depth_source: DepthSource | None = None,
         calibration_source: CalibrationSource | None = None,
         label: str = "Kinemesh viewer",
+        proxy_key: str | None = None,
     ) -> None:
         import viser
 
         self.settings = settings or ViewerSettings()
         self.host = host
+        self._proxy_key = proxy_key
         self.server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
+        if proxy_key is not None:
+            key = proxy_key.encode()
+
+            def from_proxy(headers: Mapping[str, str]) -> bool:
+                return hmac.compare_digest(headers.get(PROXY_KEY_HEADER, "").encode(), key)
+
+            try:
+                guard_handshakes(self.server, from_proxy, "the 3D viewer is reached through the studio: log in there")
+            except RuntimeError:
+                self.server.stop()
+                raise
         # No public share links: viser's share button opens a tunnel through an outside server.
         refuse_share_links(self.server)
         sc = self.server.scene
@@ -72,7 +96,7 @@ class ViewerServer:
         self._calibration = CalibrationLayer(
             self._ctx, preview_source=preview_source, depth_source=depth_source, calibration_source=calibration_source
         )
-        self._review = ReviewRoom(self._ctx, self._calibration)
+        self._review = ReviewRoom(self._ctx, self._calibration, may_write=self.may_write)
         self._live = LiveChannel(self._ctx)
         for cb in (self.gui.mesh, self.gui.skeleton, self.gui.joints, self.gui.residuals, self.gui.quality):
             cb.on_update(lambda _: self.apply_layers(refresh=True))
@@ -83,6 +107,28 @@ class ViewerServer:
         ]
         for t in self._threads:
             t.start()
+
+    # ------------------------------------------------------------------ who is watching
+    def client_role(self, client: Any) -> str:
+        """The studio role of a connected browser (a viser ``ClientHandle``): what its websocket opened with
+        through the studio's proxy, ``viewer`` when unknown; ``operator`` for every browser of an unguarded
+        (standalone) viewer."""
+        if self._proxy_key is None:
+            return "operator"
+        if client is None:
+            return "viewer"
+        headers = client_request_headers(self.server, int(client.client_id))
+        role = (headers or {}).get(ROLE_HEADER, "viewer")
+        return role if role in ("admin", "operator", "viewer") else "viewer"
+
+    @property
+    def proxy_key(self) -> str | None:
+        """The key the studio's proxy sends in ``X-Kinemesh-Viewer-Key`` (None: an unguarded viewer)."""
+        return self._proxy_key
+
+    def may_write(self, client: Any) -> bool:
+        """Whether this browser may make the server write files (operators and admins)."""
+        return self.client_role(client) in ("admin", "operator")
 
     # ------------------------------------------------------------------ lifecycle
     def get_port(self) -> int:

@@ -8,6 +8,9 @@ viser's public handles cover the scene; three things need its internals:
   down rather than breaking it; the adapter test is what notices.
 - :func:`refuse_share_links` unregisters the share-URL request handlers, so a crafted client cannot open viser's
   tunnel through an outside server (the public theme only hides the button).
+- :func:`guard_handshakes` puts a check in front of viser's HTTP and websocket handshakes (the studio lets
+  only its own authenticated proxy through); :func:`client_request_headers` reads the headers a client's
+  websocket opened with (the proxy names the logged-in user's role there).
 - :func:`scene_node_names`, :func:`accepts_share_requests` and :func:`pending_broadcast_messages` read the
   server's state for tests and benchmarks.
 
@@ -17,7 +20,10 @@ installed viser is another series.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
+import http
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -89,3 +95,63 @@ def scene_node_names(server: Any) -> list[str]:
 def pending_broadcast_messages(server: Any) -> int:
     """Messages held in the broadcast buffer (pending updates replace older ones with the same key)."""
     return len(server._websock_server._broadcast_buffer.message_from_id)
+
+
+def _on_server_loop(server: Any, fn: Callable[[], Any], timeout_s: float = 5.0) -> Any:
+    """Run ``fn()`` on viser's event-loop thread and return its result."""
+    loop = server._websock_server._background_event_loop
+
+    async def call() -> Any:
+        return fn()
+
+    return asyncio.run_coroutine_threadsafe(call(), loop).result(timeout=timeout_s)
+
+
+def _websockets_server(server: Any) -> Any:
+    """The ``websockets`` server object viser listens with (a local of its serving coroutine), or None."""
+    loop = server._websock_server._background_event_loop
+    for task in asyncio.all_tasks(loop):
+        frame = getattr(task.get_coro(), "cr_frame", None)
+        found = frame.f_locals.get("serve_future") if frame is not None else None
+        if found is not None and hasattr(found, "process_request"):
+            return found
+    return None
+
+
+def guard_handshakes(server: Any, allow: Callable[[Mapping[str, str]], bool], refusal: str) -> None:
+    """Answer 401 ``refusal`` to every HTTP request and websocket upgrade whose headers ``allow`` refuses.
+
+    viser serves its page and its websocket on one port through ``websockets``' ``process_request`` hook; this
+    wraps that hook. Raises ``RuntimeError`` when viser's internals differ (fail closed: a viewer that should
+    be guarded never runs unguarded).
+    """
+
+    def install() -> bool:
+        ws_server = _websockets_server(server)
+        if ws_server is None:
+            return False
+        original = ws_server.process_request
+
+        def guarded(connection: Any, request: Any) -> Any:
+            if not allow(request.headers):
+                return connection.respond(http.HTTPStatus.UNAUTHORIZED, refusal + "\n")
+            return original(connection, request) if original is not None else None
+
+        ws_server.process_request = guarded
+        return True
+
+    try:
+        ok = _on_server_loop(server, install)
+    except (AttributeError, TypeError) as exc:
+        raise RuntimeError(f"cannot guard the viser server (its internals changed: {exc})") from None
+    if not ok:
+        raise RuntimeError("cannot guard the viser server: its websockets server was not found")
+
+
+def client_request_headers(server: Any, client_id: int) -> Mapping[str, str] | None:
+    """The HTTP headers client ``client_id``'s websocket opened with (None: no such live client)."""
+    try:
+        connection = server._websock_server._live_connections.get(client_id)
+        return None if connection is None else connection.request.headers
+    except AttributeError:
+        return None

@@ -99,13 +99,17 @@ def test_studio_review_streams_the_take_to_the_embedded_viewer(studio: dict[str,
             viewer = studio["app"].state.viewer
             port = viewer.get_port()
             src = page.get_attribute("#viewer-frame", "src") or ""
-            assert src.endswith(f"?websocket=ws://127.0.0.1:{port}"), src
+            assert src == "/viewer/", src
 
             deadline = time.monotonic() + 30
             while viewer.client_count() < 1 and time.monotonic() < deadline:
                 page.wait_for_timeout(100)
             assert viewer.client_count() == 1, "the iframe's viewer connected over its own websocket"
-            assert any(f":{port}" in u for u in sockets), f"websocket to the viewer port seen by the page: {sockets}"
+            studio_port = studio["base"].rsplit(":", 1)[1]
+            assert any(u.endswith(f":{studio_port}/viewer") for u in sockets), (
+                f"the page's viewer websocket goes through the studio's port: {sockets}"
+            )
+            assert not any(f":{port}" in u for u in sockets), f"the page reached viser's private port: {sockets}"
 
             # The scene a connecting browser gets: body mesh, skeleton, joint frames, floor.
             names = set(viewer.scene_node_names())

@@ -286,8 +286,9 @@ def test_studio_routes_give_the_viewer_url_and_load_a_review(tmp_path: Path) -> 
         r = c.post("/api/v1/auth/setup", json={"setup_token": "tok", "username": "coach", "password": "a-strong-pass"})
         h = {"X-CSRF-Token": r.json()["csrf_token"]}
         info = c.get("/api/v1/viewer").json()
-        port = app.state.viewer.get_port()
-        assert info["port"] == port and info["embed_url"].endswith(f"?websocket=ws://testserver:{port}")
+        # The console embeds the studio's own /viewer/ proxy, never viser's private loopback port.
+        assert info["embed_url"] == "/viewer/" and info["websocket"] == "ws://testserver/viewer", info
+        assert "port" not in info
         sid = c.post("/api/v1/sessions", json={"name": "S"}, headers=h).json()["id"]
         d = Path(app.state.store.get_session(sid)["directory"])
         r = c.post(f"/api/v1/sessions/{sid}/review", json={"take": "take-001"}, headers=h)
