@@ -161,3 +161,45 @@ def test_studio_review_streams_the_take_to_the_embedded_viewer(studio: dict[str,
         finally:
             browser.close()
     assert len(received) > 50, f"only {len(received)} websocket messages received"
+
+
+def test_a_viewer_role_browser_sees_the_scene_through_the_studio_but_cannot_export(studio: dict[str, Any]) -> None:
+    from playwright.sync_api import sync_playwright
+
+    base, viewer = studio["base"], studio["app"].state.viewer
+    with httpx.Client(base_url=base) as c:
+        r = c.post("/api/v1/auth/login", json={"username": "coach", "password": "a-strong-pass"})
+        csrf = {"X-CSRF-Token": r.json()["csrf_token"]}
+        user = {"username": "parent", "password": "watching-only-pass", "role": "viewer"}
+        assert c.post("/api/v1/auth/users", json=user, headers=csrf).status_code == 201
+    with httpx.Client(base_url=base) as c:
+        assert c.post("/api/v1/auth/login", json={"username": "parent", "password": "watching-only-pass"}).is_success
+        cookie = c.cookies["kinemesh_session"]
+        r = c.post(f"/api/v1/sessions/{studio['sid']}/review", json={"take": "take-001"})
+        assert r.status_code == 403, "a cookie login without the CSRF token may not load a take"
+    d = Path(studio["app"].state.store.get_session(studio["sid"])["directory"])
+    if viewer.review is None:  # run alone: the take the first test loaded
+        viewer.load_take(d, "take-001")
+    exports = d / "exports"
+    refused0 = viewer.stats.writes_refused
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS, headless=True)
+        try:
+            ctx = browser.new_context(viewport={"width": 1280, "height": 900})
+            page = ctx.new_page()
+            assert page.goto(f"{base}/viewer/").status == 401, "the viewer page without a login"
+            ctx.add_cookies([{"name": "kinemesh_session", "value": cookie, "url": base}])
+            sockets: list[str] = []
+            page.on("websocket", lambda ws: sockets.append(ws.url))
+            page.goto(f"{base}/viewer/")
+            export = page.get_by_role("button", name="Export loop range (.viser)")
+            export.wait_for(timeout=30_000)  # the panel arrived over the proxied websocket
+            assert sockets and all(u.startswith(base.replace("http:", "ws:") + "/viewer") for u in sockets), sockets
+            export.click()
+            page.get_by_text("Export not allowed").wait_for(timeout=10_000)
+            page.screenshot(path=str(ARTIFACTS / "viewer-read-only-export.png"))
+        finally:
+            browser.close()
+    assert viewer.stats.writes_refused == refused0 + 1, "the click reached the viewer and was refused"
+    written = sorted(exports.rglob("*.viser")) if exports.exists() else []
+    assert not written, f"a viewer-role browser wrote {written}"

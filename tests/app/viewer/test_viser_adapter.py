@@ -130,3 +130,46 @@ def test_set_bones_takes_the_fast_path_and_matches_the_public_setters(server: An
     )
     assert "/adapter/mesh" in scene_node_names(server)
     assert pending_broadcast_messages(server) > 0
+
+
+def test_guard_handshakes_refuses_http_and_websockets_and_client_headers_are_read() -> None:
+    import asyncio
+
+    import httpx
+    from websockets.asyncio.client import connect
+    from websockets.exceptions import InvalidStatus
+    from websockets.typing import Subprotocol
+
+    from app.viewer._viser_adapter import client_request_headers, guard_handshakes
+
+    s = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    try:
+        guard_handshakes(s, lambda h: h.get("X-Key") == "k", "go away")
+        url = f"http://127.0.0.1:{s.get_port()}/"
+        r = httpx.get(url, timeout=5)
+        assert r.status_code == 401 and "go away" in r.text, f"unguarded page: {r.status_code}"
+        assert httpx.get(url, headers={"X-Key": "k"}, timeout=5).status_code == 200, "the guard let nothing through"
+        sub = [Subprotocol(f"viser-v{viser.__version__}")]
+
+        async def refused() -> int:
+            try:
+                async with connect(url.replace("http:", "ws:"), subprotocols=sub, open_timeout=5):
+                    return 0
+            except InvalidStatus as exc:
+                return int(exc.response.status_code)
+
+        assert asyncio.run(refused()) == 401, "the websocket opened without the header"
+
+        async def headers_seen() -> str | None:
+            async with connect(
+                url.replace("http:", "ws:"), subprotocols=sub, additional_headers={"X-Key": "k", "X-Role": "viewer"}
+            ) as ws:
+                await ws.recv()
+                (cid,) = s._websock_server._live_connections.keys()
+                h = client_request_headers(s, cid)
+                return None if h is None else h.get("x-role")
+
+        assert asyncio.run(headers_seen()) == "viewer", "client_request_headers did not return the handshake's"
+        assert client_request_headers(s, 10**6) is None
+    finally:
+        s.stop()
