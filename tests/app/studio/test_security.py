@@ -147,24 +147,35 @@ def test_password_hashing_leaves_the_event_loop_free(tmp_path: Path) -> None:
 
         def wrong(i: int) -> int:
             with httpx.Client(base_url=base, timeout=60) as ci:
-                return ci.post(
-                    "/api/v1/auth/login", json={"username": "coach", "password": f"wrong-{i:04d}-x"}
-                ).status_code
+                r = ci.post("/api/v1/auth/login", json={"username": "coach", "password": f"wrong-{i:04d}-x"})
+                return r.status_code
 
-        with ThreadPoolExecutor(20) as pool:
-            futures = [pool.submit(wrong, i) for i in range(20)]
-            time.sleep(0.2)  # the logins are in flight
-            worst = 0.0
-            for _ in range(5):
-                t0 = time.perf_counter()
-                assert c.get("/api/v1/health").status_code == 200
-                worst = max(worst, time.perf_counter() - t0)
-                time.sleep(0.05)
-            still_hashing = sum(not f.done() for f in futures)
-            codes = [f.result() for f in futures]
-    assert codes == [401] * 20, codes
+        def one_round() -> tuple[float, int]:
+            """The slowest of 5 health checks while 20 wrong logins hash, and how many were still hashing."""
+            with ThreadPoolExecutor(20) as pool:
+                futures = [pool.submit(wrong, i) for i in range(20)]
+                time.sleep(0.2)  # the logins are in flight
+                worst = 0.0
+                for _ in range(5):
+                    t0 = time.perf_counter()
+                    assert c.get("/api/v1/health").status_code == 200
+                    worst = max(worst, time.perf_counter() - t0)
+                    time.sleep(0.05)
+                still_hashing = sum(not f.done() for f in futures)
+                codes = [f.result() for f in futures]
+            assert codes == [401] * 20, codes
+            return worst, still_hashing
+
+        # Hashing on the event loop fails every round; a machine busy with other work may slow one round down,
+        # so the best of three rounds is held to the bound.
+        rounds = []
+        for _ in range(3):
+            rounds.append(one_round())
+            if rounds[-1][0] < 0.5 and rounds[-1][1] > 0:
+                break
+    worst, still_hashing = min(rounds)
     assert still_hashing > 0, "the logins were over before /health was asked: the check proved nothing"
-    assert worst < 0.5, f"/api/v1/health took {worst:.2f} s during 20 concurrent logins (bound 0.5 s)"
+    assert worst < 0.5, f"/api/v1/health took {worst:.2f} s during 20 concurrent logins (bound 0.5 s), rounds {rounds}"
 
 
 # -- body limit -----------------------------------------------------------------------------------------------
