@@ -28,7 +28,7 @@ USER 10001:10001
 WORKDIR /var/lib/kinemesh
 ENV KINEMESH_DATA_DIR=/var/lib/kinemesh/data OMP_NUM_THREADS=1 PYTHONUNBUFFERED=1
 VOLUME ["/var/lib/kinemesh/data"]
-EXPOSE 8600 8610
+EXPOSE 8600
 HEALTHCHECK --interval=30s --timeout=5s --start-period=60s --retries=3 \
   CMD ["python", "-c", "import os, urllib.request; urllib.request.urlopen('http://127.0.0.1:%s/api/v1/health' % os.environ.get('KINEMESH_PORT', '8600'), timeout=4)"]
 ENTRYPOINT ["kinemesh-entrypoint"]
