@@ -95,7 +95,12 @@ async def setup(
     if not expected or not hmac.compare_digest(body.setup_token.encode(), expected.encode()):
         raise HTTPException(403, "wrong setup token: use the one printed when the studio started")
     _policy(body.password, body.username)
-    user = store.add_user(body.username, await _hasher(request).hash(body.password), "admin")
+    password_hash = await _hasher(request).hash(body.password)
+    # Checked again after the (off-loop) hash: of two setups racing with the token, only the first makes an admin.
+    # Nothing awaits between this check and the insert, so no other request runs in between.
+    if store.user_count() > 0 or request.app.state.setup_token is None:
+        raise HTTPException(409, "the studio already has an administrator: log in instead")
+    user = store.add_user(body.username, password_hash, "admin")
     request.app.state.setup_token = None  # one-time
     return {"user": {"username": user.username, "role": user.role}, **_start_login(response, store, settings, user.id)}
 

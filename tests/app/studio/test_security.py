@@ -258,3 +258,15 @@ def test_refused_creates_leave_nothing_behind(tmp_path: Path) -> None:
         assert [u["username"] for u in c.get("/api/v1/auth/users").json()["users"]] == ["coach"]
         r = c.post("/api/v1/sessions", json={"name": "Real"}, headers=csrf)
         assert r.status_code == 201 and Path(r.json()["directory"]).is_dir()
+
+
+def test_two_setups_racing_with_the_token_make_one_admin(tmp_path: Path) -> None:
+    with _uvicorn(_settings(tmp_path)) as base:
+
+        def setup(name: str) -> int:
+            body = {"setup_token": SETUP, "username": name, "password": PASSWORD}
+            return httpx.post(f"{base}/api/v1/auth/setup", json=body, timeout=30).status_code
+
+        with ThreadPoolExecutor(4) as pool:
+            codes = sorted(pool.map(setup, ["ann", "bob", "cyd", "dan"]))
+        assert codes == [200, 409, 409, 409], f"racing setups answered {codes}"
