@@ -1,8 +1,9 @@
 """The studio's FastAPI app: ``create_app(settings)``.
 
-Routers per domain (``routes_auth``, ``routes_sensors``, ``routes_sessions``, ``routes_body``, ``routes_viewer``);
-the SQLite store, the sensor manager (daemon links, clock sync), capture control and the job runner live on
-``app.state``.
+Routers per domain (``routes_auth``, ``routes_sensors``, ``routes_sessions``, ``routes_body``, ``routes_viewer``
+and its ``/viewer/`` proxy); the SQLite store, the sensor manager (daemon links, clock sync), capture control, the
+job runner, the password hasher and the login throttles live on ``app.state``. Two pure ASGI middlewares wrap
+every route: :class:`BodyLimit` (outermost) and :class:`SecurityHeaders`.
 Errors reach the browser as ``{"detail": "<plain sentence>"}``; an unexpected exception is logged with
 its traceback and answered with a 500 that says where to look, never the traceback itself.
 """
