@@ -54,6 +54,8 @@ class ViewerServer:
         studio's authenticated proxy adds), HTTP and websocket alike, everything else gets 401; each browser's role
         is then the ``X-Kinemesh-Role`` its websocket opened with, and only ``operator`` and ``admin`` may make the
         server write files (the clip export). Without it (a standalone viewer on loopback) every browser may.
+        The check is put in place right after viser starts listening, before this constructor returns (viser
+        offers no hook before it binds).
     """
 
     def __init__(
