@@ -4,7 +4,7 @@ A scenario is a YAML (or an already-parsed mapping) with these top-level keys::
 
     seed: 7                      # every random choice derives from it
     sensors: {model, count, layout, clock, color}
-    subject: {betas | phenotype, clothing}
+    subject: {betas | phenotype, clothing, posture, mesh}
     captures: {calibration, init, takes: [...]}
     marker_grid: {spacing_m, rows, cols, marker_diameter_m, axis_x_count, axis_y_count} | a grid name or YAML file
     network: {interval_s, base_delay_ms, jitter_ms, asymmetry_ms}
@@ -41,6 +41,7 @@ __all__ = [
     "InitCapture",
     "MotionSpec",
     "NetworkConfig",
+    "PostureConfig",
     "RenderConfig",
     "RingJitter",
     "RingLayout",
@@ -57,6 +58,8 @@ __all__ = [
 SENSOR_MODELS = ("kinect_v2", "kinect_v1", "ideal")
 PHENOTYPE_KEYS = ("gender", "age", "muscle", "weight", "height", "proportions")
 CLOTHING_GARMENTS = ("shirt", "shorts", "trousers", "hair")
+# The subject's mesh: the fitting model's own, or one Loop subdivision of it (another density).
+SUBJECT_MESHES = ("model", "subdivided")
 # Static initialization poses -> the motion library's names.
 STATIC_POSES = {"a_pose": "static_a_pose", "t_pose": "t_pose"}
 
@@ -159,16 +162,30 @@ class ClothingConfig:
 
 
 @dataclass(frozen=True)
+class PostureConfig:
+    """The subject's neutral arm posture (held in the init capture, the start of every motion): per side,
+    shoulder abduction and elbow flexion in degrees, each drawn uniformly from its ``[low, high]`` range with the
+    scenario's seed (a single number = that value)."""
+
+    shoulder_abduction_deg: tuple[float, float] = (30.0, 60.0)
+    elbow_flexion_deg: tuple[float, float] = (0.0, 20.0)
+
+
+@dataclass(frozen=True)
 class SubjectConfig:
     """The body: ``betas`` (shape coefficients) or a ``phenotype`` (values in [0, 1]); not both.
 
     ``body_model``: ``"default"`` (the packaged model), ``"synthetic"`` (the tiny test model) or a model file.
+    ``posture``: the neutral arm posture (None = the model's own rest arms). ``mesh``: ``"model"`` renders the
+    fitting model's mesh, ``"subdivided"`` a Loop subdivision of it (4x the triangles, every vertex moved).
     """
 
     body_model: str = "default"
     betas: tuple[float, ...] | None = None
     phenotype: Mapping[str, float] | None = None
     clothing: ClothingConfig = field(default_factory=ClothingConfig)
+    posture: PostureConfig | None = None
+    mesh: str = "model"
 
 
 @dataclass(frozen=True)
@@ -529,8 +546,29 @@ def _parse_subject(n: _Node) -> SubjectConfig:
     c = n.node("clothing")
     clothing = ClothingConfig(**{g: c.number(g, 0.0, lo=0.0, hi=0.1) for g in CLOTHING_GARMENTS})
     c.finish()
+    posture = None
+    if n.has("posture"):
+        pn = n.node("posture")
+        d = PostureConfig()
+        posture = PostureConfig(
+            shoulder_abduction_deg=_range_within(pn, "shoulder_abduction_deg", d.shoulder_abduction_deg, 120.0),
+            elbow_flexion_deg=_range_within(pn, "elbow_flexion_deg", d.elbow_flexion_deg, 140.0),
+        )
+        pn.finish()
+    else:
+        n.raw("posture")
+    mesh = n.string("mesh", "model", choices=SUBJECT_MESHES)
     n.finish()
-    return SubjectConfig(body_model=body_model, betas=betas, phenotype=phenotype, clothing=clothing)
+    return SubjectConfig(
+        body_model=body_model, betas=betas, phenotype=phenotype, clothing=clothing, posture=posture, mesh=mesh
+    )
+
+
+def _range_within(n: _Node, key: str, default: tuple[float, float], top: float) -> tuple[float, float]:
+    lo, hi = n.range_(key, default, nonneg=True)
+    if hi > top:
+        raise ScenarioError(n.sub(key), f"expected degrees in [0, {top:g}], got [{lo:g}, {hi:g}]")
+    return (lo, hi)
 
 
 def _parse_motion(v: Any, path: str) -> MotionSpec:

@@ -298,11 +298,14 @@ class SimulationSummary:
 
 @dataclass(frozen=True, eq=False)
 class SimBody:
-    """The subject: body model, betas, clothing, and the clothed model used for rendering.
+    """The subject: body model, betas, clothing, arm posture, and the clothed model used for rendering.
 
-    Clothing offsets (V,) are applied along the normals of the shaped rest mesh and skinned with the body
+    Clothing offsets are applied along the normals of the shaped rest mesh and skinned with the body
     (a garment that follows the skin): ``clothed`` is the model with ``v_template`` displaced accordingly, so the
-    true clothed surface at any pose is ``forward(clothed, betas, pose)``. Joints come from the bare ``model``.
+    true clothed surface at any pose is ``forward(clothed, betas, pose)``. With ``surface_mesh == "subdivided"``
+    ``clothed`` is also Loop-subdivided (another mesh density than the fitting model's); ``clothing_offsets`` and
+    ``faces`` are those of the rendered mesh. Joints come from the bare ``model`` (the subdivided mesh keeps its
+    skeleton). ``posture`` (None = the model's rest arms) is the neutral arm posture of every motion.
     """
 
     model: Any  # BodyModel
@@ -310,10 +313,13 @@ class SimBody:
     betas: F64
     clothing_offsets: F64
     grid_centre: F64
+    posture: Any = None  # ArmPosture | None
+    surface_mesh: str = "model"
 
     @property
     def faces(self) -> NDArray[np.int64]:
-        return np.asarray(self.model.faces, dtype=np.int64)
+        """Triangles of the rendered (true) surface."""
+        return np.asarray(self.clothed.faces, dtype=np.int64)
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -357,7 +363,26 @@ class SimBody:
 
             n_rest = vertex_normals(shaped_vertices(model, betas), model.faces)
             clothed = replace(model, v_template=model.v_template + offsets[:, None] * n_rest)
-        return cls(model, clothed, betas, offsets, np.asarray(scenario.marker_grid.centre_world))
+        if sub.mesh == "subdivided":
+            from kinemesh_core.simulation.subject import subdivide_model
+
+            clothed, S = subdivide_model(clothed)
+            offsets = np.asarray(S @ offsets, dtype=np.float64)
+        posture = None
+        if sub.posture is not None:
+            from kinemesh_core.simulation.subject import draw_arm_posture
+
+            pc = sub.posture
+            posture = draw_arm_posture(pc.shoulder_abduction_deg, pc.elbow_flexion_deg, _rng(scenario, 5))
+        return cls(
+            model,
+            clothed,
+            betas,
+            offsets,
+            np.asarray(scenario.marker_grid.centre_world),
+            posture=posture,
+            surface_mesh=sub.mesh,
+        )
 
     def motion_params(self, spec_params: dict[str, Any]) -> dict[str, Any]:
         p = dict(spec_params)
@@ -368,7 +393,7 @@ class SimBody:
         from kinemesh_core.simulation.motion import make_motion
         from kinemesh_core.simulation.scenario import STATIC_POSES
 
-        return make_motion(STATIC_POSES[pose], self.motion_params({"duration_s": duration_s}))
+        return make_motion(STATIC_POSES[pose], self.motion_params({"duration_s": duration_s}), posture=self.posture)
 
     def take_motion(self, scenario: Scenario, take_index: int) -> Any:
         from kinemesh_core.simulation.motion import concatenate, make_motion
@@ -384,7 +409,7 @@ class SimBody:
             dur = float(given) if given is not None else max(take.duration_s - used, 0.5)
             params = self.motion_params({**dict(m.params), "duration_s": dur})
             try:
-                motions.append(make_motion(m.name, params))
+                motions.append(make_motion(m.name, params, posture=self.posture))
             except ValueError as exc:
                 raise ValueError(f"captures.takes[{take_index}].motions[{i}]: {exc}") from None
             used += dur
@@ -631,7 +656,7 @@ def _write_capture_truth(
 
     tr = scenario.truth
     J = body.model.n_joints
-    V = body.model.n_vertices
+    V = body.clothed.n_vertices
     sensor_col = np.concatenate(
         [np.full(len(sch), s.sensor_id) for s, sch in zip(rig.sensors, schedules, strict=True)]
     ).astype(np.str_)
@@ -808,6 +833,9 @@ def simulate_session(
         clothing_offsets=body.clothing_offsets,
         faces=body.faces,
         joint_names=body.joint_names,
+        surface_mesh=body.surface_mesh,
+        model_vertices=int(body.model.n_vertices),
+        posture=None if body.posture is None else body.posture.to_dict(),
         sensors={
             s.sensor_id: SensorTruth(s.sensor_id, s.T_world_camera, s.clock, s.unit.to_dict()) for s in rig.sensors
         },

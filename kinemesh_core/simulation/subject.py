@@ -1,4 +1,4 @@
-"""Simulated subjects: a body shape and clothing offsets along the surface normals.
+"""Simulated subjects: a body shape, clothing offsets along the surface normals, an arm posture and a mesh density.
 
 The true surface of a simulated subject is the posed body plus a per-vertex offset along the vertex
 normals, ``v'_i = v_i + d_i · n_i`` (as the fit's deformations), so that the fitted bare model never matches the data
@@ -15,6 +15,15 @@ exactly, as with real clothes. :func:`clothing_offsets` builds ``d`` (V,) in met
   body towards its hem. Offsets are never negative.
 
 :func:`clothing_offsets_over_time` adds a slow sway of the folds (nice-to-have: garments that move).
+
+Two more ways a subject differs from the fitting model, so the pipeline is tested on bodies it was not built from:
+
+* :func:`draw_arm_posture` draws the subject's neutral arm posture (a straight-arm A-pose: shoulder abduction and
+  elbow flexion per side, uniform in configured ranges, seeded) that the init capture holds and the motions start
+  from (:class:`~kinemesh_core.simulation.motion.ArmPosture`);
+* :func:`subdivide_model` renders the subject with a mesh of another density: one Loop subdivision of the model's
+  mesh (every vertex moves, new ones on every edge) with the blendshapes and skinning weights carried by the same
+  linear map, the joints (``J_template``) unchanged, so no fitted vertex coincides with a true one.
 """
 
 from __future__ import annotations
@@ -28,16 +37,20 @@ import scipy.sparse
 from numpy.typing import ArrayLike, NDArray
 
 from kinemesh_core.body_model import BodyModel, shaped_vertices
-from kinemesh_core.simulation.motion import rig_for, smootherstep
+from kinemesh_core.simulation.motion import ArmPosture, rig_for, smootherstep
 from kinemesh_core.typed import Array
 
 __all__ = [
     "GARMENTS",
+    "ArmPosture",
     "ClothingSpec",
     "Garment",
     "Subject",
     "clothing_offsets",
     "clothing_offsets_over_time",
+    "draw_arm_posture",
+    "loop_subdivision",
+    "subdivide_model",
     "subject_from_phenotype",
 ]
 
@@ -401,3 +414,122 @@ def clothing_offsets_over_time(
         # Breathing of the folds around the static pattern, bounded in [0, static + fold].
         out[i] = np.maximum(static + sway_fraction * np.sin(phase) * (moving - static), 0.0) * (covered > 0)
     return out
+
+
+# ----------------------------------------------------------------------------------------------------
+# Arm posture and mesh density
+# ----------------------------------------------------------------------------------------------------
+
+
+def draw_arm_posture(
+    abduction_deg: tuple[float, float], elbow_deg: tuple[float, float], rng: np.random.Generator
+) -> ArmPosture:
+    """A subject's neutral arm posture: per side, shoulder abduction and elbow flexion drawn uniformly from the
+    ``[low, high]`` ranges (degrees) with ``rng`` (each side its own draw: people are not symmetric)."""
+    for name, (lo, hi), top in (("abduction_deg", abduction_deg, 120.0), ("elbow_deg", elbow_deg, 140.0)):
+        if not 0.0 <= lo <= hi <= top:
+            raise ValueError(f"{name} must be a range 0 <= low <= high <= {top:g}, got [{lo}, {hi}]")
+    ab = rng.uniform(abduction_deg[0], abduction_deg[1], size=2)
+    el = rng.uniform(elbow_deg[0], elbow_deg[1], size=2)
+    return ArmPosture(float(ab[0]), float(ab[1]), float(el[0]), float(el[1]))
+
+
+def loop_subdivision(faces: ArrayLike, n_vertices: int) -> tuple[scipy.sparse.csr_matrix, NDArray[np.int64]]:
+    """One step of Loop subdivision as a linear map.
+
+    Returns ``S`` ((V + E), V) sparse, rows summing to 1 with non-negative entries (so skinning weights stay
+    weights), and the new faces (4F, 3), same orientation. Rows ``0..V-1`` are the moved original vertices
+    (Warren's weights ``β = 3/(8n)``, ``3/16`` for valence 3), rows ``V..`` one vertex per edge (3/8 of each end,
+    1/8 of the two opposite vertices). Boundary or non-manifold edges take their midpoint and their end vertices
+    stay put.
+    """
+    f = np.asarray(faces, dtype=np.int64)
+    V = int(n_vertices)
+    if f.ndim != 2 or f.shape[1] != 3 or f.size == 0 or f.min() < 0 or f.max() >= V:
+        raise ValueError(f"faces must be (F, 3) indices into {V} vertices, got {f.shape}")
+    F = f.shape[0]
+    he = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])  # half-edges, face k's edges at k, F+k, 2F+k
+    opp = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
+    key = np.sort(he, axis=1)
+    edges, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    E = edges.shape[0]
+    interior = counts == 2
+    rows: list[NDArray[np.int64]] = []
+    cols: list[NDArray[np.int64]] = []
+    vals: list[NDArray[np.float64]] = []
+    # Edge vertices.
+    e_ids = np.arange(E)
+    w_end = np.where(interior, 3.0 / 8.0, 0.5)
+    for k in (0, 1):
+        rows.append(V + e_ids)
+        cols.append(edges[:, k])
+        vals.append(w_end)
+    sel = interior[inv]
+    rows.append(V + inv[sel])
+    cols.append(opp[sel])
+    vals.append(np.full(int(sel.sum()), 1.0 / 8.0))
+    # Original vertices.
+    on_boundary = np.zeros(V, dtype=bool)
+    on_boundary[edges[~interior].ravel()] = True
+    valence = np.bincount(edges.ravel(), minlength=V).astype(np.float64)
+    beta = np.where(valence > 3, 3.0 / (8.0 * np.maximum(valence, 1.0)), 3.0 / 16.0)
+    beta = np.where(on_boundary | (valence == 0), 0.0, beta)
+    rows.append(np.arange(V))
+    cols.append(np.arange(V))
+    vals.append(1.0 - valence * beta)
+    for a, b in ((0, 1), (1, 0)):
+        rows.append(edges[:, a])
+        cols.append(edges[:, b])
+        vals.append(beta[edges[:, a]])
+    S = scipy.sparse.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(V + E, V))
+    m01, m12, m20 = (V + inv[k * F : (k + 1) * F] for k in range(3))
+    new_faces = np.concatenate(
+        [
+            np.stack([f[:, 0], m01, m20], axis=1),
+            np.stack([f[:, 1], m12, m01], axis=1),
+            np.stack([f[:, 2], m20, m12], axis=1),
+            np.stack([m01, m12, m20], axis=1),
+        ]
+    )
+    return S, new_faces
+
+
+def subdivide_model(model: BodyModel) -> tuple[BodyModel, scipy.sparse.csr_matrix]:
+    """``model`` with its mesh Loop-subdivided once (:func:`loop_subdivision`) and the map ``S`` used.
+
+    The template, shape blendshapes, pose correctives and skinning weights go through ``S`` (weights stay convex
+    combinations: rows sum to 1); ``J_template``/``J_shapedirs`` are kept, so the skeleton is the model's exactly
+    (a regressor model gets its regressor on the moved original vertices: joints within a fraction of a
+    millimetre). The keypoint regressor is dropped (the subdivided body is only rendered and sampled for truth).
+    """
+    from dataclasses import replace
+
+    S, faces = loop_subdivision(model.faces, model.n_vertices)
+    V2 = S.shape[0]
+
+    def lift(a: Array) -> Array:
+        flat = np.asarray(a, dtype=np.float64).reshape(model.n_vertices, -1)
+        return np.asarray(S @ flat, dtype=np.float64).reshape((V2, *np.asarray(a).shape[1:]))
+
+    weights = lift(model.weights)
+    weights = np.clip(weights, 0.0, None)
+    weights /= weights.sum(axis=1, keepdims=True)
+    reg = model.J_regressor
+    if reg is not None:
+        reg = scipy.sparse.hstack(
+            [scipy.sparse.csr_matrix(reg), scipy.sparse.csr_matrix((reg.shape[0], V2 - model.n_vertices))]
+        ).tocsr()
+    dense = replace(
+        model,
+        v_template=lift(model.v_template),
+        shapedirs=lift(model.shapedirs),
+        posedirs=None if model.posedirs is None else lift(model.posedirs),
+        weights=weights,
+        faces=faces,
+        J_regressor=reg,
+        keypoint_regressor=None,
+        keypoint_names=(),
+        name=f"{model.name} (Loop-subdivided, {V2} vertices)",
+    )
+    return dense, S

@@ -3,8 +3,12 @@
 Layout (documented in ``docs/simulation.md``)::
 
     truth/truth.json        header: format, version, scenario, seed, master epoch, body model id, betas,
-                            clothing, per-sensor true T_world_camera + clock + unit, per-capture time span
-    truth/body.npz          faces (F, 3), clothing_offsets (V,) metres along the normal, betas (K,)
+                            clothing, the true surface's mesh (``surface``: ``model`` or ``subdivided``, its vertex
+                            count and the fitting model's), the subject's arm posture (degrees; null = the
+                            model's rest arms), per-sensor true T_world_camera + clock + unit, per-capture time span
+    truth/body.npz          faces (F, 3) and clothing_offsets (V,) metres along the normal of the TRUE surface mesh
+                            (the rendered one: with ``surface: subdivided`` another density than the model's),
+                            betas (K,)
     truth/<capture>.npz     regular-rate and per-frame truth of one capture (see :class:`CaptureTruth`)
 
 Times: ``*_t_s`` are true seconds since the session start (= master time since ``master_epoch_ns``);
@@ -125,6 +129,11 @@ class Truth:
     joint_names: tuple[str, ...]
     sensors: dict[str, SensorTruth]
     captures: dict[str, dict[str, Any]]
+    #: the true surface's mesh: ``"model"`` (the fitting model's vertices) or ``"subdivided"`` (another density:
+    #: truth ``vertices`` and ``faces`` then share no vertex with the model; compare surfaces, not vertex ids).
+    surface_mesh: str = "model"
+    #: the subject's neutral arm posture (degrees per side), None = the model's own rest arms.
+    posture: dict[str, float] | None = None
 
     @property
     def T_world_camera(self) -> dict[str, F64]:
@@ -198,6 +207,9 @@ def write_truth_header(
     joint_names: tuple[str, ...],
     sensors: dict[str, SensorTruth],
     captures: dict[str, dict[str, Any]],
+    surface_mesh: str = "model",
+    model_vertices: int | None = None,
+    posture: dict[str, float] | None = None,
 ) -> None:
     """Write ``truth.json`` and ``body.npz`` (capture entries: kind, t_start_s, t_end_s, file, ...)."""
     root.mkdir(parents=True, exist_ok=True)
@@ -216,6 +228,14 @@ def write_truth_header(
         "body_model": {"id": body_model_id, "joint_names": list(joint_names), "file": "body.npz"},
         "betas": [float(b) for b in np.asarray(betas).ravel()],
         "clothing": {k: float(v) for k, v in clothing.items()},
+        "surface": {
+            "mesh": surface_mesh,
+            "vertices": int(np.asarray(clothing_offsets).shape[0]),
+            "model_vertices": int(
+                model_vertices if model_vertices is not None else np.asarray(clothing_offsets).shape[0]
+            ),
+        },
+        "posture": None if posture is None else {k: float(v) for k, v in posture.items()},
         "sensors": {
             sid: {"T_world_camera": s.T_world_camera.tolist(), "clock": s.clock.to_dict(), "unit": s.unit}
             for sid, s in sensors.items()
@@ -313,6 +333,8 @@ def read_truth(session_dir: str | Path) -> Truth:
             joint_names=tuple(h["body_model"]["joint_names"]),
             sensors=sensors,
             captures=dict(h["captures"]),
+            surface_mesh=str(h.get("surface", {}).get("mesh", "model")),
+            posture=None if h.get("posture") is None else {k: float(v) for k, v in h["posture"].items()},
         )
     except (KeyError, OSError, ValueError, TypeError) as exc:
         raise TruthError(f"{root} is malformed: {exc!r}") from exc

@@ -37,6 +37,7 @@ from ._library import MotionFactory as MotionFactory
 from ._motion import DEFAULT_POSITION as DEFAULT_POSITION
 from ._motion import GRAVITY_M_S2 as GRAVITY_M_S2
 from ._motion import Motion as Motion
+from ._rig import ArmPosture as ArmPosture
 from ._rig import Rig as Rig
 from ._rig import rig_for as rig_for
 
@@ -44,6 +45,7 @@ __all__ = [
     "DEFAULT_POSITION",
     "GRAVITY_M_S2",
     "MOTIONS",
+    "ArmPosture",
     "Motion",
     "MotionFactory",
     "Rig",

@@ -14,15 +14,17 @@ from kinemesh_core.typed import Array
 from ._curves import smootherstep
 from ._library import MOTIONS
 from ._motion import Motion
+from ._rig import ArmPosture
 
 
-def make_motion(name: str, params: Mapping[str, Any] | None = None) -> Motion:
-    """The library motion ``name`` with ``params`` (missing ones take the defaults in ``MOTIONS``).
+def make_motion(name: str, params: Mapping[str, Any] | None = None, *, posture: ArmPosture | None = None) -> Motion:
+    """The library motion ``name`` with ``params`` (missing ones take the defaults in ``MOTIONS``), its
+    neutral arms those of ``posture`` (None: the model's rest arms).
 
     Raises ``ValueError`` naming the valid motions or parameters."""
     if name not in MOTIONS:
         raise ValueError(f"unknown motion {name!r}; valid: {sorted(MOTIONS)} (or a BVH file)")
-    return MOTIONS[name](params)
+    return MOTIONS[name](params, posture=posture)
 
 
 def _slerp_poses(p0: Array, p1: Array, w: Array) -> Array:

@@ -17,7 +17,7 @@ from kinemesh_core.typed import Array
 
 from ._curves import hermite, sin2_bump, smootherstep, window
 from ._motion import DEFAULT_POSITION, GRAVITY_M_S2, Motion, pose_and_ground
-from ._rig import DEG, Drive, DriveFn, PoseBuilder, Rig
+from ._rig import DEG, ArmPosture, Drive, DriveFn, PoseBuilder, Rig
 
 
 def _event_slopes(
@@ -401,7 +401,7 @@ class MotionFactory:
     defaults: Mapping[str, Any]
     build: Callable[[Mapping[str, Any]], DriveFn] = field(repr=False)
 
-    def __call__(self, params: Mapping[str, Any] | None = None) -> Motion:
+    def __call__(self, params: Mapping[str, Any] | None = None, *, posture: ArmPosture | None = None) -> Motion:
         params = dict(params or {})
         unknown = sorted(set(params) - set(self.defaults))
         if unknown:
@@ -426,7 +426,7 @@ class MotionFactory:
                 f"motion {self.name!r}: repetitions must be a positive integer, got {full['repetitions']!r}"
             )
         drive = self.build(full)
-        return Motion(name=self.name, params=full, duration_s=float(dur), _drive=drive)
+        return Motion(name=self.name, params=full, duration_s=float(dur), _drive=drive, posture=posture)
 
 
 def _f(name: str, description: str, build: Callable[[Mapping[str, Any]], DriveFn], **defaults: Any) -> MotionFactory:

@@ -19,7 +19,7 @@ from kinemesh_core.marker_grid import MarkerGrid
 from kinemesh_core.transforms import matrix_to_rotvec
 from kinemesh_core.typed import Array
 
-from ._rig import Drive, DriveFn, Rig, rig_for
+from ._rig import ArmPosture, Drive, DriveFn, Rig, rig_for
 
 #: Standard gravity used for flight phases.
 GRAVITY_M_S2 = 9.81
@@ -38,6 +38,8 @@ class Motion:
     name : library name (or ``"concatenation"``/``"blend"``/``"bvh"``).
     params : the parameters it was made with (defaults filled in).
     duration_s : length in seconds.
+    posture : the subject's neutral arm posture the motion starts from and returns to (None: the model's
+        rest arms).
     """
 
     name: str
@@ -45,6 +47,7 @@ class Motion:
     duration_s: float
     _drive: DriveFn | None = field(default=None, repr=False)
     _sampler: Callable[[BodyModel, Array, Array], tuple[Array, Array]] | None = field(default=None, repr=False)
+    posture: ArmPosture | None = None
 
     def sample(self, model: BodyModel, betas: ArrayLike | None, t_s: ArrayLike) -> tuple[Array, Array]:
         """Poses and root translations at times ``t_s``.
@@ -64,7 +67,7 @@ class Motion:
         if t.ndim != 1 or not np.all(np.isfinite(t)):
             raise ValueError(f"t_s must be a finite (T,) array of seconds, got shape {t.shape}")
         t = np.clip(t, 0.0, self.duration_s)
-        rig = rig_for(model, betas)
+        rig = rig_for(model, betas, self.posture)
         if self._sampler is not None:
             return self._sampler(model, rig.betas, t)
         if self._drive is None:  # pragma: no cover - constructed only by this module

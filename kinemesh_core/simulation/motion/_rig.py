@@ -4,7 +4,13 @@ model's rotation vectors, the feet used for grounding, and the pose builder of t
 The canonical frame is read off the shaped model's rest joints: ``left`` (left hip minus right hip, made
 horizontal), ``up`` (the model's up axis) and ``forward = left x up``, so the same motion drives any SMPL-format
 model whatever its rest pose (A- or T-pose arms): arm angles are measured from the hanging arm with a rest-pose
-correction per side. :func:`rig_for` caches one :class:`Rig` per (model, betas).
+correction per side. :func:`rig_for` caches one :class:`Rig` per (model, betas, posture).
+
+An :class:`ArmPosture` replaces the model's rest arms as the neutral arm posture of every motion: the rest
+upper arm is first turned to hang straight down with its elbow hinge on the body's left-right axis, then abducted
+in the frontal plane and the elbow set to the posture's flexion, both measured geometrically from the joints
+(upper arm from the vertical, forearm from the upper arm's line). Motions that move the arms add their angles to
+that neutral (elbow flexion on top of the posture's), so they start from and return to it.
 """
 
 from __future__ import annotations
@@ -48,6 +54,55 @@ _REQUIRED_JOINTS = (
 )
 
 
+@dataclass(frozen=True)
+class ArmPosture:
+    """The neutral arm posture of a subject, degrees per side: shoulder abduction (upper arm from hanging,
+    in the frontal plane) and elbow flexion (0 = straight), as measured on the posed joints. Wrists stay at
+    the model's neutral."""
+
+    left_abduction_deg: float
+    right_abduction_deg: float
+    left_elbow_deg: float
+    right_elbow_deg: float
+
+    def __post_init__(self) -> None:
+        for name in ("left_abduction_deg", "right_abduction_deg"):
+            v = float(getattr(self, name))
+            if not (np.isfinite(v) and 0.0 <= v <= 120.0):
+                raise ValueError(f"ArmPosture.{name} must be in [0, 120] degrees, got {v!r}")
+        for name in ("left_elbow_deg", "right_elbow_deg"):
+            v = float(getattr(self, name))
+            if not (np.isfinite(v) and 0.0 <= v <= 140.0):
+                raise ValueError(f"ArmPosture.{name} must be in [0, 140] degrees, got {v!r}")
+
+    def abduction_deg(self, side: str) -> float:
+        return float(self.left_abduction_deg if side == "left" else self.right_abduction_deg)
+
+    def elbow_deg(self, side: str) -> float:
+        return float(self.left_elbow_deg if side == "left" else self.right_elbow_deg)
+
+    def key(self) -> bytes:
+        return np.array(
+            [self.left_abduction_deg, self.right_abduction_deg, self.left_elbow_deg, self.right_elbow_deg]
+        ).tobytes()
+
+    def to_dict(self) -> dict[str, float]:
+        return {k: float(getattr(self, k)) for k in self.__dataclass_fields__}
+
+
+def _frame_rotation(a_from: Array, b_from: Array, a_to: Array, b_to: Array) -> Array:
+    """The rotation taking direction ``a_from`` onto ``a_to`` and ``b_from`` (made orthogonal to ``a_from``)
+    onto ``b_to`` (orthogonal to ``a_to``)."""
+
+    def frame(a: Array, b: Array) -> Array:
+        x = a / np.linalg.norm(a)
+        y = b - x * float(b @ x)
+        y /= np.linalg.norm(y)
+        return np.stack([x, y, np.cross(x, y)], axis=1)
+
+    return np.asarray(frame(a_to, b_to) @ frame(a_from, b_from).T, dtype=np.float64)
+
+
 def _axis_rot(axis: Array, angle: Array) -> Array:
     """Rotation matrices (T, 3, 3) about a fixed unit axis (3,) by angles (T,)."""
     return rotvec_to_matrix(np.asarray(angle, dtype=np.float64)[..., None] * axis)
@@ -66,7 +121,7 @@ _EF = np.array([0.0, 0.0, 1.0])
 class Rig:
     """Per-(model, betas) kinematic data shared by all motions."""
 
-    def __init__(self, model: BodyModel, betas: Array) -> None:
+    def __init__(self, model: BodyModel, betas: Array, posture: ArmPosture | None = None) -> None:
         names = model.joint_names
         missing = [n for n in _REQUIRED_JOINTS if n not in names]
         if missing:
@@ -91,13 +146,31 @@ class Rig:
         self.M = np.stack([left, up, fwd], axis=1)
         # Arm rest-pose corrections: rotate each rest upper arm, about the forward axis, onto the hanging
         # direction; arm angles are then measured from hanging (abduction 0 = arm down).
+        self.posture = posture
         self.rest_abduction: dict[str, float] = {}
         self.arm_corr: dict[str, Array] = {}
+        #: elbow rotation (rad, about the elbow hinge) added to every elbow angle: the posture's flexion
+        #: minus the rest flexion (0 without a posture).
+        self.elbow_offset: dict[str, float] = {"left": 0.0, "right": 0.0}
         for side, sgn in (("left", 1.0), ("right", -1.0)):
             d = self.M.T @ (jr[self.idx[f"{side}_elbow"]] - jr[self.idx[f"{side}_shoulder"]])
-            e = float(np.arctan2(sgn * d[0], -d[1]))
-            self.rest_abduction[side] = e
-            self.arm_corr[side] = _axis_rot(_EF, np.array(-sgn * e))
+            if posture is None:
+                e = float(np.arctan2(sgn * d[0], -d[1]))
+                self.rest_abduction[side] = e
+                self.arm_corr[side] = _axis_rot(_EF, np.array(-sgn * e))
+                continue
+            wrist = f"{side}_wrist" if f"{side}_wrist" in self.idx else None
+            if wrist is None:
+                raise ValueError(f"an arm posture needs the {side}_wrist joint; model {model.name!r} lacks it")
+            f = self.M.T @ (jr[self.idx[wrist]] - jr[self.idx[f"{side}_elbow"]])
+            hinge = np.cross(d, f)
+            if np.linalg.norm(hinge) < 1e-9 * np.linalg.norm(d) * np.linalg.norm(f):
+                hinge = np.cross(d, _EF)  # a straight rest arm: flex towards the front
+            rest_flex = float(np.arccos(np.clip(d @ f / np.linalg.norm(d) / np.linalg.norm(f), -1.0, 1.0)))
+            # Hang the upper arm straight down with the elbow hinge on -left (the forearm flexes forward).
+            self.arm_corr[side] = _frame_rotation(d, hinge, -_EU, -_EL)
+            self.rest_abduction[side] = float(np.radians(posture.abduction_deg(side)))
+            self.elbow_offset[side] = float(np.radians(posture.elbow_deg(side))) - rest_flex
         # Foot vertices (dominated by ankle/foot joints) for grounding: the lowest body point in stance.
         w = model.weights
         foot_cols = [self.idx[n] for n in ("left_ankle", "right_ankle", "left_foot", "right_foot")]
@@ -145,7 +218,8 @@ class Rig:
             @ self.arm_corr[side]
         )
         elbow_axis = self.arm_corr[side].T @ (-_EL)
-        return self.matrix_to_model_rotvec(R), self.to_model_rotvec(np.asarray(elbow)[..., None] * elbow_axis)
+        el = np.asarray(elbow) + self.elbow_offset[side] if self.posture is not None else np.asarray(elbow)
+        return self.matrix_to_model_rotvec(R), self.to_model_rotvec(el[..., None] * elbow_axis)
 
     def rest_arm(self, side: str, n: int) -> tuple[Array, Array]:
         z = np.zeros(n)
@@ -187,8 +261,9 @@ class Rig:
 _RIGS: weakref.WeakKeyDictionary[BodyModel, dict[bytes, Rig]] = weakref.WeakKeyDictionary()
 
 
-def rig_for(model: BodyModel, betas: ArrayLike | None) -> Rig:
-    """The :class:`Rig` of ``model`` shaped by ``betas`` (zero-padded to ``n_betas``; None: zeros), cached per model.
+def rig_for(model: BodyModel, betas: ArrayLike | None, posture: ArmPosture | None = None) -> Rig:
+    """The :class:`Rig` of ``model`` shaped by ``betas`` (zero-padded to ``n_betas``; None: zeros), with the
+    neutral arms of ``posture`` (None: the model's rest arms), cached per model.
 
     Raises ``ValueError`` for a non-:class:`BodyModel`, non-finite betas or more betas than the model has.
     """
@@ -199,11 +274,11 @@ def rig_for(model: BodyModel, betas: ArrayLike | None) -> Rig:
         raise ValueError(f"betas must be finite with shape (B,), B <= {model.n_betas}, got {b.shape}")
     b = np.concatenate([b, np.zeros(model.n_betas - b.shape[0])])
     per_model = _RIGS.setdefault(model, {})
-    key = b.tobytes()
+    key = b.tobytes() + (b"" if posture is None else b"posture" + posture.key())
     if key not in per_model:
         if len(per_model) > 16:
             per_model.clear()
-        per_model[key] = Rig(model, b)
+        per_model[key] = Rig(model, b, posture)
     return per_model[key]
 
 
