@@ -1,4 +1,5 @@
-"""The named motions (:data:`MOTIONS`): squats, jumps, forward bends, running, kicks, throws, jumping jacks, turns.
+"""The named motions (:data:`MOTIONS`): squats, jumps, forward bends, running, kicks, throws, jumping jacks, turns,
+lunges and tennis serves.
 
 Each is a drive function of its parameters that poses the rig over time (:class:`PoseBuilder`); hops put
 stance and flight phases in sequence, the leg extension velocity at take-off/landing solved on the shaped model
@@ -389,6 +390,191 @@ def _turn(p: Mapping[str, Any]) -> DriveFn:
     return drive
 
 
+def _leg_ik(L1: float, L2: float, dx: Array, dz: Array) -> tuple[Array, Array]:
+    """Planar two-link leg: thigh angle from the vertical (positive forward) and knee flexion (>= 0) that put
+    the ankle at ``(dx, dz)`` from the hip (forward, up), the knee bending forwards. The reach is clamped to
+    what the leg can do."""
+    D = np.clip(np.hypot(dx, dz), abs(L1 - L2) + 1e-6, L1 + L2 - 1e-6)
+    knee = np.pi - np.arccos(np.clip((L1 * L1 + L2 * L2 - D * D) / (2 * L1 * L2), -1.0, 1.0))
+    alpha = np.arccos(np.clip((L1 * L1 + D * D - L2 * L2) / (2 * L1 * D), -1.0, 1.0))
+    return np.arctan2(dx, -dz) + alpha, knee
+
+
+def _phase_knots(name: str, duration: float, phases: Sequence[float], margin: float) -> Array:
+    """Phase boundaries: ``margin`` s of standing at the start, the phases (nominal seconds) scaled to fill the
+    duration less ``margin`` at each end."""
+    ph = np.asarray(phases, dtype=np.float64)
+    need = 2 * margin + 0.5 * ph.sum()
+    if duration < need:
+        raise ValueError(f"{name} needs duration_s >= {need:.2f} s, got {duration}")
+    return np.asarray(margin + np.concatenate([[0.0], np.cumsum(ph * (duration - 2 * margin) / ph.sum())]))
+
+
+def _feet(rig: Rig, d: Drive, front: str) -> tuple[Array, Array, Array]:
+    """Lowest vertex height of the front and the rear foot (T,) and the front ankle's distance ahead of the rear
+    ankle along the heading (T,), for the drive's pose (the root translation does not matter here)."""
+    from kinemesh_core.body_model import global_transforms
+    from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
+
+    rear = "left" if front == "right" else "right"
+    poses = d.local.copy()
+    poses[:, 0] = matrix_to_rotvec(rig.root_matrix(d.heading, d.root_c))
+    G = global_transforms(rig.model.parents, rotvec_to_matrix(poses), rig.joints_rest)
+    A = G[..., :3, :].copy()
+    A[..., :3, 3] -= np.einsum("tkab,kb->tka", G[..., :3, :3], rig.joints_rest)
+    Mv = np.matmul(rig.foot_weights, A.reshape(A.shape[0], -1, 12)).reshape(A.shape[0], -1, 3, 4)
+    z = np.einsum("tvb,vb->tv", Mv[:, :, 2, :3], rig.foot_rest) + Mv[:, :, 2, 3]
+    ix = rig.idx
+    on_front = rig.foot_weights[:, [ix[f"{front}_ankle"], ix[f"{front}_foot"]]].sum(axis=1) > 0.5
+    fwd = np.stack([np.cos(d.heading), np.sin(d.heading)], axis=-1)
+    gap = np.einsum("tc,tc->t", G[:, ix[f"{front}_ankle"], :2, 3] - G[:, ix[f"{rear}_ankle"], :2, 3], fwd)
+    return z[:, on_front].min(axis=1), z[:, ~on_front].min(axis=1), gap
+
+
+def _lunge(p: Mapping[str, Any]) -> DriveFn:
+    side = str(p["side"])
+    if side not in ("left", "right"):
+        raise ValueError(f"lunge.side must be 'left' or 'right', got {side!r}")
+    other = "left" if side == "right" else "right"
+    kappa = _rad(p["knee_deg"])
+    if not 60 * DEG <= kappa <= 120 * DEG:
+        raise ValueError(f"lunge.knee_deg must be in [60, 120], got {p['knee_deg']}")
+    step = float(p["step_length"])
+    if not 0.7 <= step <= 1.2:
+        raise ValueError(f"lunge.step_length must be in [0.7, 1.2] leg lengths, got {step}")
+    # Step forward, descend, hold, rise, step back (nominal seconds, scaled to the duration).
+    knots = _phase_knots("lunge", float(p["duration_s"]), (0.5, 0.7, 0.3, 0.7, 0.5), 0.25)
+
+    def drive(rig: Rig, t: Array) -> Drive:
+        ix, J = rig.idx, rig.joints_rest
+
+        def seg(a: str, b: str) -> float:
+            return float(np.linalg.norm(J[ix[a]] - J[ix[b]]))
+
+        L1f, L2f = seg(f"{side}_hip", f"{side}_knee"), seg(f"{side}_knee", f"{side}_ankle")
+        L1b, L2b = seg(f"{other}_hip", f"{other}_knee"), seg(f"{other}_knee", f"{other}_ankle")
+        k0, k1, k2, k3, k4, k5 = (float(k) for k in knots)
+        # Sagittal geometry from the rear ankle (forward x, up z, ankle heights): the front ankle lands
+        # ``step`` leg lengths ahead; the hip sits between the feet with both legs nearly straight, then lowers
+        # (depth s) until the front shank is vertical and the front knee at ``knee_deg``; the rear heel rises.
+        xf = step * 0.5 * (L1f + L2f + L1b + L2b)
+        xh0 = 0.45 * xf
+        zh0 = min(
+            float(np.sqrt((0.97 * (L1b + L2b)) ** 2 - xh0**2)),
+            float(np.sqrt((0.97 * (L1f + L2f)) ** 2 - (xf - xh0) ** 2)),
+        )
+        xh1 = xf - L1f * np.sin(kappa)
+        zh1 = L2f + L1f * np.cos(kappa)
+
+        def build(tt: Array, s: Array, q: Array, swing: Array, dx: Array, dz: Array) -> Drive:
+            xh = xh0 + (xh1 - xh0) * s
+            zh = zh0 + (zh1 - zh0) * s
+            hip_f, knee_f = _leg_ik(L1f, L2f, xf + dx - xh, -zh)
+            hip_b, knee_b = _leg_ik(L1b, L2b, -xh, 0.06 * s + dz - zh)
+            # The rear foot: flat in the split stance, on its toes (ankle dorsiflexed 30°) at the bottom.
+            ank_b = (hip_b - knee_b) * (1.0 - s) - 30 * DEG * s
+            pose = PoseBuilder(rig, tt)
+            pose.set_leg(side, q * hip_f + 20 * DEG * swing, q * knee_f + 45 * DEG * swing, q * (hip_f - knee_f))
+            pose.set_leg(other, q * hip_b, q * knee_b, q * ank_b)
+            pose.set_spine(8 * DEG * s)  # a slightly forward trunk at the bottom, the gaze level
+            pose.set_head(-8 * DEG * s)
+            # The rear foot carries the floor anchor: it never moves.
+            return pose.drive(_heading(p, tt), anchor_left=np.full_like(tt, 1.0 if other == "left" else 0.0))
+
+        q = smootherstep((t - k0) / (k1 - k0)) - smootherstep((t - k4) / (k5 - k4))
+        s = smootherstep((t - k1) / (k2 - k1)) - smootherstep((t - k3) / (k4 - k3))
+        # The planar geometry ignores the model's hip width and rest leg angles: correct, on the model itself
+        # (fixed-point steps, both feet planted), the rear ankle's height so that both feet touch the floor and
+        # the front ankle's reach so that the front foot stays where it landed (the last sample: s = 0).
+        ss = np.concatenate([s, [0.0]])
+        one, zero = np.ones_like(ss), np.zeros_like(ss)
+        dx, dz = zero.copy(), zero.copy()
+        for _ in range(3):
+            low_f, low_b, gap = _feet(rig, build(ss, ss, one, zero, dx, dz), side)
+            dz = dz + (low_f - low_b)
+            dx = dx - (gap - gap[-1])
+        # Stepping out and back the angles blend from standing to the split stance, the front foot swinging
+        # clear of the floor (hip and knee lift, zero at both ends of the step).
+        swing = np.sin(np.pi * q) * ((t < k1) | (t > k4))
+        return build(t, s, q, swing, q * dx[:-1], q * dz[:-1])
+
+    return drive
+
+
+def _serve(p: Mapping[str, Any]) -> DriveFn:
+    side = str(p["side"])
+    if side not in ("left", "right"):
+        raise ValueError(f"tennis_serve.side must be 'left' or 'right', got {side!r}")
+    other = "left" if side == "right" else "right"
+    speed = float(p["speed"])
+    if not 0.5 <= speed <= 1.5:
+        raise ValueError(f"tennis_serve.speed must be in [0.5, 1.5] (1 = a firm first serve), got {speed}")
+    sg = 1.0 if side == "left" else -1.0  # twist towards the hitting side is +sg about up
+    D = float(p["duration_s"])
+    # Ready, toss and backswing to the trophy position, cocking (maximal external rotation), acceleration to
+    # contact, follow-through across the body, recovery (nominal seconds; the fast part scales with speed).
+    t0 = 0.3
+    tt = t0 + 0.9  # trophy
+    tm = tt + 0.25 / speed  # maximal external rotation
+    tc = tm + 0.1 / speed  # contact
+    tf = tc + 0.3 / speed  # follow-through
+    te = D - 0.3  # back to neutral
+    if te < tf + 0.6:
+        raise ValueError(f"tennis_serve needs duration_s >= {tf + 0.9:.2f} s at speed {speed}, got {D}")
+    kt = [t0, tt, tm, tc, tf, te]
+
+    def curve(values: Sequence[float], slopes: Sequence[float] | None = None) -> Callable[[Array], Array]:
+        def f(t: Array) -> Array:
+            return hermite(kt, [v * DEG for v in values], [0.0] * len(kt) if slopes is None else slopes, t)
+
+        return f
+
+    # The hitting arm (degrees): abduction from hanging (the arm above the head at contact), swing towards the
+    # front, humeral rotation (external +: the racket drops behind the back), elbow flexion, forearm pronation.
+    abd = curve([0.0, 95.0, 105.0, 150.0, 60.0, 0.0])
+    plane = curve([0.0, -25.0, -15.0, 25.0, 85.0, 0.0])
+    twist = curve([0.0, 60.0, 130.0, 10.0, -45.0, 0.0], [0.0, 0.0, 0.0, -12.0 * speed, 0.0, 0.0])
+    elbow = curve([0.0, 95.0, 100.0, 15.0, 40.0, 0.0], [0.0, 0.0, 0.0, -6.0 * speed, 0.0, 0.0])
+    pron = curve([0.0, -10.0, -20.0, 30.0, 70.0, 0.0])
+    # Trunk: turned away (sideways to the net) and arched at the trophy, rotating through to face the target,
+    # a side bend away from the hitting arm at contact; the knees load at the trophy and drive up to contact.
+    trunk = curve([0.0, -50.0, -30.0, 20.0, 40.0, 0.0], [0.0, 0.0, 0.0, 4.0 * speed, 0.0, 0.0])
+    arch = curve([0.0, -15.0, -18.0, 5.0, 20.0, 0.0])
+    bend = curve([0.0, 5.0, 0.0, -20.0, -10.0, 0.0])
+
+    def legs(t: Array) -> Array:  # squat depth (0.3 = knees ~36°)
+        return hermite(kt, [0.0, 0.3, 0.18, 0.0, 0.1, 0.0], [0.0] * len(kt), t)
+
+    # The tossing arm: up towards the ball at the trophy, then tucked in front of the chest.
+    toss_abd = curve([0.0, 160.0, 150.0, 70.0, 40.0, 0.0])
+    toss_plane = curve([0.0, 60.0, 70.0, 90.0, 90.0, 0.0])
+    toss_elbow = curve([0.0, 5.0, 10.0, 80.0, 60.0, 0.0])
+
+    def drive(rig: Rig, t: Array) -> Drive:
+        pose = PoseBuilder(rig, t)
+        pose.squat_legs(legs(t))
+        ab0 = rig.rest_abduction[side]
+        rest_w = 1.0 - np.clip(abd(t) / (95 * DEG), 0.0, 1.0)  # leave the neutral arm as the arm rises
+        pose.set_arm(side, abduction=ab0 * rest_w + abd(t), plane=plane(t), twist=twist(t), elbow=elbow(t))
+        ab_o = rig.rest_abduction[other]
+        rest_o = 1.0 - np.clip(toss_abd(t) / (95 * DEG), 0.0, 1.0)
+        pose.set_arm(other, abduction=ab_o * rest_o + toss_abd(t), plane=toss_plane(t), elbow=toss_elbow(t))
+        # Pronation: the hand turns about the forearm's long axis at the wrist.
+        wrist = f"{side}_wrist"
+        if wrist in rig.idx:
+            ix = rig.idx
+            axis = rig.joints_rest[ix[f"{side}_wrist"]] - rig.joints_rest[ix[f"{side}_elbow"]]
+            axis = axis / np.linalg.norm(axis)
+            pose.local[:, ix[wrist]] = (-sg * pron(t))[:, None] * axis
+        tr = trunk(t)
+        # Knee flexion already adds a lean; the spine carries the arch (negative = extension) and the turn.
+        pose.set_spine(arch(t), twist=-sg * tr, bend=-sg * bend(t))
+        pose.set_head(pose.zeros(), twist=sg * 0.7 * tr)
+        return pose.drive(_heading(p, t))
+
+    return drive
+
+
 _COMMON: dict[str, Any] = {"duration_s": 5.0, "heading_deg": 0.0, "position": DEFAULT_POSITION}
 
 
@@ -488,5 +674,23 @@ MOTIONS: dict[str, MotionFactory] = {
             arm_abduction_deg=165.0,
         ),
         _f("turn_on_spot", "turning on the spot with small steps", _turn, turn_deg=360.0, step_rate_hz=2.0),
+        _f(
+            "lunge",
+            "forward lunge: step out, front knee to ~90° over the ankle, rear heel up, push back to standing",
+            _lunge,
+            duration_s=3.0,
+            side="right",
+            knee_deg=90.0,
+            step_length=1.0,
+        ),
+        _f(
+            "tennis_serve",
+            "tennis serve: toss and trophy position, racket arm external rotation then extension and pronation "
+            "to contact above the head, trunk rotation, follow-through across the body",
+            _serve,
+            duration_s=3.0,
+            side="right",
+            speed=1.0,
+        ),
     )
 }
