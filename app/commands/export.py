@@ -4,11 +4,14 @@ Formats (details and axes/units per format in ``docs/exports.md``):
 
 * ``c3d`` — virtual MHAD/Plug-in-Gait-like markers on the fitted surface + joint centres (``J_<joint>``), mm;
 * ``trc`` / ``mot`` — OpenSim marker trajectories (mm, y-up) and joint angles (degrees);
+* ``osim`` — a folder for OpenSim: the subject's model (segment masses and inertia from the mesh), the TRC, an IK
+  setup and the IK result computed by OpenSim (needs the ``opensim`` extra);
 * ``bvh`` — the 24-joint skeleton with the athlete's rest offsets and the resampled rotations;
 * ``glb`` — the athlete's mesh skinned to the skeleton, animated, deformations baked;
 * ``ply`` / ``obj`` — one deformed mesh per output frame (a folder);
-* ``csv`` — joint angles, joint centres and their velocities per output frame; ``json`` — the same and more;
-* ``report`` — a PNG + PDF summary (angle curves, fit quality over time).
+* ``csv`` — joint angles, joint centres, their velocities and the centre of mass per output frame; ``json`` — the
+  same and more (segment inertial parameters, the jump);
+* ``report`` — a PNG + PDF summary (angle curves, centre of mass and jump, fit quality over time).
 
 The export itself is :func:`kinemesh_core.export.export_take`; this module parses the arguments and prints.
 """
@@ -28,28 +31,42 @@ from kinemesh_core.export import export_take as export_session_take
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser("export", help="export a processed take (C3D, TRC/MOT, BVH, glTF, meshes, CSV/JSON, report)")
+    p = sub.add_parser(
+        "export", help="export a processed take (C3D, TRC/MOT, OpenSim model + IK, BVH, glTF, meshes, CSV/JSON, report)"
+    )
     p.add_argument("session", type=Path, help="session folder")
     p.add_argument("--take", required=True, help="take name, e.g. take-001")
     p.add_argument("--format", required=True, choices=FORMATS, dest="fmt")
     p.add_argument(
-        "--out", type=Path, default=None, help="output file (folder for ply/obj); default SESSION/exports/TAKE/"
+        "--out", type=Path, default=None, help="output file (folder for ply/obj/osim); default SESSION/exports/TAKE/"
+    )
+    p.add_argument(
+        "--mass-kg",
+        type=float,
+        default=None,
+        help="the athlete's body mass for the segment masses (osim, csv, json, report); default: mesh volume x density",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object describing what was written")
     p.set_defaults(func=run)
 
 
-def export_take(session_dir: Path, take: str, fmt: str, out: Path | None) -> dict[str, Any]:
+def export_take(
+    session_dir: Path, take: str, fmt: str, out: Path | None, mass_kg: float | None = None
+) -> dict[str, Any]:
     """Write one format of a processed take; returns what was written (paths, frames, rate)."""
+    if mass_kg is not None and not mass_kg > 0:
+        raise CommandError(f"--mass-kg must be a positive number of kilograms, got {mass_kg}")
     try:
-        outcome = export_session_take(session_dir, take, fmt, out, model_for=lambda r: model_for_result(r, session_dir))
+        outcome = export_session_take(
+            session_dir, take, fmt, out, model_for=lambda r: model_for_result(r, session_dir), mass_kg=mass_kg
+        )
         return outcome.as_dict()
     except ExportError as exc:
         raise CommandError(str(exc)) from None
 
 
 def run(args: argparse.Namespace) -> int:
-    info = export_take(args.session, args.take, args.fmt, args.out)
+    info = export_take(args.session, args.take, args.fmt, args.out, args.mass_kg)
     if args.json:
         print(json.dumps(info))
     else:

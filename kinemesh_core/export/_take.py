@@ -25,7 +25,8 @@ __all__ = [
 ]
 
 #: Every format ``kinemesh export`` writes (``docs/exports.md``).
-FORMATS: tuple[str, ...] = ("c3d", "trc", "mot", "bvh", "glb", "ply", "obj", "csv", "json", "report")
+FORMATS: tuple[str, ...] = ("c3d", "trc", "mot", "osim", "bvh", "glb", "ply", "obj", "csv", "json", "report")
+_FOLDERS = ("ply", "obj", "osim")
 _EXT = {"report": "png"}
 
 
@@ -65,8 +66,9 @@ def read_for_export(session_dir: str | Path, take: str, fmt: str) -> TakeResult:
 
 
 def default_target(session_dir: str | Path, take: str, fmt: str) -> Path:
-    """``SESSION/exports/<take>/<take>.<ext>`` (a folder ``<take>`` for the mesh sequences)."""
-    name = take if fmt in ("ply", "obj") else f"{take}.{_EXT.get(fmt, fmt)}"
+    """``SESSION/exports/<take>/<take>.<ext>`` (a folder ``<take>`` for the mesh sequences, ``opensim`` for the
+    OpenSim model and its inverse kinematics)."""
+    name = {"ply": take, "obj": take, "osim": "opensim"}.get(fmt, f"{take}.{_EXT.get(fmt, fmt)}")
     return Path(session_dir) / "exports" / take / name
 
 
@@ -88,6 +90,51 @@ def _markers(model: BodyModel, result: TakeResult, verts: Array, normals: Array)
     pos = np.stack([markers_from_surface(model.faces, verts[t], normals[t], mset) for t in range(verts.shape[0])])
     labels = [*mset.names, *(f"J_{n}" for n in model.joint_names)]
     return labels, np.concatenate([pos, result.joints], axis=1)
+
+
+def _biomechanics(model: BodyModel, result: TakeResult, times: Array, mass_kg: float | None) -> dict[str, Any]:
+    """Segment inertial parameters of the bare fitted shape, the CoM over the take and the jump, if any."""
+    from kinemesh_core.biomechanics import body_segment_parameters, centre_of_mass, detect_jump, segment_mesh
+
+    seg = segment_mesh(model)
+    bsip = body_segment_parameters(model, result.betas, mass_kg=mass_kg, segmented=seg)
+    com = centre_of_mass(model, result.betas, result.poses, result.transl, times, bsip, segmented=seg)
+    return {"segmented": seg, "bsip": bsip, "com": com, "jump": detect_jump(com)}
+
+
+def _osim(
+    folder: Path, name: str, model: BodyModel, result: TakeResult, times: Array, rate: float, mass_kg: float | None
+) -> list[Path]:
+    """The OpenSim folder: model, TRC, IK setup, IK motion and marker errors (``docs/exports.md``)."""
+    from kinemesh_core.biomechanics import body_segment_parameters, rest_surface, segment_mesh
+    from kinemesh_core.body_model import rest_joints, vertex_normals
+    from kinemesh_core.simulation.markers import markers_from_surface, mhad_marker_set
+
+    from . import _osim as ko
+    from ._opensim import write_trc
+
+    ko._import_opensim()  # fail before writing anything when OpenSim is missing
+    verts, normals = _surface(model, result)
+    labels, pos = _markers(model, result, verts, normals)
+    folder.mkdir(parents=True, exist_ok=True)
+    trc = write_trc(folder / f"{name}.trc", labels, pos, rate, times_s=times)
+    seg = segment_mesh(model)
+    bsip = body_segment_parameters(model, result.betas, mass_kg=mass_kg, segmented=seg)
+    offsets = result.offsets if np.shape(result.offsets) == (model.n_vertices,) else None
+    rest_v = rest_surface(model, result.betas, offsets)
+    mset = mhad_marker_set(model, result.betas)
+    rest_m = markers_from_surface(model.faces, rest_v, vertex_normals(rest_v, model.faces), mset)
+    rest = np.concatenate([rest_m, rest_joints(model, result.betas)], axis=0)
+    attach = ko.marker_attachments(model, seg, labels, rest, mset.face_ids)
+    first = {
+        k: float(v[0])
+        for k, v in ko.coordinate_values(model, result.betas, result.poses[:1], result.transl[:1]).items()
+    }
+    om = ko.build_osim_model(model, result.betas, bsip, attach, name=name, defaults=first)
+    model_path = folder / f"{name}.osim"
+    om.printToXML(str(model_path))
+    ik = ko.run_inverse_kinematics(om, model_path, trc, folder, name, times, weights=ko.marker_weights(attach))
+    return [model_path, trc, ik.setup, ik.motion, ik.errors]
 
 
 def _angle_table(model: BodyModel, result: TakeResult) -> tuple[tuple[str, ...], Array]:
@@ -127,10 +174,18 @@ def _report(path: Path, take: str, result: TakeResult, names: tuple[str, ...], d
 
 
 def export_result(
-    result: TakeResult, model: BodyModel, fmt: str, target: str | Path, *, take: str | None = None
+    result: TakeResult,
+    model: BodyModel,
+    fmt: str,
+    target: str | Path,
+    *,
+    take: str | None = None,
+    mass_kg: float | None = None,
 ) -> ExportOutcome:
-    """Write ``result`` (fitted with ``model``) as ``fmt`` to ``target`` (a folder for ``ply``/``obj``).
-    Raises :class:`ExportError` for an unknown format or a target that cannot be written."""
+    """Write ``result`` (fitted with ``model``) as ``fmt`` to ``target`` (a folder for ``ply``/``obj``/``osim``).
+    ``mass_kg``: the subject's known mass for the segment masses (default: the mesh's volume × densities).
+    Raises :class:`ExportError` for an unknown format, a target that cannot be written, or ``osim`` without
+    OpenSim installed."""
     from kinemesh_core import export as ex
 
     if fmt not in FORMATS:
@@ -151,6 +206,8 @@ def export_result(
         elif fmt == "mot":
             names, deg = _angle_table(model, result)
             written = [ex.write_mot(target, list(names), deg, times)]
+        elif fmt == "osim":
+            written = _osim(target, name, model, result, times, rate, mass_kg)
         elif fmt == "bvh":
             written = [ex.write_bvh(target, model, result.betas, result.poses, result.transl, rate)]
         elif fmt == "glb":
@@ -190,6 +247,8 @@ def export_result(
             written = _report(target, name, result, names, deg)
     except OSError as exc:
         raise ExportError(f"cannot write {target}: {exc}") from None
+    except RuntimeError as exc:  # OpenSim missing or its IK failed
+        raise ExportError(str(exc)) from None
     return ExportOutcome(name, fmt, tuple(written), result.n_frames, rate)
 
 
@@ -200,10 +259,11 @@ def export_take(
     out: str | Path | None = None,
     *,
     model_for: Callable[[TakeResult], BodyModel],
+    mass_kg: float | None = None,
 ) -> ExportOutcome:
     """Read the processed ``take`` of a session and write it as ``fmt`` to ``out`` (default
     :func:`default_target`), drawn with ``model_for(result)`` (the model it was fitted with). :class:`ExportError`
     with what to do when it cannot."""
     result = read_for_export(session_dir, take, fmt)
     target = Path(out) if out is not None else default_target(session_dir, take, fmt)
-    return export_result(result, model_for(result), fmt, target, take=take)
+    return export_result(result, model_for(result), fmt, target, take=take, mass_kg=mass_kg)
