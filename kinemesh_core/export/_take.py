@@ -92,12 +92,16 @@ def _markers(model: BodyModel, result: TakeResult, verts: Array, normals: Array)
     return labels, np.concatenate([pos, result.joints], axis=1)
 
 
-def _biomechanics(model: BodyModel, result: TakeResult, times: Array, mass_kg: float | None) -> dict[str, Any]:
-    """Segment inertial parameters of the bare fitted shape, the CoM over the take and the jump, if any."""
+def _biomechanics(model: BodyModel, result: TakeResult, times: Array, mass_kg: float | None) -> dict[str, Any] | None:
+    """Segment inertial parameters of the bare fitted shape, the CoM over the take and the jump, if any; ``None``
+    for a body model that cannot be split into the segments (other joint names, a mesh that is not closed)."""
     from kinemesh_core.biomechanics import body_segment_parameters, centre_of_mass, detect_jump, segment_mesh
 
-    seg = segment_mesh(model)
-    bsip = body_segment_parameters(model, result.betas, mass_kg=mass_kg, segmented=seg)
+    try:
+        seg = segment_mesh(model)
+        bsip = body_segment_parameters(model, result.betas, mass_kg=mass_kg, segmented=seg)
+    except ValueError:
+        return None
     com = centre_of_mass(model, result.betas, result.poses, result.transl, times, bsip, segmented=seg)
     return {"segmented": seg, "bsip": bsip, "com": com, "jump": detect_jump(com)}
 
@@ -144,27 +148,51 @@ def _angle_table(model: BodyModel, result: TakeResult) -> tuple[tuple[str, ...],
     return a.names, a.values_deg
 
 
-def _report(path: Path, take: str, result: TakeResult, names: tuple[str, ...], deg: Array) -> list[Path]:
+def _report(
+    path: Path, take: str, result: TakeResult, names: tuple[str, ...], deg: Array, bio: dict[str, Any] | None
+) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     t = (result.t_master_ns - result.t_master_ns[0]) / 1e9
-    fig, axes = plt.subplots(3, 1, figsize=(10, 10), constrained_layout=True)
+    fig, axes = plt.subplots(4, 1, figsize=(10, 13), constrained_layout=True)
     for key in ("knee_l", "knee_r", "hip_l", "hip_r"):
         axes[0].plot(t, deg[:, names.index(f"{key}_flexion")], label=key.replace("_", " "))
-    axes[0].set(title=f"{take}: lower-limb flexion", ylabel="degrees")
+    axes[0].set(
+        title=f"{take}: lower-limb flexion (hip: + thigh forward; knee: + heel back)",
+        ylabel="flexion (°) from the anatomical neutral",
+    )
     axes[0].legend(loc="upper right")
     for key in ("elbow_l", "elbow_r", "shoulder_l", "shoulder_r"):
         axes[1].plot(t, deg[:, names.index(f"{key}_flexion")], label=key.replace("_", " "))
-    axes[1].set(title="upper-limb flexion", ylabel="degrees")
+    axes[1].set(title="upper-limb flexion (+ distal segment forward)", ylabel="flexion (°) from the anatomical neutral")
     axes[1].legend(loc="upper right")
+    ax = axes[2]
+    if bio is not None:
+        com = bio["com"]
+        ax.plot(t, com.position_m[:, 2], label="CoM height (m)")
+        ax.plot(t, com.feet_lowest_m, label="feet, lowest point (m)", lw=0.8)
+        ax2 = ax.twinx()
+        ax2.plot(t, com.velocity_m_s[:, 2], color="tab:red", lw=0.8, label="CoM vertical velocity (m/s)")
+        ax2.set_ylabel("m/s (+ up)")
+        ax2.legend(loc="lower right")
+        jump = bio["jump"]
+        title = f"whole-body centre of mass ({bio['bsip'].total_mass_kg:.1f} kg, {bio['bsip'].mass_source})"
+        if jump is not None:
+            ax.axvspan(jump.takeoff_s, jump.landing_s, color="0.9")
+            ax.plot([jump.takeoff_s, jump.apex_s], [jump.com_takeoff_m, jump.com_apex_m], "k.-")
+            title += f"; jump height {100 * jump.height_m:.1f} cm (CoM rise take-off → apex)"
+        ax.set(title=title, ylabel="world z (m, up)")
+        ax.legend(loc="upper left")
+    else:
+        ax.set(title="centre of mass: not available for this body model")
     ft = (result.fit_t_master_ns - result.t_master_ns[0]) / 1e9
-    axes[2].plot(ft, result.fit_rms_mm, ".", ms=2, label="fit residual (RMS, mm)")
-    axes[2].plot(ft, 100 * np.asarray(result.fit_inlier_fraction), ".", ms=2, label="matched vertices (%)")
-    axes[2].set(title="fit quality per depth frame", xlabel="time (s)")
-    axes[2].legend(loc="upper right")
+    axes[3].plot(ft, result.fit_rms_mm, ".", ms=2, label="fit residual (RMS, mm)")
+    axes[3].plot(ft, 100 * np.asarray(result.fit_inlier_fraction), ".", ms=2, label="matched vertices (%)")
+    axes[3].set(title="fit quality per depth frame", xlabel="time (s)")
+    axes[3].legend(loc="upper right")
     png = path.with_suffix(".png")
     png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png, dpi=90)
@@ -220,12 +248,17 @@ def export_result(
         elif fmt in ("csv", "json"):
             names, deg = _angle_table(model, result)
             vel = np.gradient(result.joints, times, axis=0) if len(times) > 1 else np.zeros_like(result.joints)
+            bio = _biomechanics(model, result, times, mass_kg)
             if fmt == "csv":
                 cols: dict[str, Any] = {f"{n}_deg": deg[:, i] for i, n in enumerate(names)}
                 for j, jn in enumerate(model.joint_names):
                     for a, axis in enumerate("xyz"):
                         cols[f"{jn}_{axis}_m"] = result.joints[:, j, a]
                         cols[f"{jn}_v{axis}_m_s"] = vel[:, j, a]
+                if bio is not None:
+                    for a, axis in enumerate("xyz"):
+                        cols[f"com_{axis}_m"] = bio["com"].position_m[:, a]
+                        cols[f"com_v{axis}_m_s"] = bio["com"].velocity_m_s[:, a]
                 written = [ex.write_joint_table_csv(target, times, cols)]
             else:
                 doc = {
@@ -239,12 +272,21 @@ def export_result(
                     "angles_deg": {n: deg[:, i] for i, n in enumerate(names)},
                     "betas": result.betas,
                     "summary": result.summary,
-                    "conventions": "world z-up metres; angles per docs/joint_angles.md",
+                    "conventions": "world z-up metres; angles per docs/joint_angles.md; "
+                    "segments, CoM and jump per docs/biomechanics.md",
                 }
+                if bio is not None:
+                    doc["segments"] = bio["bsip"].as_dict()
+                    doc["centre_of_mass"] = {
+                        "position_m": bio["com"].position_m,
+                        "velocity_m_s": bio["com"].velocity_m_s,
+                        "feet_lowest_m": bio["com"].feet_lowest_m,
+                    }
+                    doc["jump"] = bio["jump"].as_dict() if bio["jump"] is not None else None
                 written = [ex.write_take_json(target, doc)]
         else:  # report
             names, deg = _angle_table(model, result)
-            written = _report(target, name, result, names, deg)
+            written = _report(target, name, result, names, deg, _biomechanics(model, result, times, mass_kg))
     except OSError as exc:
         raise ExportError(f"cannot write {target}: {exc}") from None
     except RuntimeError as exc:  # OpenSim missing or its IK failed
