@@ -62,6 +62,7 @@ class ReviewRoom:
         self.last_residuals: Residuals | None = None
         self._cloud_checks: dict[str, Any] = {}
         self._plots: list[tuple[Any, tuple[int, ...]]] = []
+        self._biomechanics: list[Any] = []
         self._play_origin: tuple[float, int] = (0.0, 0)
         self._last_residual_s = 0.0
         self._last_plot_s = 0.0
@@ -231,6 +232,57 @@ class ReviewRoom:
                     legend={"show": False},
                 )
             self._plots.append((h, idx))
+        self._build_biomechanics(rt)
+
+    def _build_biomechanics(self, rt: ReviewTake) -> None:
+        """The centre of mass over the take (height and vertical velocity) and a table of the segments' inertial
+        parameters and the jump (``docs/biomechanics.md``); every few frames on long takes, it is a plot."""
+        from viser import uplot
+
+        from kinemesh_core.biomechanics import take_biomechanics
+
+        for h in self._biomechanics:
+            h.remove()
+        self._biomechanics = []
+        r = rt.result
+        gui = self.ctx.server.gui
+        try:
+            bio = take_biomechanics(rt.model, r.betas, r.poses, r.transl, rt.t_s, stride=max(1, rt.n_frames // 600))
+        except ValueError as exc:
+            with self.ctx.panel.plots_folder:
+                self._biomechanics.append(gui.add_markdown(f"Centre of mass not available: {exc}"))
+            return
+        c = bio.com
+        with self.ctx.panel.plots_folder:
+            self._biomechanics.append(
+                gui.add_uplot(
+                    (c.times_s, c.position_m[:, 2], c.velocity_m_s[:, 2]),
+                    (
+                        uplot.Series(label="t (s)"),
+                        uplot.Series(label="CoM height (m)", stroke=_STROKES[1]),
+                        uplot.Series(label="CoM vertical velocity (m/s, + up)", stroke=_STROKES[0]),
+                    ),
+                    title="Centre of mass: height (m), vertical velocity (m/s)",
+                    aspect=2.0,
+                )
+            )
+            b = bio.bsip
+            rows = "\n".join(
+                f"| {s.name} | {s.mass_kg:.2f} | {100 * s.mass_kg / b.total_mass_kg:.1f} | {1000 * s.volume_m3:.2f} |"
+                for s in b.segments
+            )
+            jump = (
+                f"Jump: **{100 * bio.jump.height_m:.1f} cm** (CoM rise from take-off at {bio.jump.takeoff_s:.2f} s "
+                f"to the apex; flight time gives {100 * bio.jump.flight_time_height_m:.1f} cm)"
+                if bio.jump is not None
+                else "No flight phase (no jump) in this take."
+            )
+            self._biomechanics.append(
+                gui.add_markdown(
+                    f"{jump}\n\nSegments of the fitted shape: {b.total_mass_kg:.1f} kg ({b.mass_source})\n\n"
+                    f"| segment | kg | % | litres |\n|---|---|---|---|\n{rows}"
+                )
+            )
 
     def _update_plots(self, k: int) -> None:
         rt = self.review

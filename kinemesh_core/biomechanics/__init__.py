@@ -1,6 +1,8 @@
 """Biomechanics from the fitted body (``docs/biomechanics.md``): segment inertial parameters of the subject's own
 mesh, the whole-body centre of mass over a take and the height of a jump."""
 
+from ._analysis import TakeBiomechanics as TakeBiomechanics
+from ._analysis import take_biomechanics as take_biomechanics
 from ._bsip import DE_LEVA_1996 as DE_LEVA_1996
 from ._bsip import BodySegmentParameters as BodySegmentParameters
 from ._bsip import SegmentInertia as SegmentInertia
@@ -29,10 +31,12 @@ __all__ = [
     "Segment",
     "SegmentInertia",
     "SegmentedMesh",
+    "TakeBiomechanics",
     "body_segment_parameters",
     "centre_of_mass",
     "detect_jump",
     "mesh_mass_properties",
     "rest_surface",
     "segment_mesh",
+    "take_biomechanics",
 ]

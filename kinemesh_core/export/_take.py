@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from kinemesh_core.biomechanics import TakeBiomechanics
 from kinemesh_core.body_model import BodyModel, forward_batch, vertex_normals
 from kinemesh_core.results import TakeResult
 from kinemesh_core.typed import Array
@@ -92,18 +93,15 @@ def _markers(model: BodyModel, result: TakeResult, verts: Array, normals: Array)
     return labels, np.concatenate([pos, result.joints], axis=1)
 
 
-def _biomechanics(model: BodyModel, result: TakeResult, times: Array, mass_kg: float | None) -> dict[str, Any] | None:
-    """Segment inertial parameters of the bare fitted shape, the CoM over the take and the jump, if any; ``None``
-    for a body model that cannot be split into the segments (other joint names, a mesh that is not closed)."""
-    from kinemesh_core.biomechanics import body_segment_parameters, centre_of_mass, detect_jump, segment_mesh
+def _biomechanics(model: BodyModel, result: TakeResult, times: Array, mass_kg: float | None) -> TakeBiomechanics | None:
+    """Segment parameters of the bare fitted shape, the CoM over the take and the jump, if any; ``None`` for a
+    body model the segments cannot split (other joint names, a mesh that is not closed)."""
+    from kinemesh_core.biomechanics import take_biomechanics
 
     try:
-        seg = segment_mesh(model)
-        bsip = body_segment_parameters(model, result.betas, mass_kg=mass_kg, segmented=seg)
+        return take_biomechanics(model, result.betas, result.poses, result.transl, times, mass_kg=mass_kg)
     except ValueError:
         return None
-    com = centre_of_mass(model, result.betas, result.poses, result.transl, times, bsip, segmented=seg)
-    return {"segmented": seg, "bsip": bsip, "com": com, "jump": detect_jump(com)}
 
 
 def _osim(
@@ -149,7 +147,7 @@ def _angle_table(model: BodyModel, result: TakeResult) -> tuple[tuple[str, ...],
 
 
 def _report(
-    path: Path, take: str, result: TakeResult, names: tuple[str, ...], deg: Array, bio: dict[str, Any] | None
+    path: Path, take: str, result: TakeResult, names: tuple[str, ...], deg: Array, bio: TakeBiomechanics | None
 ) -> list[Path]:
     import matplotlib
 
@@ -171,15 +169,15 @@ def _report(
     axes[1].legend(loc="upper right")
     ax = axes[2]
     if bio is not None:
-        com = bio["com"]
+        com = bio.com
         ax.plot(t, com.position_m[:, 2], label="CoM height (m)")
         ax.plot(t, com.feet_lowest_m, label="feet, lowest point (m)", lw=0.8)
         ax2 = ax.twinx()
         ax2.plot(t, com.velocity_m_s[:, 2], color="tab:red", lw=0.8, label="CoM vertical velocity (m/s)")
         ax2.set_ylabel("m/s (+ up)")
         ax2.legend(loc="lower right")
-        jump = bio["jump"]
-        title = f"whole-body centre of mass ({bio['bsip'].total_mass_kg:.1f} kg, {bio['bsip'].mass_source})"
+        jump = bio.jump
+        title = f"whole-body centre of mass ({bio.bsip.total_mass_kg:.1f} kg, {bio.bsip.mass_source})"
         if jump is not None:
             ax.axvspan(jump.takeoff_s, jump.landing_s, color="0.9")
             ax.plot([jump.takeoff_s, jump.apex_s], [jump.com_takeoff_m, jump.com_apex_m], "k.-")
@@ -257,8 +255,8 @@ def export_result(
                         cols[f"{jn}_v{axis}_m_s"] = vel[:, j, a]
                 if bio is not None:
                     for a, axis in enumerate("xyz"):
-                        cols[f"com_{axis}_m"] = bio["com"].position_m[:, a]
-                        cols[f"com_v{axis}_m_s"] = bio["com"].velocity_m_s[:, a]
+                        cols[f"com_{axis}_m"] = bio.com.position_m[:, a]
+                        cols[f"com_v{axis}_m_s"] = bio.com.velocity_m_s[:, a]
                 written = [ex.write_joint_table_csv(target, times, cols)]
             else:
                 doc = {
@@ -276,13 +274,13 @@ def export_result(
                     "segments, CoM and jump per docs/biomechanics.md",
                 }
                 if bio is not None:
-                    doc["segments"] = bio["bsip"].as_dict()
+                    doc["segments"] = bio.bsip.as_dict()
                     doc["centre_of_mass"] = {
-                        "position_m": bio["com"].position_m,
-                        "velocity_m_s": bio["com"].velocity_m_s,
-                        "feet_lowest_m": bio["com"].feet_lowest_m,
+                        "position_m": bio.com.position_m,
+                        "velocity_m_s": bio.com.velocity_m_s,
+                        "feet_lowest_m": bio.com.feet_lowest_m,
                     }
-                    doc["jump"] = bio["jump"].as_dict() if bio["jump"] is not None else None
+                    doc["jump"] = bio.jump.as_dict() if bio.jump is not None else None
                 written = [ex.write_take_json(target, doc)]
         else:  # report
             names, deg = _angle_table(model, result)

@@ -408,3 +408,14 @@ def test_live_clouds_from_depth_previews_at_the_rig_calibration(tmp_path: Path, 
         v.load_take(session, "take-001", clouds=RawClouds())
         time.sleep(0.3)
         assert not v._calibration.live_clouds["k2"].visible, "in review the take's own clouds replace the live ones"
+
+
+def test_the_review_shows_the_centre_of_mass_and_the_segments(viewer: ViewerServer) -> None:
+    plot, table = viewer._review._biomechanics
+    t, z, vz = plot.data
+    rt = viewer._review.review
+    assert rt is not None and len(t) == rt.n_frames
+    # The synthetic take's root rises 0.9 m above the floor; the CoM follows it, its velocity is the derivative.
+    assert np.all(np.isfinite(z)) and np.all(np.isfinite(vz)) and np.all(z > 0.3)
+    np.testing.assert_allclose(vz, np.gradient(z, t), atol=1e-9)
+    assert "| femur_l |" in table.content and "| hand_r |" in table.content and "kg" in table.content
