@@ -15,6 +15,9 @@ Conventions (documented in ``docs/joint_angles.md``):
   abduction and internal rotation are positive on both sides (knee flexion positive when the heel moves
   back, hip/shoulder/elbow flexion positive when the distal segment moves forward, ankle dorsiflexion
   positive when the toes rise, spine and neck flexion positive when the head moves forward).
+* The sequence is the ISB's (Wu et al. 2002, 2005) for the hip, knee, ankle, spine, elbow and wrist; the shoulder
+  uses flexion–abduction–rotation instead of ISB's Y–X–Y. The OpenSim model of ``kinemesh export --format osim``
+  replays the same decomposition; ``docs/joint_angles.md`` lists every angle's and coordinate's sign.
 """
 
 from __future__ import annotations
