@@ -34,7 +34,12 @@ def tetra_moments(tri: ArrayLike, *, second: bool = True) -> tuple[Array, Array,
     """
     t = np.asarray(tri, dtype=np.float64)
     a, b, c = t[..., 0, :], t[..., 1, :], t[..., 2, :]
-    vol = np.einsum("...i,...i->...", a, np.cross(b, c)) / 6.0
+    # a · (b × c), written out: numpy's cross and einsum are several times slower on (T, N, 3) stacks.
+    vol = (
+        a[..., 0] * (b[..., 1] * c[..., 2] - b[..., 2] * c[..., 1])
+        - a[..., 1] * (b[..., 0] * c[..., 2] - b[..., 2] * c[..., 0])
+        + a[..., 2] * (b[..., 0] * c[..., 1] - b[..., 1] * c[..., 0])
+    ) / 6.0
     s = a + b + c
     first = vol[..., None] * s / 4.0
     if not second:

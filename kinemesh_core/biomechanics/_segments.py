@@ -115,7 +115,7 @@ class SegmentedMesh:
         vol, first, _ = tetra_moments(self.corners(v - origin), second=False)
         onehot = self._onehot()
         seg_vol = vol @ onehot
-        seg_first = np.einsum("...nc,ns->...sc", first, onehot)
+        seg_first = np.swapaxes(np.swapaxes(first, -1, -2) @ onehot, -1, -2)
         return seg_vol, seg_first / seg_vol[..., None] + origin
 
     def properties(self, vertices: ArrayLike) -> tuple[Array, Array, Array]:
