@@ -7,7 +7,7 @@ each body's frame sits at its proximal joint centre (the fitted shape's rest joi
 ``kinemesh_core.angles`` defines it). Every joint is a ``CustomJoint`` whose body-fixed rotations replay the
 intrinsic X–Z–Y (flexion, ab/adduction, axial rotation) decomposition of ``kinemesh_core.angles``, so with all
 coordinates at 0 the subject stands in the anatomical neutral and a coordinate equals the Kinemesh angle it names
-(with the sign of the OpenSim convention, ``docs/biomechanics.md``). Markers are the TRC's virtual markers, fixed
+(with the sign of the OpenSim convention, ``docs/joint_angles.md``). Markers are the TRC's virtual markers, fixed
 in the body that carries most of their skin at their rest positions. The ground frame is the TRC's (y up).
 """
 
@@ -33,7 +33,24 @@ from kinemesh_core.typed import Array
 
 from ._opensim import WORLD_TO_OPENSIM
 
-__all__ = ["OSIM_JOINTS", "OpenSimMissing", "OsimCoordinate", "OsimJoint", "build_osim_model", "run_inverse_kinematics"]
+__all__ = [
+    "JOINT_CENTRE_WEIGHT",
+    "OSIM_JOINTS",
+    "PELVIS_COORDINATES",
+    "SMPL_TO_OPENSIM",
+    "IKOutcome",
+    "OpenSimError",
+    "OpenSimMissing",
+    "OsimCoordinate",
+    "OsimJoint",
+    "build_osim_model",
+    "coordinate_axis",
+    "coordinate_values",
+    "marker_attachments",
+    "marker_weights",
+    "run_inverse_kinematics",
+    "segment_corrections",
+]
 
 #: SMPL's model axes (x left, y up, z forward) → OpenSim body axes (x forward, y up, z right).
 SMPL_TO_OPENSIM = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
@@ -42,7 +59,11 @@ SMPL_TO_OPENSIM.setflags(write=False)
 _AXIS = {"flexion": 0, "abduction": 2, "rotation": 1}  # the SMPL axis each Kinemesh component turns about
 
 
-class OpenSimMissing(RuntimeError):
+class OpenSimError(RuntimeError):
+    """OpenSim could not do what was asked (its inverse kinematics failed)."""
+
+
+class OpenSimMissing(OpenSimError):
     """OpenSim's Python package is not installed."""
 
 
@@ -405,7 +426,7 @@ def run_inverse_kinematics(
     with _stdout_to_stderr():
         ok = ik.run()
     if not ok:
-        raise RuntimeError("OpenSim's inverse kinematics failed")
+        raise OpenSimError("OpenSim's inverse kinematics failed (its log says why; rerun the setup in the folder)")
     errors = out_dir / f"{name}_ik_marker_errors.sto"
     table = osim.TimeSeriesTable(str(errors))
     rms = np.array(table.getDependentColumn("marker_error_RMS").to_numpy())

@@ -15,6 +15,8 @@ from kinemesh_core.body_model import BodyModel, forward_batch, vertex_normals
 from kinemesh_core.results import TakeResult
 from kinemesh_core.typed import Array
 
+from ._osim import OpenSimError
+
 __all__ = [
     "FORMATS",
     "ExportError",
@@ -287,7 +289,7 @@ def export_result(
             written = _report(target, name, result, names, deg, _biomechanics(model, result, times, mass_kg))
     except OSError as exc:
         raise ExportError(f"cannot write {target}: {exc}") from None
-    except RuntimeError as exc:  # OpenSim missing or its IK failed
+    except OpenSimError as exc:  # OpenSim missing or its IK failed
         raise ExportError(str(exc)) from None
     return ExportOutcome(name, fmt, tuple(written), result.n_frames, rate)
 
