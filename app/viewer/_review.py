@@ -236,7 +236,8 @@ class ReviewRoom:
 
     def _build_biomechanics(self, rt: ReviewTake) -> None:
         """The centre of mass over the take (height and vertical velocity) and a table of the segments' inertial
-        parameters and the jump (``docs/biomechanics.md``); every few frames on long takes, it is a plot."""
+        parameters and the jump (``docs/biomechanics.md``); at most ~400 frames of a long take (a plot; the exports
+        use every frame)."""
         from viser import uplot
 
         from kinemesh_core.biomechanics import take_biomechanics
@@ -247,7 +248,7 @@ class ReviewRoom:
         r = rt.result
         gui = self.ctx.server.gui
         try:
-            bio = take_biomechanics(rt.model, r.betas, r.poses, r.transl, rt.t_s, stride=max(1, rt.n_frames // 600))
+            bio = take_biomechanics(rt.model, r.betas, r.poses, r.transl, rt.t_s, stride=max(1, -(-rt.n_frames // 400)))
         except ValueError as exc:
             with self.ctx.panel.plots_folder:
                 self._biomechanics.append(gui.add_markdown(f"Centre of mass not available: {exc}"))
