@@ -33,6 +33,8 @@ BODY_COLOR = (90, 170, 230)
 COMPARE_COLOR = (240, 160, 60)
 SIDE_BY_SIDE_OFFSET_M = (0.0, 1.2, 0.0)
 _STROKES = ("#d62728", "#1f77b4")
+# The plots' x axis is seconds into the take, not a date (uPlot's default x scale is time).
+_SECONDS_X: dict[str, Any] = {"x": {"time": False}}
 
 
 @dataclass(frozen=True)
@@ -241,6 +243,7 @@ class ReviewRoom:
                     title=title,
                     aspect=2.0,
                     legend={"show": False},
+                    scales=_SECONDS_X,
                 )
             self._plots.append((h, idx))
         self._build_biomechanics(rt)
@@ -276,6 +279,7 @@ class ReviewRoom:
                     ),
                     title="Centre of mass: height (m), vertical velocity (m/s)",
                     aspect=2.0,
+                    scales=_SECONDS_X,
                 )
             )
             b = bio.bsip
