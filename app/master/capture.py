@@ -52,6 +52,16 @@ class CaptureOutcome:
     def failed(self) -> tuple[str, ...]:
         return tuple(s.sensor_id for s in self.sensors if not s.ok)
 
+    @property
+    def ended_by_sensors(self) -> dict[str, str]:
+        """Sensors whose capture had already ended without the master's stop (disk full, write error, their
+        watchdog, a crash): sensor id → the daemon's sentence for it."""
+        return {
+            s.sensor_id: s.message or f"the capture ended on {s.sensor_id} ({s.file.state})"
+            for s in self.sensors
+            if s.file is not None and s.file.state in ("interrupted", "failed")
+        }
+
 
 @dataclass(frozen=True)
 class AssembledCapture:
@@ -96,6 +106,7 @@ class CaptureController:
                 resp = await link.client.start_capture(req)
             except DaemonCallError as exc:
                 return SensorOutcome(link.sensor_id, False, exc.message)
+            link.capture, link.capture_since_mono = capture, time.monotonic()
             link.set_state("recording")
             msg = ""
             if req.start_at_sensor_ns is not None and resp.start_at_sensor_ns > req.start_at_sensor_ns:
@@ -118,6 +129,8 @@ class CaptureController:
                 stop_at_sensor_ns=None if model is None else int(model.to_sensor(t_stop)),
                 clock_model=None if model is None else model.to_dict(),
             )
+            if link.capture == capture:
+                link.capture = None  # stopped by the master from here on: a poll finding it gone is no news
             try:
                 r = await link.client.stop_capture(req)
             except DaemonCallError as exc:

@@ -10,6 +10,13 @@ Per-daemon state machine (``SensorLink.state``)::
 
 A failed poll moves the link to ``offline`` and the next poll waits ``backoff_s`` (doubling to ``max_backoff_s``,
 with jitter). A daemon whose uptime went backwards restarted: its clock estimate is reset.
+
+A daemon can end a capture by itself (disk full, a write error, no word from the master for its watchdog's time).
+``SensorLink.capture`` names the capture the master has it recording (set once a start succeeded, cleared before a
+stop is sent); a poll sent after that start that finds no such capture and an ``alert`` in the status calls
+``SensorManager.on_capture_ended(link, capture, alert)``, so the master can end the take everywhere and say why.
+A daemon that restarted lost its capture to the crash, says nothing in ``alert`` and is left alone: the take goes
+on with the others.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ import asyncio
 import logging
 import random
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -27,6 +35,9 @@ from app.master.rig import DaemonEndpoint, RigConfig
 from app.protocol import PROTOCOL_VERSION, DaemonStatus
 
 log = logging.getLogger(__name__)
+
+#: ``on_capture_ended(link, capture, reason)``: the daemon ended ``capture`` by itself, ``reason`` its sentence.
+CaptureEndedHook = Callable[["SensorLink", str, str], None]
 
 LINK_STATES = ("connecting", "online", "recording", "offline", "unauthorized", "incompatible")
 
@@ -45,6 +56,8 @@ class SensorLink:
     last_ok_mono: float = 0.0
     failures: int = 0
     backoff_s: float = 0.0
+    capture: str | None = None  # the capture the master started here and has not stopped yet
+    capture_since_mono: float = 0.0  # when that start had been answered
     transitions: list[tuple[float, str]] = field(default_factory=list)
 
     @property
@@ -138,6 +151,7 @@ class SensorManager:
                     version=version,
                 )
             self.links[ep.sensor_id] = link
+        self.on_capture_ended: CaptureEndedHook | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self._rng = random.Random(0)
 
@@ -166,6 +180,7 @@ class SensorManager:
         if link.sync is not None and link.sync.incompatible:
             link.set_state("incompatible", link.sync.incompatible)
             return
+        sent_mono = time.monotonic()
         try:
             st = await link.client.status()
         except DaemonCallError as exc:
@@ -182,10 +197,12 @@ class SensorManager:
             link.backoff_s = self.max_backoff_s
             return
         prev = link.status
-        if prev is not None and st.uptime_s + 0.5 < prev.uptime_s:
+        restarted = prev is not None and st.uptime_s + 0.5 < prev.uptime_s
+        if prev is not None and restarted:
             log.warning("sensor %s restarted (uptime %.1f s → %.1f s)", link.sensor_id, prev.uptime_s, st.uptime_s)
             link.estimator.reset()
         link.status = st
+        self._check_capture(link, st, sent_mono, restarted)
         link.last_ok_mono = time.monotonic()
         link.failures = 0
         link.backoff_s = 0.0
@@ -193,6 +210,25 @@ class SensorManager:
             link.set_state("recording", "")
         else:
             link.set_state("online", st.error)
+
+    def _check_capture(self, link: SensorLink, st: DaemonStatus, sent_mono: float, restarted: bool) -> None:
+        """Notice a capture the daemon no longer records although the master never stopped it."""
+        cap = link.capture
+        if cap is None or sent_mono < link.capture_since_mono:
+            return  # nothing started here, or this status may predate the start
+        if st.capture is not None and st.capture.name == cap:
+            return
+        link.capture = None
+        if restarted or not st.alert:
+            log.warning("sensor %s no longer records %s (%s)", link.sensor_id, cap,
+                        "it restarted" if restarted else st.last_stop_reason or "no reason given")  # fmt: skip
+            return
+        log.error("sensor %s ended capture %s by itself: %s", link.sensor_id, cap, st.alert)
+        if self.on_capture_ended is not None:
+            try:
+                self.on_capture_ended(link, cap, st.alert)
+            except Exception:
+                log.exception("the capture-ended hook failed for %s", link.sensor_id)
 
     async def _poll_forever(self, link: SensorLink) -> None:
         while True:

@@ -7,7 +7,10 @@ links are up, :func:`reconcile` goes through them:
 - a capture still ``recording`` is **stopped** on its daemons, then transferred. The studio does not adopt it:
   its live track, its automatic stop and the operator's view of it died with the old process, and a daemon's own
   watchdog would end it anyway; stopping gives a take that ends at a known instant, with every durable frame.
-  The message says so ("the studio restarted during this take: stopped at 12:04:31 UTC");
+  The message says so ("the studio restarted during this take: stopped at 12:04:31 UTC"). A daemon that had ended
+  it by itself meanwhile (its watchdog, after ``--master-timeout-s`` without word from the studio; a full disk)
+  answers the stop with its own sentence, and the message gives that instead ("the sensors ended this take while
+  the studio was down: k1: capture ended by the daemon: no word from the master for 30 s; 209 frames kept");
 - a daemon recording a capture nobody is recording any more (the studio died between starting it and writing it
   down) is stopped too, so the next take is not refused;
 - a capture ``transferring`` is transferred again: ``.part`` files resume byte-identical from where they stopped,
@@ -109,7 +112,7 @@ async def reconcile(app: Any) -> dict[str, Any]:
     """Stop, resume and clean what the last studio process left unfinished (see the module docstring).
 
     Returns what it did: ``stopped`` {capture: sensors}, ``resumed`` [(session id, capture)], ``removed_parts``."""
-    from app.studio.routes_sessions import start_transfer
+    from app.studio.routes_sessions import DETAIL_KEPT, ended_note, start_transfer
 
     store = app.state.store
     manager = app.state.captures.manager
@@ -127,15 +130,30 @@ async def reconcile(app: Any) -> dict[str, Any]:
         for c in caps:
             if c["state"] not in UNFINISHED or c["name"] in app.state.recording.values():
                 continue
-            detail = {k: v for k, v in c["detail"].items() if k in ("sensors", "not_started", "stopped")}
-            recording = c["state"] == "recording"
-            if recording:
-                note = f"the studio restarted during this take: stopped at {now}"
+            detail = {k: v for k, v in c["detail"].items() if k in DETAIL_KEPT and k != "restarted"}
+            if c["state"] == "recording":
+                outcome = await app.state.captures.stop(c["name"])
+                ended = outcome.ended_by_sensors
+                stopped_now = sorted({o.sensor_id for o in outcome.sensors if o.file is not None} - set(ended))
+                detail["stopped"] = {o.sensor_id: (o.message or "complete") for o in outcome.sensors}
+                if ended:
+                    detail["ended_by_sensor"] = ended
+                if ended and not stopped_now:
+                    note = f"the sensors ended this take while the studio was down: {ended_note(ended)}"
+                elif ended:
+                    note = (
+                        f"the studio restarted during this take: stopped {', '.join(stopped_now)} at {now}; "
+                        + ended_note(ended)
+                    )
+                else:
+                    note = f"the studio restarted during this take: stopped at {now}"
                 detail["restarted"] = "stopped"
             else:
                 note = "transfer resumed after the studio restarted"
+                if c["detail"].get("ended_by_sensor"):
+                    note = f"{ended_note(c['detail']['ended_by_sensor'])}; {note}"
                 detail["restarted"] = "resumed"
             log.warning("%s: %s", c["name"], note)
-            if start_transfer(app, store, sid, c["name"], c["kind"], detail, note=note, stop_first=recording):
+            if start_transfer(app, store, sid, c["name"], c["kind"], detail, note=note):
                 resumed.append((sid, c["name"]))
     return {"stopped": stopped, "resumed": resumed, "removed_parts": [str(p) for p in removed]}

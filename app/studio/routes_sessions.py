@@ -7,6 +7,7 @@ import json
 import logging
 import re
 import time
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Literal
 
@@ -22,6 +23,8 @@ router = APIRouter(prefix="/api/v1", tags=["sessions"])
 
 _NAME = r"^[\w .,'()-]{1,80}$"
 TAKE_NAME = r"^(s\d{1,9}-)?take-\d{3}$"  # s<session id>-take-NNN (see _next_capture_name)
+#: What a capture's detail keeps when it is transferred again (a retry, a restart): how it was recorded and ended.
+DETAIL_KEPT = ("sensors", "not_started", "stopped", "restarted", "ended_by_sensor")
 EXPORT_FORMATS = ("c3d", "trc", "mot", "bvh", "glb", "ply", "csv", "json")
 
 
@@ -216,7 +219,17 @@ def _spawn(app: Any, coro: Any) -> None:
     task.add_done_callback(app.state.background.discard)
 
 
-async def _stop_and_transfer(app: Any, store: Any, session_id: RowId, name: str, kind: str) -> dict[str, Any]:
+def ended_note(ended: dict[str, str]) -> str:
+    """The daemons' own sentences for captures that ended without the studio's stop, each naming its sensor."""
+    return "; ".join(why if sid in why else f"{sid}: {why}" for sid, why in sorted(ended.items()))
+
+
+async def _stop_and_transfer(
+    app: Any, store: Any, session_id: RowId, name: str, kind: str, ended: dict[str, str] | None = None
+) -> dict[str, Any]:
+    """Stop ``name`` on every sensor and transfer it. ``ended`` (sensor id → the daemon's sentence) names sensors
+    that ended it by themselves; any other sensor whose stop answers with such an ending joins them, and the
+    capture's message starts with their sentences ("disk full on k3 at 12:04:31, 209 frames kept; …")."""
     state = app.state
     if state.recording.get(session_id) != name:
         return {"capture": name, "state": "already stopped"}
@@ -225,8 +238,28 @@ async def _stop_and_transfer(app: Any, store: Any, session_id: RowId, name: str,
         state.live.stop()
     outcome = await state.captures.stop(name)
     stopped = {o.sensor_id: (o.message or "complete") for o in outcome.sensors}
-    start_transfer(app, store, session_id, name, kind, {"stopped": stopped})
+    ended = {**outcome.ended_by_sensors, **(ended or {})}
+    detail: dict[str, Any] = {"stopped": stopped}
+    note = ""
+    if ended:
+        others = sorted(set(stopped) - set(ended))
+        at = datetime.now(UTC).strftime("%H:%M:%S UTC")
+        note = ended_note(ended) + (f"; the studio stopped {', '.join(others)} at {at}" if others else "")
+        detail["ended_by_sensor"] = ended
+    start_transfer(app, store, session_id, name, kind, detail, note=note)
     return {"capture": name, "state": "transferring", "stopped": stopped}
+
+
+def capture_ended_by_sensor(app: Any, sensor_id: str, capture: str, reason: str) -> None:
+    """The sensor manager's hook: a daemon ended ``capture`` by itself (disk full, write error, its watchdog).
+    The take it belongs to is stopped on every sensor and transferred, its message the daemon's sentence."""
+    session_id = next((sid for sid, cap in app.state.recording.items() if cap == capture), None)
+    if session_id is None:
+        return  # already being stopped, or not this studio's
+    store = app.state.store
+    kind = next((c["kind"] for c in store.list_captures(session_id) if c["name"] == capture), "take")
+    log.error("%s ended on %s by itself (%s): stopping it on every sensor", capture, sensor_id, reason)
+    _spawn(app, _stop_and_transfer(app, store, session_id, capture, kind, {sensor_id: reason}))
 
 
 def _running_transfers(app: Any) -> set[tuple[int, str]]:
@@ -346,8 +379,10 @@ async def retry_transfer(
         raise HTTPException(409, f"{name} is still recording: stop it first")
     if (session_id, name) in _running_transfers(request.app):
         raise HTTPException(409, f"{name} is being transferred right now")
-    keep = {k: v for k, v in c["detail"].items() if k in ("sensors", "not_started", "stopped", "restarted")}
+    keep = {k: v for k, v in c["detail"].items() if k in DETAIL_KEPT}
     note = "transfer retried by the operator"
+    if c["detail"].get("ended_by_sensor"):
+        note = f"{ended_note(c['detail']['ended_by_sensor'])}; {note}"
     start_transfer(request.app, store, session_id, name, c["kind"], keep, note=note, stop_first=True)
     return {"capture": name, "state": "transferring"}
 

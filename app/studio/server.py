@@ -120,6 +120,10 @@ def create_app(
     app.state.setup_token = setup_token
     app.state.recording = {}  # session id -> capture name being recorded
     app.state.background = set()  # transfer tasks in flight
+    # A daemon that ends a capture by itself (disk full, write error, its watchdog) ends the take everywhere.
+    manager.on_capture_ended = lambda link, capture, reason: routes_sessions.capture_ended_by_sensor(
+        app, link.sensor_id, capture, reason
+    )
 
     @app.middleware("http")
     async def limit_body(request: Request, call_next: Any) -> Response:

@@ -12,6 +12,8 @@ import asyncio
 import contextlib
 import hashlib
 import os
+import re
+import shlex
 import signal
 import socket
 import subprocess
@@ -31,6 +33,7 @@ from app.protocol import PROTOCOL_VERSION, CaptureFile
 from kinemesh_core.recording import check_recording
 from tests._daemon_fixtures import TOKEN, DaemonProcess, daemon_process, running
 from tests._studio_fixtures import PASSWORD, Studio, start_studio, wait_for
+from tests.app.daemon.test_resilience import _private_tmpfs_works
 
 ROOT = Path(__file__).resolve().parents[2]
 H = {"Authorization": f"Bearer {TOKEN}", "X-Kinemesh-Protocol": str(PROTOCOL_VERSION)}
@@ -413,3 +416,211 @@ def test_damaged_recordings_are_found_before_any_work(tmp_path: Path) -> None:
     q = subprocess.run([*cli, "inspect", str(s), "--strict"], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert q.returncode == 1 and "no problems found" not in q.stdout
     assert "k2/take-001.mcap" in q.stdout and "k3/take-001.mcap" in q.stdout, q.stdout
+
+
+# -- daemons ending a take by themselves: a full disk, their watchdog ----------------------------------------------
+def _start_on_tmpfs(d: DaemonProcess, mnt: Path, size: str) -> DaemonProcess:
+    """Start daemon ``d`` with its recordings on a ``size`` tmpfs mounted at ``mnt`` in a private user + mount
+    namespace (no root needed): a real disk that really fills, the kernel answering ENOSPC."""
+    mnt.mkdir()
+    args = [*d.args, "--data-dir", str(mnt / "data"), "--min-free-mb", "0.01", "--reserve-mb", "0"]
+    script = f"mount -t tmpfs -o size={size} tmpfs {shlex.quote(str(mnt))} || exit 97\nexec " + shlex.join(
+        [sys.executable, "-m", "app.daemon", *args]
+    )
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+    with d.log_path.open("ab") as log:
+        d.proc = subprocess.Popen(["unshare", "--user", "--map-root-user", "--mount", "sh", "-c", script],
+                                  cwd=ROOT, env=env, stdout=log, stderr=log)  # fmt: skip
+    d.data_dir = mnt / "data"
+    wait_for(lambda: d.proc is not None and d.proc.poll() is None and _idle(d), 20, f"{d.sensor_id} on a tmpfs")
+    return d
+
+
+def _idle(d: DaemonProcess) -> bool:
+    with contextlib.suppress(httpx.HTTPError):
+        return d.status()["state"] == "idle"
+    return False
+
+
+def _watch_capture(d: DaemonProcess, timeout_s: float) -> tuple[int, dict[str, Any]]:
+    """Poll ``d`` until its capture has ended: (the most frames it reported durable while recording, the status)."""
+    durable, end = 0, time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        st = d.status()
+        cap: Any = st.get("capture")
+        if cap is None:
+            return durable, st
+        durable = max(durable, int(cap["frames_durable"]))
+        time.sleep(0.1)
+    raise AssertionError(f"{d.sensor_id} still records after {timeout_s} s: {d.status()}")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _private_tmpfs_works(), reason="needs unprivileged user + mount namespaces (unshare)")
+def test_a_full_disk_on_one_daemon_mid_take_ends_the_take_everywhere_and_says_so(tmp_path: Path) -> None:
+    """k3 records onto a 512 KiB tmpfs until the kernel answers ENOSPC (no reserve to warn it). Within a few
+    seconds the studio stops the take on k1 too, transfers both files and shows k3's sentence ("disk full on k3
+    at HH:MM:SS, N frames kept") on the take and as a dashboard alert; every durable frame of both is in."""
+    a = daemon_process(tmp_path, "k1", index=0, count=2)
+    b = daemon_process(tmp_path, "k3", index=1, count=2)
+    data = tmp_path / "studio"
+    with running(a):
+        _start_on_tmpfs(b, tmp_path / "disk", "512k")
+        try:
+            rig = _rig_yaml(tmp_path / "rig.yaml", [(a.sensor_id, a.port, a.port), (b.sensor_id, b.port, b.port)])
+            with _studio(data, rig) as s:
+                api = _login(s)
+                wait_for(lambda: _online(api, 2), 30, "both sensors online")
+                sid = api.post("/sessions", {"name": "faults"}).json()["id"]
+                r = api.post(f"/sessions/{sid}/captures", {"kind": "take"})
+                assert r.status_code == 201 and r.json()["sensors"] == ["k1", "k3"], r.text
+                take = r.json()["capture"]
+                durable_k3, st = _watch_capture(b, 40)
+                t_full = time.monotonic()
+                m = re.fullmatch(r"disk full on k3 at \d\d:\d\d:\d\d, (\d+) frames kept", st["alert"])
+                assert m and int(m.group(1)) >= 5, st
+                durable_k1, _ = _watch_capture(a, 10)  # the studio stops k1 by itself
+                wait_for(lambda: api.get(f"/sessions/{sid}")["recording"] is None, 10, "the take no longer recording")
+                noticed_s = time.monotonic() - t_full
+                c = wait_for(lambda: (c := api.capture(sid, take))["state"] == "transferred" and c, 60, "transferred")
+                msg = c["detail"]["message"]
+                assert msg.startswith(st["alert"] + "; the studio stopped k1 at "), msg
+                assert msg.endswith("transferred and verified"), msg
+                alerts = [x["message"] for x in api.get("/sensors")["alerts"]]
+                assert any(x.startswith(f"sensor k3: {st['alert']}") for x in alerts), alerts
+                lost = {
+                    d.sensor_id: _frames_lost(_session_file(data, take, d.sensor_id), n, _listing(d, take))
+                    for d, n in ((a, durable_k1), (b, durable_k3))
+                }
+                assert lost == {"k1": 0, "k3": 0}, lost
+                assert _listing(b, take).frames_written == int(m.group(1))
+                assert noticed_s <= 5.0, f"the studio took {noticed_s:.1f} s to notice"
+        finally:
+            b.kill()
+
+
+@pytest.mark.slow
+def test_studio_down_longer_than_the_daemon_watchdog_says_the_daemon_ended_the_take(tmp_path: Path) -> None:
+    """The studio is SIGKILLed mid-take and stays down past the daemon's ``--master-timeout-s`` (2 s): the daemon
+    ends the capture itself; the restarted studio transfers it and says the daemon ended it, in its words."""
+    a = daemon_process(tmp_path, "k1", index=0, count=1, extra=["--master-timeout-s", "2"])
+    data = tmp_path / "studio"
+    with running(a):
+        rig = _rig_yaml(tmp_path / "rig.yaml", [(a.sensor_id, a.port, a.port)])
+        with _studio(data, rig) as s1:
+            api = _login(s1)
+            wait_for(lambda: _online(api, 1), 30, "the sensor online")
+            sid = api.post("/sessions", {"name": "faults"}).json()["id"]
+            take = api.post(f"/sessions/{sid}/captures", {"kind": "take"}).json()["capture"]
+            durable = _wait_durable(a, 10)
+            _kill(s1)
+        time.sleep(3.5)  # silence: a status request carries the token and would count as word from the master
+        _, st = _watch_capture(a, 1)
+        assert st["alert"].startswith("capture ended by the daemon: no word from the master for 2 s"), st
+        with _studio(data, rig) as s2:
+            api = _login(s2)
+            c = wait_for(lambda: (c := api.capture(sid, take))["state"] == "transferred" and c, 60, "transferred")
+            msg = c["detail"]["message"]
+            assert msg.startswith(f"the sensors ended this take while the studio was down: k1: {st['alert']}"), msg
+            assert "stopped at" not in msg, msg
+            listed = _listing(a, take)
+            assert listed.state == "interrupted" and listed.reason == st["alert"], listed
+            assert _frames_lost(_session_file(data, take, "k1"), durable, listed) == 0
+
+
+# -- strangers on the network: forged clock sync, a connection flood ------------------------------------------------
+@pytest.mark.slow
+def test_forged_and_replayed_sync_packets_during_a_take_change_no_clock_and_raise_an_alert(tmp_path: Path) -> None:
+    """Every clock-sync datagram between the studio and k1 (clock 1.5 s ahead) passes a relay that also forges
+    and replays packets both ways (each would move the estimate by 12.5 ms). The studio's estimate and the
+    exchanges recorded in the take stay within 0.5 ms of the truth, the dashboard says packets were refused, and
+    the take is transferred whole."""
+    from kinemesh_core.clock import fit_clock_model
+    from kinemesh_core.recording import read_clock_exchanges
+    from tests.app.daemon.test_sync_auth import SyncAttacker
+
+    a = daemon_process(tmp_path, "k1", index=0, count=1, offset_s=1.5)
+    data = tmp_path / "studio"
+    with running(a):
+        attacker = SyncAttacker(a.port)
+        try:
+            rig = _rig_yaml(tmp_path / "rig.yaml", [(a.sensor_id, a.port, attacker.port)])
+            with _studio(data, rig) as s:
+                api = _login(s)
+
+                def synced() -> Any:
+                    (k1,) = api.get("/sensors")["sensors"]
+                    return k1["state"] == "online" and (k1["clock"].get("n_exchanges") or 0) >= 40 and k1
+
+                wait_for(synced, 30, "k1 online and synced")
+                sid = api.post("/sessions", {"name": "faults"}).json()["id"]
+                take = api.post(f"/sessions/{sid}/captures", {"kind": "take"}).json()["capture"]
+                durable = _wait_durable(a, 30)
+                (k1,) = api.get("/sensors")["sensors"]
+                assert api.post(f"/sessions/{sid}/captures/{take}/stop").status_code == 200
+                c = wait_for(lambda: (c := api.capture(sid, take))["state"] == "transferred" and c, 60, "transferred")
+                assert c["detail"]["message"] == "transferred and verified", c["detail"]
+                alerts = [x["message"] for x in api.get("/sensors")["alerts"]]
+        finally:
+            attacker.close()
+        listed = _listing(a, take)
+    assert attacker.injected > 100, attacker.injected
+    assert k1["state"] == "recording", k1  # a forged REJECT must not make it "incompatible"
+    assert abs(k1["clock"]["offset_ns"] - 1.5e9) <= 0.5e6 and abs(k1["clock"]["drift_ppm"]) < 50, k1["clock"]
+    assert k1["sync_refused"]["forged"] > 20 and k1["daemon"]["sync_refused"]["forged"] > 20, k1
+    assert any("clock-sync packets refused" in x and "the clock was not changed" in x for x in alerts), alerts
+    path = _session_file(data, take, "k1")
+    model = fit_clock_model(list(read_clock_exchanges(path)))
+    now = time.time_ns()
+    assert abs(model.to_sensor(now) - now - 1.5e9) <= 0.5e6, "the take's stored clock model moved"
+    assert _frames_lost(path, durable, listed) == 0
+
+
+@pytest.mark.slow
+def test_a_connection_flood_on_a_daemon_during_a_take_does_not_stop_the_take(tmp_path: Path) -> None:
+    """200 idle connections and 10 that send their request head a byte at a time are held on k1 from mid-take
+    until its file is transferred: the studio keeps k1 recording (never offline), stops and transfers the take."""
+    a = daemon_process(tmp_path, "k1", index=0, count=1)
+    data = tmp_path / "studio"
+    held: list[socket.socket] = []
+    stop_slow = threading.Event()
+
+    def slow_header(sock: socket.socket) -> None:
+        with contextlib.suppress(OSError):
+            for ch in b"GET /api/v1/status HTTP/1.1\r\nHost: k1\r\n":
+                if stop_slow.wait(0.2):
+                    return
+                sock.send(bytes([ch]))
+
+    with running(a):
+        rig = _rig_yaml(tmp_path / "rig.yaml", [(a.sensor_id, a.port, a.port)])
+        with _studio(data, rig) as s:
+            api = _login(s)
+            wait_for(lambda: _online(api, 1), 30, "the sensor online")
+            sid = api.post("/sessions", {"name": "faults"}).json()["id"]
+            take = api.post(f"/sessions/{sid}/captures", {"kind": "take"}).json()["capture"]
+            _wait_durable(a, 10)
+            try:
+                for i in range(210):
+                    sock = socket.create_connection(("127.0.0.1", a.port), timeout=5)
+                    held.append(sock)
+                    if i >= 200:
+                        threading.Thread(target=slow_header, args=(sock,), daemon=True).start()
+                states = []
+                for _ in range(8):  # 4 s under the flood
+                    time.sleep(0.5)
+                    (k1,) = api.get("/sensors")["sensors"]
+                    states.append(k1["state"])
+                durable = int(_listing(a, take).frames_durable)
+                r = api.post(f"/sessions/{sid}/captures/{take}/stop")
+                assert r.status_code == 200 and r.json()["stopped"] == {"k1": "complete"}, r.text
+                c = wait_for(lambda: (c := api.capture(sid, take))["state"] == "transferred" and c, 60, "transferred")
+            finally:
+                stop_slow.set()
+                for sock in held:
+                    sock.close()
+            assert c["detail"]["message"] == "transferred and verified", c["detail"]
+            assert set(states) == {"recording"}, states
+            listed = _listing(a, take)
+            assert listed.state == "complete", listed
+            assert _frames_lost(_session_file(data, take, "k1"), durable, listed) == 0

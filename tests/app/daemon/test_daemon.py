@@ -397,7 +397,9 @@ def test_real_drivers_report_missing_driver_cleanly() -> None:
         assert ("not installed" in msg and f"kinemesh[{words}]" in msg) or "no " in msg, msg
 
 
-def test_missing_driver_daemon_survives_and_reports(tmp_path: Path) -> None:
+def test_missing_driver_daemon_survives_and_reports(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # The driver is absent whatever this machine has installed: a None entry makes ``import pyrealsense2`` fail.
+    monkeypatch.setitem(sys.modules, "pyrealsense2", None)
     s = DaemonSettings(sensor_id="rs0", backend="realsense", token=TOKEN, data_dir=tmp_path / "d", port=0)
     rd = start_in_thread(s)
     try:
@@ -406,7 +408,7 @@ def test_missing_driver_daemon_survives_and_reports(tmp_path: Path) -> None:
         while not st.error and time.monotonic() < end:
             time.sleep(0.05)
             st = rd.daemon.status()
-        assert st.state.value == "error" and "pyrealsense2" in st.error, st
+        assert st.state.value == "error" and "pyrealsense2 is not installed" in st.error, st
         r = httpx.post(url(rd, "/captures/start"), headers=HEADERS, json={"capture": "t", "t_master_ns": 1})
         assert r.status_code == 503 and "not streaming" in r.json()["detail"]
         assert httpx.get(url(rd, "/health")).status_code == 200, "the daemon keeps serving"
