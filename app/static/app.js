@@ -265,7 +265,11 @@ function sensorList(obj) {
 function captureText(c) {
   if (!c) return "not captured yet";
   const d = c.detail || {};
-  if (c.state === "transferred") return `captured and transferred (${Object.values(d.frames || {}).reduce((a, b) => a + b, 0)} frames)`;
+  if (c.state === "transferred") {
+    // How the take ended when it was not the operator's stop (a sensor's full disk, a studio restart) stays visible.
+    const how = (d.message || "").replace(/;? ?transferred and verified$/, "");
+    return `captured and transferred (${Object.values(d.frames || {}).reduce((a, b) => a + b, 0)} frames)${how ? ": " + how : ""}`;
+  }
   if ((c.state === "transfer_incomplete" || c.state === "transfer_failed" || c.state === "transferring") && d.message) {
     return c.state === "transfer_incomplete" ? `transferred, but ${d.message}` : d.message;
   }

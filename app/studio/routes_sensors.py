@@ -58,7 +58,9 @@ def sensor_alerts(sensors: list[dict[str, Any]]) -> list[dict[str, str]]:
         if d.get("error"):
             alerts.append({"level": "warning", "sensor_id": sid, "message": f"sensor {sid}: {d['error']}"})
         if d.get("alert"):  # the last capture ended by itself: disk full, write error, no word from the studio
-            alerts.append({"level": "error", "sensor_id": sid, "message": f"sensor {sid}: {d['alert']}"})
+            alerts.append(
+                {"level": "error", "sensor_id": sid, "message": f"sensor {sid}: {d['alert']}{_advice(sid, d['alert'])}"}
+            )
         refused: dict[str, int] = {}  # the studio's count and the daemon's, by reason
         for part in (s.get("sync_refused"), d.get("sync_refused")):
             for k, v in (part or {}).items():
@@ -75,6 +77,20 @@ def sensor_alerts(sensors: list[dict[str, Any]]) -> list[dict[str, str]]:
                 }
             )
     return alerts
+
+
+def _advice(sid: str, alert: str) -> str:
+    """What the operator does about a capture a daemon ended by itself (the alert stays until its next take)."""
+    if alert.startswith("disk full on"):
+        return (
+            f": free space on {sid}'s disk (captures the studio has transferred can be removed from its recordings "
+            "folder) before the next take"
+        )
+    if alert.startswith("write error on"):
+        return f": check {sid}'s disk; the next take on it may fail the same way"
+    if "no word from the master" in alert:
+        return f": check the network between the studio and {sid}"
+    return ""
 
 
 @router.get("/health")

@@ -378,3 +378,56 @@ def test_sync_estimate_is_int_ns_and_null_before_a_fit() -> None:
     assert abs(e.offset_ns - truth.offset_at(truth.to_sensor(time.time_ns()))) < 500_000, d
     assert abs(e.drift_ppm - 50.0) < 10.0 and d["quality"] in ("good", "fair"), d
     assert 150_000 - 1 <= e.delay_min_ns <= e.delay_median_ns, d
+
+
+def test_a_capture_ended_by_the_daemon_is_reported_once_and_only_then() -> None:
+    """The hook fires for a poll sent after the start that finds the capture gone with an ``alert``; never for a
+    status that may predate the start, a restarted daemon (the take goes on), or a capture the master stopped."""
+    from app.protocol import CaptureSummary, DaemonState, DaemonStatus
+
+    def status(state: str, capture: str | None = None, alert: str = "", uptime_s: float = 50.0) -> DaemonStatus:
+        return DaemonStatus(
+            protocol_version=PROTOCOL_VERSION, sensor_id="k3", backend="sim", state=DaemonState(state), fps=30.0,
+            nominal_fps=30.0, frames_total=1, frames_dropped=0, disk_free_bytes=1 << 30, sensor_time_ns=1,
+            uptime_s=uptime_s, alert=alert,
+            capture=None if capture is None else CaptureSummary(name=capture, state="recording", frames_written=9),
+        )  # fmt: skip
+
+    class FakeClient:
+        def __init__(self) -> None:
+            self.next: DaemonStatus | None = None
+
+        async def status(self) -> DaemonStatus:
+            assert self.next is not None
+            return self.next
+
+    full = "disk full on k3 at 12:04:31, 209 frames kept"
+
+    async def scenario() -> list[tuple[str, str]]:
+        m = SensorManager(RigConfig(sensors=(endpoint("k3", 1),)), clock_sync=False)
+        link = m.links["k3"]
+        client = FakeClient()
+        link.client = client  # type: ignore[assignment]
+        seen: list[tuple[str, str]] = []
+        m.on_capture_ended = lambda lk, cap, why: seen.append((cap, why))
+        client.next = status("idle", alert=full)  # the alert of an earlier take, before this one started
+        await m.poll_once(link)
+        link.capture, link.capture_since_mono = "take-002", time.monotonic() + 60  # a start answered after the poll
+        await m.poll_once(link)
+        assert seen == [] and link.capture == "take-002"
+        link.capture_since_mono = time.monotonic()
+        client.next = status("recording", "take-002")
+        await m.poll_once(link)
+        assert seen == [] and link.state == "recording"
+        client.next = status("idle", uptime_s=1.0)  # killed and restarted: lost the capture, no alert
+        await m.poll_once(link)
+        assert seen == [] and link.capture is None
+        link.capture = "take-003"
+        client.next = status("recording", "take-003", uptime_s=2.0)
+        await m.poll_once(link)
+        client.next = status("idle", alert=full, uptime_s=3.0)
+        await m.poll_once(link)
+        await m.poll_once(link)  # reported once
+        return seen
+
+    assert asyncio.run(scenario()) == [("take-003", full)]
