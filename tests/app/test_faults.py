@@ -419,11 +419,13 @@ def test_damaged_recordings_are_found_before_any_work(tmp_path: Path) -> None:
 
 
 # -- daemons ending a take by themselves: a full disk, their watchdog ----------------------------------------------
-def _start_on_tmpfs(d: DaemonProcess, mnt: Path, size: str) -> DaemonProcess:
+def _start_on_tmpfs(d: DaemonProcess, mnt: Path, size: str, reserve_mb: float = 0.0) -> DaemonProcess:
     """Start daemon ``d`` with its recordings on a ``size`` tmpfs mounted at ``mnt`` in a private user + mount
-    namespace (no root needed): a real disk that really fills, the kernel answering ENOSPC."""
+    namespace (no root needed): a real disk that really fills. Without a reserve the kernel's ENOSPC ends the take,
+    with one the daemon's free-space check does."""
     mnt.mkdir()
-    args = [*d.args, "--data-dir", str(mnt / "data"), "--min-free-mb", "0.01", "--reserve-mb", "0"]
+    free = ["--min-free-mb", str(max(reserve_mb, 0.01)), "--reserve-mb", str(reserve_mb)]
+    args = [*d.args, "--data-dir", str(mnt / "data"), *free]
     script = f"mount -t tmpfs -o size={size} tmpfs {shlex.quote(str(mnt))} || exit 97\nexec " + shlex.join(
         [sys.executable, "-m", "app.daemon", *args]
     )
@@ -457,15 +459,21 @@ def _watch_capture(d: DaemonProcess, timeout_s: float) -> tuple[int, dict[str, A
 
 @pytest.mark.slow
 @pytest.mark.skipif(not _private_tmpfs_works(), reason="needs unprivileged user + mount namespaces (unshare)")
-def test_a_full_disk_on_one_daemon_mid_take_ends_the_take_everywhere_and_says_so(tmp_path: Path) -> None:
-    """k3 records onto a 512 KiB tmpfs until the kernel answers ENOSPC (no reserve to warn it). Within a few
-    seconds the studio stops the take on k1 too, transfers both files and shows k3's sentence ("disk full on k3
-    at HH:MM:SS, N frames kept") on the take and as a dashboard alert; every durable frame of both is in."""
+@pytest.mark.parametrize("disk", ["enospc", "reserve"])
+def test_a_full_disk_on_one_daemon_mid_take_ends_the_take_everywhere_and_says_so(tmp_path: Path, disk: str) -> None:
+    """k3 records onto a real small disk (a tmpfs) until ``enospc``: the kernel refuses a write (512 KiB, no
+    reserve to warn it), or ``reserve``: its free space falls below the daemon's 1.6 MiB reserve (2 MiB disk).
+    Within a few seconds the studio stops the take on k1 too, transfers both files and shows k3's sentence
+    ("disk full on k3 at HH:MM:SS, N frames kept") on the take and as a dashboard alert; every durable frame of
+    both is in."""
     a = daemon_process(tmp_path, "k1", index=0, count=2)
     b = daemon_process(tmp_path, "k3", index=1, count=2)
     data = tmp_path / "studio"
     with running(a):
-        _start_on_tmpfs(b, tmp_path / "disk", "512k")
+        if disk == "enospc":
+            _start_on_tmpfs(b, tmp_path / "disk", "512k")
+        else:
+            _start_on_tmpfs(b, tmp_path / "disk", "2m", reserve_mb=1.6)
         try:
             rig = _rig_yaml(tmp_path / "rig.yaml", [(a.sensor_id, a.port, a.port), (b.sensor_id, b.port, b.port)])
             with _studio(data, rig) as s:
@@ -477,8 +485,8 @@ def test_a_full_disk_on_one_daemon_mid_take_ends_the_take_everywhere_and_says_so
                 take = r.json()["capture"]
                 durable_k3, st = _watch_capture(b, 40)
                 t_full = time.monotonic()
-                m = re.fullmatch(r"disk full on k3 at \d\d:\d\d:\d\d, (\d+) frames kept", st["alert"])
-                assert m and int(m.group(1)) >= 5, st
+                m = re.fullmatch(r"disk full on k3 at \d\d:\d\d:\d\d, (\d+) frames kept( \(.+ reserve\))?", st["alert"])
+                assert m and int(m.group(1)) >= 5 and bool(m.group(2)) == (disk == "reserve"), st
                 durable_k1, _ = _watch_capture(a, 10)  # the studio stops k1 by itself
                 wait_for(lambda: api.get(f"/sessions/{sid}")["recording"] is None, 10, "the take no longer recording")
                 noticed_s = time.monotonic() - t_full
@@ -487,7 +495,7 @@ def test_a_full_disk_on_one_daemon_mid_take_ends_the_take_everywhere_and_says_so
                 assert msg.startswith(st["alert"] + "; the studio stopped k1 at "), msg
                 assert msg.endswith("transferred and verified"), msg
                 alerts = [x["message"] for x in api.get("/sensors")["alerts"]]
-                assert any(x.startswith(f"sensor k3: {st['alert']}") for x in alerts), alerts
+                assert any(x.startswith(f"sensor k3: {st['alert']}: free space on k3") for x in alerts), alerts
                 lost = {
                     d.sensor_id: _frames_lost(_session_file(data, take, d.sensor_id), n, _listing(d, take))
                     for d, n in ((a, durable_k1), (b, durable_k3))
