@@ -1,5 +1,7 @@
-"""Fault injection with real processes: the studio killed mid-take and mid-transfer then restarted, a daemon
-killed (SIGKILL) or frozen (SIGSTOP) mid-take, a 30 s network outage during a transfer, damaged recordings.
+"""Fault injection with real processes: the studio killed mid-take and mid-transfer then restarted (also for
+longer than the daemon's watchdog), a daemon killed (SIGKILL) or frozen (SIGSTOP) mid-take, a 30 s network outage
+during a transfer, a real full disk on one daemon mid-take, forged and replayed clock-sync packets during a take,
+a connection flood on a daemon during a take, damaged recordings.
 
 Each test counts the durable frames lost (frames a daemon reported flushed before the fault that are not in the
 session's file afterwards: always 0) and checks that the take ends in a state the console explains in words.
