@@ -241,6 +241,10 @@ def create_app(
     )
     app.state.recording = {}  # session id -> capture name being recorded
     app.state.background = set()  # transfer tasks in flight
+    # A daemon that ends a capture by itself (disk full, write error, its watchdog) ends the take everywhere.
+    manager.on_capture_ended = lambda link, capture, reason: routes_sessions.capture_ended_by_sensor(
+        app, link.sensor_id, capture, reason
+    )
 
     @app.exception_handler(StoreError)
     async def store_error(_: Request, exc: StoreError) -> JSONResponse:
