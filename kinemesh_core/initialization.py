@@ -47,6 +47,8 @@ from kinemesh_core.fitting import (
     FitOptions,
     FitResult,
     JointLimits,
+    PreparedObservation,
+    build_kdtree,
     clothing_offsets,
     coverage,
     data_energy,
@@ -55,6 +57,7 @@ from kinemesh_core.fitting import (
     prepare_observations,
     visible_vertices,
 )
+from kinemesh_core.limbs import LIMBS, LimbVerdict, align_limbs, arm_posture, limb_of_vertex, limb_verdicts
 from kinemesh_core.observations import Observation
 from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
 from kinemesh_core.typed import Array
@@ -64,6 +67,7 @@ log = logging.getLogger(__name__)
 __all__ = [
     "InitOptions",
     "InitResult",
+    "arm_hypotheses",
     "facing_heading",
     "heading_from_keypoints",
     "initialize",
@@ -118,6 +122,20 @@ class InitOptions:
     dress_max_m: float | None = 0.05
     # ... and, with a clothing layer, to at most twice the layer plus this.
     dress_margin_m: float = 0.003
+    # Arm hypotheses after the rough fit (the athlete's arms need not be the model's rest arms): per side the
+    # rough fit's arms, the model's rest arms, straight arms (elbow ``arm_straight_elbow_deg``) at each of these
+    # shoulder abductions, and the keypoints' arms when there are keypoints; each is fitted cheaply
+    # (``arm_fit``, one instant) and scored per arm on the data→model and model→data distances; the best arm
+    # of each side starts the shape + pose fits. () switches the hypotheses off.
+    arm_abductions_deg: tuple[float, ...] = (30.0, 45.0, 60.0)
+    arm_straight_elbow_deg: float = 5.0
+    arm_fit: FitOptions = field(default_factory=FitOptions.init_arms)
+    # The per-limb check (kinemesh_core.limbs.limb_verdicts): of the points nearest a limb, at most this share
+    # farther than ``coverage_threshold_m`` from the body; of its surface a sensor should see, at most this share
+    # without a point of that sensor; its joints within this of the 3D keypoints.
+    limb_max_unexplained: float = 0.12
+    limb_max_unseen: float = 0.2
+    limb_max_keypoint_m: float = 0.08
 
     def __post_init__(self) -> None:
         if self.known_shape_root_shape_rounds < 0:
@@ -153,14 +171,23 @@ class InitResult:
     dress: Array | None = None  # (V,) metres along the normals: the surface every fit of a take wears, see InitOptions
     model_id: ModelId | None = None  # the model ``state.betas`` belong to
     shape_seed: str = ""  # "" no known shape given; "known shape" when it seeded the fits; else why it was not used
+    limbs: tuple[LimbVerdict, ...] = ()  # the per-limb check of the final body (kinemesh_core.limbs)
+    arms: tuple[tuple[str, float, float], ...] = ()  # (arm hypothesis, left cost m, right cost m)
+    arm_choice: tuple[str, str] = ("", "")  # the (left, right) arm hypothesis the shape + pose fits started from
+    keypoints_3d: dict[str, Array] | None = None  # the 3D keypoints the init used (None: depth only)
 
     def __bool__(self) -> bool:
         return self.ok
 
     @property
     def poor(self) -> bool:
-        """True when the body was found but leaves measured points unexplained (see ``reason``)."""
+        """True when the body was found but leaves measured points unexplained or a limb off (see ``reason``)."""
         return self.ok and self.reason.startswith("poor")
+
+    @property
+    def poor_limbs(self) -> tuple[str, ...]:
+        """The limbs the per-limb check found not explained."""
+        return tuple(v.limb for v in self.limbs if not v.ok)
 
 
 def prescribed_pose(model: BodyModel, heading_rad: float = 0.0) -> Array:
@@ -312,6 +339,113 @@ def locate_body(
     return best, tuple(scores)
 
 
+_ARM_JOINTS = {"left": LIMBS["left arm"], "right": LIMBS["right arm"]}
+
+
+def _arm_costs(
+    model: BodyModel,
+    prepared: Sequence[PreparedObservation],
+    states: Sequence[BodyState],
+    *,
+    cap_m: float = 0.1,
+    max_points: int = 6000,
+) -> list[tuple[float, float]]:
+    """Per state, (left, right) arm cost in metres: the mean distance (capped) from the measured points of
+    that arm to the body plus the mean distance (capped) from the arm's vertices each sensor should see to that
+    sensor's points. The points of an arm are those whose nearest vertex is on that arm in any of the states,
+    so every state is scored on the same points."""
+    obs = [po.observation for po in prepared]
+    pts = np.concatenate([o.points_world for o in obs])
+    pts = pts[:: max(1, pts.shape[0] // max_points)]
+    limb_v = limb_of_vertex(model)
+    arm_ids = {side: list(LIMBS).index(f"{side} arm") for side in _ARM_JOINTS}
+    dists, owners, m2d = [], [], []
+    for st in states:
+        posed = forward(model, st.betas, st.pose, st.transl)
+        d, i = build_kdtree(posed.vertices).query(pts, k=1)  # type: ignore[attr-defined]
+        dists.append(np.minimum(np.asarray(d, dtype=np.float64), cap_m))
+        owners.append(limb_v[np.asarray(i, dtype=np.int64)])
+        side_cost = {}
+        for side, li in arm_ids.items():
+            acc: list[Array] = []
+            for po in prepared:
+                o = po.observation
+                vis = visible_vertices(
+                    posed.vertices, posed.normals, o.viewpoint_world, o.T_world_camera[:3, 2], min_view_cos=0.3
+                )
+                vis = vis[limb_v[vis] == li]
+                if vis.size:
+                    dv, _ = po.tree.query(posed.vertices[vis], k=1)  # type: ignore[attr-defined]
+                    acc.append(np.minimum(np.asarray(dv, dtype=np.float64), cap_m))
+            side_cost[side] = float(np.mean(np.concatenate(acc))) if acc else cap_m
+        m2d.append(side_cost)
+    out = []
+    members = {side: np.any([ow == li for ow in owners], axis=0) for side, li in arm_ids.items()}
+    for d, mc in zip(dists, m2d, strict=True):
+        costs = []
+        for side in ("left", "right"):
+            sel = members[side]
+            costs.append((float(d[sel].mean()) if np.any(sel) else cap_m) + mc[side])
+        out.append((costs[0], costs[1]))
+    return out
+
+
+def arm_hypotheses(
+    model: BodyModel,
+    observations: Sequence[Observation],
+    state: BodyState,
+    *,
+    options: InitOptions | None = None,
+    limits: JointLimits | None = None,
+    candidates: NDArray[np.int64] | None = None,
+    keypoints_3d: dict[str, Array] | None = None,
+) -> tuple[BodyState, tuple[tuple[str, float, float], ...], tuple[str, str]]:
+    """Several arm postures on a roughly placed body, the best per arm kept (:class:`InitOptions`).
+
+    The hypotheses: ``state``'s own arms, the model's rest arms, straight arms at each of
+    ``arm_abductions_deg``, and with ``keypoints_3d`` the arms the keypoints draw (:func:`align_limbs`). Each
+    but the first is fitted (pose only, ``arm_fit``) and scored per arm by :func:`_arm_costs`; the state of the
+    lowest total cost, with the other side's arm joints from that side's best, is returned with the scores
+    ((name, left cost, right cost) per hypothesis) and the (left, right) choice."""
+    opt = options or InitOptions()
+    lim = limits if limits is not None else default_joint_limits(model)
+    prepared = prepare_observations([o for o in observations if o.n_points > 0])
+    names = ["rough fit", "rest arms"]
+    starts: list[Array | None] = [None]
+    rest = state.pose.copy()
+    for side in _ARM_JOINTS:
+        for n in _ARM_JOINTS[side]:
+            rest[model.joint_names.index(n)] = 0.0
+    starts.append(rest)
+    for a in opt.arm_abductions_deg:
+        p = state.pose.copy()
+        for side in _ARM_JOINTS:
+            p = arm_posture(model, p, side, np.radians(a), np.radians(opt.arm_straight_elbow_deg),
+                            betas=state.betas, limits=lim)  # fmt: skip
+        names.append(f"straight {a:.0f}°")
+        starts.append(p)
+    if keypoints_3d:
+        p, done = align_limbs(model, state.betas, state.pose, state.transl, keypoints_3d, limits=lim)
+        if any(d.endswith("arm") for d in done):
+            names.append("keypoints")
+            starts.append(p)
+    states = [state]
+    for sp in starts[1:]:
+        assert sp is not None
+        r = fit(model, prepared, state.with_(pose=sp), limits=lim, options=opt.arm_fit, candidates=candidates)
+        states.append(r.state if r.n_correspondences > 0 else state.with_(pose=sp))
+    costs = _arm_costs(model, prepared, states)
+    best_total = int(np.argmin([lc + rc for lc, rc in costs]))
+    pick = {"left": int(np.argmin([c[0] for c in costs])), "right": int(np.argmin([c[1] for c in costs]))}
+    pose = states[best_total].pose.copy()
+    for side, k in pick.items():
+        for n in _ARM_JOINTS[side]:
+            j = model.joint_names.index(n)
+            pose[j] = states[k].pose[j]
+    scores = tuple((n, lc, rc) for n, (lc, rc) in zip(names, costs, strict=True))
+    return states[best_total].with_(pose=pose), scores, (names[pick["left"]], names[pick["right"]])
+
+
 def initialize(
     model: BodyModel,
     frames: Sequence[Sequence[Observation]],
@@ -363,15 +497,22 @@ def initialize(
     first = [o for o in frames[0] if o.n_points > 0]
     headings: list[float] = [2 * np.pi * k / opt.n_headings for k in range(opt.n_headings)]
     centre = None
+    base_pose = None
     if keypoints_3d:
         hk = heading_from_keypoints(keypoints_3d)
         if hk is not None:
             headings = [hk[0] + d for d in (-0.3, 0.0, 0.3)]
             centre = hk[1][:2]
+            # The keypoints' arms and legs on the prescribed pose at their heading, the hips on theirs.
+            p0 = prescribed_pose(model, hk[0])
+            base_pose, _ = align_limbs(
+                model, betas0, p0, transl_for_pelvis(model, betas0, p0, hk[1]), keypoints_3d, limits=lim
+            )
     best, scores = locate_body(
         model,
         first,
         betas0,
+        base_pose=base_pose,
         headings=headings,
         centre_xy=centre,
         options=opt.rough_fit,
@@ -432,13 +573,20 @@ def initialize(
         return coverage(model, prepared, st, threshold_m=opt.coverage_threshold_m, vertices=v)
 
     assert best is not None
+    start = best.state
+    arms: tuple[tuple[str, float, float], ...] = ()
+    arm_choice = ("", "")
+    if opt.arm_abductions_deg or keypoints_3d:
+        start, arms, arm_choice = arm_hypotheses(
+            model, first, best.state, options=opt, limits=lim, candidates=candidates, keypoints_3d=keypoints_3d
+        )
     # Hypotheses scored by the data→model side (mean point→model distance): the model→data energy cannot
     # tell a body that explains all the points from one that folded its arms onto the torso.
-    state, res, cov = shape_and_pose(best.state, opt.shape_fit, True)
+    state, res, cov = shape_and_pose(start, opt.shape_fit, True)
     attempts = [("two-sided, coarse to fine", cov.mean_distance_m)]
     if opt.one_sided_shape_fit is not None:
         # Bare: a one-sided fit under a free clothing layer may shrink the body inside it.
-        s1, r1, c1 = shape_and_pose(best.state, opt.one_sided_shape_fit, False, dressed=False)
+        s1, r1, c1 = shape_and_pose(start, opt.one_sided_shape_fit, False, dressed=False)
         attempts.append(("one-sided", c1.mean_distance_m))
         if c1.mean_distance_m < cov.mean_distance_m - opt.hypothesis_margin_m:
             state, res, cov = s1, r1, c1
@@ -452,12 +600,22 @@ def initialize(
         if c2.mean_distance_m < cov.mean_distance_m - opt.hypothesis_margin_m:
             state, res, cov = s2, r2, c2
     heading = float(np.arctan2(*_facing(model, best.state)[::-1]))  # the rough fit's heading (start-of-take hypotheses)
-    reason = "initialized"
+    final = forward(model, state.betas, state.pose, state.transl)
+    cloth_v = None if res.clothing is None else clothing_offsets(model, res.clothing)
+    verts = final.vertices if cloth_v is None else final.vertices + cloth_v[:, None] * final.normals
+    limbs = limb_verdicts(
+        model, all_obs, verts, final.normals, final.joints, threshold_m=opt.coverage_threshold_m,
+        max_unexplained=opt.limb_max_unexplained, max_unseen=opt.limb_max_unseen,
+        max_keypoint_m=opt.limb_max_keypoint_m, keypoints=keypoints_3d,
+    )  # fmt: skip
+    problems = []
     if cov.unexplained_fraction > opt.max_unexplained_fraction:
-        reason = (
-            f"poor initialization: {100 * cov.unexplained_fraction:.1f} % of the measured points are farther than "
+        problems.append(
+            f"{100 * cov.unexplained_fraction:.1f} % of the measured points are farther than "
             f"{1000 * opt.coverage_threshold_m:.0f} mm from the body (limit {100 * opt.max_unexplained_fraction:.0f} %)"
         )
+    problems.extend(v.reason for v in limbs if not v.ok)
+    reason = "poor initialization: " + "; ".join(problems) if problems else "initialized"
     # First deformation estimate from every observation of the static capture. A vertex uses only the points on
     # its own body part or a neighbouring one (deformation.point_parts): a thigh must not take the points of a
     # hand hanging beside it as clothes.
@@ -494,5 +652,6 @@ def initialize(
             cap = np.minimum(cap, 2.0 * dress + opt.dress_margin_m)
         dress = np.clip(smooth_offsets(dstate, mesh_neighbours(model.faces, model.n_vertices)), 0.0, cap)
     return InitResult(
-        True, reason, state, dstate, res, heading, scores, cov, tuple(attempts), res.clothing, dress, mid, seed_note
-    )
+        True, reason, state, dstate, res, heading, scores, cov, tuple(attempts), res.clothing, dress, mid, seed_note,
+        limbs, arms, arm_choice, dict(keypoints_3d) if keypoints_3d else None,
+    )  # fmt: skip

@@ -136,6 +136,14 @@ class FitOptions:
                    prune_schedule=(0.20, 0.15, 0.10, 0.07), fit_shape=True, n_shape=10, sigma_shape=0.5,
                    sigma_rotation=None, sigma_translation=None, two_sided=True)  # fmt: skip
 
+    @classmethod
+    def init_arms(cls) -> FitOptions:
+        """The static initialization's cheap fit of one arm hypothesis (pose only, one instant): narrower
+        than the rough fit, whose 0.3 m correspondences would pull every hypothesis into the same posture,
+        and two-sided, so that the measured arm points the hypothesis leaves unexplained pull it over."""
+        return cls(max_iterations=6, tukey_schedule=(0.08, 0.05, 0.035), prune_schedule=(0.15, 0.10, 0.07),
+                   sigma_rotation=None, sigma_translation=None, two_sided=True)  # fmt: skip
+
     def tukey_c(self, it: int) -> float:
         return self.tukey_schedule[min(it, len(self.tukey_schedule) - 1)]
 

@@ -2,22 +2,34 @@
 
 from __future__ import annotations
 
+import io
 import logging
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from kinemesh_core.body_model import BodyModel, KnownShape, read_known_shape
 from kinemesh_core.deformation import DeformationState
+from kinemesh_core.detection import BlazePoseDetector, DetectorUnavailable, PoseDetector, PrescribedPoseDetector
 from kinemesh_core.fitting import BodyState
-from kinemesh_core.initialization import InitOptions, InitResult, initialize
+from kinemesh_core.initialization import InitOptions, InitResult, initialize, lift_keypoints
 from kinemesh_core.observations import Observation
 from kinemesh_core.processing._errors import ProcessingError
 from kinemesh_core.processing._rig import CalibratedRig
 from kinemesh_core.recording import Session, TimedFrame
+from kinemesh_core.triangulation import KeypointView, triangulate_keypoints
 from kinemesh_core.typed import Array
 
-__all__ = ["AthleteBody", "init_observations", "initialize_athlete", "initialize_capture"]
+__all__ = [
+    "AthleteBody",
+    "default_detector",
+    "init_color_images",
+    "init_keypoints",
+    "init_observations",
+    "initialize_athlete",
+    "initialize_capture",
+]
 
 log = logging.getLogger(__name__)
 
@@ -85,6 +97,91 @@ def init_observations(
     return steps
 
 
+def init_color_images(
+    session: Session, rig: CalibratedRig, capture: str, frame: int = 5
+) -> dict[str, tuple[NDArray[np.uint8], int]]:
+    """The colour image (H, W, 3) RGB and its master time (ns) per calibrated sensor that records colour:
+    the ``frame``-th colour frame of the init capture (the athlete has settled by then). The one place the
+    initialization reads colour from a session."""
+    from PIL import Image
+
+    colour = {s.sensor_id for s in session.manifest.sensors if s.color is not None and s.sensor_id in rig.cameras}
+    seen: dict[str, int] = {}
+    out: dict[str, tuple[NDArray[np.uint8], int]] = {}
+    if not colour:
+        return out
+    for fr in session.frames(capture):
+        if fr.sensor_id not in colour or fr.sensor_id in out or fr.color_jpeg is None:
+            continue
+        seen[fr.sensor_id] = seen.get(fr.sensor_id, 0) + 1
+        if seen[fr.sensor_id] > frame:
+            try:
+                img = np.asarray(Image.open(io.BytesIO(bytes(fr.color_jpeg))).convert("RGB"), dtype=np.uint8)
+            except OSError as exc:
+                log.warning("sensor %s: unreadable colour frame in %s (%s)", fr.sensor_id, capture, exc)
+                continue
+            out[fr.sensor_id] = (img, int(fr.t_master_ns))
+        if len(out) == len(colour):
+            break
+    return out
+
+
+def default_detector(session: Session) -> PoseDetector:
+    """BlazePose when a sensor of ``session`` records colour and the detector is installed (the ``detector``
+    extra), else the prescribed pose (depth only)."""
+    if not any(s.color is not None for s in session.manifest.sensors):
+        return PrescribedPoseDetector()
+    try:
+        return BlazePoseDetector()
+    except DetectorUnavailable as exc:
+        log.info("initialization from depth only: %s", exc)
+        return PrescribedPoseDetector()
+
+
+def init_keypoints(
+    session: Session,
+    rig: CalibratedRig,
+    capture: str,
+    steps: list[list[Observation]],
+    detector: PoseDetector,
+) -> dict[str, Array] | None:
+    """3D keypoints of the init capture: ``detector``'s 2D skeleton in every colour view, triangulated with
+    the calibration (:func:`~kinemesh_core.triangulation.triangulate_keypoints`); a keypoint only one view
+    sees is lifted with that sensor's depth (:func:`~kinemesh_core.initialization.lift_keypoints`). None when
+    the detector finds nothing (or is the prescribed pose)."""
+    if isinstance(detector, PrescribedPoseDetector):
+        return None
+    info = {s.sensor_id: s for s in session.manifest.sensors}
+    views: list[KeypointView] = []
+    for sid, (img, _t) in init_color_images(session, rig, capture).items():
+        s = info[sid]
+        if s.color is None:
+            continue
+        kp = detector.detect(img, sid)
+        if kp is None:
+            continue
+        K = s.color
+        if (img.shape[1], img.shape[0]) != (K.width, K.height):
+            log.warning("sensor %s: colour image %dx%d, intrinsics %dx%d; not used", sid, img.shape[1],
+                        img.shape[0], K.width, K.height)  # fmt: skip
+            continue
+        views.append(KeypointView(sid, kp, K, rig.cameras[sid].T_world_camera @ s.T_depth_color))
+    if not views:
+        return None
+    tri = triangulate_keypoints(views)
+    points = dict(tri.points)
+    first = {o.sensor_id: o for o in steps[0]} if steps else {}
+    for v in views:
+        o = first.get(v.sensor_id)
+        if o is None:
+            continue
+        for name, p in lift_keypoints(v.keypoints, v.intrinsics, info[v.sensor_id].T_depth_color, o).items():
+            points.setdefault(name, p)
+    log.info("keypoints: %d triangulated from %d colour views, %d lifted with depth", len(tri.points), len(views),
+             len(points) - len(tri.points))  # fmt: skip
+    return points or None
+
+
 def initialize_capture(
     model: BodyModel,
     session: Session,
@@ -94,18 +191,22 @@ def initialize_capture(
     n_steps: int = 3,
     options: InitOptions | None = None,
     known_shape: KnownShape | None = None,
+    detector: PoseDetector | None = None,
 ) -> InitResult:
     """The static initialization (:func:`~kinemesh_core.initialization.initialize`) on ``n_steps`` instants of
     the init capture ``capture``, all calibrated sensors at each; ``known_shape`` (the athlete's stored shape)
-    seeds the shape fit when it belongs to ``model``. Raises :class:`ProcessingError` when the capture has no
-    frame from a calibrated sensor; a failed fit is ``InitResult.ok`` False with its reason."""
+    seeds the shape fit when it belongs to ``model``; ``detector`` (default :func:`default_detector`) finds the
+    2D skeletons whose 3D keypoints set the heading, root, arms and legs. Raises :class:`ProcessingError` when
+    the capture has no frame from a calibrated sensor; a failed fit is ``InitResult.ok`` False with its reason."""
     steps = init_observations(session, rig, capture, n_steps)
     if not any(steps):
         raise ProcessingError(
             f"the init capture {capture!r} has no depth frame from a calibrated sensor "
             f"({', '.join(rig.sensor_ids)}); record the athlete standing still again"
         )
-    return initialize(model, steps, options=options, known_shape=known_shape)
+    det = detector if detector is not None else default_detector(session)
+    kp = init_keypoints(session, rig, capture, steps, det)
+    return initialize(model, steps, keypoints_3d=kp, options=options, known_shape=known_shape)
 
 
 def initialize_athlete(model: BodyModel, session: Session, rig: CalibratedRig, capture: str) -> InitResult:

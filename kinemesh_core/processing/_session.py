@@ -43,6 +43,8 @@ class ProcessOutcome:
             "init_status": "poor" if self.init.poor else "ok",
             "init_unexplained_fraction": None if cov is None else cov.unexplained_fraction,
             "init_shape_seed": self.init.shape_seed,
+            "init_reason": self.init.reason,
+            "init_limbs": [v.to_dict() for v in self.init.limbs],
             **self.result.summary,
         }
 
