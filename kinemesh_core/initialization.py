@@ -57,7 +57,7 @@ from kinemesh_core.fitting import (
     prepare_observations,
     visible_vertices,
 )
-from kinemesh_core.limbs import LIMBS, LimbVerdict, align_limbs, arm_posture, limb_of_vertex, limb_verdicts
+from kinemesh_core.limbs import LIMBS, LimbVerdict, align_limbs, limb_of_vertex, limb_verdicts
 from kinemesh_core.observations import Observation
 from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
 from kinemesh_core.typed import Array
@@ -417,11 +417,26 @@ def arm_hypotheses(
         for n in _ARM_JOINTS[side]:
             rest[model.joint_names.index(n)] = 0.0
     starts.append(rest)
+    # Straight arms in the world: the body stands upright, so "down" is −z and the frontal plane holds the
+    # hips' left-right line (the rough fit may have turned the spine and collars to reach the arms it had).
+    posed = forward(model, state.betas, state.pose, state.transl, compute_normals=False)
+    j = posed.joints
+    ix = model.joint_names.index
+    fwd = np.append(_facing(model, state), 0.0)
+    left = np.cross([0.0, 0.0, 1.0], fwd)
+    down = np.array([0.0, 0.0, -1.0])
     for a in opt.arm_abductions_deg:
-        p = state.pose.copy()
-        for side in _ARM_JOINTS:
-            p = arm_posture(model, p, side, np.radians(a), np.radians(opt.arm_straight_elbow_deg),
-                            betas=state.betas, limits=lim)  # fmt: skip
+        targets: dict[str, Array] = {}
+        for side, sgn in (("left", 1.0), ("right", -1.0)):
+            sh, el, wr = (ix(f"{side}_{n}") for n in ("shoulder", "elbow", "wrist"))
+            u = np.cos(np.radians(a)) * down + np.sin(np.radians(a)) * sgn * left
+            e = np.radians(opt.arm_straight_elbow_deg)
+            f = np.cos(e) * u + np.sin(e) * fwd
+            lu, lf = np.linalg.norm(j[el] - j[sh]), np.linalg.norm(j[wr] - j[el])
+            targets[f"{side}_shoulder"] = j[sh]
+            targets[f"{side}_elbow"] = j[sh] + lu * u
+            targets[f"{side}_wrist"] = j[sh] + lu * u + lf * f
+        p, _ = align_limbs(model, state.betas, state.pose, state.transl, targets, limits=lim)
         names.append(f"straight {a:.0f}°")
         starts.append(p)
     if keypoints_3d:

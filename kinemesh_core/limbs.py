@@ -147,7 +147,8 @@ def align_limbs(
     (hip→knee→ankle) with all three keypoints, the middle joint gets the keypoints' flexion (anatomical, the
     elbow's axial turn as in :func:`arm_posture`), then the proximal joint turns the upper bone onto the
     keypoints' direction — and, when the limb is bent by more than ``min_bend_for_twist_rad``, the bending
-    plane onto theirs (a straight limb keeps its axial rotation). -> (pose (J, 3), the limbs set)"""
+    plane onto theirs (a straight limb keeps its axial rotation); last the middle joint turns the lower bone
+    onto the keypoints by the smallest rotation. -> (pose (J, 3), the limbs set)"""
     names = model.joint_names
     out = np.array(pose, dtype=np.float64, copy=True)
     C = neutral_corrections(model, betas)
@@ -180,6 +181,12 @@ def align_limbs(
         kp = int(model.parents[ka])
         Gp = posed.T_world_joint[kp][:3, :3] if kp >= 0 else np.eye(3)
         out[ka] = matrix_to_rotvec(Gp.T @ Q @ G)
+        # What the anatomical flexion leaves (a rest bend out of the sagittal plane): the lower bone's smallest
+        # turn onto the keypoints.
+        posed = forward(model, betas, out, transl, compute_normals=False)
+        j = posed.joints
+        Ga, Gb = posed.T_world_joint[ka][:3, :3], posed.T_world_joint[kb][:3, :3]
+        out[kb] = matrix_to_rotvec(Ga.T @ _min_rotation(j[kc] - j[kb], f_t) @ Gb)
         done.append(limb)
     if limits is not None:
         out = clamp_to_limits(out, limits)
@@ -205,7 +212,8 @@ class LimbVerdict:
     from the body; ``unseen_fraction``: of the limb's vertices that some sensor should see, the share with no
     point of that sensor within the threshold; ``worst_sensor``: the sensor whose points disagree most;
     ``residual_mm``: median distance of the limb's explained points; ``keypoint_mm``: largest distance between
-    the limb's joints and the 3D keypoints (None without keypoints); ``reason``: "" when ``ok``.
+    the limb's elbow/wrist (knee/ankle) and their 3D keypoints (None without keypoints); ``reason``: "" when
+    ``ok``.
     """
 
     limb: str
@@ -313,9 +321,10 @@ def limb_verdicts(
         res_mm = 1000.0 * float(np.median(resid[k])) if resid[k] else 0.0
         kp_mm = None
         if keypoints and limb in LIMBS:
+            # The distal joints only: a detector's shoulders and hips are not the model's joint centres.
             ds = [
                 float(np.linalg.norm(joints[names.index(n)] - np.asarray(keypoints[n])))
-                for n in LIMBS[limb]
+                for n in _CHAINS[limb][1:]
                 if n in keypoints and n in names
             ]
             kp_mm = 1000.0 * max(ds) if ds else None
