@@ -130,6 +130,7 @@ class InitOptions:
     arm_abductions_deg: tuple[float, ...] = (30.0, 45.0, 60.0)
     arm_straight_elbow_deg: float = 5.0
     arm_fit: FitOptions = field(default_factory=FitOptions.init_arms)
+    arm_upright_torso: bool = True  # the hypotheses start with the spine, neck and collars in the rest pose
     # The per-limb check (kinemesh_core.limbs.limb_verdicts): of the points nearest a limb, at most this share
     # farther than ``coverage_threshold_m`` from the body; of its surface a sensor should see, at most this share
     # without a point of that sensor; its joints within this of the 3D keypoints.
@@ -340,6 +341,7 @@ def locate_body(
 
 
 _ARM_JOINTS = {"left": LIMBS["left arm"], "right": LIMBS["right arm"]}
+_TORSO_JOINTS = ("spine1", "spine2", "spine3", "neck", "head", "left_collar", "right_collar")
 
 
 def _arm_costs(
@@ -412,6 +414,15 @@ def arm_hypotheses(
     prepared = prepare_observations([o for o in observations if o.n_points > 0])
     names = ["rough fit", "rest arms"]
     starts: list[Array | None] = [None]
+    rough = state
+    if opt.arm_upright_torso:
+        # The rough fit bends the spine, neck and collars to bring its arms to the measured ones; the athlete
+        # stands upright, and the hypotheses start so.
+        up = state.pose.copy()
+        for n in _TORSO_JOINTS:
+            if n in model.joint_names:
+                up[model.joint_names.index(n)] = 0.0
+        state = state.with_(pose=up)
     rest = state.pose.copy()
     for side in _ARM_JOINTS:
         for n in _ARM_JOINTS[side]:
@@ -444,7 +455,7 @@ def arm_hypotheses(
         if any(d.endswith("arm") for d in done):
             names.append("keypoints")
             starts.append(p)
-    states = [state]
+    states = [rough]
     for sp in starts[1:]:
         assert sp is not None
         r = fit(model, prepared, state.with_(pose=sp), limits=lim, options=opt.arm_fit, candidates=candidates)
@@ -455,8 +466,7 @@ def arm_hypotheses(
     pose = states[best_total].pose.copy()
     for side, k in pick.items():
         for n in _ARM_JOINTS[side]:
-            j = model.joint_names.index(n)
-            pose[j] = states[k].pose[j]
+            pose[ix(n)] = states[k].pose[ix(n)]
     scores = tuple((n, lc, rc) for n, (lc, rc) in zip(names, costs, strict=True))
     return states[best_total].with_(pose=pose), scores, (names[pick["left"]], names[pick["right"]])
 

@@ -11,6 +11,9 @@ Failures the user can act on raise :class:`ProcessingError`.
 """
 
 from kinemesh_core.processing._body import AthleteBody as AthleteBody
+from kinemesh_core.processing._body import default_detector as default_detector
+from kinemesh_core.processing._body import init_color_images as init_color_images
+from kinemesh_core.processing._body import init_keypoints as init_keypoints
 from kinemesh_core.processing._body import init_observations as init_observations
 from kinemesh_core.processing._body import initialize_athlete as initialize_athlete
 from kinemesh_core.processing._body import initialize_capture as initialize_capture
@@ -48,7 +51,10 @@ __all__ = [
     "TakeStart",
     "TakeStartOptions",
     "TakeSummary",
+    "default_detector",
     "expected_frames",
+    "init_color_images",
+    "init_keypoints",
     "init_observations",
     "initialize_athlete",
     "initialize_capture",

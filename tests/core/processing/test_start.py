@@ -16,7 +16,7 @@ from kinemesh_core.processing import QUARTER_TURNS, AthleteBody, TakeStart, Take
 from kinemesh_core.tracking import TrackingOptions
 
 PRESETS = ("tracking", "reinit", "take_start", "catch_up", "init_rough", "init_shape", "init_shape_one_sided",
-           "init_root_shape")  # fmt: skip
+           "init_root_shape", "init_arms")  # fmt: skip
 
 
 def test_every_fit_uses_a_named_preset() -> None:
@@ -26,6 +26,7 @@ def test_every_fit_uses_a_named_preset() -> None:
     init = InitOptions()
     assert init.rough_fit == made["init_rough"] and init.shape_fit == made["init_shape"]
     assert init.root_shape_fit == made["init_root_shape"] and init.one_sided_shape_fit == made["init_shape_one_sided"]
+    assert init.arm_fit == made["init_arms"]
     start = TakeStartOptions()
     assert start.fit == made["take_start"] and start.catch_up_fit == made["catch_up"]
     assert made["take_start"].prune_schedule[0] < made["init_rough"].prune_schedule[0], "narrower than the init's"
