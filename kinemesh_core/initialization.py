@@ -153,6 +153,11 @@ class InitOptions:
             raise ValueError(f"dress_max_m must be positive or None, got {self.dress_max_m}")
         if not self.dress_margin_m >= 0:
             raise ValueError(f"dress_margin_m must be >= 0, got {self.dress_margin_m}")
+        if not (self.limb_max_unexplained > 0 and self.limb_max_unseen > 0 and self.limb_max_keypoint_m > 0):
+            raise ValueError(
+                f"limb_max_unexplained, limb_max_unseen and limb_max_keypoint_m must be positive, got "
+                f"{self.limb_max_unexplained}, {self.limb_max_unseen}, {self.limb_max_keypoint_m}"
+            )
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ from kinemesh_core.angles import joint_angles
 from kinemesh_core.body_model import forward, load_default
 from kinemesh_core.detection import ProjectedJointsDetector
 from kinemesh_core.fitting import BodyState, default_joint_limits
-from kinemesh_core.initialization import initialize, prescribed_pose
+from kinemesh_core.initialization import InitOptions, initialize, prescribed_pose
 from kinemesh_core.limbs import align_limbs, arm_posture, limb_verdicts
 from kinemesh_core.triangulation import KeypointView, triangulate_keypoints
 from tests.core._arm_captures import a_pose, limits_ok, mpjpe_mm, render_capture
@@ -109,6 +109,8 @@ def test_the_limb_check_names_a_folded_forearm_and_passes_the_truth(straight, mo
     assert not bad["left arm"].ok and "left arm" in bad["left arm"].reason, bad["left arm"]
     assert "hold the arms" in bad["left arm"].reason and bad["left arm"].worst_sensor.startswith("k")
     assert bad["right arm"].ok and bad["left leg"].ok and bad["right leg"].ok, bad
+    with pytest.raises(ValueError, match="limb_max_unseen"):
+        InitOptions(limb_max_unseen=0.0)
 
 
 @pytest.mark.slow
