@@ -47,6 +47,8 @@ class ProcessOutcome:
             "init_unexplained_fraction": None if cov is None else cov.unexplained_fraction,
             "init_shape_seed": self.init.shape_seed,
             "skipped_sensors": dict(self.skipped_sensors),
+            "init_reason": self.init.reason,
+            "init_limbs": [v.to_dict() for v in self.init.limbs],
             **self.result.summary,
         }
 
