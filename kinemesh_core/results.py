@@ -27,6 +27,9 @@ Files:
   ``fit_transl``         (K, 3) float64
   =====================  ==================  ==========================================================
 
+* ``init.json`` — the initialization the take started from: init capture, status and reason, per-limb verdicts,
+  heading, betas, pose, translation and the posed joints (J, 3) in the world frame (absent in older results).
+
 Deformed mesh at output frame k: ``v = forward(model, betas, poses[k], transl[k])`` then ``v + offsets · n``.
 """
 
@@ -43,7 +46,16 @@ from numpy.typing import NDArray
 from kinemesh_core.body_model import ModelId
 from kinemesh_core.typed import Array
 
-__all__ = ["RESULT_FORMAT", "RESULT_VERSION", "TakeResult", "read_result", "result_dir", "write_result"]
+__all__ = [
+    "RESULT_FORMAT",
+    "RESULT_VERSION",
+    "TakeResult",
+    "read_init_record",
+    "read_result",
+    "result_dir",
+    "write_init_record",
+    "write_result",
+]
 
 RESULT_FORMAT = "kinemesh-take-result"
 RESULT_VERSION = 1
@@ -142,3 +154,23 @@ def read_result(session_dir: str | Path, take: str) -> TakeResult:
         summary=dict(h.get("summary", {})),
         **arrays,
     )
+
+
+def write_init_record(result_folder: str | Path, record: dict[str, Any]) -> Path:
+    """Write ``init.json`` (the initialization a take started from) into a take's result folder, atomically."""
+    path = Path(result_folder) / "init.json"
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(record, indent=2, default=float) + "\n")
+    tmp.replace(path)
+    return path
+
+
+def read_init_record(session_dir: str | Path, take: str) -> dict[str, Any] | None:
+    """``results/<take>/init.json`` as written by :func:`write_init_record`; None when absent (older results)."""
+    path = result_dir(session_dir, take) / "init.json"
+    if not path.is_file():
+        return None
+    data = json.loads(path.read_text())
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a JSON object")
+    return data

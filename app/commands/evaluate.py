@@ -116,12 +116,63 @@ def evaluate_take(session: Path, take: str, model: Any, *, surface_frames: int =
     from kinemesh_core.evaluation import joint_angle_errors
 
     out["joint_angles_rms_deg"] = joint_angle_errors(model, res.betas, res.poses, t_out, truth.betas, ct.poses, ct.t_s)
+    init = _init_part(session, take, truth, model.joint_names)
+    if init is not None:
+        out["init"] = init
     out["output_rate_hz"] = float(res.rate_hz)
     out["frames_fitted"] = int(res.fit_t_master_ns.shape[0])
     out["frames_lost"] = int(np.sum(res.fit_status == "lost"))
     out["_fits_per_second"] = float(res.summary.get("fits_per_second", float("nan")))
     out["_truth"] = truth
     return out
+
+
+#: The joints whose error says whether a limb started right (the distal joints: a folded forearm or a bent wrist
+#: moves them by centimetres while the shoulder and hip hardly move).
+_LIMB_JOINTS = {
+    "left_arm": ("left_elbow", "left_wrist", "left_hand"),
+    "right_arm": ("right_elbow", "right_wrist", "right_hand"),
+    "left_leg": ("left_knee", "left_ankle", "left_foot"),
+    "right_leg": ("right_knee", "right_ankle", "right_foot"),
+}
+#: A limb whose distal joints are farther than this from the truth at init started wrong.
+WRONG_START_MM = 30.0
+
+
+def _init_part(session: Path, take: str, truth: Any, names: tuple[str, ...] | list[str]) -> dict[str, Any] | None:
+    """The initialization the take started from (``results/<take>/init.json``) against the init capture's truth:
+    joint error at the middle of the (static) init capture, per limb the worst distal joint, the limbs that
+    started wrong (> ``WRONG_START_MM``) and whether the init's own gate flagged each of them."""
+    from kinemesh_core.results import read_init_record
+
+    rec = read_init_record(session, take)
+    if rec is None:
+        return None
+    try:
+        ct = truth.capture(str(rec["init_capture"]))
+    except (KeyError, ValueError, OSError):
+        return None
+    if ct.joints.shape[0] == 0 or list(rec.get("joint_names", [])) != list(names):
+        return None
+    err = 1000 * np.linalg.norm(np.asarray(rec["joints"]) - ct.joints[ct.joints.shape[0] // 2], axis=1)
+    per_limb = {
+        limb: round(float(max(err[names.index(j)] for j in joints if j in names)), 1)
+        for limb, joints in _LIMB_JOINTS.items()
+        if any(j in names for j in joints)
+    }
+    flagged = {v["limb"].replace(" ", "_") for v in rec.get("limbs", []) if not v.get("ok", True)}
+    wrong = sorted(limb for limb, e in per_limb.items() if e > WRONG_START_MM)
+    return {
+        "init_capture": rec["init_capture"],
+        "status": rec.get("status"),
+        "joint_error_mm_mean": float(err.mean()),
+        "joint_error_mm_max": float(err.max()),
+        "worst_joint": names[int(np.argmax(err))],
+        "limb_error_mm": per_limb,
+        "wrong_limbs": wrong,
+        "wrong_limbs_flagged": sorted(set(wrong) & flagged),
+        "wrong_limbs_unflagged": sorted(set(wrong) - flagged),
+    }
 
 
 def run(args: argparse.Namespace) -> int:
@@ -143,4 +194,10 @@ def run(args: argparse.Namespace) -> int:
         t = report["tracking"]
         print(f"MPJPE {t['mpjpe_mm']:.1f} mm, surface {t['surface_error_mm_mean']:.1f} mm, "
               f"marker RMSE median {t['marker_rmse_mm_median']:.1f} mm, {t['frames_fitted']} frames")  # fmt: skip
+        if "init" in t:
+            i = t["init"]
+            wrong = ", ".join(i["wrong_limbs"]) or "none"
+            print(f"init ({i['status']}): joint error {i['joint_error_mm_mean']:.1f} mm mean, "
+                  f"{i['joint_error_mm_max']:.0f} mm at worst ({i['worst_joint']}); limbs started wrong: {wrong}"
+                  + (f" (not flagged: {', '.join(i['wrong_limbs_unflagged'])})" if i["wrong_limbs_unflagged"] else ""))  # fmt: skip
     return 0

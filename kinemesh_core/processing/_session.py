@@ -9,14 +9,14 @@ from pathlib import Path
 
 import numpy as np
 
-from kinemesh_core.body_model import BodyModel
+from kinemesh_core.body_model import BodyModel, forward
 from kinemesh_core.initialization import InitResult
 from kinemesh_core.processing._body import AthleteBody, initialize_athlete
 from kinemesh_core.processing._errors import ProcessingError
 from kinemesh_core.processing._rig import CalibratedRig
 from kinemesh_core.processing._take import ProcessOptions, TakeProgress, process_take
 from kinemesh_core.recording import RecordingError, Session, check_recording, open_session
-from kinemesh_core.results import TakeResult, write_result
+from kinemesh_core.results import TakeResult, write_init_record, write_result
 
 log = logging.getLogger(__name__)
 
@@ -51,6 +51,24 @@ class ProcessOutcome:
             "init_limbs": [v.to_dict() for v in self.init.limbs],
             **self.result.summary,
         }
+
+
+def init_record(model: BodyModel, init: InitResult, capture: str) -> dict[str, object]:
+    """What ``results/<take>/init.json`` keeps of the initialization: enough to review it and to score it."""
+    st = init.state
+    joints = forward(model, st.betas, st.pose, st.transl, compute_normals=False).joints
+    return {
+        "init_capture": capture,
+        "status": "poor" if init.poor else ("ok" if init.ok else "failed"),
+        "reason": init.reason,
+        "limbs": [v.to_dict() for v in init.limbs],
+        "heading_rad": init.heading_rad,
+        "joint_names": list(model.joint_names),
+        "betas": st.betas.tolist(),
+        "pose": st.pose.tolist(),
+        "transl": st.transl.tolist(),
+        "joints": joints.tolist(),
+    }
 
 
 def open_for_processing(session_dir: str | Path, take: str, init_capture: str | None = None) -> tuple[Session, str]:
@@ -171,4 +189,5 @@ def process_session(
     if progress is not None:
         progress(TakeProgress("writing", result.fit_status.shape[0], result.fit_status.shape[0]))
     out = write_result(session.path, result)
+    write_init_record(out, init_record(model, init, init_name))
     return ProcessOutcome(result, out, init, init_name, dict(bad))

@@ -33,3 +33,12 @@ def test_flexion_angles_match_the_true_pose_within_3_degrees(
     worst = max(angles, key=angles.__getitem__)
     assert angles[worst] < BAR_DEG, f"{worst} = {angles[worst]:.2f} deg RMS (bar {BAR_DEG}); all: {angles}"
     assert tracking["mpjpe_mm"] < 25.0, tracking["mpjpe_mm"]
+    # The initialization the take started from (results/<take>/init.json) against the init capture's truth.
+    init = tracking["init"]
+    assert init["status"] == "ok" and init["joint_error_mm_mean"] < 10.0, init
+    assert init["wrong_limbs"] == [] and set(init["limb_error_mm"]) == {
+        "left_arm",
+        "right_arm",
+        "left_leg",
+        "right_leg",
+    }
