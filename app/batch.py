@@ -194,7 +194,11 @@ def export_task(outcome: TaskOutcome, fmt: str) -> TaskOutcome:
     t0 = time.perf_counter()
     if not outcome.ok:
         return TaskOutcome(outcome.session, outcome.take, f"export:{fmt}", False, reason="not processed")
-    rc, _, err = run_cli(["export", outcome.session, "--take", outcome.take, "--format", fmt, "--json"])
+    rc, out, err = run_cli(["export", outcome.session, "--take", outcome.take, "--format", fmt, "--json"])
+    written: dict[str, Any] | None = None
+    if rc == 0:
+        with contextlib.suppress(ValueError):
+            written = json.loads(out)  # the files, and for the formats with segment masses where the mass came from
     return TaskOutcome(
         outcome.session,
         outcome.take,
@@ -202,6 +206,7 @@ def export_task(outcome: TaskOutcome, fmt: str) -> TaskOutcome:
         rc == 0,
         reason="" if rc == 0 else _last_line(err),
         seconds=time.perf_counter() - t0,
+        summary=written,
     )
 
 

@@ -8,8 +8,10 @@ import sys
 from pathlib import Path
 
 from app.errors import CommandError
+from kinemesh_core.export import FORMATS
 
-EXPORTS = ("c3d", "trc", "mot", "bvh", "glb", "ply", "obj", "csv", "json", "report")
+#: Every format ``kinemesh export`` writes (``osim`` needs the opensim extra: without it that export fails alone).
+EXPORTS = FORMATS
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

@@ -20,10 +20,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any
 
+from app.athlete import MASS_FORMATS, AthleteFileError, resolve_mass
 from app.body_model import model_for_result
 from app.errors import CommandError
 from kinemesh_core.export import FORMATS, ExportError
@@ -44,7 +46,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--mass-kg",
         type=float,
         default=None,
-        help="the athlete's body mass for the segment masses (osim, csv, json, report); default: mesh volume x density",
+        help="the athlete's body mass for the segment masses (osim, csv, json, report); default: the session's "
+        "athlete.json (the studio's athlete profile), else mesh volume x density",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object describing what was written")
     p.set_defaults(func=run)
@@ -53,16 +56,22 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 def export_take(
     session_dir: Path, take: str, fmt: str, out: Path | None, mass_kg: float | None = None
 ) -> dict[str, Any]:
-    """Write one format of a processed take; returns what was written (paths, frames, rate)."""
-    if mass_kg is not None and not mass_kg > 0:
+    """Write one format of a processed take; returns what was written (paths, frames, rate; for the formats
+    with segment masses, the body mass used and ``mass_source``: ``--mass-kg``, ``athlete profile`` — the
+    session's ``athlete.json``, written by the studio — or ``mesh volume × densities``)."""
+    if mass_kg is not None and not (math.isfinite(mass_kg) and mass_kg > 0):
         raise CommandError(f"--mass-kg must be a positive number of kilograms, got {mass_kg}")
     try:
+        mass, source = resolve_mass(session_dir, mass_kg) if fmt in MASS_FORMATS else (None, "")
         outcome = export_session_take(
-            session_dir, take, fmt, out, model_for=lambda r: model_for_result(r, session_dir), mass_kg=mass_kg
+            session_dir, take, fmt, out, model_for=lambda r: model_for_result(r, session_dir), mass_kg=mass
         )
-        return outcome.as_dict()
-    except ExportError as exc:
+    except (ExportError, AthleteFileError) as exc:
         raise CommandError(str(exc)) from None
+    info = outcome.as_dict()
+    if fmt in MASS_FORMATS:
+        info |= {"mass_kg": mass, "mass_source": source}
+    return info
 
 
 def run(args: argparse.Namespace) -> int:

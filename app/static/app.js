@@ -3,7 +3,8 @@
 
 const state = { csrf: null, user: null, view: null, sessionId: null, timers: [], clockHistory: {}, jobs: {} };
 const $ = (sel) => document.querySelector(sel);
-const FORMATS = ["c3d", "trc", "mot", "bvh", "glb", "ply", "csv", "json"];
+const FORMATS = ["c3d", "trc", "mot", "osim", "bvh", "glb", "ply", "csv", "json"];
+const FOLDER_FORMATS = ["osim", "ply"]; // downloaded as a zip of the folder
 
 function el(tag, attrs = {}, ...children) {
   const e = document.createElement(tag);
@@ -211,7 +212,7 @@ function startDashboard() {
 async function loadSessions() {
   const [a, s] = await Promise.all([guarded(() => api("GET", "/api/v1/athletes")), guarded(() => api("GET", "/api/v1/sessions"))]);
   if (!a || !s) return;
-  const names = Object.fromEntries(a.athletes.map((x) => [x.id, x.name]));
+  const names = Object.fromEntries(a.athletes.map((x) => [x.id, x.name + (x.mass_kg != null ? ` (${x.mass_kg} kg)` : "")]));
   $("#athlete-select").replaceChildren(el("option", { value: "" }, "(none)"),
     ...a.athletes.map((x) => el("option", { value: x.id }, x.name + (x.betas ? " · shape known" : ""))));
   $("#session-table tbody").replaceChildren(...s.sessions.map((x) => el("tr", {},
@@ -222,7 +223,9 @@ async function loadSessions() {
 
 $("#athlete-form").addEventListener("submit", async (ev) => {
   ev.preventDefault();
-  if (await guarded(() => api("POST", "/api/v1/athletes", formData(ev.target)))) { ev.target.reset(); loadSessions(); }
+  const f = formData(ev.target);
+  const body = { name: f.name, notes: f.notes, mass_kg: f.mass_kg ? parseFloat(f.mass_kg) : null };
+  if (await guarded(() => api("POST", "/api/v1/athletes", body))) { ev.target.reset(); loadSessions(); }
 });
 $("#user-form").addEventListener("submit", async (ev) => {
   ev.preventDefault();
@@ -412,7 +415,11 @@ function renderReview(detail) {
     el("p", {}, el("button", { class: "view-3d", onclick: () => reviewTake(take) }, "View in 3D")),
     el("p", {}, "Export: ", ...FORMATS.map((f) => {
       const j = latestJob(detail, "export", `${take}.${f}`);
-      if (j && j.state === "done") return el("a", { href: `/api/v1/sessions/${detail.session.id}/exports/${take}/${take}.${f}`, download: "" }, ` ${f} ⬇ `);
+      if (j && j.state === "done") {
+        const file = (j.result && j.result.download) || `${take}.${f}`;
+        const what = FOLDER_FORMATS.includes(f) ? `${f} (zip)` : f;
+        return el("a", { href: `/api/v1/sessions/${detail.session.id}/exports/${take}/${file}`, download: "" }, ` ${what} ⬇ `);
+      }
       return el("button", { class: "secondary operator-only", onclick: () => exportTake(take, f), disabled: j && j.state === "running" ? "" : null }, f);
     })))));
 }

@@ -140,23 +140,38 @@ class CheckTask:
 
 @dataclass(frozen=True)
 class ExportTask:
-    """``kinemesh export``: one processed take in one format, to ``out`` (default under ``SESSION/exports/``)."""
+    """``kinemesh export``: one processed take in one format, to ``out`` (default under ``SESSION/exports/``).
+
+    The segment masses take ``mass_kg``, else the athlete's mass the studio wrote into the session
+    (``athlete.json``), else the mesh's volume × densities; the result says which (``mass_source``). Its
+    ``download`` is the name to fetch under ``exports/<take>/``: the file, or ``<folder>.zip`` for a folder
+    (``osim``, the mesh sequences)."""
 
     session_dir: str
     take: str
     format: str
     out: str | None = None
+    mass_kg: float | None = None
 
     def run(self, report: Reporter) -> JobValue:
+        from app.athlete import MASS_FORMATS, AthleteFileError, resolve_mass
         from app.body_model import model_for_result
-        from kinemesh_core.export import ExportError, export_take
+        from kinemesh_core.export import ExportError, default_target, export_take
 
         d = Path(self.session_dir)
+        target = Path(self.out) if self.out is not None else default_target(d, self.take, self.format)
         try:
-            outcome = export_take(d, self.take, self.format, self.out, model_for=lambda r: model_for_result(r, d))
-            return outcome.as_dict()
-        except ExportError as exc:
+            mass, source = resolve_mass(d, self.mass_kg)
+            outcome = export_take(
+                d, self.take, self.format, target, model_for=lambda r: model_for_result(r, d), mass_kg=mass
+            )
+        except (ExportError, AthleteFileError) as exc:
             raise JobFailed(f"the export failed: {exc}") from None
+        result = outcome.as_dict()
+        if self.format in MASS_FORMATS:
+            result |= {"mass_kg": mass, "mass_source": source}
+        result["download"] = target.name + ".zip" if target.is_dir() else target.name
+        return result
 
 
 def run_task(task: JobTask) -> tuple[str, JobValue, str]:

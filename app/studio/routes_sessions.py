@@ -7,13 +7,15 @@ import json
 import logging
 import re
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, HTTPException, Request
-from fastapi.responses import FileResponse
+from fastapi.responses import FileResponse, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field
 
+from app.athlete import MASS_MAX_KG, MASS_MIN_KG, write_athlete_file
 from app.studio.deps import MAX_ID, OperatorDep, RowId, StoreDep, ViewerDep
 from app.studio.jobs import CalibrateTask, CheckTask, ExportTask, ProcessTask
 
@@ -22,13 +24,27 @@ router = APIRouter(prefix="/api/v1", tags=["sessions"])
 
 _NAME = r"^[\w .,'()-]{1,80}$"
 TAKE_NAME = r"^(s\d{1,9}-)?take-\d{3}$"  # s<session id>-take-NNN (see _next_capture_name)
-EXPORT_FORMATS = ("c3d", "trc", "mot", "bvh", "glb", "ply", "csv", "json")
+EXPORT_FORMATS = ("c3d", "trc", "mot", "osim", "bvh", "glb", "ply", "csv", "json")
+
+
+# The athlete's body mass (kg), optional: the exports scale the segment masses to it (app.athlete).
+MassKg = Annotated[float, Field(ge=MASS_MIN_KG, le=MASS_MAX_KG, allow_inf_nan=False)]
 
 
 class AthleteCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
     name: str = Field(pattern=_NAME)
     notes: str = Field(default="", max_length=2000)
+    mass_kg: MassKg | None = None
+
+
+class AthleteUpdate(BaseModel):
+    """The fields to change; ``mass_kg: null`` clears the mass."""
+
+    model_config = ConfigDict(extra="forbid")
+    name: str | None = Field(default=None, pattern=_NAME)
+    notes: str | None = Field(default=None, max_length=2000)
+    mass_kg: MassKg | None = None
 
 
 class SessionCreate(BaseModel):
@@ -51,7 +67,7 @@ class ProcessRequest(BaseModel):
 class ExportRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
     take: str = Field(pattern=TAKE_NAME)
-    format: Literal["c3d", "trc", "mot", "bvh", "glb", "ply", "csv", "json"]
+    format: Literal["c3d", "trc", "mot", "osim", "bvh", "glb", "ply", "csv", "json"]
 
 
 def _session(store: StoreDep, session_id: int) -> tuple[dict[str, Any], Path]:
@@ -85,7 +101,37 @@ async def athletes(store: StoreDep, user: ViewerDep) -> dict[str, Any]:
 
 @router.post("/athletes", status_code=201)
 async def add_athlete(body: AthleteCreate, store: StoreDep, user: OperatorDep) -> dict[str, Any]:
-    return store.add_athlete(body.name, body.notes)
+    return store.add_athlete(body.name, body.notes, body.mass_kg)
+
+
+@router.patch("/athletes/{athlete_id}")
+async def edit_athlete(athlete_id: RowId, body: AthleteUpdate, store: StoreDep, user: OperatorDep) -> dict[str, Any]:
+    """Change the athlete's name, notes or body mass; a new mass is written into every session of the athlete
+    (``SESSION/athlete.json``), so later exports of those sessions use it."""
+    fields = {k: getattr(body, k) for k in body.model_fields_set}
+    for k in ("name", "notes"):
+        if k in fields and fields[k] is None:
+            raise HTTPException(422, f"{k} cannot be null")
+    athlete = store.update_athlete(athlete_id, **fields)
+    if "mass_kg" in fields:
+        for s in store.athlete_sessions(athlete_id):
+            seed_session_athlete(store, s)
+    return athlete
+
+
+def seed_session_athlete(store: StoreDep, session: dict[str, Any]) -> None:
+    """Write the athlete's body mass into the session folder (``athlete.json``, none without a mass), for the
+    session's exports; a session folder that is gone is left alone."""
+    if session.get("athlete_id") is None:
+        return
+    d = Path(session["directory"])
+    if not d.is_dir():
+        return
+    athlete = store.get_athlete(int(session["athlete_id"]))
+    try:
+        write_athlete_file(d, int(athlete["id"]), athlete.get("mass_kg"))
+    except OSError as exc:
+        log.warning("could not write the athlete's mass into %s: %s", d, exc)
 
 
 # sessions ------------------------------------------------------------------------------------------
@@ -113,6 +159,7 @@ async def add_session(body: SessionCreate, request: Request, store: StoreDep, us
     from app.studio.routes_body import seed_session_shape
 
     seed_session_shape(store, session)  # the athlete's shape from earlier sessions seeds this one's initialization
+    seed_session_athlete(store, session)  # the athlete's mass, for the exports' segment masses
     return session
 
 
@@ -438,25 +485,88 @@ async def process(
 async def export(
     session_id: RowId, body: ExportRequest, request: Request, store: StoreDep, user: OperatorDep
 ) -> dict[str, Any]:
-    _, d = _session(store, session_id)
+    s, d = _session(store, session_id)
     if not (d / "results" / body.take).is_dir():
         raise HTTPException(409, f"{body.take} has not been processed yet")
-    out = d / "exports" / body.take / f"{body.take}.{body.format}"
-    task = ExportTask(str(d), body.take, body.format, str(out))
+    seed_session_athlete(store, s)  # the profile's mass as it is now
+    # Where `kinemesh export` writes by default (a folder for osim and ply); the job's result names the download.
+    task = ExportTask(str(d), body.take, body.format)
     job = request.app.state.jobs.submit(session_id, "export", f"{body.take}.{body.format}", task)
     return {"job_id": job}
 
 
-@router.get("/sessions/{session_id}/exports/{take}/{file_name}")
+_ZIP_CHUNK = 1 << 16
+
+
+class _ZipSink:
+    """A write-only stream zipfile writes into (it then writes data descriptors, needing no seek); the bytes
+    written so far are taken out with :meth:`take`."""
+
+    def __init__(self) -> None:
+        self._parts: list[bytes] = []
+
+    def write(self, b: bytes) -> int:
+        self._parts.append(bytes(b))
+        return len(b)
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    def take(self) -> bytes:
+        out = b"".join(self._parts)
+        self._parts.clear()
+        return out
+
+
+def _zip_stream(folder: Path, arc_root: str) -> Iterator[bytes]:
+    """The files of ``folder`` as a zip, produced while it is sent: no temporary file, at most a chunk of a file
+    and its compressed bytes in memory. Entries are ``arc_root/<relative path>``; links out of the folder are
+    left out."""
+    import zipfile
+
+    sink = _ZipSink()
+    root = folder.resolve()
+    with zipfile.ZipFile(sink, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=6) as zf:
+        for f in sorted(p for p in folder.rglob("*") if p.is_file()):
+            if not f.resolve().is_relative_to(root):
+                continue
+            info = zipfile.ZipInfo.from_file(f, f"{arc_root}/{f.relative_to(folder).as_posix()}")
+            info.compress_type = zipfile.ZIP_DEFLATED
+            with f.open("rb") as src, zf.open(info, "w") as dst:
+                while chunk := src.read(_ZIP_CHUNK):
+                    dst.write(chunk)
+                    if data := sink.take():
+                        yield data
+            if data := sink.take():
+                yield data
+    yield sink.take()
+
+
+@router.get("/sessions/{session_id}/exports/{take}/{file_name}", response_model=None)
 async def download_export(
     session_id: RowId, take: str, file_name: str, store: StoreDep, user: ViewerDep
-) -> FileResponse:
+) -> FileResponse | StreamingResponse:
+    """One exported file, or an exported folder (``opensim`` of the osim format, the mesh sequences) as
+    ``<folder>.zip``, zipped while it is sent."""
     _, d = _session(store, session_id)
     root = (d / "exports").resolve()
     path = (root / take / file_name).resolve()
-    if not path.is_relative_to(root) or not path.is_file():
+    if not path.is_relative_to(root):
         raise HTTPException(404, "no such export")
-    return FileResponse(path, filename=file_name)
+    if path.is_file():
+        return FileResponse(path, filename=file_name)
+    folder = path.with_suffix("") if path.suffix == ".zip" else None
+    if folder is None or not folder.is_dir() or folder == root or not folder.is_relative_to(root):
+        raise HTTPException(404, "no such export")
+    arc = _safe_dir_name(folder.name if folder.name.startswith(take) else f"{take}_{folder.name}")
+    return StreamingResponse(
+        _zip_stream(folder, arc),
+        media_type="application/zip",
+        headers={"Content-Disposition": f'attachment; filename="{arc}.zip"'},
+    )
 
 
 @router.get("/jobs/{job_id}")

@@ -1,6 +1,7 @@
 """The studio's session store: one SQLite file with numbered migrations.
 
-Tables: users and their login sessions, athletes (with the body shape kept between sessions), sessions
+Tables: users and their login sessions, athletes (with their body mass and the body shape kept between
+sessions), sessions
 (one folder on disk each), captures/takes, calibrations and processing jobs. Every call opens its own
 connection (SQLite connections are not shared across threads); WAL mode lets the job runner write while
 the web server reads.
@@ -98,6 +99,10 @@ MIGRATIONS: tuple[str, ...] = (
     INSERT INTO captures_v2 SELECT id, session_id, name, kind, state, detail, created FROM captures;
     DROP TABLE captures;
     ALTER TABLE captures_v2 RENAME TO captures;
+    """,
+    # 3: the athlete's body mass (kg, optional; the segment masses of the exports are scaled to it)
+    """
+    ALTER TABLE athletes ADD COLUMN mass_kg REAL CHECK (mass_kg IS NULL OR (mass_kg >= 20 AND mass_kg <= 250));
     """,
 )
 
@@ -208,10 +213,25 @@ class Store:
             c.execute("DELETE FROM login_sessions WHERE token_hash = ?", (token_hash,))
 
     # athletes ------------------------------------------------------------------------------------
-    def add_athlete(self, name: str, notes: str = "") -> dict[str, Any]:
+    def add_athlete(self, name: str, notes: str = "", mass_kg: float | None = None) -> dict[str, Any]:
         with self._conn() as c:
-            cur = c.execute("INSERT INTO athletes (name, notes, created) VALUES (?, ?, ?)", (name, notes, time.time()))
+            cur = c.execute(
+                "INSERT INTO athletes (name, notes, mass_kg, created) VALUES (?, ?, ?, ?)",
+                (name, notes, mass_kg, time.time()),
+            )
         return self.get_athlete(int(cur.lastrowid or 0))
+
+    def update_athlete(self, athlete_id: int, **fields: Any) -> dict[str, Any]:
+        """Change the athlete's ``name``, ``notes`` and/or ``mass_kg`` (None clears the mass); the others stay."""
+        unknown = set(fields) - {"name", "notes", "mass_kg"}
+        if unknown:
+            raise StoreError(f"an athlete has no field {', '.join(sorted(unknown))}")
+        self.get_athlete(athlete_id)
+        if fields:
+            sets = ", ".join(f"{k} = ?" for k in fields)
+            with self._conn() as c:
+                c.execute(f"UPDATE athletes SET {sets} WHERE id = ?", (*fields.values(), athlete_id))
+        return self.get_athlete(athlete_id)
 
     def get_athlete(self, athlete_id: int) -> dict[str, Any]:
         with self._conn() as c:
@@ -272,6 +292,12 @@ class Store:
     def list_sessions(self) -> list[dict[str, Any]]:
         with self._conn() as c:
             return [dict(r) for r in c.execute("SELECT * FROM sessions ORDER BY created DESC")]
+
+    def athlete_sessions(self, athlete_id: int) -> list[dict[str, Any]]:
+        with self._conn() as c:
+            return [
+                dict(r) for r in c.execute("SELECT * FROM sessions WHERE athlete_id = ? ORDER BY id", (athlete_id,))
+            ]
 
     def upsert_capture(self, session_id: int, name: str, kind: str, state: str, detail: dict[str, Any]) -> None:
         self.get_session(session_id)

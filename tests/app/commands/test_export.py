@@ -55,3 +55,36 @@ def test_bad_requests_are_explained(session: Path, tmp_path: Path, capsys: pytes
     assert "cannot" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["export", str(session), "--take", "take-001", "--format", "fbx"])
+
+
+def test_the_mass_comes_from_the_option_then_the_athlete_file_then_the_densities(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``--mass-kg`` wins; a studio session's ``athlete.json`` is used without it; the JSON output says which."""
+    from app.athlete import write_athlete_file
+
+    d = make_processed_take(tmp_path / "s", n_frames=3)
+
+    def export(*extra: str) -> dict[str, object]:
+        assert main(["export", str(d), "--take", "take-001", "--format", "json", "--json", *extra]) == 0
+        info: dict[str, object] = json.loads(capsys.readouterr().out)
+        doc = json.loads(Path(str(info["files"][0])).read_text())  # type: ignore[index]
+        assert info["mass_kg"] is None or doc["segments"]["total_mass_kg"] == pytest.approx(info["mass_kg"])
+        return info
+
+    plain = export()
+    assert plain["mass_source"] == "mesh volume × densities" and plain["mass_kg"] is None
+    write_athlete_file(d, 3, 61.5)
+    info = export()
+    assert (info["mass_source"], info["mass_kg"]) == ("athlete profile", 61.5)
+    info = export("--mass-kg", "80")
+    assert (info["mass_source"], info["mass_kg"]) == ("--mass-kg", 80.0)
+    assert main(["export", str(d), "--take", "take-001", "--format", "c3d", "--json"]) == 0
+    assert "mass_source" not in json.loads(capsys.readouterr().out), "a format without masses says nothing of it"
+    (d / "athlete.json").write_text('{"mass_kg": 7000}')
+    assert main(["export", str(d), "--take", "take-001", "--format", "json"]) == 2
+    err = capsys.readouterr().err
+    assert "athlete.json" in err and "--mass-kg" in err and len(err.strip().splitlines()) == 1, err
+    (d / "athlete.json").write_text("{not json")
+    assert main(["export", str(d), "--take", "take-001", "--format", "json"]) == 2
+    assert "cannot be read" in capsys.readouterr().err

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -50,7 +51,7 @@ def test_every_route_but_the_public_ones_needs_a_login(client: TestClient) -> No
                 continue
             path = route_path.replace("{session_id}", "1").replace("{job_id}", "1").replace("{sensor_id}", "k1")
             path = path.replace("{channel}", "depth").replace("{name}", "take-001").replace("{take}", "take-001")
-            path = path.replace("{file_name}", "x.c3d")
+            path = path.replace("{file_name}", "x.c3d").replace("{athlete_id}", "1")
             r = client.request(method, path, json={})
             assert r.status_code == 401, f"{method} {path} answered {r.status_code} without a login"
             assert "log in" in r.json()["detail"]
@@ -130,6 +131,35 @@ def test_bad_inputs_get_clear_4xx(client: TestClient) -> None:
     r = client.post("/api/v1/athletes", content=b"x" * (2 << 20), headers={**csrf, "Content-Type": "application/json"})
     assert r.status_code == 413
     assert client.get("/api/v1/health").json()["ok"] is True
+
+
+def test_the_athletes_mass_is_validated_and_written_into_the_sessions(client: TestClient) -> None:
+    """20-250 kg or none; a session of the athlete gets it as ``athlete.json``, kept up to date by an edit."""
+    csrf = _admin(client)
+    for bad in (10, 400, "heavy"):
+        r = client.post("/api/v1/athletes", json={"name": "Ana", "mass_kg": bad}, headers=csrf)
+        assert r.status_code == 422 and r.json()["detail"].startswith("invalid request: mass_kg"), r.text
+    assert client.get("/api/v1/athletes").json()["athletes"] == [], "a refused athlete is not stored"
+    a = client.post("/api/v1/athletes", json={"name": "Ana", "mass_kg": 61.5}, headers=csrf).json()
+    assert a["mass_kg"] == 61.5
+    plain = client.post("/api/v1/athletes", json={"name": "Ben"}, headers=csrf).json()
+    assert plain["mass_kg"] is None
+    s = client.post("/api/v1/sessions", json={"name": "Mon", "athlete_id": a["id"]}, headers=csrf).json()
+    d = Path(s["directory"])
+    assert json.loads((d / "athlete.json").read_text())["mass_kg"] == 61.5
+    r = client.patch(f"/api/v1/athletes/{a['id']}", json={"mass_kg": 400}, headers=csrf)
+    assert r.status_code == 422
+    r = client.patch(f"/api/v1/athletes/{a['id']}", json={"mass_kg": 63.0}, headers=csrf)
+    assert r.status_code == 200 and r.json()["mass_kg"] == 63.0 and r.json()["name"] == "Ana"
+    assert json.loads((d / "athlete.json").read_text())["mass_kg"] == 63.0
+    r = client.patch(f"/api/v1/athletes/{a['id']}", json={"notes": "sprinter"}, headers=csrf)
+    assert r.json()["mass_kg"] == 63.0 and r.json()["notes"] == "sprinter", "fields not sent stay"
+    r = client.patch(f"/api/v1/athletes/{a['id']}", json={"mass_kg": None}, headers=csrf)
+    assert r.json()["mass_kg"] is None and not (d / "athlete.json").exists()
+    assert client.patch("/api/v1/athletes/999", json={"mass_kg": 70}, headers=csrf).status_code == 404
+    assert client.patch(f"/api/v1/athletes/{a['id']}", json={"name": None}, headers=csrf).status_code == 422
+    s2 = client.post("/api/v1/sessions", json={"name": "Tue", "athlete_id": plain["id"]}, headers=csrf).json()
+    assert not (Path(s2["directory"]) / "athlete.json").exists(), "no mass, no file"
 
 
 def test_sensors_api_gives_clock_quantities_as_int_ns(tmp_path: Path) -> None:

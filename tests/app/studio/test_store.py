@@ -119,3 +119,34 @@ def test_the_athletes_shape_keeps_its_model_id(tmp_path: Path) -> None:
     with sqlite3.connect(db) as c:  # a profile written before shapes named their model: a bare list
         c.execute("UPDATE athletes SET betas = ? WHERE id = ?", (json.dumps([0.3]), a["id"]))
     assert s.get_athlete(a["id"])["betas"] == [0.3] and s.athlete_shape(a["id"]) is None
+
+
+def test_a_schema_2_database_gains_the_athletes_mass_and_keeps_its_rows(tmp_path: Path) -> None:
+    """A studio database written before athletes had a mass (schema 2, a real file) opens, migrates once and
+    keeps its athletes, shapes and sessions; the mass is then stored, checked by SQLite too, and cleared."""
+    import json
+
+    db = tmp_path / "old.sqlite3"
+    c = sqlite3.connect(db)
+    for script in MIGRATIONS[:2]:
+        c.executescript(script)
+    c.execute("CREATE TABLE schema_version (version INTEGER NOT NULL)")
+    c.execute("INSERT INTO schema_version VALUES (2)")
+    shape = json.dumps({"betas": [0.2], "body_model": {"name": "synthetic", "version": "1"}})
+    c.execute("INSERT INTO athletes (name, notes, betas, created) VALUES ('Ana', 'sprinter', ?, 1)", (shape,))
+    c.execute("INSERT INTO sessions (name, athlete_id, directory, created) VALUES ('Mon', 1, '/x', 1)")
+    c.commit()
+    c.close()
+    s = Store(db)
+    assert s.schema_version == len(MIGRATIONS) == 3
+    a = s.get_athlete(1)
+    assert (a["name"], a["notes"], a["betas"], a["mass_kg"]) == ("Ana", "sprinter", [0.2], None)
+    assert [x["name"] for x in s.athlete_sessions(1)] == ["Mon"]
+    assert s.update_athlete(1, mass_kg=72.5)["mass_kg"] == 72.5
+    assert Store(db).get_athlete(1)["mass_kg"] == 72.5, "reopening migrates nothing twice"
+    with pytest.raises(sqlite3.IntegrityError):  # the database refuses a mass no person has
+        s.update_athlete(1, mass_kg=400.0)
+    assert s.update_athlete(1, mass_kg=None)["mass_kg"] is None
+    assert s.add_athlete("Ben", mass_kg=80.0)["mass_kg"] == 80.0
+    with pytest.raises(StoreError, match="no field"):
+        s.update_athlete(1, betas="[]")
