@@ -11,11 +11,13 @@ loopback, driven through its console with Debian's chromium and Playwright. Scre
 
 from __future__ import annotations
 
+import io
 import os
 import re
 import signal
 import socket
 import time
+import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -128,6 +130,7 @@ def test_whole_session_flow_in_the_browser(studio: Studio, browser: Any) -> None
     # A session for a new athlete.
     page.click("nav a[data-view=sessions]")
     page.fill("#athlete-form [name=name]", "Alex Runner")
+    page.fill("#athlete-form [name=mass_kg]", "72.5")  # the exports' segment masses are scaled to it
     page.click("#athlete-form button[type=submit]")
     page.wait_for_selector("#athlete-select option:has-text('Alex Runner')", state="attached")
     page.fill("#session-form [name=name]", "Monday squats")
@@ -189,6 +192,17 @@ def test_whole_session_flow_in_the_browser(studio: Studio, browser: Any) -> None
     cookies = {c["name"]: c["value"] for c in page.context.cookies()}
     r = httpx.get(studio.url + href, cookies=cookies, timeout=30)
     assert r.status_code == 200 and r.text.startswith("HIERARCHY"), f"the BVH export: {r.status_code} {r.text[:80]!r}"
+    # The OpenSim folder, downloaded as a zip; its model weighs the athlete's mass from the profile.
+    page.click("#review-list button:has-text('osim')")
+    page.wait_for_selector("#review-list a:has-text('osim (zip)')", timeout=180_000)
+    href = page.get_attribute("#review-list a:has-text('osim (zip)')", "href")
+    assert href and href.endswith("/opensim.zip"), href
+    r = httpx.get(studio.url + href, cookies=cookies, timeout=60)
+    assert r.status_code == 200, r.status_code
+    with zipfile.ZipFile(io.BytesIO(r.content)) as z:
+        model_xml = next(z.read(n).decode() for n in z.namelist() if n.endswith(".osim"))
+    masses = [float(m) for m in re.findall(r"<mass>([^<]+)</mass>", model_xml)]
+    assert len(masses) == 15 and abs(sum(masses) - 72.5) < 1e-3, masses
     _no_raw_errors(page)
     assert page.locator("#steps li.done").count() == 4, page.inner_text("#steps")
     page.click("#review-list button.view-3d")
@@ -201,6 +215,7 @@ def test_whole_session_flow_in_the_browser(studio: Studio, browser: Any) -> None
     page.click("nav a[data-view=sessions]")
     # The athlete's profile kept the body shape fitted in this session.
     page.wait_for_selector("#athlete-select option:has-text('Alex Runner · shape known')", state="attached")
+    _wait_text(page, "#session-table tbody", r"Alex Runner \(72\.5 kg\)", 10)
     page.fill("#user-form [name=username]", "parent")
     page.fill("#user-form [name=password]", "another-long-passphrase")
     page.select_option("#user-form [name=role]", "viewer")
