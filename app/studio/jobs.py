@@ -161,7 +161,7 @@ class ExportTask:
         d = Path(self.session_dir)
         target = Path(self.out) if self.out is not None else default_target(d, self.take, self.format)
         try:
-            mass, source = resolve_mass(d, self.mass_kg)
+            mass, source = resolve_mass(d, self.mass_kg) if self.format in MASS_FORMATS else (None, "")
             outcome = export_take(
                 d, self.take, self.format, target, model_for=lambda r: model_for_result(r, d), mass_kg=mass
             )

@@ -91,3 +91,26 @@ def test_without_opensim_the_export_job_fails_naming_the_extra(tmp_path: Path, m
     msg = err.value.message
     assert "kinemesh[opensim]" in msg and "\n" not in msg and msg.startswith("the export failed"), msg
     assert not (d / "exports" / TAKE / "opensim").exists()
+
+
+def test_a_folder_is_zipped_in_pieces_while_it_is_sent(tmp_path: Path) -> None:
+    """The zip comes out chunk by chunk as the files are read (never whole in memory, never on disk) and reads
+    back byte for byte; a link out of the folder is left out."""
+    import numpy as np
+
+    from app.studio.routes_sessions import _zip_stream
+
+    folder = tmp_path / "take-001"
+    (folder / "sub").mkdir(parents=True)
+    big = np.random.default_rng(0).bytes(600_000)  # incompressible: the chunks are the file's own size
+    (folder / "a.bin").write_bytes(big)
+    (folder / "sub" / "b.txt").write_text("knee_angle_r\n" * 1000)
+    secret = tmp_path / "secret.txt"
+    secret.write_text("not for download")
+    (folder / "link.txt").symlink_to(secret)
+    chunks = list(_zip_stream(folder, "take-001"))
+    assert sum(1 for c in chunks if c) >= 5 and max(len(c) for c in chunks) < 200_000, [len(c) for c in chunks]
+    with zipfile.ZipFile(io.BytesIO(b"".join(chunks))) as z:
+        assert sorted(z.namelist()) == ["take-001/a.bin", "take-001/sub/b.txt"]
+        assert z.read("take-001/a.bin") == big and z.read("take-001/sub/b.txt").startswith(b"knee_angle_r")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["secret.txt", "take-001"], "no temporary file"
