@@ -3,6 +3,7 @@ compare (overlaid or side by side) and a clip export as a self-contained ``.vise
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -32,6 +33,7 @@ from kinemesh_core.typed import Array
 BODY_COLOR = (90, 170, 230)
 COMPARE_COLOR = (240, 160, 60)
 SIDE_BY_SIDE_OFFSET_M = (0.0, 1.2, 0.0)
+log = logging.getLogger(__name__)
 _STROKES = ("#d62728", "#1f77b4")
 # The plots' x axis is seconds into the take, not a date (uPlot's default x scale is time).
 _SECONDS_X: dict[str, Any] = {"x": {"time": False}}
@@ -254,6 +256,7 @@ class ReviewRoom:
         use every frame)."""
         from viser import uplot
 
+        from app.athlete import AthleteFileError, read_athlete_mass
         from kinemesh_core.biomechanics import take_biomechanics
 
         for h in self._biomechanics:
@@ -262,7 +265,14 @@ class ReviewRoom:
         r = rt.result
         gui = self.ctx.server.gui
         try:
-            bio = take_biomechanics(rt.model, r.betas, r.poses, r.transl, rt.t_s, stride=max(1, -(-rt.n_frames // 400)))
+            mass = read_athlete_mass(rt.session_dir)  # the athlete profile's mass, as the exports use it
+        except AthleteFileError as exc:
+            log.warning("%s; the segment masses come from the mesh volume", exc)
+            mass = None
+        try:
+            bio = take_biomechanics(
+                rt.model, r.betas, r.poses, r.transl, rt.t_s, mass_kg=mass, stride=max(1, -(-rt.n_frames // 400))
+            )
         except ValueError as exc:
             with self.ctx.panel.plots_folder:
                 self._biomechanics.append(gui.add_markdown(f"Centre of mass not available: {exc}"))
