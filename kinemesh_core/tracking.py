@@ -29,7 +29,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from kinemesh_core.body_model import BodyModel, forward
+from kinemesh_core.body_model import BodyModel, forward, rest_joints
 from kinemesh_core.deformation import (
     DeformationOptions,
     DeformationState,
@@ -45,6 +45,7 @@ from kinemesh_core.fitting import (
     JointLimits,
     PreparedObservation,
     build_kdtree,
+    clamp_to_limits,
     clothing_offsets,
     coverage,
     default_joint_limits,
@@ -68,6 +69,21 @@ LIMBS: dict[str, tuple[str, ...]] = {
     "right arm": ("right_shoulder", "right_elbow", "right_wrist", "right_hand"),
     "left leg": ("left_hip", "left_knee", "left_ankle", "left_foot"),
     "right leg": ("right_hip", "right_knee", "right_ankle", "right_foot"),
+}
+
+
+#: The postures a flagged limb is fitted again from (``TrackingOptions.limb_hypotheses``), each replacing only
+#: that limb's joints in the frame's fit: ``seeds`` its postures ``limb_seed_s`` ago; ``anchor`` the anchor's;
+#: ``straight`` / ``bent`` the elbow (knee) at 0° / 45° and 90° of anatomical flexion; ``twist`` the upper arm (thigh)
+#: turned about its own long axis by ±90° and 180° — the twist the upper arm's round surface barely shows, which
+#: only the forearm's and hand's points tell; ``mirror`` the other side's limb mirrored.
+LIMB_HYPOTHESES: dict[str, str] = {
+    "seeds": "the limb's recent good postures",
+    "anchor": "the anchor's limb",
+    "straight": "elbow / knee straight",
+    "bent": "elbow / knee at 45 and 90 degrees",
+    "twist": "upper arm / thigh twisted about its long axis by +-90 and 180 degrees",
+    "mirror": "the other side's limb, mirrored",
 }
 
 
@@ -111,6 +127,24 @@ class TrackingOptions:
     # space can leave fewer points unexplained (its real points within 5 cm of the upper arm) while half its own
     # vertices find no point (kick take: 129° read as 38°, inliers 0.85 against 0.95).
     limb_accept_inlier_drop: float = 0.03
+    # Limb health, every frame: a limb is *flagged* on a frame when at least ``limb_flag_points`` of the frame's
+    # (subsampled, ≤ 1500) points near it are unexplained, or when at least ``limb_flag_unmatched`` of its
+    # visible model vertices (≥ 20) find no point within ``coverage_threshold_m``. A limb flagged on
+    # ``limb_flag_frames`` frames in a row is fitted again from the hypotheses ``limb_hypotheses`` (see
+    # :data:`LIMB_HYPOTHESES`), each scored first by the limb's chamfer energy as it stands; the
+    # ``limb_fits`` best are fitted and the fit with the lowest limb energy replaces the frame's when that is at
+    # most ``limb_accept_ratio`` of the frame's (and the frame's inliers hold, ``limb_accept_inlier_drop``).
+    # None (``limb_flag_points``): the health check is off (the frame-level check above still runs).
+    limb_flag_points: int | None = 15
+    limb_flag_unmatched: float = 0.35
+    limb_flag_frames: int = 2
+    limb_hypotheses: tuple[str, ...] = ("seeds", "anchor", "straight", "bent", "twist", "mirror")
+    limb_fits: int = 3
+    # A refit is taken when it brings the limb's energy to at most this share of the frame's (a partial gain
+    # is taken: the next flagged frames go on from it); a limb whose hypotheses all failed waits
+    # ``limb_retry_after`` frames before it is tried again (each try is ``limb_fits`` more fits).
+    limb_energy_accept_ratio: float = 0.8
+    limb_retry_after: int = 8
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.velocity_damping <= 1.0:
@@ -131,6 +165,23 @@ class TrackingOptions:
             )
         if not 0 <= self.limb_accept_inlier_drop <= 1:
             raise ValueError(f"limb_accept_inlier_drop must be in [0, 1], got {self.limb_accept_inlier_drop}")
+        if self.limb_flag_points is not None and self.limb_flag_points < 1:
+            raise ValueError(f"limb_flag_points must be >= 1 or None, got {self.limb_flag_points}")
+        if not 0 < self.limb_energy_accept_ratio < 1 or self.limb_retry_after < 0:
+            raise ValueError(
+                f"limb_energy_accept_ratio must be in (0, 1) and limb_retry_after >= 0, got "
+                f"{self.limb_energy_accept_ratio}, {self.limb_retry_after}"
+            )
+        if not 0 < self.limb_flag_unmatched <= 1 or self.limb_flag_frames < 1 or self.limb_fits < 1:
+            raise ValueError(
+                f"limb_flag_unmatched must be in (0, 1], limb_flag_frames and limb_fits >= 1, got "
+                f"{self.limb_flag_unmatched}, {self.limb_flag_frames}, {self.limb_fits}"
+            )
+        bad_h = [h for h in self.limb_hypotheses if h not in LIMB_HYPOTHESES]
+        if bad_h or not self.limb_hypotheses:
+            raise ValueError(
+                f"limb_hypotheses must be a non-empty subset of {tuple(LIMB_HYPOTHESES)}, got {self.limb_hypotheses}"
+            )
         bad = [p for p in self.reinit_postures if p not in REINIT_POSTURES]
         if bad or not self.reinit_postures:
             raise ValueError(
@@ -157,6 +208,7 @@ class TrackingOptions:
             "reinit_headings": (0.0,),
             "reinit_postures": ("last", "anchor"),
             "limb_check_unexplained": None,
+            "limb_flag_points": None,
         }
         return replace(cls(), **{**defaults, **changes})  # type: ignore[arg-type]
 
@@ -179,6 +231,8 @@ class TrackedFrame:
     iterations: int
     reason: str
     unexplained_fraction: float = float("nan")  # share of this frame's points > coverage_threshold_m from the body
+    limbs_flagged: tuple[str, ...] = ()  # limbs the health check found off their points on this frame
+    limb_refit: str | None = None  # the limb fitted again on this frame (from which hypothesis: ``reason``)
 
 
 class Tracker:
@@ -247,6 +301,14 @@ class Tracker:
             ids = np.array([names.index(n) for n in joints if n in names], dtype=np.int64)
             if ids.size:
                 self._limbs.append((limb, ids, np.isin(part, ids)))
+        self._part = part
+        self._limb_of_part = np.full(model.n_joints, -1, dtype=np.int64)
+        for li, (_, ids, _) in enumerate(self._limbs):
+            self._limb_of_part[ids] = li
+        self._limb_flags = np.zeros(len(self._limbs), dtype=np.int64)  # consecutive flagged frames per limb
+        self._limb_cooldown = np.zeros(len(self._limbs), dtype=np.int64)  # frames before a limb is tried again
+        self.n_limb_flags = 0  # frames on which some limb was flagged
+        self._limb_geometry = _limb_geometry(model, [name for name, _, _ in self._limbs])
 
     @property
     def t_last_ns(self) -> int | None:
@@ -343,12 +405,26 @@ class Tracker:
             candidates=self.candidates,
             offsets=self._fit_offsets,
         )
-        unexpl = self._unexplained(cropped, res.state)
-        limb = None
         o = self.options
+        health = self._health(cropped, prepared, res.state) if o.limb_flag_points is not None and prepared else None
+        unexpl = health.unexplained if health is not None else self._unexplained(cropped, res.state)
+        limb = None
         check = o.limb_check_unexplained
+        flagged: tuple[str, ...] = ()
         # A frame off as a whole (more than lost_unexplained_fraction) is the lost-track logic's, not a limb's.
-        if not late and check is not None and check < unexpl <= o.lost_unexplained_fraction and res.converged:
+        whole_ok = res.converged and unexpl <= o.lost_unexplained_fraction
+        if not late and health is not None:
+            self._limb_flags = np.where(health.flagged, self._limb_flags + 1, 0)
+            flagged = tuple(self._limbs[int(i)][0] for i in np.flatnonzero(health.flagged))
+            self.n_limb_flags += bool(flagged)
+            self._limb_cooldown = np.maximum(self._limb_cooldown - 1, 0)
+            due = np.flatnonzero((self._limb_flags >= o.limb_flag_frames) & (self._limb_cooldown == 0))
+            if whole_ok and due.size:
+                checked = self._limb_hypotheses_fit(cropped, prepared, res, unexpl, health, [int(i) for i in due])
+                if checked is not None:
+                    res, unexpl, limb = checked
+                    self._limb_flags[:] = 0
+        if limb is None and not late and check is not None and check < unexpl and whole_ok:
             checked = self._limb_check(cropped, prepared, res, unexpl)
             if checked is not None:
                 res, unexpl, limb = checked
@@ -384,6 +460,7 @@ class Tracker:
         return TrackedFrame(
             t, obs.sensor_id, new, "poor" if poor else "ok", res.rms_residual_m, res.inlier_fraction,
             res.n_correspondences, res.iterations, res.reason if limb is None else f"{limb} fitted again", unexpl,
+            flagged, None if limb is None else limb.split(" from ")[0],
         )  # fmt: skip
 
     def _limb_check(
@@ -392,23 +469,13 @@ class Tracker:
         """Fit the limb nearest this frame's unexplained points again (see ``TrackingOptions.limb_check_*``).
         Returns the better fit, its unexplained fraction and the limb, or None when no seed does better."""
         o = self.options
-        t = int(obs.t_master_ns)
         state = res.state
         verts = forward(self.model, state.betas, state.pose, state.transl, compute_normals=False).vertices
         d, _ = build_kdtree(verts).query(obs.points_world, k=1)  # type: ignore[attr-defined]
         far = obs.points_world[np.asarray(d) > o.coverage_threshold_m]
         if far.shape[0] < 10 or not self._limbs:
             return None
-        # The seed postures: for each age, the newest good state at least that old (else the oldest kept).
-        seeds: list[BodyState] = []
-        for age in sorted(o.limb_seed_s):
-            seed = self._recent[0][1] if self._recent else self._good
-            for tk, sk in reversed(self._recent):
-                if (t - tk) * 1e-9 >= age:
-                    seed = sk
-                    break
-            if not any(seed is s for s in seeds):
-                seeds.append(seed)
+        seeds = self._seeds(int(obs.t_master_ns))
         # Each unexplained point votes for the limb whose surface in the oldest seed posture is nearest (within
         # 0.2 m).
         seed_v = forward(self.model, seeds[-1].betas, seeds[-1].pose, seeds[-1].transl, compute_normals=False).vertices
@@ -430,6 +497,156 @@ class Tracker:
                 u = self._unexplained(obs, r.state)
                 if u < best_u and r.inlier_fraction >= res.inlier_fraction - o.limb_accept_inlier_drop:
                     best, best_u = (r, u, name), u
+        return best
+
+    def _seeds(self, t: int) -> list[BodyState]:
+        """The limb check's seed postures: for each ``limb_seed_s`` age, the newest good state at least that old
+        (else the oldest kept), oldest last."""
+        seeds: list[BodyState] = []
+        for age in sorted(self.options.limb_seed_s):
+            seed = self._recent[0][1] if self._recent else self._good
+            for tk, sk in reversed(self._recent):
+                if (t - tk) * 1e-9 >= age:
+                    seed = sk
+                    break
+            if not any(seed is s for s in seeds):
+                seeds.append(seed)
+        return seeds
+
+    # ---- limb health ----
+    def _health(self, obs: Observation, prepared: list[PreparedObservation], state: BodyState) -> _Health:
+        """The frame's unexplained fraction (as :meth:`_unexplained`) and each limb's flag, its points and energy.
+
+        One forward pass, one k-d query of the subsampled points into the posed vertices (the same subsample and
+        cap as :func:`~kinemesh_core.fitting.coverage`) and one of the limbs' visible vertices into the points.
+        An unexplained point belongs to the limb whose surface is nearest (within 0.2 m), the others to the limb
+        of their nearest vertex's body part.
+        """
+        o = self.options
+        thr = o.coverage_threshold_m
+        posed = forward(self.model, state.betas, state.pose, state.transl)
+        pts = obs.points_world
+        sub = pts[:: max(1, pts.shape[0] // 1500)]
+        d, idx = build_kdtree(posed.vertices).query(sub, k=1)  # type: ignore[attr-defined]
+        d = np.minimum(np.asarray(d, dtype=np.float64), 0.1)
+        far = d > thr
+        owner = self._limb_of_part[self._part[np.asarray(idx, dtype=np.int64)]]
+        if far.any():
+            dl = np.stack([np.asarray(build_kdtree(posed.vertices[mask]).query(sub[far], k=1)[0])  # type: ignore[attr-defined]
+                           for _, _, mask in self._limbs])  # fmt: skip
+            owner[far] = np.where(dl.min(axis=0) < 0.2, np.argmin(dl, axis=0), -1)
+        L = len(self._limbs)
+        n_far = np.bincount(owner[far & (owner >= 0)], minlength=L)
+        flag_pts = o.limb_flag_points if o.limb_flag_points is not None else np.iinfo(np.int64).max
+        flagged = n_far >= flag_pts
+        vis, dv = self._visible_limb_distances(obs, prepared, posed.vertices, posed.normals)
+        for li, (_, _, mask) in enumerate(self._limbs):
+            on = mask[vis]
+            # A limb with hardly a point near any of its vertices is not in this frame's data (out of the view
+            # or the crop): that says nothing about its pose.
+            matched = np.count_nonzero(dv[on] <= thr)
+            if on.sum() >= 20 and matched >= 10 and 1 - matched / on.sum() >= o.limb_flag_unmatched:
+                flagged[li] = True
+        points = [sub[owner == li] for li in range(L)]
+        return _Health(float(np.mean(far)) if sub.shape[0] else float("nan"), flagged, points)
+
+    def _visible_limb_distances(
+        self, obs: Observation, prepared: list[PreparedObservation], vertices: Array, normals: Array
+    ) -> tuple[NDArray[np.int64], Array]:
+        """The candidate vertices this sensor sees (as the fit's visibility) and their distance to the points."""
+        f = self.options.fit
+        vis = visible_vertices(vertices, normals, obs.viewpoint_world, obs.T_world_camera[:3, 2],
+                               cell_rad=f.occlusion_cell_rad, depth_tol_m=f.occlusion_depth_tol_m,
+                               candidates=self.candidates, min_view_cos=f.min_view_cos)  # fmt: skip
+        dv, _ = prepared[0].tree.query(vertices[vis], k=1)  # type: ignore[attr-defined]
+        return vis, np.minimum(np.asarray(dv, dtype=np.float64), 0.1)
+
+    def _limb_energy(
+        self, li: int, state: BodyState, obs: Observation, prepared: list[PreparedObservation], points: Array
+    ) -> float:
+        """Limb ``li``'s two-sided data energy at ``state`` (metres): the mean distance (capped at 0.1 m) of the
+        frame's points that belong to the limb to the body, plus that of the limb's visible vertices to the
+        points (0.1 m when fewer than 10 are visible: a limb hidden from a sensor that saw it explains nothing)."""
+        posed = forward(self.model, state.betas, state.pose, state.transl)
+        e = 0.0
+        if points.shape[0]:
+            d, _ = build_kdtree(posed.vertices).query(points, k=1)  # type: ignore[attr-defined]
+            e += float(np.mean(np.minimum(np.asarray(d, dtype=np.float64), 0.1)))
+        vis, dv = self._visible_limb_distances(obs, prepared, posed.vertices, posed.normals)
+        on = self._limbs[li][2][vis]
+        return e + (float(np.mean(dv[on])) if np.count_nonzero(on) >= 10 else 0.1)
+
+    def _limb_postures(self, li: int, state: BodyState, seeds: list[BodyState]) -> list[tuple[str, BodyState]]:
+        """``state`` with limb ``li``'s joints replaced by each of ``limb_hypotheses`` (see :data:`LIMB_HYPOTHESES`)."""
+        ids = self._limbs[li][1]
+        geo = self._limb_geometry[li]
+        out: list[tuple[str, Array]] = []
+        for h in self.options.limb_hypotheses:
+            if h == "seeds":
+                out.extend((f"seed {k + 1}", sd.pose) for k, sd in enumerate(seeds))
+            elif h == "anchor":
+                out.append(("anchor", self.anchor.pose))
+            elif h in ("straight", "bent") and geo.hinge is not None:
+                for deg in (0.0,) if h == "straight" else (45.0, 90.0):
+                    pose = state.pose.copy()
+                    pose[geo.hinge] = geo.hinge_at(np.radians(deg))
+                    out.append((f"{deg:.0f} deg flexion" if deg else "straight", pose))
+            elif h == "twist" and geo.twist_axis is not None:
+                R = rotvec_to_matrix(state.pose[geo.proximal])
+                for a in (np.pi / 2, -np.pi / 2, np.pi):
+                    pose = state.pose.copy()
+                    pose[geo.proximal] = matrix_to_rotvec(R @ rotvec_to_matrix(a * geo.twist_axis))
+                    out.append((f"twist {np.degrees(a):+.0f}", pose))
+            elif h == "mirror" and geo.mirror is not None:
+                other = self._limbs[geo.mirror][1]
+                if other.shape == ids.shape:
+                    pose = state.pose.copy()
+                    pose[ids] = state.pose[other] * np.array([1.0, -1.0, -1.0])  # reflection x -> -x of the model
+                    out.append(("mirror", pose))
+        states = []
+        for label, src in out:
+            pose = state.pose.copy()
+            pose[ids] = src[ids]
+            states.append((label, state.with_(pose=clamp_to_limits(pose, self.limits))))
+        return states
+
+    def _limb_hypotheses_fit(
+        self,
+        obs: Observation,
+        prepared: list[PreparedObservation],
+        res: FitResult,
+        unexpl: float,
+        health: _Health,
+        limbs: list[int],
+    ) -> tuple[FitResult, float, str] | None:
+        """Fit each flagged limb again from its hypotheses (``TrackingOptions.limb_hypotheses``); the best fit
+        by the limb's energy replaces ``res`` when it beats it by ``limb_accept_ratio`` without losing the
+        frame's inliers or explaining fewer of its points. Returns (fit, unexplained, label) or None."""
+        o = self.options
+        seeds = self._seeds(int(obs.t_master_ns))
+        best: tuple[FitResult, float, str] | None = None
+        for li in limbs:
+            pts = health.points[li]
+            current = self._limb_energy(li, res.state, obs, prepared, pts)
+            hyps = self._limb_postures(li, res.state, seeds)
+            scored = sorted(((self._limb_energy(li, s, obs, prepared, pts), k) for k, (_, s) in enumerate(hyps)))
+            best_e = current * o.limb_energy_accept_ratio
+            for _, k in scored[: o.limb_fits]:
+                label, start = hyps[k]
+                r = fit(self.model, prepared, start, prior=start, limits=self.limits, options=o.fit,
+                        candidates=self.candidates, offsets=self._fit_offsets)  # fmt: skip
+                if not r.converged:
+                    continue
+                e = self._limb_energy(li, r.state, obs, prepared, pts)
+                u = self._unexplained(obs, r.state)
+                if (
+                    e < best_e
+                    and u <= unexpl + 0.002
+                    and r.inlier_fraction >= res.inlier_fraction - o.limb_accept_inlier_drop
+                ):
+                    best, best_e = (r, u, f"{self._limbs[li][0]} ({label})"), e
+            if best is None or not best[2].startswith(self._limbs[li][0]):
+                self._limb_cooldown[li] = o.limb_retry_after  # no hypothesis did better: not again at once
         return best
 
     def _update_deformation(self, state: BodyState, obs: Observation, tree: object) -> None:
@@ -528,6 +745,64 @@ class Tracker:
     def _transl_for_pelvis(self, s: BodyState, target: Array) -> Array:
         j0 = forward(self.model, s.betas, s.pose, s.transl, compute_normals=False).joints[0]
         return np.asarray(s.transl + (target - j0))
+
+
+@dataclass(frozen=True)
+class _Health:
+    """One frame's limb health (:meth:`Tracker._health`): its unexplained fraction, the flagged limbs (L,) and
+    each limb's points (its share of the subsampled frame)."""
+
+    unexplained: float
+    flagged: NDArray[np.bool_]
+    points: list[Array]
+
+
+@dataclass(frozen=True)
+class _LimbGeometry:
+    """What a limb's hypotheses need: its proximal joint (shoulder, hip) and the rest direction of its segment
+    (the twist axis, in the proximal joint's local frame at rest), its hinge (elbow, knee) with the neutral
+    corrections and flexion sign of :mod:`kinemesh_core.angles`, and the other side's limb index."""
+
+    proximal: int
+    twist_axis: Array | None
+    hinge: int | None
+    C_parent: Array
+    C_hinge: Array
+    flex_sign: float
+    mirror: int | None
+
+    def hinge_at(self, flexion_rad: float) -> Array:
+        """The hinge's local rotation vector at ``flexion_rad`` of anatomical flexion, no ab/adduction or twist."""
+        a = flexion_rad / self.flex_sign
+        return matrix_to_rotvec(self.C_parent @ rotvec_to_matrix(np.array([a, 0.0, 0.0])) @ self.C_hinge.T)
+
+
+def _limb_geometry(model: BodyModel, limbs: list[str]) -> list[_LimbGeometry]:
+    from kinemesh_core.angles import ANGLE_JOINTS, neutral_corrections
+
+    names = model.joint_names
+    rest = rest_joints(model, None)
+    C = neutral_corrections(model)
+    signs = {joint: sign for _, joint, _, sign in ANGLE_JOINTS}
+    out = []
+    for limb in limbs:
+        chain = [n for n in LIMBS[limb] if n in names]
+        ids = [names.index(n) for n in chain]
+        prox = ids[0]
+        axis = None
+        hinge = ids[1] if len(ids) > 1 and int(model.parents[ids[1]]) == prox else None
+        if hinge is not None:
+            u = rest[hinge] - rest[prox]
+            axis = u / max(float(np.linalg.norm(u)), 1e-12)
+        side, kind = limb.split(" ")
+        other = ("right" if side == "left" else "left") + " " + kind
+        out.append(_LimbGeometry(
+            proximal=prox, twist_axis=axis, hinge=hinge, C_parent=C[prox],
+            C_hinge=C[hinge] if hinge is not None else np.eye(3),
+            flex_sign=float(signs.get(names[hinge], 1.0)) if hinge is not None else 1.0,
+            mirror=limbs.index(other) if other in limbs else None,
+        ))  # fmt: skip
+    return out
 
 
 def _moved_pelvis(vertices: Array, pelvis: Array, points: Array, iterations: int = 12) -> Array:
