@@ -78,6 +78,9 @@ class TakeProgress:
 class TakeSummary:
     """Counts, timing and quality of a processed take (``result.json``'s ``summary``).
 
+    ``limb_refits``: frames whose fit the tracker's limb checks replaced; ``frames_limb_flagged``: per limb, the
+    frames its health check found it off its points.
+
     ``clothing_mm``: the init's clothing layer, millimetres per worn body part; ``dress_mm``: the dress every fit
     wore, its per-vertex offsets' median, 95th percentile and largest, millimetres.
     """
@@ -88,6 +91,7 @@ class TakeSummary:
     frames_lost: int
     reinitializations: int
     limb_refits: int
+    frames_limb_flagged: dict[str, int]
     output_frames: int
     output_rate_hz: float
     smoothing_hz: float | None
@@ -101,6 +105,15 @@ class TakeSummary:
 
     def as_dict(self) -> dict[str, object]:
         return asdict(self)
+
+
+def _limb_flag_counts(fitted: list[TrackedFrame]) -> dict[str, int]:
+    """Frames on which the tracker's limb health check flagged each limb (the limbs never flagged left out)."""
+    counts: dict[str, int] = {}
+    for f in fitted:
+        for limb in f.limbs_flagged:
+            counts[limb] = counts.get(limb, 0) + 1
+    return counts
 
 
 def expected_frames(session: Session, rig: CalibratedRig, take: str) -> int | None:
@@ -197,6 +210,7 @@ def process_take(
         frames_lost=int(np.sum(statuses == "lost")),
         reinitializations=int(tracker.n_reinit),
         limb_refits=int(tracker.n_limb_refits),
+        frames_limb_flagged=_limb_flag_counts(fitted),
         output_frames=seq.n_frames,
         output_rate_hz=opt.rate_hz,
         smoothing_hz=opt.smooth_hz if opt.smooth_hz > 0 else None,
