@@ -460,7 +460,7 @@ class Tracker:
         return TrackedFrame(
             t, obs.sensor_id, new, "poor" if poor else "ok", res.rms_residual_m, res.inlier_fraction,
             res.n_correspondences, res.iterations, res.reason if limb is None else f"{limb} fitted again", unexpl,
-            flagged, None if limb is None else limb.split(" from ")[0],
+            flagged, None if limb is None else limb.split(" (")[0],
         )  # fmt: skip
 
     def _limb_check(

@@ -224,7 +224,8 @@ def test_the_limb_check_unfolds_a_forearm_folded_onto_the_upper_arm(model) -> No
     folded[elbow] = matrix_to_rotvec(Cp @ rotvec_to_matrix(np.array([-np.radians(140.0), 0.0, 0.0])) @ Ck.T)
 
     def run(check: float | None) -> tuple[float, int]:
-        opt = TrackingOptions(update_deformations=False, limb_check_unexplained=check)
+        # The frame-level check alone (the limb health check, tests/core/test_tracking_limbs.py, fixes it too).
+        opt = TrackingOptions(update_deformations=False, limb_check_unexplained=check, limb_flag_points=None)
         tr = Tracker(m, BodyState(folded, t0, np.zeros(m.n_betas)), options=opt,
                      candidates=exterior_vertices(m)[::3], anchor=BodyState(p0, t0, np.zeros(m.n_betas)))  # fmt: skip
         for o in frames:
