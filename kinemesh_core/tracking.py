@@ -459,7 +459,7 @@ class Tracker:
             self._update_deformation(new, cropped, prepared[0].tree)
         return TrackedFrame(
             t, obs.sensor_id, new, "poor" if poor else "ok", res.rms_residual_m, res.inlier_fraction,
-            res.n_correspondences, res.iterations, res.reason if limb is None else f"{limb} fitted again", unexpl,
+            res.n_correspondences, res.iterations, _reason(res.reason, limb, flagged), unexpl,
             flagged, None if limb is None else limb.split(" (")[0],
         )  # fmt: skip
 
@@ -745,6 +745,13 @@ class Tracker:
     def _transl_for_pelvis(self, s: BodyState, target: Array) -> Array:
         j0 = forward(self.model, s.betas, s.pose, s.transl, compute_normals=False).joints[0]
         return np.asarray(s.transl + (target - j0))
+
+
+def _reason(fit_reason: str, limb: str | None, flagged: tuple[str, ...]) -> str:
+    """A tracked frame's reason: the fit's, or the limb fitted again (and the hypothesis it came from); the limbs
+    the health check flagged are named after it."""
+    out = fit_reason if limb is None else f"{limb} fitted again"
+    return out if not flagged else f"{out}; off their points: {', '.join(flagged)}"
 
 
 @dataclass(frozen=True)
