@@ -82,6 +82,10 @@ class JointLimits:
 ELBOW_MAX_FLEXION_RAD = np.radians(150.0)
 
 
+# How far past straight an elbow may go (the table's margin): a few degrees of hyper-extension are common.
+ELBOW_HYPEREXTENSION_RAD = 0.15
+
+
 # The elbow's carrying angle (valgus) is 5-15° in adults; ±20° leaves room for it and for a fit's noise.
 ELBOW_MAX_CARRYING_RAD = np.radians(20.0)
 
@@ -131,7 +135,17 @@ def default_joint_limits(model: BodyModel) -> JointLimits:
             s_, e_, w_ = (rest[names.index(n)] for n in chain)
             u, f = e_ - s_, w_ - e_
             bend = float(np.arccos(np.clip(u @ f / (np.linalg.norm(u) * np.linalg.norm(f)), -1.0, 1.0)))
-            max_angle[names.index(chain[1])] = max(ELBOW_MAX_FLEXION_RAD - bend, np.radians(60.0))
+            k = names.index(chain[1])
+            max_angle[k] = max(ELBOW_MAX_FLEXION_RAD - bend, np.radians(60.0))
+            # The table's elbow box is written for a straight rest arm (SMPL's T-pose). A rest mesh whose elbows
+            # are bent (the default model's A-pose: 41°) needs the local rotation that straightens them, about
+            # the oblique axis f × u, inside the box too (plus the table's hyper-extension margin): without it a
+            # straight-armed athlete's elbow can only be reached by twisting the forearm and bending the wrist back.
+            axis = np.cross(f, u)
+            if bend > 1e-3 and np.linalg.norm(axis) > 1e-9:
+                straight = axis / np.linalg.norm(axis) * bend
+                lo[k] = np.minimum(lo[k], straight - ELBOW_HYPEREXTENSION_RAD)
+                hi[k] = np.maximum(hi[k], straight + ELBOW_HYPEREXTENSION_RAD)
     from kinemesh_core.angles import neutral_corrections
 
     C = neutral_corrections(model)

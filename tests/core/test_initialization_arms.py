@@ -46,16 +46,14 @@ def test_arm_posture_is_the_asked_anatomical_posture(model) -> None:  # type: ig
     assert abs(np.degrees(got["shoulder_l_abduction"]) - 35.0) < 1.0, got
     assert abs(np.degrees(got["shoulder_r_abduction"]) - 55.0) < 1.0, got
     assert abs(np.degrees(got["elbow_l_flexion"])) < 1.0 and abs(np.degrees(got["elbow_r_flexion"]) - 15.0) < 1.0
-    # A straight elbow is outside the default limits without an axial forearm turn: the posture takes the
-    # smallest turn inside them, and the joints are where the untwisted arm puts them.
+    # The default limits hold the straight elbow of a rest mesh whose elbows are bent (the default model's
+    # A-pose): the posture needs no axial forearm turn, and the limited posture is the free one.
     assert limits_ok(model, pose)
     free = prescribed_pose(model)
     for side, abd, el in (("left", 35.0, 0.0), ("right", 55.0, 15.0)):
         free = arm_posture(model, free, side, np.radians(abd), np.radians(el))
-    assert not limits_ok(model, free), "the untwisted straight elbow should be outside the default limits"
-    j0 = forward(model, None, free, compute_normals=False).joints
-    j1 = forward(model, None, pose, compute_normals=False).joints
-    assert np.abs(j0 - j1).max() < 1e-6
+    assert limits_ok(model, free), "the untwisted straight elbow must be inside the default limits"
+    assert np.abs(free - pose).max() < 1e-9
 
 
 def test_align_limbs_puts_the_bones_on_the_keypoints(model) -> None:  # type: ignore[no-untyped-def]
