@@ -9,8 +9,15 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
+
+# One BLAS thread (set before NumPy loads; a user's own setting wins). The pipeline's matrices are small (a fit's
+# normal equations: a few thousand rows by ~75 columns): OpenBLAS's threads save little on an idle machine and,
+# busy-waiting for a core, make each product 10-40x slower on a loaded one. The cores are used by processes
+# instead (the batch runner's workers, the daemons).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from app.errors import CommandError
 from kinemesh_core import __version__

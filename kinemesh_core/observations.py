@@ -115,20 +115,73 @@ class DepthProjector:
         # Rays in world axes, precomputed: a point is then ``t + z * ray_world`` (no per-frame rotation).
         self._rays_world = np.ascontiguousarray(rays @ T[:3, :3].T)
         self._shape = rays.shape[:2]
+        # The range of the rays' normalised coordinates per grid column (x) and row (y): a conservative window
+        # for a world box (:meth:`window_for_box`) in O(H + W), distortion included.
+        self._col_x = (rays[..., 0].min(axis=0), rays[..., 0].max(axis=0))
+        self._row_y = (rays[..., 1].min(axis=1), rays[..., 1].max(axis=1))
+
+    def window_for_box(self, lo: ArrayLike, hi: ArrayLike) -> tuple[int, int, int, int] | None:
+        """The grid window ``(row0, row1, col0, col1)`` (half-open, in the strided grid) holding every pixel whose
+        ray passes through the world box [lo, hi]: the box's corners in normalised camera coordinates bound the
+        rays of its points (a point is on its pixel's ray, and the box is convex). None when a corner is not in
+        front of the camera (the whole frame is then needed) or the box misses the image (an empty window is
+        ``row0 == row1``)."""
+        lo_a = np.asarray(lo, dtype=np.float64)
+        hi_a = np.asarray(hi, dtype=np.float64)
+        if lo_a.shape != (3,) or hi_a.shape != (3,) or not (np.all(np.isfinite(lo_a)) and np.all(np.isfinite(hi_a))):
+            return None
+        corners = np.stack(np.meshgrid(*zip(lo_a, hi_a, strict=True), indexing="ij"), axis=-1).reshape(8, 3)
+        T = self.T_world_camera
+        pc = (corners - T[:3, 3]) @ T[:3, :3]  # camera frame: Rᵀ (p − t)
+        if not np.all(pc[:, 2] > 1e-3):
+            return None
+        xn, yn = pc[:, 0] / pc[:, 2], pc[:, 1] / pc[:, 2]
+        cols = np.flatnonzero((self._col_x[1] >= xn.min()) & (self._col_x[0] <= xn.max()))
+        rows = np.flatnonzero((self._row_y[1] >= yn.min()) & (self._row_y[0] <= yn.max()))
+        if cols.size == 0 or rows.size == 0:
+            return (0, 0, 0, 0)
+        return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
 
     @property
     def viewpoint_world(self) -> Array:
         return self.T_world_camera[:3, 3].copy()
 
-    def __call__(self, depth_mm: ArrayLike, t_master_ns: int = 0) -> Observation:
-        """Turn one depth frame (H, W) uint16 mm (or float mm) into an :class:`Observation`."""
+    def __call__(
+        self,
+        depth_mm: ArrayLike,
+        t_master_ns: int = 0,
+        window: tuple[int, int, int, int] | None = None,
+        depth_bias_mm: float = 0.0,
+    ) -> Observation:
+        """Turn one depth frame (H, W) uint16 mm (or float mm) into an :class:`Observation`.
+
+        ``window`` (:meth:`window_for_box`) keeps only the points of that grid window: the same points (same
+        values, same order) as the whole frame's inside it, for a cost that grows with the window, not the frame.
+        The window is widened by one pixel for the neighbour tests and normals, whose ring is then dropped.
+        ``depth_bias_mm`` is subtracted from every valid pixel first (0 stays "no data"; float32 millimetres).
+        """
         d = np.asarray(depth_mm)
         K = self.intrinsics
         if d.shape != (K.height, K.width):
             raise ValueError(f"depth frame must be {K.height}x{K.width}, got {d.shape}")
         o = self.options
         s = o.stride
-        z = d[::s, ::s].astype(np.float64) * 1e-3
+        grid = d[::s, ::s]
+        rays_world = self._rays_world
+        if window is not None:
+            H, W = grid.shape
+            r0, r1 = max(0, int(window[0]) - 1), min(H, int(window[1]) + 1)
+            c0, c1 = max(0, int(window[2]) - 1), min(W, int(window[3]) + 1)
+            r1, c1 = max(r0, r1), max(c0, c1)
+            grid = grid[r0:r1, c0:c1]
+            rays_world = rays_world[r0:r1, c0:c1]
+            if min(grid.shape) < 3:  # no pixel with four neighbours in the window
+                empty = np.zeros((0, 3))
+                return Observation(empty, empty.copy(), self.T_world_camera[:3, 3].copy(), int(t_master_ns),
+                                   self.sensor_id, self.T_world_camera)  # fmt: skip
+        if depth_bias_mm != 0.0:
+            grid = np.where(grid > 0, grid.astype(np.float32) - np.float32(depth_bias_mm), np.float32(0.0))
+        z = grid.astype(np.float64) * 1e-3
         valid = (z > max(K.min_depth_m, 1e-6)) & (z < K.max_depth_m) & np.isfinite(z)
         zf = np.where(valid, z, np.nan)
         # Flying pixels and depth edges: compare with the four grid neighbours (NaN neighbours count as edges).
@@ -146,8 +199,9 @@ class DepthProjector:
         # World coordinates on the whole grid are cheap (one 3x3 product); the crop and the floor test then
         # leave only the body's pixels, and normals are computed for those alone.
         t = self.T_world_camera[:3, 3]
-        pw_grid = self._rays_world * zf[..., None] + t
+        pw_grid = rays_world * zf[..., None] + t
         keep = valid & ~bad
+        # The frame's border has no four neighbours; a window's ring (outside the window asked for) is dropped.
         keep[0, :] = keep[-1, :] = False
         keep[:, 0] = keep[:, -1] = False
         with np.errstate(invalid="ignore"):

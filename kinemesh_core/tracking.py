@@ -53,6 +53,7 @@ from kinemesh_core.fitting import (
     visible_vertices,
 )
 from kinemesh_core.observations import Observation, crop_to_box
+from kinemesh_core.timing import stage
 from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
 from kinemesh_core.typed import Array
 
@@ -295,6 +296,16 @@ class Tracker:
         self._omega = matrix_to_rotvec(dR) / dt
         self._vel = (new.transl - old.transl) / dt
 
+    def crop_box(self) -> tuple[Array, Array] | None:
+        """The world box (lo, hi) the next frame's points are cropped to — the last fitted body's box widened by
+        ``crop_margin_m`` — so that a caller can make only those points (``CalibratedRig.observe(box=...)``).
+        None while there is no such box (before the first deformation update, after a restart) or while the track
+        is lost (a re-initialization fits every sensor's whole frame)."""
+        if self._box is None or self.lost:
+            return None
+        m = self.options.crop_margin_m
+        return self._box[0] - m, self._box[1] + m
+
     def _crop(self, obs: Observation, state: BodyState) -> Observation:
         m = self.options.crop_margin_m
         if self._box is not None:
@@ -331,7 +342,8 @@ class Tracker:
             return self._try_reinit(obs)
         late = self._t is not None and t < self._t
         pred = self.predict(t)
-        cropped = self._crop(obs, pred)
+        with stage("crop"):
+            cropped = self._crop(obs, pred)
         prepared = prepare_observations([cropped])
         res = fit(
             self.model,
@@ -380,7 +392,8 @@ class Tracker:
             and prepared
             and (self._n_integrated % self.options.deformation_every == 0 or self._box is None)
         ):
-            self._update_deformation(new, cropped, prepared[0].tree)
+            with stage("deformation"):
+                self._update_deformation(new, cropped, prepared[0].tree)
         return TrackedFrame(
             t, obs.sensor_id, new, "poor" if poor else "ok", res.rms_residual_m, res.inlier_fraction,
             res.n_correspondences, res.iterations, res.reason if limb is None else f"{limb} fitted again", unexpl,

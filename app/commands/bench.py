@@ -1,5 +1,9 @@
 """``kinemesh bench [--json]``: fitting throughput (depth frames tracked per second, one process) and where the
-time goes, on a synthetic 4-camera Kinect v2 sequence rendered here (no session needed)."""
+time goes, on a synthetic 4-camera Kinect v2 sequence rendered here (no session needed).
+
+``kinemesh bench --process SESSION [--take T]`` times the whole ``kinemesh process`` of a take instead, stage by
+stage (:mod:`kinemesh_core.timing`), with the evaluation numbers of that same run when the session has its truth:
+speed and accuracy judged together. It writes the take's result like ``kinemesh process``."""
 
 from __future__ import annotations
 
@@ -10,6 +14,7 @@ import os
 import pstats
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -29,8 +34,13 @@ _STAGES = (
 
 def register(sub: Any) -> None:
     p = sub.add_parser("bench", help="fitting throughput benchmark (depth frames fitted per second)")
-    p.add_argument("--model", default="default", help="body model: default, synthetic or a model file")
+    p.add_argument("--model", default=None,
+                   help="body model: default, synthetic or a model file (default: default; with --process: the "
+                   "session's)")  # fmt: skip
     p.add_argument("--seconds", type=float, default=1.0, help="length of the synthetic take (4 x 30 Hz)")
+    p.add_argument("--process", type=Path, default=None, metavar="SESSION",
+                   help="time the whole `kinemesh process` of a session's take, per stage (writes its result)")  # fmt: skip
+    p.add_argument("--take", default=None, help="with --process: the take (default the session's first)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
@@ -146,10 +156,99 @@ def run_benchmark(model: Any, seconds: float = 1.0) -> dict[str, Any]:
     }
 
 
+def _cpu_s() -> float:
+    """CPU seconds of this process and its finished children (user + system)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+def run_process_benchmark(session: Path, take: str | None = None, model_arg: str = "auto") -> dict[str, Any]:
+    """The whole ``kinemesh process`` of ``take`` (default the session's first) in this process: wall and CPU time,
+    per stage and in all (body model loading included), fits per wall second and CPU ms per fit, the machine
+    load before and after, and the evaluation of the result against the session's truth when it has one."""
+    from app.body_model import command_body_model
+    from app.commands.evaluate import evaluate_take
+    from kinemesh_core.processing import ProcessingError, open_for_processing, process_session
+    from kinemesh_core.timing import collect_stages, stage
+
+    load_before = os.getloadavg()
+    t0, c0 = time.perf_counter(), _cpu_s()
+    if take is None:
+        from kinemesh_core.recording import RecordingError, open_session
+
+        try:
+            takes = [c.name for c in open_session(session).captures("take")]
+        except (RecordingError, ValueError, OSError) as exc:
+            raise ProcessingError(f"cannot open session {session}: {exc}") from None
+        if not takes:
+            raise ProcessingError(f"session {session} has no take")
+        take = takes[0]
+    open_for_processing(session, take)  # the user's errors before the model loads
+    with collect_stages() as st:
+        with stage("model"):
+            model, model_name = command_body_model(model_arg, session)
+        outcome = process_session(session, take, model)
+    wall, cpu = time.perf_counter() - t0, _cpu_s() - c0
+    n = int(outcome.result.fit_status.shape[0])
+    out: dict[str, Any] = {
+        "session": str(session),
+        "take": take,
+        "body_model": model_name,
+        "frames_fitted": n,
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "fits_per_second_whole": n / max(wall, 1e-9),
+        "cpu_ms_per_fit": 1000 * cpu / max(n, 1),
+        "stages": st.as_dict(),
+        "other_wall_s": wall - st.total_wall_s,
+        "load_average_before": list(load_before),
+        "load_average_after": list(os.getloadavg()),
+        "init_status": "poor" if outcome.init.poor else "ok",
+        "frames_lost": int(outcome.result.summary["frames_lost"]),
+    }
+    if (session / "truth").is_dir():
+        ev = evaluate_take(session, take, model)
+        out["evaluation"] = {
+            "mpjpe_mm": float(ev["mpjpe_mm"]),
+            "marker_rmse_mm_median": float(ev["marker_rmse_mm_median"]),
+            "surface_error_mm_mean": float(ev["surface_error_mm_mean"]),
+            "joint_angles_rms_deg": {k: float(v) for k, v in ev["joint_angles_rms_deg"].items()},
+        }
+    return out
+
+
+def _print_process(res: dict[str, Any]) -> None:
+    print(f"{res['take']}: {res['frames_fitted']} frames in {res['wall_s']:.1f} s wall = "
+          f"{res['fits_per_second_whole']:.1f} fits/s of the whole command, {res['cpu_ms_per_fit']:.1f} ms CPU per fit "
+          f"(load {res['load_average_before'][0]:.2f} -> {res['load_average_after'][0]:.2f})")  # fmt: skip
+    for name, v in res["stages"].items():
+        print(f"  {name:<12} {v['wall_s']:7.2f} s wall {v['cpu_s']:7.2f} s CPU  x{int(v['count'])}")
+    print(f"  {'(other)':<12} {res['other_wall_s']:7.2f} s wall")
+    ev = res.get("evaluation")
+    if ev:
+        angles = ", ".join(f"{k.removesuffix('_rms_deg')} {v:.2f}" for k, v in ev["joint_angles_rms_deg"].items())
+        print(f"  MPJPE {ev['mpjpe_mm']:.2f} mm, marker RMSE {ev['marker_rmse_mm_median']:.2f} mm, "
+              f"angles RMS (deg): {angles}")  # fmt: skip
+
+
 def run(args: argparse.Namespace) -> int:
     from app.body_model import command_body_model
 
-    model, _ = command_body_model(args.model)
+    if args.process is not None:
+        from app.errors import CommandError
+        from kinemesh_core.processing import ProcessingError
+        from kinemesh_core.recording import RecordingError
+
+        try:
+            pres = run_process_benchmark(args.process, args.take, args.model or "auto")
+        except (ProcessingError, RecordingError) as exc:
+            raise CommandError(str(exc)) from None
+        if args.json:
+            print(json.dumps(pres, default=float))
+        else:
+            _print_process(pres)
+        return 0
+    model, _ = command_body_model(args.model or "default")
     # Time without the profiler first (cProfile slows NumPy-heavy Python ~10-20 %).
     from kinemesh_core.tracking import Tracker
 

@@ -15,6 +15,7 @@ from kinemesh_core.observations import Observation
 from kinemesh_core.processing._errors import ProcessingError
 from kinemesh_core.processing._rig import CalibratedRig
 from kinemesh_core.recording import Session, TimedFrame
+from kinemesh_core.timing import timed_iter
 from kinemesh_core.typed import Array
 
 __all__ = ["AthleteBody", "init_observations", "initialize_athlete", "initialize_capture"]
@@ -66,7 +67,7 @@ def init_observations(
     5, 15, 25 … of each sensor's first ``frames_per_sensor`` (the athlete stands still; a few instants average
     the sensor noise, the first frames may catch the athlete settling)."""
     by_sensor: dict[str, list[TimedFrame]] = {}
-    for fr in session.frames(capture):
+    for fr in timed_iter(session.frames(capture), "decode"):
         if fr.sensor_id not in rig.cameras:
             continue
         lst = by_sensor.setdefault(fr.sensor_id, [])

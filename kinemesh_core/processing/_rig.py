@@ -20,6 +20,7 @@ from kinemesh_core.camera import CameraIntrinsics
 from kinemesh_core.observations import DepthProjector, Observation, ObservationOptions
 from kinemesh_core.processing._errors import ProcessingError
 from kinemesh_core.recording import Session, TimedFrame
+from kinemesh_core.timing import stage
 from kinemesh_core.typed import Array
 
 __all__ = ["CalibratedRig", "RigCamera", "preview_step"]
@@ -145,23 +146,35 @@ class CalibratedRig:
             self._projectors[key] = proj
         return proj
 
-    def observe(self, sensor_id: str, depth_mm: NDArray[np.uint16], t_master_ns: int) -> Observation | None:
+    def observe(
+        self,
+        sensor_id: str,
+        depth_mm: NDArray[np.uint16],
+        t_master_ns: int,
+        box: tuple[Array, Array] | None = None,
+    ) -> Observation | None:
         """World points (with normals) of one depth image (H, W) uint16 mm of ``sensor_id``, full frame or
         preview; None for a sensor not in the rig.
 
         The camera's calibrated depth bias is subtracted from every valid pixel first (0 stays "no data"), so the
-        points agree with the poses the calibration fitted with that bias removed."""
+        points agree with the poses the calibration fitted with that bias removed.
+
+        ``box`` (lo, hi), a world box (the predicted body widened by a margin): only the pixels whose rays pass
+        through it become points (:meth:`~kinemesh_core.observations.DepthProjector.window_for_box`), the same
+        points as the whole frame's there; the whole frame when the box is partly behind the camera."""
         d = np.asarray(depth_mm)
         if d.ndim != 2:
             raise ValueError(f"depth image must be (H, W), got {d.shape}")
         proj = self.projector(sensor_id, d.shape[1], d.shape[0])
         if proj is None:
             return None
-        bias = self.cameras[sensor_id].depth_bias_mm
-        if bias != 0.0:
-            d = np.where(d > 0, d.astype(np.float32) - np.float32(bias), np.float32(0.0))
-        return proj(d, int(t_master_ns))
+        window = None
+        if box is not None:
+            with stage("crop"):
+                window = proj.window_for_box(box[0], box[1])
+        with stage("points"):
+            return proj(d, int(t_master_ns), window=window, depth_bias_mm=self.cameras[sensor_id].depth_bias_mm)
 
-    def observe_frame(self, frame: TimedFrame) -> Observation | None:
-        """:meth:`observe` of a recorded frame at its master time."""
-        return self.observe(frame.sensor_id, frame.depth_mm, int(frame.t_master_ns))
+    def observe_frame(self, frame: TimedFrame, box: tuple[Array, Array] | None = None) -> Observation | None:
+        """:meth:`observe` of a recorded frame at its master time (``box``: as there)."""
+        return self.observe(frame.sensor_id, frame.depth_mm, int(frame.t_master_ns), box)

@@ -17,6 +17,7 @@ from kinemesh_core.processing._rig import CalibratedRig
 from kinemesh_core.processing._take import ProcessOptions, TakeProgress, process_take
 from kinemesh_core.recording import RecordingError, Session, check_recording, open_session
 from kinemesh_core.results import TakeResult, write_result
+from kinemesh_core.timing import stage
 
 log = logging.getLogger(__name__)
 
@@ -139,7 +140,8 @@ def process_session(
     session, init_name = open_for_processing(session_dir, take, init_capture)
     captures = (init_name, take)
     sensors = tuple(dict.fromkeys(sid for cap in captures for sid in session.sensors(cap)))
-    bad = check_recordings(session, captures, sensors)
+    with stage("check"):
+        bad = check_recordings(session, captures, sensors)
     need = min(min_sensors, len(sensors))
     if len(sensors) - len(bad) < need:
         why = "; ".join(f"{sid}: {r}" for sid, r in bad.items())
@@ -160,7 +162,8 @@ def process_session(
     log.info("initializing on %s with %d sensors (model %s)", init_name, len(rig.cameras), model.name)
     if progress is not None:
         progress(TakeProgress("initializing"))
-    init = initialize_athlete(model, session, rig, init_name)
+    with stage("init"):
+        init = initialize_athlete(model, session, rig, init_name)
     if init.poor:
         log.warning("%s; tracking anyway (the tracker re-initializes lost frames), re-record the init capture "
                     "with the athlete in the A-pose if the result is wrong", init.reason)  # fmt: skip
@@ -168,5 +171,6 @@ def process_session(
     result = process_take(model, session, rig, take, AthleteBody.from_init(init), options=options, progress=progress)
     if progress is not None:
         progress(TakeProgress("writing", result.fit_status.shape[0], result.fit_status.shape[0]))
-    out = write_result(session.path, result)
+    with stage("writing"):
+        out = write_result(session.path, result)
     return ProcessOutcome(result, out, init, init_name, dict(bad))

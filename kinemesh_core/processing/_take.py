@@ -19,6 +19,7 @@ from kinemesh_core.processing._start import TakeStartOptions, start_take
 from kinemesh_core.recording import Session, TimedFrame
 from kinemesh_core.resampling import resample_poses, smooth_sequence
 from kinemesh_core.results import TakeResult
+from kinemesh_core.timing import stage, timed_iter
 from kinemesh_core.tracking import TrackedFrame, Tracker, TrackingOptions
 
 __all__ = ["SMOOTH_HZ", "ProcessOptions", "TakeProgress", "TakeSummary", "process_take"]
@@ -129,7 +130,7 @@ def process_take(
     opt = options or ProcessOptions()
     athlete = AthleteBody.from_init(body) if isinstance(body, InitResult) else body
     total = expected_frames(session, rig, take)
-    frames = iter(session.frames(take))
+    frames = timed_iter(session.frames(take), "decode")
     t0 = time.perf_counter()
     # The first frame of every calibrated sensor together (the frames read to find them are tracked after).
     first: dict[str, TimedFrame] = {}
@@ -141,7 +142,8 @@ def process_take(
         if len(first) == len(rig.cameras) or len(pending) > 4 * len(rig.cameras):
             break
     first_obs = [o for o in (rig.observe_frame(f) for f in first.values()) if o is not None]
-    start = start_take(model, athlete, first_obs, opt.take_start)
+    with stage("take_start"):
+        start = start_take(model, athlete, first_obs, opt.take_start)
     tracker = Tracker(model, start, options=opt.tracking, deformation=athlete.deformation, dress=athlete.dress)
 
     def all_frames() -> Iterator[TimedFrame]:
@@ -155,11 +157,13 @@ def process_take(
     for fr in all_frames():
         if drop is not None and fr.sensor_id == drop[0] and (int(fr.t_master_ns) - t_take0) * 1e-9 > drop[1]:
             continue
-        o: Observation | None = rig.observe_frame(fr)
+        # Only the pixels that can hold the body's points (the tracker crops to this box anyway).
+        o: Observation | None = rig.observe_frame(fr, tracker.crop_box())
         if o is None:
             continue
         t1 = time.perf_counter()
-        fitted.append(tracker.integrate(o))
+        with stage("fit"):
+            fitted.append(tracker.integrate(o))
         fit_time += time.perf_counter() - t1
         if progress is not None:
             progress(TakeProgress("tracking", len(fitted), total))
@@ -174,19 +178,20 @@ def process_take(
         )
     if progress is not None:
         progress(TakeProgress("resampling", len(fitted), total))
-    seq = resample_poses(
-        np.array([f.t_master_ns for f in keep], dtype=np.int64),
-        np.stack([f.state.pose for f in keep]),
-        np.stack([f.state.transl for f in keep]),
-        rate_hz=opt.rate_hz,
-    )
-    if opt.smooth_hz > 0:
-        seq = smooth_sequence(seq, opt.smooth_hz)
-    # nearest_fit indexes ``keep``: map it to the index among all fitted frames.
-    keep_idx = np.array([i for i, f in enumerate(fitted) if f.status != "lost"], dtype=np.int64)
-    betas = athlete.betas
-    _, joints = forward_batch(model, betas, seq.poses, seq.transl)
-    offsets = smooth_offsets(tracker.deformation, mesh_neighbours(model.faces, model.n_vertices))
+    with stage("resampling"):
+        seq = resample_poses(
+            np.array([f.t_master_ns for f in keep], dtype=np.int64),
+            np.stack([f.state.pose for f in keep]),
+            np.stack([f.state.transl for f in keep]),
+            rate_hz=opt.rate_hz,
+        )
+        if opt.smooth_hz > 0:
+            seq = smooth_sequence(seq, opt.smooth_hz)
+        # nearest_fit indexes ``keep``: map it to the index among all fitted frames.
+        keep_idx = np.array([i for i, f in enumerate(fitted) if f.status != "lost"], dtype=np.int64)
+        betas = athlete.betas
+        _, joints = forward_batch(model, betas, seq.poses, seq.transl)
+        offsets = smooth_offsets(tracker.deformation, mesh_neighbours(model.faces, model.n_vertices))
     statuses = np.array([f.status for f in fitted])
     unexplained = [f.unexplained_fraction for f in fitted]
     clothing = athlete.clothing

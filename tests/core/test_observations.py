@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -61,3 +63,42 @@ def test_crop_and_validation() -> None:
         DepthProjector(kinect_v2_depth(), T)(np.zeros((10, 10), np.uint16))
     with pytest.raises(ValueError, match="stride"):
         ObservationOptions(stride=0)
+
+
+@pytest.mark.parametrize("stride", [1, 2])
+@pytest.mark.parametrize("bias_mm", [0.0, -3.8])
+def test_a_window_for_a_box_gives_the_whole_frames_points_in_that_box(stride: int, bias_mm: float) -> None:
+    depth, T = _scene_depth()
+    K = kinect_v2_depth()
+    K = dataclasses.replace(K, distortion=(0.05, -0.02, 0.0, 0.0, 0.0))  # a distorted lens too
+    proj = DepthProjector(K, T, ObservationOptions(stride=stride))
+    full = proj(depth, depth_bias_mm=bias_mm)
+    lo, hi = np.array([-0.2, -0.25, 0.5]), np.array([0.2, 0.15, 1.4])
+    win = proj.window_for_box(lo, hi)
+    assert win is not None
+    r0, r1, c0, c1 = win
+    H, W = depth[::stride, ::stride].shape
+    assert (r1 - r0) * (c1 - c0) < 0.5 * H * W, f"window {win} is not smaller than the frame {H}x{W}"
+    part = proj(depth, window=win, depth_bias_mm=bias_mm)
+    a, b = crop_to_box(full, lo, hi), crop_to_box(part, lo, hi)
+    assert a.n_points > 200, f"the box holds only {a.n_points} points"
+    # The same points, normals and order: exactly, not approximately.
+    assert np.array_equal(a.points_world, b.points_world) and np.array_equal(a.normals_world, b.normals_world)
+    # The window's points are the whole frame's (a subset, in order).
+    assert part.n_points < full.n_points
+    inside = {tuple(p) for p in full.points_world}
+    assert all(tuple(p) in inside for p in part.points_world[:: max(1, part.n_points // 500)])
+
+
+def test_a_window_falls_back_or_is_empty_when_the_box_is_behind_or_beside_the_camera() -> None:
+    depth, T = _scene_depth()
+    proj = DepthProjector(kinect_v2_depth(), T)
+    eye = T[:3, 3]
+    assert proj.window_for_box(eye - 0.5, eye + 0.5) is None  # the camera inside the box: whole frame
+    behind = eye + 3.0 * (eye - np.array([0.0, 0.0, 0.8])) / np.linalg.norm(eye - np.array([0.0, 0.0, 0.8]))
+    assert proj.window_for_box(behind - 0.1, behind + 0.1) is None
+    # Far to the side (outside the field of view): an empty window, and no point from it.
+    side = np.array([0.0, 40.0, 0.8])
+    win = proj.window_for_box(side - 0.1, side + 0.1)
+    assert win is not None and (win[1] - win[0]) * (win[3] - win[2]) == 0
+    assert proj(depth, window=win).n_points == 0
