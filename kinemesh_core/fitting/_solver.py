@@ -15,11 +15,24 @@ from kinemesh_core.body_model import BodyModel, PosedBody, shape_jacobian
 from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix, skew
 from kinemesh_core.typed import Array, IntArray
 
+from ._kernels import HAVE_NUMBA, point_to_plane_jacobian_sparse
 from ._options import FitOptions
 from ._state import BodyState, JointLimits, carrying_sin, clothing_offsets, posed_with_offsets
 
 
 def fast_point_to_plane_jacobian(model: BodyModel, posed: PosedBody, vertex_ids: IntArray, normals: Array) -> Array:
+    """:func:`kinemesh_core.body_model.point_to_plane_jacobian`, fast: the compiled sparse kernel
+    (:func:`._kernels.point_to_plane_jacobian_sparse`) when numba is installed, else
+    :func:`numpy_point_to_plane_jacobian` (the same values to rounding).
+
+    vertex_ids : (n,), normals : (n, 3) -> (n, 3 + 3J)
+    """
+    if HAVE_NUMBA:
+        return point_to_plane_jacobian_sparse(model, posed, vertex_ids, normals)
+    return numpy_point_to_plane_jacobian(model, posed, vertex_ids, normals)
+
+
+def numpy_point_to_plane_jacobian(model: BodyModel, posed: PosedBody, vertex_ids: IntArray, normals: Array) -> Array:
     """:func:`kinemesh_core.body_model.point_to_plane_jacobian` computed with (n·3, J) BLAS products and
     elementwise (n, J) arithmetic instead of n small batched matrix products (same result, faster).
 
