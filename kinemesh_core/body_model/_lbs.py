@@ -10,6 +10,7 @@ from numpy.typing import ArrayLike, NDArray
 from kinemesh_core.transforms import rotvec_to_matrix
 from kinemesh_core.typed import Array
 
+from ._kernels import HAVE_NUMBA, normals_kernel, skin_kernel
 from ._model import BodyModel
 
 __all__ = [
@@ -234,11 +235,17 @@ def forward(
     G[:, :3, 3] += t
     A = G.copy()
     A[:, :3, 3] -= np.einsum("kab,kb->ka", G[:, :3, :3], j_rest)
-    # Blend the 3×4 matrices per vertex, then apply: (V, J) @ (J, 12) is one BLAS call.
-    M = (model.weights @ A[:, :3, :].reshape(-1, 12)).reshape(-1, 3, 4)
-    verts = _apply_blended(M, v_rest)
+    if HAVE_NUMBA:  # the compiled sparse kernels (._kernels): the same values to rounding
+        verts = skin_kernel(model, A, v_rest)
+    else:
+        # Blend the 3×4 matrices per vertex, then apply: (V, J) @ (J, 12) is one BLAS call.
+        M = (model.weights @ A[:, :3, :].reshape(-1, 12)).reshape(-1, 3, 4)
+        verts = _apply_blended(M, v_rest)
     if compute_normals:
-        normals = _incidence_normals(model._derived("vertex_face_incidence"), verts, model.faces)
+        if HAVE_NUMBA:
+            normals = normals_kernel(model, verts)
+        else:
+            normals = _incidence_normals(model._derived("vertex_face_incidence"), verts, model.faces)
     else:
         normals = np.zeros_like(verts)
     return PosedBody(
