@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from kinemesh_core._numba import HAVE_NUMBA, depth_to_points
 from kinemesh_core.camera import CameraIntrinsics
 from kinemesh_core.typed import Array
 
@@ -182,6 +183,14 @@ class DepthProjector:
         if depth_bias_mm != 0.0:
             grid = np.where(grid > 0, grid.astype(np.float32) - np.float32(depth_bias_mm), np.float32(0.0))
         z = grid.astype(np.float64) * 1e-3
+        if HAVE_NUMBA:  # the same steps in one compiled pass over the pixels (kinemesh_core._numba)
+            pw, nw = depth_to_points(z, rays_world, self.T_world_camera[:3, 3], z_min=max(K.min_depth_m, 1e-6),
+                                     z_max=K.max_depth_m, jump_m=o.edge_jump_m, jump_rel=o.edge_jump_rel,
+                                     floor_m=o.floor_margin_m, lo=np.asarray(o.volume_min, dtype=np.float64),
+                                     hi=np.asarray(o.volume_max, dtype=np.float64),
+                                     normals=o.compute_normals)  # fmt: skip
+            return Observation(pw, nw, self.T_world_camera[:3, 3].copy(), int(t_master_ns), self.sensor_id,
+                               self.T_world_camera)  # fmt: skip
         valid = (z > max(K.min_depth_m, 1e-6)) & (z < K.max_depth_m) & np.isfinite(z)
         zf = np.where(valid, z, np.nan)
         # Flying pixels and depth edges: compare with the four grid neighbours (NaN neighbours count as edges).

@@ -102,3 +102,26 @@ def test_a_window_falls_back_or_is_empty_when_the_box_is_behind_or_beside_the_ca
     win = proj.window_for_box(side - 0.1, side + 0.1)
     assert win is not None and (win[1] - win[0]) * (win[3] - win[2]) == 0
     assert proj(depth, window=win).n_points == 0
+
+
+@pytest.mark.parametrize("stride", [1, 2])
+def test_the_compiled_projector_equals_the_numpy_one(stride: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    import kinemesh_core.observations as observations
+
+    if not observations.HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    depth, T = _scene_depth()
+    d = depth.astype(np.float64)
+    d[::7, ::5] = 0.0  # holes
+    d[100:140, 200:260] += 80.0  # a step: depth edges inside the wall
+    proj = DepthProjector(kinect_v2_depth(), T, ObservationOptions(stride=stride, volume_max=(1.0, 0.25, 1.6)))
+    win = proj.window_for_box((-0.3, -0.3, 0.1), (0.3, 0.3, 1.9))
+    for window in (None, win):
+        got = proj(d, 5, window=window, depth_bias_mm=2.5)
+        monkeypatch.setattr(observations, "HAVE_NUMBA", False)
+        ref = proj(d, 5, window=window, depth_bias_mm=2.5)
+        monkeypatch.setattr(observations, "HAVE_NUMBA", True)
+        assert ref.n_points > 500 and got.n_points == ref.n_points, (got.n_points, ref.n_points)
+        dp = np.abs(got.points_world - ref.points_world).max()
+        dn = np.abs(got.normals_world - ref.normals_world).max()
+        assert dp < 1e-12 and dn < 1e-9, f"points differ by {dp:.1e} m, normals by {dn:.1e}"

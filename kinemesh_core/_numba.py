@@ -1,0 +1,136 @@
+"""Compiled kernels shared by the core (numba), each with the NumPy code it replaces as its reference.
+
+:func:`depth_to_points` is :class:`~kinemesh_core.observations.DepthProjector`'s per-pixel work — range gate,
+flying-pixel test against the four neighbours, world points, floor and volume crop, normals from the grid
+neighbours oriented toward the sensor — in one pass over the pixels instead of a dozen full-grid NumPy
+temporaries. Without numba :data:`HAVE_NUMBA` is False and the NumPy code runs.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from kinemesh_core.typed import Array
+
+__all__ = ["HAVE_NUMBA", "depth_to_points"]
+
+numba: Any
+try:
+    import numba
+except ImportError:  # pragma: no cover - numba is a default dependency
+    numba = None
+
+HAVE_NUMBA = numba is not None
+
+
+def _depth_points(
+    z: Array,
+    rays: Array,
+    t: Array,
+    z_min: float,
+    z_max: float,
+    jump_m: float,
+    jump_rel: float,
+    floor_m: float,
+    lo: Array,
+    hi: Array,
+    normals: bool,
+    pts: Array,
+    nrm: Array,
+) -> int:  # pragma: no cover - compiled; tested against the NumPy path
+    H, W = z.shape
+    nan = np.nan
+    zf = np.empty((H, W))
+    thr = np.empty((H, W))
+    for r in range(H):
+        for c in range(W):
+            v = z[r, c]
+            if v > z_min and v < z_max and np.isfinite(v):
+                zf[r, c] = v
+                thr[r, c] = jump_m + jump_rel * v
+            else:
+                zf[r, c] = nan
+                thr[r, c] = jump_m + jump_rel * 0.0
+    n = 0
+    for r in range(1, H - 1):
+        for c in range(1, W - 1):
+            zc = zf[r, c]
+            if not zc == zc:  # invalid
+                continue
+            # A jump to any neighbour (NaN neighbours count: the comparison is False) drops the pixel.
+            if not (abs(zc - zf[r - 1, c]) <= thr[r, c]):
+                continue
+            if not (abs(zf[r + 1, c] - zc) <= thr[r + 1, c]):
+                continue
+            if not (abs(zc - zf[r, c - 1]) <= thr[r, c]):
+                continue
+            if not (abs(zf[r, c + 1] - zc) <= thr[r, c + 1]):
+                continue
+            p0 = rays[r, c, 0] * zc + t[0]
+            p1 = rays[r, c, 1] * zc + t[1]
+            p2 = rays[r, c, 2] * zc + t[2]
+            if not (p2 > floor_m):
+                continue
+            if not (p0 >= lo[0] and p0 <= hi[0] and p1 >= lo[1] and p1 <= hi[1] and p2 >= lo[2] and p2 <= hi[2]):
+                continue
+            if normals:
+                zr, zl, zd, zu = zf[r, c + 1], zf[r, c - 1], zf[r + 1, c], zf[r - 1, c]
+                gx0 = (rays[r, c + 1, 0] * zr + t[0]) - (rays[r, c - 1, 0] * zl + t[0])
+                gx1 = (rays[r, c + 1, 1] * zr + t[1]) - (rays[r, c - 1, 1] * zl + t[1])
+                gx2 = (rays[r, c + 1, 2] * zr + t[2]) - (rays[r, c - 1, 2] * zl + t[2])
+                gy0 = (rays[r + 1, c, 0] * zd + t[0]) - (rays[r - 1, c, 0] * zu + t[0])
+                gy1 = (rays[r + 1, c, 1] * zd + t[1]) - (rays[r - 1, c, 1] * zu + t[1])
+                gy2 = (rays[r + 1, c, 2] * zd + t[2]) - (rays[r - 1, c, 2] * zu + t[2])
+                n0 = gx1 * gy2 - gx2 * gy1
+                n1 = gx2 * gy0 - gx0 * gy2
+                n2 = gx0 * gy1 - gx1 * gy0
+                s = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+                if not (s > 1e-12):
+                    continue
+                n0 /= s
+                n1 /= s
+                n2 /= s
+                if n0 * (t[0] - p0) + n1 * (t[1] - p1) + n2 * (t[2] - p2) < 0:
+                    n0, n1, n2 = -n0, -n1, -n2
+                nrm[n, 0] = n0
+                nrm[n, 1] = n1
+                nrm[n, 2] = n2
+            pts[n, 0] = p0
+            pts[n, 1] = p1
+            pts[n, 2] = p2
+            n += 1
+    return n
+
+
+_compiled: Any = None
+
+
+def depth_to_points(
+    z: Array,
+    rays_world: Array,
+    t: Array,
+    *,
+    z_min: float,
+    z_max: float,
+    jump_m: float,
+    jump_rel: float,
+    floor_m: float,
+    lo: Array,
+    hi: Array,
+    normals: bool,
+) -> tuple[Array, Array]:
+    """World points (n, 3) and unit normals (n, 3) (zeros when ``normals`` is False) of a z-depth grid ``z``
+    (H, W) metres with world rays ``rays_world`` (H, W, 3) from the sensor at ``t`` (3,): what
+    ``DepthProjector`` keeps, row by row. Requires :data:`HAVE_NUMBA`."""
+    global _compiled
+    if _compiled is None:
+        _compiled = numba.njit(cache=True, nogil=True)(_depth_points)
+    H, W = z.shape
+    pts = np.empty((max(H - 2, 0) * max(W - 2, 0), 3))
+    nrm = np.zeros_like(pts)
+    n = _compiled(np.ascontiguousarray(z, dtype=np.float64), rays_world, np.asarray(t, dtype=np.float64),
+                  float(z_min), float(z_max), float(jump_m), float(jump_rel), float(floor_m),
+                  np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64), bool(normals), pts, nrm)  # fmt: skip
+    return pts[:n].copy(), nrm[:n].copy()
