@@ -18,7 +18,21 @@ from kinemesh_core.recording import Session, TimedFrame
 from kinemesh_core.timing import timed_iter
 from kinemesh_core.typed import Array
 
-__all__ = ["AthleteBody", "init_observations", "initialize_athlete", "initialize_capture"]
+__all__ = [
+    "INIT_STEPS",
+    "INIT_VERTEX_STEP",
+    "AthleteBody",
+    "init_observations",
+    "initialize_athlete",
+    "initialize_capture",
+]
+
+#: The static initialization's budget (a few seconds on two cores for a 1-2 s init capture): one instant of the
+#: init capture, every sensor's frame at it, and every second model vertex in the data term. The athlete stands
+#: still, so more instants mostly repeat the same surface for several times the work; half the vertices still
+#: cover every body part densely (each tracking fit uses fewer than a third of them).
+INIT_STEPS = 1
+INIT_VERTEX_STEP = 2
 
 log = logging.getLogger(__name__)
 
@@ -65,7 +79,9 @@ def init_observations(
 ) -> list[list[Observation]]:
     """``n_steps`` instants of the init capture, each a list with one observation per calibrated sensor: frames
     5, 15, 25 … of each sensor's first ``frames_per_sensor`` (the athlete stands still; a few instants average
-    the sensor noise, the first frames may catch the athlete settling)."""
+    the sensor noise, the first frames may catch the athlete settling). Only the frames up to the last instant
+    used are read."""
+    frames_per_sensor = min(frames_per_sensor, 6 + 10 * (max(n_steps, 1) - 1))
     by_sensor: dict[str, list[TimedFrame]] = {}
     for fr in timed_iter(session.frames(capture), "decode"):
         if fr.sensor_id not in rig.cameras:
@@ -92,13 +108,15 @@ def initialize_capture(
     rig: CalibratedRig,
     capture: str,
     *,
-    n_steps: int = 3,
+    n_steps: int = INIT_STEPS,
+    vertex_step: int = INIT_VERTEX_STEP,
     options: InitOptions | None = None,
     known_shape: KnownShape | None = None,
 ) -> InitResult:
     """The static initialization (:func:`~kinemesh_core.initialization.initialize`) on ``n_steps`` instants of
     the init capture ``capture``, all calibrated sensors at each; ``known_shape`` (the athlete's stored shape)
-    seeds the shape fit when it belongs to ``model``. Raises :class:`ProcessingError` when the capture has no
+    seeds the shape fit when it belongs to ``model``; ``vertex_step``: every n-th model vertex takes part in the
+    data term (:data:`INIT_VERTEX_STEP`; 1: all). Raises :class:`ProcessingError` when the capture has no
     frame from a calibrated sensor; a failed fit is ``InitResult.ok`` False with its reason."""
     steps = init_observations(session, rig, capture, n_steps)
     if not any(steps):
@@ -106,7 +124,8 @@ def initialize_capture(
             f"the init capture {capture!r} has no depth frame from a calibrated sensor "
             f"({', '.join(rig.sensor_ids)}); record the athlete standing still again"
         )
-    return initialize(model, steps, options=options, known_shape=known_shape)
+    candidates = None if vertex_step <= 1 else np.arange(0, model.n_vertices, int(vertex_step), dtype=np.int64)
+    return initialize(model, steps, options=options, known_shape=known_shape, candidates=candidates)
 
 
 def initialize_athlete(model: BodyModel, session: Session, rig: CalibratedRig, capture: str) -> InitResult:
