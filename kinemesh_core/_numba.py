@@ -1,5 +1,9 @@
 """Compiled kernels shared by the core (numba), each with the NumPy code it replaces as its reference.
 
+:func:`matrix_to_rotvec` is :func:`kinemesh_core.transforms.matrix_to_rotvec` (Shepperd's quaternion, then its
+logarithm; the same operations in the same order, so the same values) for a batch of matrices: the fit converts its 24 joints' rotations several times an iteration, where
+NumPy's per-call overhead, not the arithmetic, is the cost.
+
 :func:`depth_to_points` is :class:`~kinemesh_core.observations.DepthProjector`'s per-pixel work — range gate,
 flying-pixel test against the four neighbours, world points, floor and volume crop, normals from the grid
 neighbours oriented toward the sensor — in one pass over the pixels instead of a dozen full-grid NumPy
@@ -14,7 +18,7 @@ import numpy as np
 
 from kinemesh_core.typed import Array
 
-__all__ = ["HAVE_NUMBA", "depth_to_points"]
+__all__ = ["HAVE_NUMBA", "depth_to_points", "matrix_to_rotvec"]
 
 numba: Any
 try:
@@ -134,3 +138,66 @@ def depth_to_points(
                   float(z_min), float(z_max), float(jump_m), float(jump_rel), float(floor_m),
                   np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64), bool(normals), pts, nrm)  # fmt: skip
     return pts[:n].copy(), nrm[:n].copy()
+
+
+def _rotvecs(R: Array, out: Array) -> None:  # pragma: no cover - compiled; tested against transforms
+    small = 1e-6
+    for i in range(R.shape[0]):
+        m00, m11, m22 = R[i, 0, 0], R[i, 1, 1], R[i, 2, 2]
+        tr = m00 + m11 + m22
+        p0, p1, p2, p3 = 1 + tr, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22
+        best, pb = 0, p0
+        if p1 > pb:
+            best, pb = 1, p1
+        if p2 > pb:
+            best, pb = 2, p2
+        if p3 > pb:
+            best = 3
+        if best == 0:
+            q0, q1, q2, q3 = p0, R[i, 2, 1] - R[i, 1, 2], R[i, 0, 2] - R[i, 2, 0], R[i, 1, 0] - R[i, 0, 1]
+        elif best == 1:
+            q0, q1, q2, q3 = R[i, 2, 1] - R[i, 1, 2], p1, R[i, 0, 1] + R[i, 1, 0], R[i, 0, 2] + R[i, 2, 0]
+        elif best == 2:
+            q0, q1, q2, q3 = R[i, 0, 2] - R[i, 2, 0], R[i, 0, 1] + R[i, 1, 0], p2, R[i, 1, 2] + R[i, 2, 1]
+        else:
+            q0, q1, q2, q3 = R[i, 1, 0] - R[i, 0, 1], R[i, 0, 2] + R[i, 2, 0], R[i, 1, 2] + R[i, 2, 1], p3
+        n = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+        q0, q1, q2, q3 = q0 / n, q1 / n, q2 / n, q3 / n
+        if q0 < 0.0:
+            q0, q1, q2, q3 = -q0, -q1, -q2, -q3
+        # quat_wxyz_to_rotvec: normalise again, w >= 0, angle / sin(angle / 2) with its small-angle series.
+        n = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+        q0, q1, q2, q3 = q0 / n, q1 / n, q2 / n, q3 / n
+        if q0 < 0.0:
+            q0, q1, q2, q3 = -q0, -q1, -q2, -q3
+        s = np.sqrt(q1 * q1 + q2 * q2 + q3 * q3)
+        if s < small:
+            wm = max(q0, small)
+            f = 2.0 / wm * (1.0 - s * s / (3.0 * wm * wm))
+        else:
+            f = 2.0 * np.arctan2(s, q0) / s
+        out[i, 0] = f * q1
+        out[i, 1] = f * q2
+        out[i, 2] = f * q3
+
+
+_rotvec_kernel: Any = None
+
+
+def matrix_to_rotvec(R: Array) -> Array:
+    """Rotation vectors (..., 3) of rotation matrices (..., 3, 3), as :func:`kinemesh_core.transforms.matrix_to_rotvec`
+    (which runs where numba is missing)."""
+    global _rotvec_kernel
+    if not HAVE_NUMBA:
+        from kinemesh_core.transforms import matrix_to_rotvec as reference
+
+        return reference(R)
+    if _rotvec_kernel is None:
+        _rotvec_kernel = numba.njit(cache=True, nogil=True)(_rotvecs)
+    Ra = np.asarray(R, dtype=np.float64)
+    if Ra.shape[-2:] != (3, 3):
+        raise ValueError(f"R must be (..., 3, 3), got {Ra.shape}")
+    flat = np.ascontiguousarray(Ra.reshape(-1, 3, 3))
+    out = np.empty((flat.shape[0], 3))
+    _rotvec_kernel(flat, out)
+    return out.reshape(*Ra.shape[:-2], 3)

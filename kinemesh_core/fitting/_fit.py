@@ -16,9 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from kinemesh_core._numba import matrix_to_rotvec as fast_matrix_to_rotvec
 from kinemesh_core.body_model import BodyModel, forward
 from kinemesh_core.observations import Observation
-from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
+from kinemesh_core.transforms import rotvec_to_matrix
 from kinemesh_core.typed import Array, IntArray
 
 from ._correspondences import PreparedObservation, associate, build_kdtree, prepare_observations
@@ -270,7 +271,7 @@ def fit(
         step *= scale
         transl = transl + step[:3]
         R_new = R_cur @ rotvec_to_matrix(step[3 : 3 + 3 * J].reshape(J, 3))
-        pose = clamp_to_limits(matrix_to_rotvec(R_new), lim)
+        pose = clamp_to_limits(fast_matrix_to_rotvec(R_new), lim)
         if B:
             betas[:B] += step[3 + 3 * J : 3 + 3 * J + B]
         if cloth is not None:

@@ -11,8 +11,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
+from kinemesh_core._numba import matrix_to_rotvec as fast_matrix_to_rotvec
 from kinemesh_core.body_model import BodyModel, PosedBody, shape_jacobian
-from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix, skew
+from kinemesh_core.transforms import rotvec_to_matrix, skew
 from kinemesh_core.typed import Array, IntArray
 
 from ._kernels import HAVE_NUMBA, point_to_plane_jacobian_sparse
@@ -130,7 +131,7 @@ def normal_equations(
         energy += wt * float(e @ e)
     if opt.sigma_rotation is not None:
         wq = 1.0 / opt.sigma_rotation**2
-        e_rot = matrix_to_rotvec(np.swapaxes(R_prior, -1, -2) @ R_cur)  # (J, 3)
+        e_rot = fast_matrix_to_rotvec(np.swapaxes(R_prior, -1, -2) @ R_cur)  # (J, 3)
         Jr = _inv_right_jacobian(e_rot)  # (J, 3, 3)
         wk = np.full(J, wq)
         wk[0] = 0.25 * wq  # whole-body turns are well observed: a weaker pull on the root

@@ -1,0 +1,27 @@
+"""The core's shared compiled kernels against the NumPy functions they replace."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kinemesh_core import _numba
+from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
+
+pytestmark = pytest.mark.skipif(not _numba.HAVE_NUMBA, reason="numba is not installed")
+
+
+def test_matrix_to_rotvec_gives_the_same_values_as_transforms() -> None:
+    rng = np.random.default_rng(0)
+    rv = rng.normal(0.0, 1.5, (4000, 3))
+    rv[:50] *= 1e-8  # the small-angle series
+    rv[50:100] *= np.pi / np.linalg.norm(rv[50:100], axis=1, keepdims=True)  # half turns (a 0 quaternion w)
+    R = rotvec_to_matrix(rv)
+    R[100:110] = np.eye(3)
+    ref = matrix_to_rotvec(R)
+    got = _numba.matrix_to_rotvec(R)
+    # The same operations in the same order: the same values, not merely close ones.
+    assert np.array_equal(got, ref), f"max difference {np.abs(got - ref).max():.1e}"
+    assert _numba.matrix_to_rotvec(R.reshape(40, 100, 3, 3)).shape == (40, 100, 3)
+    with pytest.raises(ValueError, match="must be"):
+        _numba.matrix_to_rotvec(np.zeros((4, 3)))
