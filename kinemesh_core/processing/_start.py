@@ -53,15 +53,10 @@ class TakeStartOptions:
     catch_up_passes: int = 8
     relocate_s: float = 0.4
     min_inlier_fraction: float = 0.3  # a catch-up pass below this is a failed pass
-    # Every n-th model vertex takes part in placing the body (1: all): a dozen multi-sensor hypotheses are fitted,
-    # and a third of the vertices (as each tracking fit uses) place a body as well.
-    vertex_step: int = 3
 
     def __post_init__(self) -> None:
         if not self.heading_offsets:
             raise ValueError("heading_offsets must name at least one heading")
-        if self.vertex_step < 1:
-            raise ValueError(f"vertex_step must be >= 1, got {self.vertex_step}")
         if self.catch_up_s <= 0 or self.relocate_s <= 0 or self.catch_up_passes < 0:
             raise ValueError(
                 f"catch_up_s and relocate_s must be > 0 and catch_up_passes >= 0, got {self.catch_up_s}, "
@@ -115,8 +110,6 @@ class TakeStart:
         self.body = body
         self.options = options or TakeStartOptions()
         self._postures = pose_hypotheses(model, body.pose)
-        step = self.options.vertex_step
-        self._candidates = None if step <= 1 else np.arange(0, model.n_vertices, step, dtype=np.int64)
 
     def place(self, observations: Sequence[Observation], heading_rad: float | None = None) -> BodyState | None:
         """The body placed on ``observations`` (one frame per sensor): postures × headings about ``heading_rad``
@@ -131,10 +124,10 @@ class TakeStart:
         best, best_e = None, np.inf
         for base in self._postures:
             res, _ = locate_body(self.model, obs, self.body.betas, base_pose=base, headings=heads,
-                                 options=self.options.fit, offsets=dress, candidates=self._candidates)  # fmt: skip
+                                 options=self.options.fit, offsets=dress)  # fmt: skip
             if res is None:
                 continue
-            e, _ = data_energy(self.model, prepared, res.state, offsets=dress, candidates=self._candidates)
+            e, _ = data_energy(self.model, prepared, res.state, offsets=dress)
             if e < best_e:
                 best, best_e = res.state, e
         return best
