@@ -27,12 +27,12 @@ __all__ = [
     "initialize_capture",
 ]
 
-#: The static initialization's budget (a few seconds on two cores for a 1-2 s init capture): one instant of the
-#: init capture, every sensor's frame at it, and every second model vertex in the data term. The athlete stands
-#: still, so more instants mostly repeat the same surface for several times the work; half the vertices still
-#: cover every body part densely (each tracking fit uses fewer than a third of them).
-INIT_STEPS = 1
-INIT_VERTEX_STEP = 2
+#: The static initialization's data: ``INIT_STEPS`` instants of the init capture (every sensor's frame at each)
+#: and every ``INIT_VERTEX_STEP``-th model vertex in its fits. Fewer instants or vertices make it several times
+#: faster but change the shape it finds enough to move a take's joint angles by degrees on some bodies (an
+#: elbow the tracker then folds), so the defaults keep every vertex and three instants.
+INIT_STEPS = 3
+INIT_VERTEX_STEP = 1
 
 log = logging.getLogger(__name__)
 
