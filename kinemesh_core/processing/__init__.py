@@ -10,8 +10,6 @@ resampling — what ``kinemesh process``, the studio's jobs and its live track a
 Failures the user can act on raise :class:`ProcessingError`.
 """
 
-from kinemesh_core.processing._body import INIT_STEPS as INIT_STEPS
-from kinemesh_core.processing._body import INIT_VERTEX_STEP as INIT_VERTEX_STEP
 from kinemesh_core.processing._body import AthleteBody as AthleteBody
 from kinemesh_core.processing._body import init_observations as init_observations
 from kinemesh_core.processing._body import initialize_athlete as initialize_athlete
@@ -39,8 +37,6 @@ from kinemesh_core.processing._take import expected_frames as expected_frames
 from kinemesh_core.processing._take import process_take as process_take
 
 __all__ = [
-    "INIT_STEPS",
-    "INIT_VERTEX_STEP",
     "MIN_SENSORS",
     "QUARTER_TURNS",
     "SMOOTH_HZ",

@@ -18,21 +18,7 @@ from kinemesh_core.recording import Session, TimedFrame
 from kinemesh_core.timing import timed_iter
 from kinemesh_core.typed import Array
 
-__all__ = [
-    "INIT_STEPS",
-    "INIT_VERTEX_STEP",
-    "AthleteBody",
-    "init_observations",
-    "initialize_athlete",
-    "initialize_capture",
-]
-
-#: The static initialization's data: ``INIT_STEPS`` instants of the init capture (every sensor's frame at each)
-#: and every ``INIT_VERTEX_STEP``-th model vertex in its fits. Fewer instants or vertices make it several times
-#: faster but change the shape it finds enough to move a take's joint angles by degrees on some bodies (an
-#: elbow the tracker then folds), so the defaults keep every vertex and three instants.
-INIT_STEPS = 3
-INIT_VERTEX_STEP = 1
+__all__ = ["AthleteBody", "init_observations", "initialize_athlete", "initialize_capture"]
 
 log = logging.getLogger(__name__)
 
@@ -108,15 +94,13 @@ def initialize_capture(
     rig: CalibratedRig,
     capture: str,
     *,
-    n_steps: int = INIT_STEPS,
-    vertex_step: int = INIT_VERTEX_STEP,
+    n_steps: int = 3,
     options: InitOptions | None = None,
     known_shape: KnownShape | None = None,
 ) -> InitResult:
     """The static initialization (:func:`~kinemesh_core.initialization.initialize`) on ``n_steps`` instants of
     the init capture ``capture``, all calibrated sensors at each; ``known_shape`` (the athlete's stored shape)
-    seeds the shape fit when it belongs to ``model``; ``vertex_step``: every n-th model vertex takes part in the
-    data term (:data:`INIT_VERTEX_STEP`; 1: all). Raises :class:`ProcessingError` when the capture has no
+    seeds the shape fit when it belongs to ``model``. Raises :class:`ProcessingError` when the capture has no
     frame from a calibrated sensor; a failed fit is ``InitResult.ok`` False with its reason."""
     steps = init_observations(session, rig, capture, n_steps)
     if not any(steps):
@@ -124,8 +108,7 @@ def initialize_capture(
             f"the init capture {capture!r} has no depth frame from a calibrated sensor "
             f"({', '.join(rig.sensor_ids)}); record the athlete standing still again"
         )
-    candidates = None if vertex_step <= 1 else np.arange(0, model.n_vertices, int(vertex_step), dtype=np.int64)
-    return initialize(model, steps, options=options, known_shape=known_shape, candidates=candidates)
+    return initialize(model, steps, options=options, known_shape=known_shape)
 
 
 def initialize_athlete(model: BodyModel, session: Session, rig: CalibratedRig, capture: str) -> InitResult:
