@@ -11,15 +11,29 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
+from kinemesh_core._numba import matrix_to_rotvec as fast_matrix_to_rotvec
 from kinemesh_core.body_model import BodyModel, PosedBody, shape_jacobian
-from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix, skew
+from kinemesh_core.transforms import rotvec_to_matrix, skew
 from kinemesh_core.typed import Array, IntArray
 
+from ._kernels import HAVE_NUMBA, point_to_plane_jacobian_sparse
 from ._options import FitOptions
 from ._state import BodyState, JointLimits, carrying_sin, clothing_offsets, posed_with_offsets
 
 
 def fast_point_to_plane_jacobian(model: BodyModel, posed: PosedBody, vertex_ids: IntArray, normals: Array) -> Array:
+    """:func:`kinemesh_core.body_model.point_to_plane_jacobian`, fast: the compiled sparse kernel
+    (:func:`._kernels.point_to_plane_jacobian_sparse`) when numba is installed, else
+    :func:`numpy_point_to_plane_jacobian` (the same values to rounding).
+
+    vertex_ids : (n,), normals : (n, 3) -> (n, 3 + 3J)
+    """
+    if HAVE_NUMBA:
+        return point_to_plane_jacobian_sparse(model, posed, vertex_ids, normals)
+    return numpy_point_to_plane_jacobian(model, posed, vertex_ids, normals)
+
+
+def numpy_point_to_plane_jacobian(model: BodyModel, posed: PosedBody, vertex_ids: IntArray, normals: Array) -> Array:
     """:func:`kinemesh_core.body_model.point_to_plane_jacobian` computed with (n·3, J) BLAS products and
     elementwise (n, J) arithmetic instead of n small batched matrix products (same result, faster).
 
@@ -117,7 +131,7 @@ def normal_equations(
         energy += wt * float(e @ e)
     if opt.sigma_rotation is not None:
         wq = 1.0 / opt.sigma_rotation**2
-        e_rot = matrix_to_rotvec(np.swapaxes(R_prior, -1, -2) @ R_cur)  # (J, 3)
+        e_rot = fast_matrix_to_rotvec(np.swapaxes(R_prior, -1, -2) @ R_cur)  # (J, 3)
         Jr = _inv_right_jacobian(e_rot)  # (J, 3, 3)
         wk = np.full(J, wq)
         wk[0] = 0.25 * wq  # whole-body turns are well observed: a weaker pull on the root

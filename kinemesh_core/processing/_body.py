@@ -18,6 +18,7 @@ from kinemesh_core.observations import Observation
 from kinemesh_core.processing._errors import ProcessingError
 from kinemesh_core.processing._rig import CalibratedRig
 from kinemesh_core.recording import RecordingError, Session, TimedFrame
+from kinemesh_core.timing import timed_iter
 from kinemesh_core.triangulation import KeypointView, triangulate_keypoints
 from kinemesh_core.typed import Array
 
@@ -76,9 +77,11 @@ def init_observations(
 ) -> list[list[Observation]]:
     """``n_steps`` instants of the init capture, each a list with one observation per calibrated sensor: frames
     5, 15, 25 … of each sensor's first ``frames_per_sensor`` (the athlete stands still; a few instants average
-    the sensor noise, the first frames may catch the athlete settling)."""
+    the sensor noise, the first frames may catch the athlete settling). Only the frames up to the last instant
+    used are read."""
+    frames_per_sensor = min(frames_per_sensor, 6 + 10 * (max(n_steps, 1) - 1))
     by_sensor: dict[str, list[TimedFrame]] = {}
-    for fr in session.frames(capture):
+    for fr in timed_iter(session.frames(capture), "decode"):
         if fr.sensor_id not in rig.cameras:
             continue
         lst = by_sensor.setdefault(fr.sensor_id, [])
