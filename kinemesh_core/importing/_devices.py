@@ -101,11 +101,15 @@ def unpack_realsense(bag: Path, dest: Path) -> tuple[int, int]:
             rs.format.yuyv: cv2.COLOR_YUV2BGR_YUYV}  # fmt: skip
     q = rs.frame_queue(256, keep_frames=True)
     wanted = {depth_p.unique_id()} | ({color_p.unique_id()} if color_p is not None else set())
-    for s in sensors:
-        profiles = [p for p in s.get_stream_profiles() if p.unique_id() in wanted]
-        if profiles:
-            s.open(profiles)
-            s.start(q)
+    # Playback runs from the first sensor's start: paused until every sensor is started, so that no stream's
+    # first frames are played before its sensor listens.
+    started = [s for s in sensors if any(p.unique_id() in wanted for p in s.get_stream_profiles())]
+    for s in started:
+        s.open([p for p in s.get_stream_profiles() if p.unique_id() in wanted])
+    pb.pause()
+    for s in started:
+        s.start(q)
+    pb.resume()
     params = _png_params()
     times: list[int] = []
     color_times: list[int] = []
