@@ -23,9 +23,11 @@ def test_flexion_angles_match_the_true_pose_within_3_degrees(
     processed = json.loads(capsys.readouterr().out)
     assert processed["body_model"] == "default" and processed["init_status"] == "ok", processed
     assert processed["frames_lost"] == 0 and processed["frames_fitted"] > 100 * e2e_session.take_s, processed
-    # The dress every fit wore: the 12 mm shirt, 15 mm shorts and 10 mm hair (0 on bare skin, at most 5 cm).
+    # The dress every fit wore: the 12 mm shirt, 15 mm shorts and 10 mm hair (0 on bare skin, at most 5 cm), part
+    # of which the shape takes. With each camera's depth bias removed (the simulated units are biased by -5 to
+    # +4 mm, most of them towards the camera, which made the body look ~2 mm thicker) its 95th percentile is ~7 mm.
     dress = processed["dress_mm"]
-    assert dress["p50"] < 5.0 and 8.0 < dress["p95"] <= dress["max"] <= 50.0, dress
+    assert dress["p50"] < 5.0 and 6.0 < dress["p95"] <= dress["max"] <= 50.0, dress
     assert main(["evaluate", str(out), "--take", take, "--json"]) == 0
     tracking = json.loads(capsys.readouterr().out)["tracking"]
     angles = tracking["joint_angles_rms_deg"]
