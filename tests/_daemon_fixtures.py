@@ -12,14 +12,41 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import httpx
 
 from app.protocol import PROTOCOL_HEADER, PROTOCOL_VERSION
 
+if TYPE_CHECKING:
+    from app.daemon.runner import RunningDaemon
+
 ROOT = Path(__file__).resolve().parents[1]
 TOKEN = "test-token-0123456789"
 HEADERS = {"Authorization": f"Bearer {TOKEN}", PROTOCOL_HEADER: str(PROTOCOL_VERSION)}
+
+
+def inproc_daemon(data_dir: Path, sensor_id: str = "k3", **kw: Any) -> RunningDaemon:
+    """A daemon in a thread of this process (small frames, no free-space reserve), once it reports idle."""
+    from app.daemon.runner import start_in_thread
+    from app.daemon.settings import DaemonSettings
+
+    s = DaemonSettings(
+        sensor_id=sensor_id,
+        token=TOKEN,
+        data_dir=data_dir,
+        port=0,
+        udp_port=0,
+        resolution_scale=0.125,
+        min_free_bytes_start=0,
+        min_free_bytes_run=0,
+        **kw,
+    )
+    rd = start_in_thread(s)
+    end = time.monotonic() + 10
+    while rd.daemon.status().state.value != "idle" and time.monotonic() < end:
+        time.sleep(0.02)
+    return rd
 
 
 def free_port() -> int:

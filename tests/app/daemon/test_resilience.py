@@ -20,29 +20,13 @@ import pytest
 
 import kinemesh_core.recording as recording
 from app.daemon.recorder import CaptureRecorder
-from app.daemon.runner import RunningDaemon, start_in_thread
-from app.daemon.settings import DaemonSettings
+from app.daemon.runner import RunningDaemon
 from kinemesh_core.recording import check_recording, iter_frames
-from tests._daemon_fixtures import HEADERS, ROOT, TOKEN, free_port
+from tests._daemon_fixtures import HEADERS, ROOT, TOKEN, free_port, inproc_daemon
 
 
 def make_daemon(tmp_path: Path, **kw: Any) -> RunningDaemon:
-    s = DaemonSettings(
-        sensor_id="k3",
-        token=TOKEN,
-        data_dir=tmp_path / "data",
-        port=0,
-        udp_port=0,
-        resolution_scale=0.125,
-        min_free_bytes_start=0,
-        min_free_bytes_run=0,
-        **kw,
-    )
-    rd = start_in_thread(s)
-    end = time.monotonic() + 10
-    while rd.daemon.status().state.value != "idle" and time.monotonic() < end:
-        time.sleep(0.02)
-    return rd
+    return inproc_daemon(tmp_path / "data", **kw)
 
 
 @pytest.fixture

@@ -14,14 +14,13 @@ import httpx
 import numpy as np
 import pytest
 
-from app.daemon.runner import RunningDaemon, start_in_thread
-from app.daemon.settings import DaemonSettings
+from app.daemon.runner import RunningDaemon
 from app.master import DaemonEndpoint, RigConfig, SensorManager
 from app.protocol import SYNC_PACKET_BYTES, SyncKind, SyncPacket
 from app.studio.routes_sensors import sensor_alerts
 from kinemesh_core.clock import fit_clock_model
 from kinemesh_core.recording import read_clock_exchanges
-from tests._daemon_fixtures import HEADERS, TOKEN
+from tests._daemon_fixtures import HEADERS, TOKEN, inproc_daemon
 
 T2_AT = 36  # byte offset of t2 in a sync packet (see app.protocol._SYNC_STRUCT)
 PREV_T4_AT = 60
@@ -29,22 +28,7 @@ PREV_T4_AT = 60
 
 @pytest.fixture
 def daemon(tmp_path: Path) -> Iterator[RunningDaemon]:
-    s = DaemonSettings(
-        sensor_id="k3",
-        token=TOKEN,
-        data_dir=tmp_path / "data",
-        port=0,
-        udp_port=0,
-        resolution_scale=0.125,
-        min_free_bytes_start=0,
-        min_free_bytes_run=0,
-        clock_offset_s=1.5,
-        clock_drift_ppm=80.0,
-    )
-    rd = start_in_thread(s)
-    end = time.monotonic() + 10
-    while rd.daemon.status().state.value != "idle" and time.monotonic() < end:
-        time.sleep(0.02)
+    rd = inproc_daemon(tmp_path / "data", clock_offset_s=1.5, clock_drift_ppm=80.0)
     yield rd
     rd.stop()
 

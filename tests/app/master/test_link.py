@@ -14,8 +14,7 @@ import numpy as np
 import pytest
 
 from app.daemon.clock import DaemonClock
-from app.daemon.runner import RunningDaemon, start_in_thread
-from app.daemon.settings import DaemonSettings
+from app.daemon.runner import RunningDaemon
 from app.master import (
     CaptureController,
     ClockSyncEstimator,
@@ -29,7 +28,15 @@ from app.master import (
 from app.master.capture import CaptureOutcome
 from app.protocol import PROTOCOL_VERSION, CaptureFile
 from kinemesh_core.recording import check_recording, iter_frames, open_session
-from tests._daemon_fixtures import TOKEN, CuttableProxy, DaemonProcess, SilentServer, daemon_process, running
+from tests._daemon_fixtures import (
+    TOKEN,
+    CuttableProxy,
+    DaemonProcess,
+    SilentServer,
+    daemon_process,
+    inproc_daemon,
+    running,
+)
 
 
 def endpoint(sensor_id: str, port: int, udp_port: int = 0, token: str = TOKEN) -> DaemonEndpoint:
@@ -42,21 +49,7 @@ def rig_of(*procs: DaemonProcess) -> RigConfig:
 
 @pytest.fixture
 def inproc(tmp_path: Path) -> Iterator[RunningDaemon]:
-    s = DaemonSettings(
-        sensor_id="cam0",
-        token=TOKEN,
-        data_dir=tmp_path / "d0",
-        port=0,
-        udp_port=0,
-        resolution_scale=0.125,
-        min_free_bytes_start=0,
-        min_free_bytes_run=0,
-        clock_offset_s=-2.0,
-    )
-    rd = start_in_thread(s)
-    end = time.monotonic() + 10
-    while rd.daemon.status().state.value != "idle" and time.monotonic() < end:
-        time.sleep(0.02)
+    rd = inproc_daemon(tmp_path / "d0", "cam0", clock_offset_s=-2.0)
     yield rd
     rd.stop()
 
