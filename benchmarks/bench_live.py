@@ -440,6 +440,10 @@ def main() -> int:
         out["api_ms_during_take_median"] = round(statistics.median(api_during), 1)
         out["api_ms_during_take_max"] = round(max(api_during), 1)
         out["after_stop"] = c.get(f"/api/v1/sessions/{sid}").json()["live"]["state"]
+        # What the sensors recorded meanwhile (the simulated sensors drop the frames they cannot render in time).
+        recorded = wait_for(lambda: settled(take), 120, "the take's transfer", 1.0)
+        out["take_frames_by_sensor"] = (recorded.get("detail") or {}).get("frames")
+        out["sim_nice"] = os.environ.get("KINEMESH_SIM_NICE", "default")
     out["load_average_end"] = os.getloadavg()[0]
     print(json.dumps(out))
     return 0

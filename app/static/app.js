@@ -252,11 +252,19 @@ function latestCapture(detail, kind) { return detail.captures.filter((c) => c.ki
 function latestJob(detail, kind, target) { return detail.jobs.find((j) => j.kind === kind && (target === undefined || j.target === target)); }
 
 const STEP_NAMES = { calibrate: "Calibration", check: "Rig check", process: "Processing", export: "Export" };
+const STAGE_WORDS = { initializing: "fitting the athlete's body", tracking: "tracking", resampling: "finishing", writing: "finishing" };
+// A processing job's estimated time left (`eta_s`, from the frames fitted so far; null: not known yet).
+function timeLeft(etaS) {
+  if (etaS === null || etaS === undefined) return "";
+  if (etaS < 1) return " · almost done";
+  if (etaS < 90) return ` · about ${Math.ceil(etaS)} s left`;
+  return ` · about ${Math.round(etaS / 60)} min left`;
+}
 function jobText(j) {
   if (!j) return "";
   const step = STEP_NAMES[j.kind] || j.kind;
   if (j.state === "queued") return `${step}: waiting for the previous job`;
-  if (j.state === "running") return `${step}: ${Math.round(j.progress * 100)} %`;
+  if (j.state === "running") return `${step}: ${Math.round(j.progress * 100)} %${j.stage ? ` · ${STAGE_WORDS[j.stage] || j.stage}` : ""}${timeLeft(j.eta_s)}`;
   if (j.state === "failed") return j.message ? `${j.message.charAt(0).toUpperCase()}${j.message.slice(1)}` : `${step} failed`;
   return `${step}: done`;
 }
@@ -388,20 +396,21 @@ function renderTakes(detail) {
   renderLive(detail.live, rec);
 }
 
-// The live track during a take (app/studio/live.py): state, fits per second, last residual.
+// The live track during a take (app/studio/live.py): the 3D view (the studio's viewer at /viewer/, the same
+// origin, so the login cookie applies) with the state, fits per second and last residual beside it.
+function isTake(name) { return /take-\d+$/.test(String(name || "")); }
+const LIVE_WORDS = {
+  idle: "live track: idle", no_calibration: "no live track", no_init: "no live track",
+  initializing: "live track: fitting the athlete's body …", waiting: "live track: waiting for the sensors …",
+  tracking: "live track", lost: "live track: body lost, searching …", failed: "live track failed",
+};
+
 function renderLive(live, rec) {
-  let p = $("#live-status");
-  if (!p) {
-    p = el("p", { id: "live-status", class: "status", "aria-live": "polite" });
-    $("#take-table").before(p);
-  }
-  if (!live || live.state === "off" || (!rec && live.state === "idle")) { p.textContent = ""; return; }
-  const words = {
-    idle: "live track: idle", no_calibration: "no live track", no_init: "no live track",
-    initializing: "live track: fitting the athlete's body …", waiting: "live track: waiting for the sensors …",
-    tracking: "live track", lost: "live track: body lost, searching …", failed: "live track failed",
-  };
-  const parts = [words[live.state] || `live track: ${live.state}`];
+  const p = $("#live-status"), box = $("#live-box");
+  const show = !!live && live.state !== "off" && isTake(rec);
+  showLiveFrame(show);
+  if (!live || live.state === "off" || (!rec && live.state === "idle")) { p.textContent = ""; delete p.dataset.state; return; }
+  const parts = [LIVE_WORDS[live.state] || `live track: ${live.state}`];
   if (live.state === "tracking" || live.state === "lost") {
     parts.push(`${live.fits_per_s.toFixed(1)} fits/s`);
     if (live.last_rms_mm != null) parts.push(`RMS ${live.last_rms_mm.toFixed(1)} mm`);
@@ -409,6 +418,32 @@ function renderLive(live, rec) {
   }
   p.textContent = parts.join(" · ") + (live.reason ? ` — ${live.reason}` : "");
   p.dataset.state = live.state;
+  if (!show) return;
+  const rows = [["fits", live.fits ?? "–"], ["fits/s (last 3 s)", fmt(live.fits_per_s, 1)],
+    ["lost fits", live.lost_fits ?? "–"], ["last RMS", fmt(live.last_rms_mm, 1, " mm")],
+    ["latency", fmt(live.latency_ms, 0, " ms")], ["previews dropped", live.previews_dropped ?? "–"]];
+  $("#live-numbers").replaceChildren(...rows.flatMap(([k, v]) => [el("dt", {}, k), el("dd", {}, v)]));
+  box.dataset.state = live.state;
+}
+
+// The live 3D view appears when a take starts and goes when it stops (its rendering costs the browser's CPU).
+// One viewer page at a time: the review frame is emptied while the take's is shown.
+async function showLiveFrame(show) {
+  const box = $("#live-box"), frame = $("#live-frame");
+  if (!show) {
+    if (!box.hidden) { box.hidden = true; frame.setAttribute("src", "about:blank"); }
+    return;
+  }
+  if (!box.hidden) return;
+  box.hidden = false;
+  if (!state.viewerUrl) {
+    const v = await api("GET", "/api/v1/viewer").catch(() => null);
+    state.viewerUrl = v ? v.embed_url : null;
+  }
+  if (!state.viewerUrl || box.hidden) return;
+  const review = $("#viewer-frame");
+  if (review.getAttribute("src")) { review.setAttribute("src", "about:blank"); $("#viewer-box").hidden = true; }
+  frame.setAttribute("src", state.viewerUrl);
 }
 
 function renderReview(detail) {

@@ -16,6 +16,7 @@ import logging
 import math
 import multiprocessing
 import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
@@ -32,10 +33,44 @@ JobValue = dict[str, object]
 
 @dataclass(frozen=True)
 class JobProgress:
-    """How far a job is: ``fraction`` in [0, 1] (None: unknown) and the stage it is in."""
+    """How far a job is: ``fraction`` in [0, 1] (None: unknown), the stage it is in and, for processing, the
+    depth frames fitted so far and expected (``frames_expected`` None: unknown)."""
 
     fraction: float | None
     stage: str = ""
+    frames_done: int = 0
+    frames_expected: int | None = None
+
+
+class TimeLeft:
+    """The estimated seconds left of a processing job, from its :class:`JobProgress` messages.
+
+    Only the tracking stage has a known amount of work (frames fitted / expected): the estimate is the frames
+    left × the mean wall time per frame fitted so far in this stage (the whole stage's mean: it includes the
+    decoding, points and deformation of each frame, and evens out the fits that re-initialize). None before
+    ``min_frames`` frames and ``min_s`` seconds of tracking (a first guess from two frames misleads), during
+    the initialization (its length depends on the init capture, not on the take), and after the tracking
+    (resampling and writing take a second or two).
+    """
+
+    def __init__(self, *, min_frames: int = 5, min_s: float = 1.0) -> None:
+        self.min_frames = min_frames
+        self.min_s = min_s
+        self._t0: float | None = None  # when the first tracking message came
+        self._done0 = 0  # frames fitted by then
+
+    def update(self, p: JobProgress, now_s: float) -> float | None:
+        """Seconds left after ``p``, received at ``now_s`` (monotonic seconds), or None (unknown)."""
+        if p.stage != "tracking" or not p.frames_expected:
+            return None
+        if self._t0 is None:
+            self._t0, self._done0 = now_s, p.frames_done
+            return None
+        done, elapsed = p.frames_done - self._done0, now_s - self._t0
+        if done < self.min_frames or elapsed < self.min_s:
+            return None
+        left = max(p.frames_expected - p.frames_done, 0)
+        return round(left * elapsed / done, 1)
 
 
 Reporter = Callable[[JobProgress], None]
@@ -81,7 +116,7 @@ class ProcessTask:
         from kinemesh_core.processing import ProcessingError, TakeProgress, process_session
 
         def progress(p: TakeProgress) -> None:
-            report(JobProgress(p.fraction, p.stage))
+            report(JobProgress(p.fraction, p.stage, p.frames_done, p.frames_expected))
 
         try:
             model = model_for_session(Path(self.session_dir))
@@ -263,6 +298,8 @@ class JobRunner:
         child.close()
         outcome: tuple[object, ...] | None = None
         last_progress = -1.0
+        last_stage = ""
+        clock = TimeLeft()
         try:
             while True:
                 try:
@@ -271,9 +308,17 @@ class JobRunner:
                     break
                 if msg[0] == "progress":
                     p: JobProgress = msg[1]
-                    if p.fraction is not None and p.fraction - last_progress >= 0.01:
-                        last_progress = p.fraction
-                        self.store.update_job(job_id, progress=round(p.fraction, 3))
+                    eta = clock.update(p, time.monotonic())
+                    if p.stage != last_stage or (p.fraction is not None and p.fraction - last_progress >= 0.01):
+                        last_stage = p.stage
+                        if p.fraction is not None:
+                            last_progress = p.fraction
+                        self.store.update_job(
+                            job_id,
+                            progress=None if p.fraction is None else round(p.fraction, 3),
+                            stage=p.stage,
+                            eta_s=eta,
+                        )
                 else:
                     outcome = msg
         finally:

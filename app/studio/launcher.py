@@ -39,17 +39,19 @@ DEFAULT_SCENARIO = scenario_path("default")  # the bundled scenario
 # at a third of its frame rate, 10 fps. See docs/studio.md.
 SIM_FPS = 10.0
 SIM_RESOLUTION_SCALE = 1.0
-# Niceness of the simulated sensors (``KINEMESH_SIM_NICE``, 0-19): on a real rig each daemon runs on its own
-# board; on one small machine a positive value lets the studio (and its live tracker) go first, and the
-# simulated sensors drop the frames they cannot render in time (counted, never re-stamped).
+# Niceness added to the simulated sensors (``KINEMESH_SIM_NICE``, 0-19, default SIM_NICE): on a real rig each
+# daemon runs on its own board; on one small machine the four renderers would otherwise take the cores the
+# studio needs (the init worker, the live tracker, the jobs), so they go last and drop the frames they cannot
+# render in time (counted, never re-stamped). 0 runs them at the studio's own priority.
 SIM_NICE_ENV = "KINEMESH_SIM_NICE"
+SIM_NICE = 10
 
 
 def sim_nice_from_env() -> int:
-    """``KINEMESH_SIM_NICE`` as an int in [0, 19] (0 when unset)."""
+    """``KINEMESH_SIM_NICE`` as an int in [0, 19] (:data:`SIM_NICE` when unset)."""
     raw = os.environ.get(SIM_NICE_ENV, "").strip()
     if not raw:
-        return 0
+        return SIM_NICE
     try:
         n = int(raw)
     except ValueError:

@@ -104,6 +104,11 @@ MIGRATIONS: tuple[str, ...] = (
     """
     ALTER TABLE athletes ADD COLUMN mass_kg REAL CHECK (mass_kg IS NULL OR (mass_kg >= 20 AND mass_kg <= 250));
     """,
+    # 4: a running job's stage and its estimated time left (seconds, as of ``updated``; NULL: unknown)
+    """
+    ALTER TABLE jobs ADD COLUMN stage TEXT NOT NULL DEFAULT '';
+    ALTER TABLE jobs ADD COLUMN eta_s REAL;
+    """,
 )
 
 
@@ -354,14 +359,22 @@ class Store:
         progress: float | None = None,
         message: str | None = None,
         result: dict[str, Any] | None = None,
+        stage: str | None = None,
+        eta_s: float | None = None,
     ) -> None:
+        """Change the given columns (None: unchanged). A ``stage`` comes with its ``eta_s`` (None there: unknown),
+        an end state (``done``/``failed``) clears the estimate."""
         sets: list[str] = ["updated = ?"]
         args: list[Any] = [time.time()]
         res = None if result is None else json.dumps(result)
-        for col, val in (("state", state), ("progress", progress), ("message", message), ("result", res)):
+        for col, val in (("state", state), ("progress", progress), ("message", message), ("result", res),
+                         ("stage", stage)):  # fmt: skip
             if val is not None:
                 sets.append(f"{col} = ?")
                 args.append(val)
+        if stage is not None or state in ("done", "failed"):
+            sets.append("eta_s = ?")
+            args.append(None if eta_s is None or state in ("done", "failed") else float(eta_s))
         with self._conn() as c:
             c.execute(f"UPDATE jobs SET {', '.join(sets)} WHERE id = ?", (*args, job_id))
 
@@ -374,8 +387,12 @@ class Store:
 
     @staticmethod
     def _job(r: sqlite3.Row) -> dict[str, Any]:
+        """The job as the API shows it; ``eta_s`` counts down from its last estimate (made at ``updated``)."""
         d = dict(r)
         d["result"] = json.loads(d["result"])
+        eta = d.get("eta_s")
+        if eta is not None:
+            d["eta_s"] = round(max(0.0, float(eta) - max(0.0, time.time() - float(d["updated"]))), 1)
         return d
 
     def list_jobs(self, session_id: int | None = None) -> list[dict[str, Any]]:

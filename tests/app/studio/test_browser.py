@@ -7,6 +7,8 @@ loopback, driven through its console with Debian's chromium and Playwright. Scre
    an admin creates a viewer account, which sees no operator buttons.
 2. A sensor daemon killed (SIGKILL) during a take raises the alert on the dashboard; the studio's supervisor
    restarts it and the studio recovers: the alert clears and the next take records on all four sensors.
+3. During a take the session page shows the live 3D view (the viewer's page through the studio's proxy, in a
+   frame) with the live track's status beside it; it goes when the take stops (2 simulated sensors).
 """
 
 from __future__ import annotations
@@ -171,6 +173,9 @@ def test_whole_session_flow_in_the_browser(studio: Studio, browser: Any) -> None
         "[...document.querySelectorAll('#take-previews img')].filter(i => i.naturalWidth > 0).length === 4",
         timeout=3000,
     )
+    # The live 3D view of the take (the viewer through the studio's proxy) with the live status beside it.
+    page.wait_for_selector("#live-box:not([hidden]) #live-frame[src='/viewer/']", timeout=5000)
+    _wait_text(page, "#live-status", r"live track", 5)
     page.wait_for_timeout(2500)
     page.click("#btn-stop")
     row = "#take-table tr[data-take$=take-001]"
@@ -284,3 +289,32 @@ def test_a_killed_sensor_raises_the_alert_and_the_studio_recovers(studio: Studio
     assert first.status_code == 409 and "another session is recording" in first.json()["detail"], first.text
     cal = wait_for(lambda: _settled(api, sid2, r.json()["capture"]), 60, "the second session's calibration")
     assert cal["state"] == "transferred", cal
+
+
+def test_the_live_3d_view_is_on_the_session_page_during_a_take(tmp_path: Path, browser: Any) -> None:
+    with running_studio(tmp_path / "studio-data", "--sim", "2") as studio:
+        page = browser.new_page(viewport={"width": 1280, "height": 900})
+        page.set_default_timeout(30_000)
+        _setup_admin(page, studio)
+        _wait_text(page, "#sensor-summary", r"2 of 2 healthy", 60)
+        page.click("nav a[data-view=sessions]")
+        page.fill("#session-form [name=name]", "live view")
+        page.click("#session-form button[type=submit]")
+        page.wait_for_selector("#view-session:not([hidden])")
+        assert page.locator("#live-box").is_hidden(), "no live view before a take"
+
+        page.click("#btn-record")
+        page.wait_for_selector("#btn-stop:not([disabled])")
+        page.wait_for_selector("#live-box:not([hidden]) #live-frame[src='/viewer/']", timeout=5000)
+        # The viewer's own page loaded in the frame through the proxy (the login cookie went with it) and drew.
+        page.frame_locator("#live-frame").locator("canvas").first.wait_for(state="attached", timeout=60_000)
+        # No calibration in this session: the status beside the view says why there is no body, in words.
+        status = _wait_text(page, "#live-status", r"no live track — calibrate the rig first", 10)
+        assert page.locator("#live-box .live-side").is_visible(), status
+        _wait_text(page, "#live-numbers", r"fits", 5)
+        _shot(page, "8-live-view")
+        _no_raw_errors(page)
+
+        page.click("#btn-stop")
+        page.wait_for_selector("#live-box", state="hidden", timeout=10_000)
+        assert page.get_attribute("#live-frame", "src") == "about:blank", "the view stops rendering after the take"

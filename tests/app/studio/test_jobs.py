@@ -8,7 +8,7 @@ from typing import Any
 
 import pytest
 
-from app.studio.jobs import CalibrateTask, ExportTask, JobProgress, JobRunner, ProcessTask
+from app.studio.jobs import CalibrateTask, ExportTask, JobProgress, JobRunner, ProcessTask, TimeLeft
 from app.studio.store import Store
 from tests._take_fixtures import make_processed_take
 
@@ -143,3 +143,71 @@ class _Sleep:
     def run(self, report: Any) -> dict[str, object]:
         time.sleep(60)
         return {}
+
+
+def test_time_left_is_the_frames_left_at_the_tracking_stages_mean_rate() -> None:
+    clock = TimeLeft(min_frames=5, min_s=1.0)
+    assert clock.update(JobProgress(None, "initializing"), 0.0) is None, "no estimate during the initialization"
+    assert clock.update(JobProgress(0.01, "tracking", 1, 100), 30.0) is None, "the first frame starts the clock"
+    assert clock.update(JobProgress(0.04, "tracking", 4, 100), 31.5) is None, "fewer than 5 frames: no guess"
+    assert clock.update(JobProgress(0.05, "tracking", 5, 100), 30.5) is None, "under 1 s: no guess"
+    # 20 frames in 4 s since the first: 0.2 s a frame, 79 frames left.
+    eta = clock.update(JobProgress(0.21, "tracking", 21, 100), 34.0)
+    assert eta == pytest.approx(79 * 0.2, abs=0.05), eta
+    # The rate is the stage's mean: a slow stretch raises the estimate, but not as if every frame were slow.
+    eta = clock.update(JobProgress(0.41, "tracking", 41, 100), 44.0)  # 40 frames in 14 s
+    assert eta == pytest.approx(59 * 14 / 40, abs=0.05), eta
+    assert clock.update(JobProgress(1.0, "tracking", 100, 100), 60.0) == 0.0
+    assert clock.update(JobProgress(1.0, "resampling", 100, 100), 60.5) is None
+    assert TimeLeft().update(JobProgress(None, "tracking", 3, None), 1.0) is None, "unknown total: no estimate"
+
+
+class _Tracking:
+    """A task that reports as processing does: the initialization, then frames fitted at a steady pace."""
+
+    frames = 60
+    frame_s = 0.05
+
+    def run(self, report: Any) -> dict[str, object]:
+        report(JobProgress(None, "initializing"))
+        time.sleep(0.5)
+        for k in range(1, self.frames + 1):
+            time.sleep(self.frame_s)
+            report(JobProgress(k / self.frames, "tracking", k, self.frames))
+        report(JobProgress(1.0, "resampling", self.frames, self.frames))
+        return {"frames": self.frames}
+
+
+def test_a_processing_job_reports_its_time_left_through_the_api(tmp_path: Path) -> None:
+    from fastapi.testclient import TestClient
+
+    from app.studio.server import create_app
+    from app.studio.settings import StudioSettings
+
+    app = create_app(StudioSettings(data_dir=tmp_path / "data", port=0, viewer_port=0), setup_token="token",
+                     preview_relay=False)  # fmt: skip
+    with TestClient(app) as client:
+        r = client.post("/api/v1/auth/setup", json={"setup_token": "token", "username": "coach",
+                                                    "password": "a-strong-passphrase"})  # fmt: skip
+        csrf = {"X-CSRF-Token": r.json()["csrf_token"]}
+        s = client.post("/api/v1/sessions", json={"name": "eta"}, headers=csrf).json()
+        job_id = app.state.jobs.submit(s["id"], "process", "take-001", _Tracking())
+        seen: list[tuple[str, float, float | None]] = []  # (stage, progress, eta_s) while running
+        end = time.monotonic() + 120
+        while time.monotonic() < end:
+            job = client.get(f"/api/v1/jobs/{job_id}").json()
+            if job["state"] in ("done", "failed"):
+                break
+            if job["state"] == "running":
+                seen.append((job["stage"], job["progress"], job["eta_s"]))
+            time.sleep(0.05)
+        assert job["state"] == "done" and job["eta_s"] is None, job
+        assert all(eta is None for stage, _, eta in seen if stage != "tracking"), seen
+        tracking = [(p, eta) for stage, p, eta in seen if stage == "tracking" and eta is not None]
+        assert tracking, f"no estimate of the time left while tracking: {seen}"
+        # At least 0.05 s a frame (the task's pace; slower on a loaded machine): the estimate is no less.
+        for p, eta in tracking:
+            left = (1 - p) * _Tracking.frames * _Tracking.frame_s
+            assert left * 0.8 - 0.2 <= eta <= left * 10 + 1.0, f"eta {eta} s at progress {p} ({left:.2f} s at pace)"
+        detail = client.get(f"/api/v1/sessions/{s['id']}").json()
+        assert detail["jobs"][0]["eta_s"] is None and detail["jobs"][0]["stage"] == "resampling", detail["jobs"][0]

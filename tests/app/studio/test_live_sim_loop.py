@@ -135,9 +135,11 @@ def test_sim_nice_from_env_and_the_child_setup(monkeypatch: pytest.MonkeyPatch, 
     from app.studio.launcher import SIM_NICE_ENV, SimulatedRig, sim_nice_from_env
 
     monkeypatch.delenv(SIM_NICE_ENV, raising=False)
+    assert sim_nice_from_env() == 10, "by default the simulated sensors go after the studio"
+    monkeypatch.setenv(SIM_NICE_ENV, "0")
     assert sim_nice_from_env() == 0
-    monkeypatch.setenv(SIM_NICE_ENV, "10")
-    assert sim_nice_from_env() == 10
+    monkeypatch.setenv(SIM_NICE_ENV, "5")
+    assert sim_nice_from_env() == 5
     for bad in ("x", "25", "-1"):
         monkeypatch.setenv(SIM_NICE_ENV, bad)
         with pytest.raises(ValueError, match=SIM_NICE_ENV):

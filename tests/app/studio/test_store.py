@@ -135,10 +135,15 @@ def test_a_schema_2_database_gains_the_athletes_mass_and_keeps_its_rows(tmp_path
     shape = json.dumps({"betas": [0.2], "body_model": {"name": "synthetic", "version": "1"}})
     c.execute("INSERT INTO athletes (name, notes, betas, created) VALUES ('Ana', 'sprinter', ?, 1)", (shape,))
     c.execute("INSERT INTO sessions (name, athlete_id, directory, created) VALUES ('Mon', 1, '/x', 1)")
+    c.execute(
+        "INSERT INTO jobs (session_id, kind, target, state, created, updated) VALUES (1, 'process', 't', 'done', 1, 1)"
+    )
     c.commit()
     c.close()
     s = Store(db)
-    assert s.schema_version == len(MIGRATIONS) == 3
+    assert s.schema_version == len(MIGRATIONS) >= 4
+    job = s.get_job(1)
+    assert (job["state"], job["stage"], job["eta_s"]) == ("done", "", None), "an old job gains an unknown estimate"
     a = s.get_athlete(1)
     assert (a["name"], a["notes"], a["betas"], a["mass_kg"]) == ("Ana", "sprinter", [0.2], None)
     assert [x["name"] for x in s.athlete_sessions(1)] == ["Mon"]
