@@ -297,6 +297,11 @@ def test_the_live_3d_view_is_on_the_session_page_during_a_take(tmp_path: Path, b
         page.set_default_timeout(30_000)
         _setup_admin(page, studio)
         _wait_text(page, "#sensor-summary", r"2 of 2 healthy", 60)
+        # The simulated sensors go after the studio (a real rig's sensors run on their own boards).
+        studio_nice = os.getpriority(os.PRIO_PROCESS, studio.proc.pid)
+        for d in studio.rig()["sensors"]:
+            nice = os.getpriority(os.PRIO_PROCESS, d["pid"])
+            assert nice == min(19, studio_nice + 10), f"{d['sensor_id']} at niceness {nice}, the studio {studio_nice}"
         page.click("nav a[data-view=sessions]")
         page.fill("#session-form [name=name]", "live view")
         page.click("#session-form button[type=submit]")
