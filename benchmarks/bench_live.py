@@ -8,6 +8,8 @@ scenario live) → calibrate → init → a take, polling ``GET /api/v1/sessions
         [--process-options]
     .venv/bin/python benchmarks/bench_live.py --replay SESSION [--take-s 5] [--locate] [--preview-hz 15]
         [--process-options]
+    .venv/bin/python benchmarks/bench_live.py --init-beside-sims SESSION [--init-capture s1-init]
+        [--sim-nice 0 10] [--repeats 1]
 
 ``--replay`` plays a processed session's take (``kinemesh simulate`` + ``kinemesh process``) as 256 px previews
 (every 2nd pixel; ``--preview-hz`` per sensor, 15 by default, the protocol's most) in real time through the
@@ -18,6 +20,11 @@ of ``kinemesh process`` (``TrackingOptions()``) instead of the live ones, for co
 
 ``--sync`` tracks the processed session's recorded frames one by one without real time (``sync``): what the
 frame rate and the preview size do to the accuracy, apart from the machine's speed.
+
+``--init-beside-sims`` times the static initialization of a studio session's init capture (``--keep`` keeps one)
+in a process at this process's priority while four simulated sensors render the default scenario at the studio's
+10 fps, the sensors at each ``--sim-nice`` in turn: what the sensors' priority does to the time until the live
+track's body is ready.
 
 ``--offline`` runs the tracker in this process on pre-rendered synthetic previews (the tests' fake relay, 4 sensors
 at 10 Hz, 256 px) while an asyncio loop measures how late its 10 ms sleeps wake (the GIL held by the fit thread),
@@ -326,6 +333,41 @@ def sync(
     return 0
 
 
+def init_beside_sims(session_dir: Path, init_capture: str, nices: list[int], repeats: int) -> int:
+    """The static initialization of ``init_capture`` (as the live tracker's worker runs it) while four simulated
+    sensors render the default scenario at the studio's rate on the same cores, each sensors' niceness in turn
+    (interleaved ``repeats`` times, so the machine's load drifts over all of them alike)."""
+    import subprocess
+
+    from app.studio.launcher import DEFAULT_SCENARIO, SIM_FPS, SimulatedRig
+
+    out: dict[str, Any] = {"load_average_start": os.getloadavg()[0], "session": str(session_dir), "runs": []}
+    for _ in range(repeats):
+        for nice in nices:
+            with tempfile.TemporaryDirectory() as tmp:
+                rig = SimulatedRig(4, Path(tmp), DEFAULT_SCENARIO, fps=SIM_FPS, nice=nice)
+                rig.start()
+                try:
+                    time.sleep(3.0)  # rendering
+                    code = (
+                        "import time; from app.studio.live import _initialize_session as f; t = time.perf_counter(); "
+                        f"f({str(session_dir)!r}, {init_capture!r}, 'default'); print(time.perf_counter() - t)"
+                    )
+                    cpu0 = os.times()
+                    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+                    cpu1 = os.times()
+                finally:
+                    rig.stop()
+            out["runs"].append({
+                "sim_nice": nice, "init_s": round(float(r.stdout.split()[-1]), 1),
+                "init_cpu_s": round(cpu1.children_user + cpu1.children_system - cpu0.children_user - cpu0.children_system, 1),
+                "load_average": round(os.getloadavg()[0], 2),
+            })  # fmt: skip
+            print(json.dumps(out["runs"][-1]), file=sys.stderr)
+    print(json.dumps(out))
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--take-s", type=float, default=20.0)
@@ -341,8 +383,20 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=None, help="with --sync: fit a frame at most every 1/RATE s")
     ap.add_argument("--dress", action="store_true", help="with --sync: wear the dress of the session's init")
     ap.add_argument("--keep", type=Path, default=None, metavar="DIR", help="studio flow: keep the data dir here")
+    ap.add_argument(
+        "--init-beside-sims",
+        type=Path,
+        default=None,
+        metavar="SESSION",
+        help="time the init of SESSION's --init-capture beside 4 rendering simulated sensors",
+    )
+    ap.add_argument("--init-capture", default="s1-init")
+    ap.add_argument("--sim-nice", type=int, nargs="+", default=[0, 10], help="with --init-beside-sims")
+    ap.add_argument("--repeats", type=int, default=1, help="with --init-beside-sims")
     ap.add_argument("studio_args", nargs="*")
     a = ap.parse_args()
+    if a.init_beside_sims is not None:
+        return init_beside_sims(a.init_beside_sims, a.init_capture, a.sim_nice, a.repeats)
     if a.offline:
         return offline(a.take_s)
     if a.sync is not None:
