@@ -192,22 +192,25 @@ def test_a_processing_job_reports_its_time_left_through_the_api(tmp_path: Path) 
         csrf = {"X-CSRF-Token": r.json()["csrf_token"]}
         s = client.post("/api/v1/sessions", json={"name": "eta"}, headers=csrf).json()
         job_id = app.state.jobs.submit(s["id"], "process", "take-001", _Tracking())
-        seen: list[tuple[str, float, float | None]] = []  # (stage, progress, eta_s) while running
+        seen: list[tuple[str, float, float | None, float]] = []  # (stage, progress, eta_s, s since it was made)
         end = time.monotonic() + 120
         while time.monotonic() < end:
             job = client.get(f"/api/v1/jobs/{job_id}").json()
             if job["state"] in ("done", "failed"):
                 break
             if job["state"] == "running":
-                seen.append((job["stage"], job["progress"], job["eta_s"]))
+                seen.append((job["stage"], job["progress"], job["eta_s"], time.time() - job["updated"]))
             time.sleep(0.05)
         assert job["state"] == "done" and job["eta_s"] is None, job
-        assert all(eta is None for stage, _, eta in seen if stage != "tracking"), seen
-        tracking = [(p, eta) for stage, p, eta in seen if stage == "tracking" and eta is not None]
+        assert all(eta is None for stage, _, eta, _ in seen if stage != "tracking"), seen
+        tracking = [(p, eta, age) for stage, p, eta, age in seen if stage == "tracking" and eta is not None]
         assert tracking, f"no estimate of the time left while tracking: {seen}"
-        # At least 0.05 s a frame (the task's pace; slower on a loaded machine): the estimate is no less.
-        for p, eta in tracking:
+        # At least 0.05 s a frame (the task's pace; slower on a loaded machine): the estimate, as it was made
+        # (it counts down between updates), is no less.
+        for p, eta, age in tracking:
             left = (1 - p) * _Tracking.frames * _Tracking.frame_s
-            assert left * 0.8 - 0.2 <= eta <= left * 10 + 1.0, f"eta {eta} s at progress {p} ({left:.2f} s at pace)"
+            assert left * 0.8 - 0.2 <= eta + age and eta <= left * 10 + 1.0, (
+                f"eta {eta} s ({age:.2f} s after it was made) at progress {p} ({left:.2f} s at the task's pace)"
+            )
         detail = client.get(f"/api/v1/sessions/{s['id']}").json()
         assert detail["jobs"][0]["eta_s"] is None and detail["jobs"][0]["stage"] == "resampling", detail["jobs"][0]
