@@ -1,7 +1,7 @@
 """Live tracking during a take, timed end to end: ``kinemesh studio`` (4 simulated sensors rendering the default
 scenario live) → calibrate → init → a take, polling ``GET /api/v1/sessions/{id}`` → ``live`` meanwhile.
 
-    .venv/bin/python benchmarks/bench_live.py [--take-s 20] [-- extra kinemesh studio args]
+    .venv/bin/python benchmarks/bench_live.py [--take-s 20] [--browser] [-- extra kinemesh studio args]
     .venv/bin/python benchmarks/bench_live.py --offline [--take-s 4]
     .venv/bin/python benchmarks/bench_live.py --sync SESSION [--take-s 5] [--step 2] [--every 2 | --rate 20]
         [--dress]
@@ -20,6 +20,9 @@ of ``kinemesh process`` (``TrackingOptions()``) instead of the live ones, for co
 
 ``--sync`` tracks the processed session's recorded frames one by one without real time (``sync``): what the
 frame rate and the preview size do to the accuracy, apart from the machine's speed.
+
+``--browser`` opens the console's session page in headless chromium (software WebGL, as the tests run it) before
+the take, so the take's live 3D view renders meanwhile, and reports chromium's CPU per second of the take.
 
 ``--init-beside-sims`` times the static initialization of a studio session's init capture (``--keep`` keeps one)
 in a process at this process's priority while four simulated sensors render the default scenario at the studio's
@@ -368,6 +371,50 @@ def init_beside_sims(session_dir: Path, init_capture: str, nices: list[int], rep
     return 0
 
 
+def _open_console(url: str, session_id: int) -> tuple[Any, Any, Any]:
+    """Chromium (headless, software WebGL) logged in on the session page, as a coach watches a take:
+    (browser, page, playwright)."""
+    from playwright.sync_api import sync_playwright
+
+    from tests._studio_fixtures import CHROMIUM, CHROMIUM_ARGS
+
+    pw = sync_playwright().start()
+    browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS, headless=True)
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.goto(url + "/")
+    page.wait_for_selector("#view-login:not([hidden])")
+    page.fill("#login-form [name=username]", "bench")
+    page.fill("#login-form [name=password]", PASSWORD)
+    page.click("#login-form button[type=submit]")
+    page.wait_for_selector("#view-dashboard:not([hidden])")
+    page.goto(f"{url}/#session/{session_id}")
+    page.wait_for_selector("#view-session:not([hidden])")
+    return browser, page, pw
+
+
+def _browser_cpu_s() -> float:
+    """CPU seconds so far of the chromium processes this benchmark started (its descendants, from ``/proc``)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    procs: dict[int, tuple[int, str, float]] = {}  # pid → (parent, name, CPU s)
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:  # the process ended meanwhile
+            continue
+        comm, rest = text[text.index("(") + 1 : text.rindex(")")], text[text.rindex(")") + 2 :].split()
+        # fields 4 (parent), 14 and 15 (user and system time, in clock ticks)
+        procs[int(stat.parent.name)] = (int(rest[1]), comm, (int(rest[11]) + int(rest[12])) / tick)
+
+    def ours(pid: int) -> bool:
+        while pid > 1:
+            if pid == os.getpid():
+                return True
+            pid = procs[pid][0] if pid in procs else 0
+        return False
+
+    return sum(cpu for pid, (_, comm, cpu) in procs.items() if "chrom" in comm and ours(pid))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--take-s", type=float, default=20.0)
@@ -383,6 +430,7 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=None, help="with --sync: fit a frame at most every 1/RATE s")
     ap.add_argument("--dress", action="store_true", help="with --sync: wear the dress of the session's init")
     ap.add_argument("--keep", type=Path, default=None, metavar="DIR", help="studio flow: keep the data dir here")
+    ap.add_argument("--browser", action="store_true", help="studio flow: the console open in chromium meanwhile")
     ap.add_argument(
         "--init-beside-sims",
         type=Path,
@@ -452,6 +500,8 @@ def main() -> int:
             return round(statistics.median(ts), 1)
 
         out["api_ms_before_take"] = api_ms()
+        console = _open_console(st.url, sid) if a.browser else None
+        cpu_browser0 = _browser_cpu_s() if console is not None else 0.0
         t0 = time.monotonic()
         take = c.post(f"/api/v1/sessions/{sid}/captures", json={"kind": "take"}).json()["capture"]
         samples: list[dict[str, Any]] = []
@@ -465,6 +515,8 @@ def main() -> int:
             samples.append(live)
             if first_tracking is None and live["state"] == "tracking":
                 first_tracking = live["t_s"]
+            if console is not None and "browser_live_frame" not in out and live["t_s"] > 5:
+                out["browser_live_frame"] = console[1].get_attribute("#live-frame", "src")  # the view is shown
             time.sleep(0.5)
         c.post(f"/api/v1/sessions/{sid}/captures/{take}/stop")
         last = samples[-1]
@@ -491,6 +543,11 @@ def main() -> int:
             "preview_age_ms": last.get("preview_age_ms"),  # receipt − exposure mapped to master time (clock check)
             "series": [(s["t_s"], s["state"], s.get("fits"), s.get("lost_fits")) for s in samples[::4]],
         }
+        if console is not None:
+            # chromium's CPU during the take, per second: the console's live 3D view (software WebGL here).
+            out["browser_cpu_per_s"] = round((_browser_cpu_s() - cpu_browser0) / (time.monotonic() - t0), 2)
+            console[0].close()
+            console[2].stop()
         out["api_ms_during_take_median"] = round(statistics.median(api_during), 1)
         out["api_ms_during_take_max"] = round(max(api_during), 1)
         out["after_stop"] = c.get(f"/api/v1/sessions/{sid}").json()["live"]["state"]
