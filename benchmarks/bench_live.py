@@ -1,13 +1,15 @@
 """Live tracking during a take, timed end to end: ``kinemesh studio`` (4 simulated sensors rendering the default
 scenario live) → calibrate → init → a take, polling ``GET /api/v1/sessions/{id}`` → ``live`` meanwhile.
 
-    .venv/bin/python benchmarks/bench_live.py [--take-s 20] [-- extra kinemesh studio args]
+    .venv/bin/python benchmarks/bench_live.py [--take-s 20] [--browser] [-- extra kinemesh studio args]
     .venv/bin/python benchmarks/bench_live.py --offline [--take-s 4]
     .venv/bin/python benchmarks/bench_live.py --sync SESSION [--take-s 5] [--step 2] [--every 2 | --rate 20]
         [--dress]
         [--process-options]
     .venv/bin/python benchmarks/bench_live.py --replay SESSION [--take-s 5] [--locate] [--preview-hz 15]
         [--process-options]
+    .venv/bin/python benchmarks/bench_live.py --init-beside-sims SESSION [--init-capture s1-init]
+        [--sim-nice 0 10] [--repeats 1]
 
 ``--replay`` plays a processed session's take (``kinemesh simulate`` + ``kinemesh process``) as 256 px previews
 (every 2nd pixel; ``--preview-hz`` per sensor, 15 by default, the protocol's most) in real time through the
@@ -18,6 +20,14 @@ of ``kinemesh process`` (``TrackingOptions()``) instead of the live ones, for co
 
 ``--sync`` tracks the processed session's recorded frames one by one without real time (``sync``): what the
 frame rate and the preview size do to the accuracy, apart from the machine's speed.
+
+``--browser`` opens the console's session page in headless chromium (software WebGL, as the tests run it) before
+the take, so the take's live 3D view renders meanwhile, and reports chromium's CPU per second of the take.
+
+``--init-beside-sims`` times the static initialization of a studio session's init capture (``--keep`` keeps one)
+in a process at this process's priority while four simulated sensors render the default scenario at the studio's
+10 fps, the sensors at each ``--sim-nice`` in turn: what the sensors' priority does to the time until the live
+track's body is ready.
 
 ``--offline`` runs the tracker in this process on pre-rendered synthetic previews (the tests' fake relay, 4 sensors
 at 10 Hz, 256 px) while an asyncio loop measures how late its 10 ms sleeps wake (the GIL held by the fit thread),
@@ -326,6 +336,85 @@ def sync(
     return 0
 
 
+def init_beside_sims(session_dir: Path, init_capture: str, nices: list[int], repeats: int) -> int:
+    """The static initialization of ``init_capture`` (as the live tracker's worker runs it) while four simulated
+    sensors render the default scenario at the studio's rate on the same cores, each sensors' niceness in turn
+    (interleaved ``repeats`` times, so the machine's load drifts over all of them alike)."""
+    import subprocess
+
+    from app.studio.launcher import DEFAULT_SCENARIO, SIM_FPS, SimulatedRig
+
+    out: dict[str, Any] = {"load_average_start": os.getloadavg()[0], "session": str(session_dir), "runs": []}
+    for _ in range(repeats):
+        for nice in nices:
+            with tempfile.TemporaryDirectory() as tmp:
+                rig = SimulatedRig(4, Path(tmp), DEFAULT_SCENARIO, fps=SIM_FPS, nice=nice)
+                rig.start()
+                try:
+                    time.sleep(3.0)  # rendering
+                    code = (
+                        "import time; from app.studio.live import _initialize_session as f; t = time.perf_counter(); "
+                        f"f({str(session_dir)!r}, {init_capture!r}, 'default'); print(time.perf_counter() - t)"
+                    )
+                    cpu0 = os.times()
+                    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+                    cpu1 = os.times()
+                finally:
+                    rig.stop()
+            out["runs"].append({
+                "sim_nice": nice, "init_s": round(float(r.stdout.split()[-1]), 1),
+                "init_cpu_s": round(cpu1.children_user + cpu1.children_system - cpu0.children_user - cpu0.children_system, 1),
+                "load_average": round(os.getloadavg()[0], 2),
+            })  # fmt: skip
+            print(json.dumps(out["runs"][-1]), file=sys.stderr)
+    print(json.dumps(out))
+    return 0
+
+
+def _open_console(url: str, session_id: int) -> tuple[Any, Any, Any]:
+    """Chromium (headless, software WebGL) logged in on the session page, as a coach watches a take:
+    (browser, page, playwright)."""
+    from playwright.sync_api import sync_playwright
+
+    from tests._studio_fixtures import CHROMIUM, CHROMIUM_ARGS
+
+    pw = sync_playwright().start()
+    browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS, headless=True)
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.goto(url + "/")
+    page.wait_for_selector("#view-login:not([hidden])")
+    page.fill("#login-form [name=username]", "bench")
+    page.fill("#login-form [name=password]", PASSWORD)
+    page.click("#login-form button[type=submit]")
+    page.wait_for_selector("#view-dashboard:not([hidden])")
+    page.goto(f"{url}/#session/{session_id}")
+    page.wait_for_selector("#view-session:not([hidden])")
+    return browser, page, pw
+
+
+def _browser_cpu_s() -> float:
+    """CPU seconds so far of the chromium processes this benchmark started (its descendants, from ``/proc``)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    procs: dict[int, tuple[int, str, float]] = {}  # pid → (parent, name, CPU s)
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:  # the process ended meanwhile
+            continue
+        comm, rest = text[text.index("(") + 1 : text.rindex(")")], text[text.rindex(")") + 2 :].split()
+        # fields 4 (parent), 14 and 15 (user and system time, in clock ticks)
+        procs[int(stat.parent.name)] = (int(rest[1]), comm, (int(rest[11]) + int(rest[12])) / tick)
+
+    def ours(pid: int) -> bool:
+        while pid > 1:
+            if pid == os.getpid():
+                return True
+            pid = procs[pid][0] if pid in procs else 0
+        return False
+
+    return sum(cpu for pid, (_, comm, cpu) in procs.items() if "chrom" in comm and ours(pid))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--take-s", type=float, default=20.0)
@@ -341,8 +430,21 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=None, help="with --sync: fit a frame at most every 1/RATE s")
     ap.add_argument("--dress", action="store_true", help="with --sync: wear the dress of the session's init")
     ap.add_argument("--keep", type=Path, default=None, metavar="DIR", help="studio flow: keep the data dir here")
+    ap.add_argument("--browser", action="store_true", help="studio flow: the console open in chromium meanwhile")
+    ap.add_argument(
+        "--init-beside-sims",
+        type=Path,
+        default=None,
+        metavar="SESSION",
+        help="time the init of SESSION's --init-capture beside 4 rendering simulated sensors",
+    )
+    ap.add_argument("--init-capture", default="s1-init")
+    ap.add_argument("--sim-nice", type=int, nargs="+", default=[0, 10], help="with --init-beside-sims")
+    ap.add_argument("--repeats", type=int, default=1, help="with --init-beside-sims")
     ap.add_argument("studio_args", nargs="*")
     a = ap.parse_args()
+    if a.init_beside_sims is not None:
+        return init_beside_sims(a.init_beside_sims, a.init_capture, a.sim_nice, a.repeats)
     if a.offline:
         return offline(a.take_s)
     if a.sync is not None:
@@ -398,6 +500,8 @@ def main() -> int:
             return round(statistics.median(ts), 1)
 
         out["api_ms_before_take"] = api_ms()
+        console = _open_console(st.url, sid) if a.browser else None
+        cpu_browser0 = _browser_cpu_s() if console is not None else 0.0
         t0 = time.monotonic()
         take = c.post(f"/api/v1/sessions/{sid}/captures", json={"kind": "take"}).json()["capture"]
         samples: list[dict[str, Any]] = []
@@ -411,6 +515,8 @@ def main() -> int:
             samples.append(live)
             if first_tracking is None and live["state"] == "tracking":
                 first_tracking = live["t_s"]
+            if console is not None and "browser_live_frame" not in out and live["t_s"] > 5:
+                out["browser_live_frame"] = console[1].get_attribute("#live-frame", "src")  # the view is shown
             time.sleep(0.5)
         c.post(f"/api/v1/sessions/{sid}/captures/{take}/stop")
         last = samples[-1]
@@ -437,9 +543,18 @@ def main() -> int:
             "preview_age_ms": last.get("preview_age_ms"),  # receipt − exposure mapped to master time (clock check)
             "series": [(s["t_s"], s["state"], s.get("fits"), s.get("lost_fits")) for s in samples[::4]],
         }
+        if console is not None:
+            # chromium's CPU during the take, per second: the console's live 3D view (software WebGL here).
+            out["browser_cpu_per_s"] = round((_browser_cpu_s() - cpu_browser0) / (time.monotonic() - t0), 2)
+            console[0].close()
+            console[2].stop()
         out["api_ms_during_take_median"] = round(statistics.median(api_during), 1)
         out["api_ms_during_take_max"] = round(max(api_during), 1)
         out["after_stop"] = c.get(f"/api/v1/sessions/{sid}").json()["live"]["state"]
+        # What the sensors recorded meanwhile (the simulated sensors drop the frames they cannot render in time).
+        recorded = wait_for(lambda: settled(take), 120, "the take's transfer", 1.0)
+        out["take_frames_by_sensor"] = (recorded.get("detail") or {}).get("frames")
+        out["sim_nice"] = os.environ.get("KINEMESH_SIM_NICE", "default")
     out["load_average_end"] = os.getloadavg()[0]
     print(json.dumps(out))
     return 0
