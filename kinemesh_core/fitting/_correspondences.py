@@ -20,6 +20,7 @@ from kinemesh_core.body_model import PosedBody
 from kinemesh_core.observations import Observation
 from kinemesh_core.typed import Array, IntArray
 
+from ._kernels import HAVE_NUMBA, visible_vertices_compiled
 from ._options import FitOptions
 
 
@@ -63,6 +64,7 @@ def visible_vertices(
     depth_tol_m: float = 0.05,
     candidates: IntArray | None = None,
     min_view_cos: float = 0.0,
+    compiled: bool = True,
 ) -> IntArray:
     """Indices of vertices facing ``viewpoint`` and not hidden behind other vertices.
 
@@ -73,17 +75,24 @@ def visible_vertices(
     Self-occlusion by a z-buffer over angular cells of ``cell_rad`` radians seen from the viewpoint: a vertex is
     visible when its range is within ``depth_tol_m`` of the nearest range in its cell (the whole mesh occludes).
     vertices, normals : (V, 3); viewpoint : (3,); optical_axis : (3,) the camera's z axis (or toward the centroid).
+    ``compiled``: the numba kernel (:func:`._kernels.visible_vertices_compiled`) when installed, else this NumPy
+    code (its reference).
     """
-    ids = np.arange(vertices.shape[0]) if candidates is None else candidates
-    d = vertices - viewpoint
-    rng = np.linalg.norm(d, axis=1)
     axis = optical_axis if optical_axis is not None else (vertices.mean(axis=0) - viewpoint)
+    if compiled and HAVE_NUMBA:
+        return visible_vertices_compiled(
+            vertices, normals, viewpoint, axis, cell_rad=cell_rad, depth_tol_m=depth_tol_m,
+            min_view_cos=min_view_cos, candidates=candidates,
+        )  # fmt: skip
     z = axis / np.linalg.norm(axis)
     x = np.cross(z, [0.0, 0.0, 1.0])
     if np.linalg.norm(x) < 1e-6:
         x = np.cross(z, [1.0, 0.0, 0.0])
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
+    ids = np.arange(vertices.shape[0]) if candidates is None else candidates
+    d = vertices - viewpoint
+    rng = np.linalg.norm(d, axis=1)
     dz = d @ z
     ok = dz > 1e-6
     u = np.where(ok, (d @ x) / np.where(ok, dz, 1.0), 0.0)

@@ -6,6 +6,17 @@ a vertex has a few non-zero weights, and a joint's rotation moves it only throug
 tree, so each row costs (non-zero weights × depth of the tree) instead of J² dense products. The kernel is
 compiled on first use (cached on disk next to this module when the folder is writable). Without numba
 :data:`HAVE_NUMBA` is False and callers keep the NumPy path.
+
+:func:`shape_plane_jacobian_sparse` computes the shape columns of the point-to-plane rows, ``n_iᵀ ∂v_i/∂β``
+for the first B betas, what ``einsum("nab,na->nb", shape_jacobian(...)[:, :, :B], normals)`` gives, without the
+(n, 3, all betas) intermediate: ``n_iᵀ ∂v_i/∂β = Σ_j w_ij n_iᵀ D_j + (Σ_j w_ij G_jᵀ n_i)ᵀ S_i`` (``D`` the
+per-joint term of :func:`kinemesh_core.body_model.shape_jacobian`, ``S_i`` the vertex's shape directions).
+
+:func:`visible_vertices_compiled` is :func:`kinemesh_core.fitting.visible_vertices` (facing test and z-buffer)
+in one pass over the vertices, without the NumPy version's dozen (V,)-sized temporaries.
+
+The Jacobian kernels write into a caller's (n, P) row buffer at a column offset, so the normal equations assemble one
+contiguous block of data rows (pose, shape, clothing) without concatenating.
 """
 
 from __future__ import annotations
@@ -17,7 +28,13 @@ import numpy as np
 from kinemesh_core.body_model import BodyModel, PosedBody
 from kinemesh_core.typed import Array, IntArray
 
-__all__ = ["HAVE_NUMBA", "point_to_plane_jacobian_sparse", "skinning_structure"]
+__all__ = [
+    "HAVE_NUMBA",
+    "point_to_plane_jacobian_sparse",
+    "shape_plane_jacobian_sparse",
+    "skinning_structure",
+    "visible_vertices_compiled",
+]
 
 numba: Any
 try:
@@ -69,10 +86,12 @@ def _jacobian_rows(
 ) -> None:  # pragma: no cover - compiled; the NumPy reference is tested against it
     n = ids.shape[0]
     J = joints.shape[0]
+    a = np.empty((J, 3))
+    s = np.empty(J)
     for r in range(n):
         i = ids[r]
-        a = np.zeros((J, 3))
-        s = np.zeros(J)
+        a[:] = 0.0
+        s[:] = 0.0
         x0, x1, x2 = rest[i, 0], rest[i, 1], rest[i, 2]
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
@@ -106,24 +125,71 @@ def _jacobian_rows(
                 out[r, 3 + 3 * k + m] = ex * R[k, 0, m] + ey * R[k, 1, m] + ez * R[k, 2, m]
 
 
-_compiled: Any = None
+def _shape_rows(
+    normals: Array,
+    ids: IntArray,
+    G: Array,
+    D: Array,
+    shapedirs: Array,
+    data: Array,
+    indices: IntArray,
+    indptr: IntArray,
+    col0: int,
+    out: Array,
+) -> None:  # pragma: no cover - compiled; the NumPy reference is tested against it
+    n = ids.shape[0]
+    B = D.shape[2]
+    acc = np.empty(B)
+    for r in range(n):
+        i = ids[r]
+        n0, n1, n2 = normals[r, 0], normals[r, 1], normals[r, 2]
+        m0 = 0.0
+        m1 = 0.0
+        m2 = 0.0
+        acc[:] = 0.0
+        for p in range(indptr[i], indptr[i + 1]):
+            j = indices[p]
+            wj = data[p]
+            m0 += wj * (G[j, 0, 0] * n0 + G[j, 1, 0] * n1 + G[j, 2, 0] * n2)
+            m1 += wj * (G[j, 0, 1] * n0 + G[j, 1, 1] * n1 + G[j, 2, 1] * n2)
+            m2 += wj * (G[j, 0, 2] * n0 + G[j, 1, 2] * n1 + G[j, 2, 2] * n2)
+            for b in range(B):
+                acc[b] += wj * (n0 * D[j, 0, b] + n1 * D[j, 1, b] + n2 * D[j, 2, b])
+        for b in range(B):
+            out[r, col0 + b] = acc[b] + m0 * shapedirs[i, 0, b] + m1 * shapedirs[i, 1, b] + m2 * shapedirs[i, 2, b]
 
 
-def _kernel() -> Any:
-    global _compiled
-    if _compiled is None:
+_compiled: dict[str, Any] = {}
+
+
+def _jit(name: str, fn: Any) -> Any:
+    k = _compiled.get(name)
+    if k is None:
         assert numba is not None
-        _compiled = numba.njit(cache=True, nogil=True, fastmath=False)(_jacobian_rows)
-    return _compiled
+        k = _compiled[name] = numba.njit(cache=True, nogil=True, fastmath=False)(fn)
+    return k
 
 
-def point_to_plane_jacobian_sparse(model: BodyModel, posed: PosedBody, vertex_ids: IntArray, normals: Array) -> Array:
+def _out_rows(out: Array | None, n: int, width: int) -> Array:
+    if out is None:
+        return np.empty((n, width))
+    if out.ndim != 2 or out.shape[0] != n or out.shape[1] < width or out.dtype != np.float64:
+        raise ValueError(f"out must be ({n}, >= {width}) float64, got {out.shape} {out.dtype}")
+    if not out.flags.c_contiguous:
+        raise ValueError("out must be C-contiguous")
+    return out
+
+
+def point_to_plane_jacobian_sparse(
+    model: BodyModel, posed: PosedBody, vertex_ids: IntArray, normals: Array, *, out: Array | None = None
+) -> Array:
     """The point-to-plane Jacobian (n, 3 + 3J) of ``fast_point_to_plane_jacobian``, by the compiled sparse
-    kernel. Requires :data:`HAVE_NUMBA`."""
+    kernel. ``out``: a C-contiguous (n, P ≥ 3 + 3J) float64 buffer whose first 3 + 3J columns receive it (the
+    others are left as they are); returned. Requires :data:`HAVE_NUMBA`."""
     data, indices, indptr, anc_ptr, anc = skinning_structure(model)
     ids = np.ascontiguousarray(vertex_ids, dtype=np.int64)
-    out = np.empty((ids.shape[0], 3 + 3 * model.n_joints))
-    _kernel()(
+    res = _out_rows(out, ids.shape[0], 3 + 3 * model.n_joints)
+    _jit("jacobian_rows", _jacobian_rows)(
         np.ascontiguousarray(posed.rest_vertices, dtype=np.float64),
         np.ascontiguousarray(normals, dtype=np.float64),
         ids,
@@ -135,6 +201,155 @@ def point_to_plane_jacobian_sparse(model: BodyModel, posed: PosedBody, vertex_id
         indptr,
         anc_ptr,
         anc,
+        res,
+    )
+    return res
+
+
+def shape_joint_terms(model: BodyModel, posed: PosedBody, n_betas: int) -> Array:
+    """The per-joint part ``D_j`` (J, 3, B) of ``∂v_i/∂β = Σ_j w_ij D_j + (Σ_j w_ij G_j) S_i`` for the first
+    ``n_betas`` betas: ``D_j = ∂g_j/∂β − G_j ∂J_j/∂β`` (``g_j`` the posed joint, ``J_j`` the rest joint)."""
+    JS = np.asarray(model._derived("J_shape_basis"))[:, :, :n_betas]  # (J, 3, B)
+    G = posed.T_world_joint[:, :3, :3]
+    dg = np.empty_like(JS)
+    dg[0] = JS[0]
+    par = model.parents
+    for k in range(1, model.n_joints):
+        p = int(par[k])
+        dg[k] = dg[p] + G[p] @ (JS[k] - JS[p])
+    return np.ascontiguousarray(dg - G @ JS)
+
+
+def shape_plane_jacobian_sparse(
+    model: BodyModel,
+    posed: PosedBody,
+    vertex_ids: IntArray,
+    normals: Array,
+    n_betas: int,
+    *,
+    out: Array | None = None,
+    col0: int = 0,
+) -> Array:
+    """The shape columns ``n_iᵀ ∂v_i/∂β`` (n, n_betas) of the point-to-plane rows (pose held), by the compiled
+    sparse kernel; with ``out`` (C-contiguous (n, P) float64) written into its columns ``col0 : col0 +
+    n_betas`` and ``out`` returned. Requires :data:`HAVE_NUMBA`."""
+    if not 0 <= n_betas <= model.n_betas:
+        raise ValueError(f"n_betas must be in [0, {model.n_betas}], got {n_betas}")
+    data, indices, indptr, _, _ = skinning_structure(model)
+    ids = np.ascontiguousarray(vertex_ids, dtype=np.int64)
+    res = _out_rows(out, ids.shape[0], col0 + n_betas)
+    _jit("shape_rows", _shape_rows)(
+        np.ascontiguousarray(normals, dtype=np.float64),
+        ids,
+        np.ascontiguousarray(posed.T_world_joint[:, :3, :3], dtype=np.float64),
+        shape_joint_terms(model, posed, n_betas),
+        np.asarray(model.shapedirs, dtype=np.float64),
+        data,
+        indices,
+        indptr,
+        col0,
+        res,
+    )
+    return res
+
+
+def _visible(
+    vertices: Array,
+    normals: Array,
+    viewpoint: Array,
+    axis: Array,
+    cell_rad: float,
+    depth_tol_m: float,
+    min_view_cos: float,
+    ids: IntArray,
+    out: IntArray,
+) -> int:  # pragma: no cover - compiled; the NumPy reference is tested against it
+    V = vertices.shape[0]
+    # The viewing frame: z the axis, x = z × up (z × x̂ when the axis is vertical), y = z × x.
+    na = np.sqrt(axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2])
+    z0, z1, z2 = axis[0] / na, axis[1] / na, axis[2] / na
+    x0, x1, x2 = z1, -z0, 0.0
+    nx = np.sqrt(x0 * x0 + x1 * x1)
+    if nx < 1e-6:
+        x0, x1, x2 = 0.0, z2, -z1
+        nx = np.sqrt(x1 * x1 + x2 * x2)
+    x0, x1, x2 = x0 / nx, x1 / nx, x2 / nx
+    y0, y1, y2 = z1 * x2 - z2 * x1, z2 * x0 - z0 * x2, z0 * x1 - z1 * x0
+    rng = np.empty(V)
+    iu = np.zeros(V, dtype=np.int64)
+    iv = np.zeros(V, dtype=np.int64)
+    ok = np.zeros(V, dtype=np.bool_)
+    umin = 0
+    vmin = 0
+    for i in range(V):
+        d0 = vertices[i, 0] - viewpoint[0]
+        d1 = vertices[i, 1] - viewpoint[1]
+        d2 = vertices[i, 2] - viewpoint[2]
+        rng[i] = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        dz = d0 * z0 + d1 * z1 + d2 * z2
+        if dz > 1e-6:
+            u = (d0 * x0 + d1 * x1 + d2 * x2) / dz
+            v = (d0 * y0 + d1 * y1 + d2 * y2) / dz
+            if abs(u) < 3.0 and abs(v) < 3.0:  # within ±72° of the axis: bounds the z-buffer's size
+                ok[i] = True
+                iu[i] = int(np.floor(u / cell_rad))
+                iv[i] = int(np.floor(v / cell_rad))
+                umin = min(umin, iu[i])
+                vmin = min(vmin, iv[i])
+    umax = 0
+    vmax = 0
+    for i in range(V):
+        iu[i] -= umin
+        iv[i] -= vmin
+        umax = max(umax, iu[i])
+        vmax = max(vmax, iv[i])
+    w = umax + 1
+    zbuf = np.full(vmax * w + umax + 1, np.inf)
+    for i in range(V):
+        if ok[i]:
+            c = iv[i] * w + iu[i]
+            if rng[i] < zbuf[c]:
+                zbuf[c] = rng[i]
+    n = 0
+    for q in range(ids.shape[0]):
+        i = ids[q]
+        if not ok[i]:
+            continue
+        d0 = vertices[i, 0] - viewpoint[0]
+        d1 = vertices[i, 1] - viewpoint[1]
+        d2 = vertices[i, 2] - viewpoint[2]
+        facing = -(normals[i, 0] * d0 + normals[i, 1] * d1 + normals[i, 2] * d2) > min_view_cos * rng[i]
+        if facing and rng[i] <= zbuf[iv[i] * w + iu[i]] + depth_tol_m:
+            out[n] = i
+            n += 1
+    return n
+
+
+def visible_vertices_compiled(
+    vertices: Array,
+    normals: Array,
+    viewpoint: Array,
+    axis: Array,
+    *,
+    cell_rad: float,
+    depth_tol_m: float,
+    min_view_cos: float,
+    candidates: IntArray | None = None,
+) -> IntArray:
+    """The visible vertex ids of :func:`kinemesh_core.fitting.visible_vertices` by the compiled kernel, ``axis``
+    (3,) the direction it looks along. Requires :data:`HAVE_NUMBA`."""
+    V = vertices.shape[0]
+    ids = np.arange(V, dtype=np.int64) if candidates is None else np.ascontiguousarray(candidates, dtype=np.int64)
+    out = np.empty(ids.shape[0], dtype=np.int64)
+    n = _jit("visible", _visible)(
+        np.ascontiguousarray(vertices, dtype=np.float64),
+        np.ascontiguousarray(normals, dtype=np.float64),
+        np.ascontiguousarray(viewpoint, dtype=np.float64),
+        np.ascontiguousarray(axis, dtype=np.float64),
+        float(cell_rad),
+        float(depth_tol_m),
+        float(min_view_cos),
+        ids,
         out,
     )
-    return out
+    return out[:n]

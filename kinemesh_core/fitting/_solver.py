@@ -16,7 +16,7 @@ from kinemesh_core.body_model import BodyModel, PosedBody, shape_jacobian
 from kinemesh_core.transforms import rotvec_to_matrix, skew
 from kinemesh_core.typed import Array, IntArray
 
-from ._kernels import HAVE_NUMBA, point_to_plane_jacobian_sparse
+from ._kernels import HAVE_NUMBA, point_to_plane_jacobian_sparse, shape_plane_jacobian_sparse
 from ._options import FitOptions
 from ._state import BodyState, JointLimits, carrying_sin, clothing_offsets, posed_with_offsets
 
@@ -63,6 +63,99 @@ def numpy_point_to_plane_jacobian(model: BodyModel, posed: PosedBody, vertex_ids
     for m in range(3):
         blk[:, :, m] = ex * R[:, 0, m] + ey * R[:, 1, m] + ez * R[:, 2, m]
     return out
+
+
+def _data_rows(model: BodyModel, posed: PosedBody, ids: IntArray, normals: Array, B: int, clothing: bool) -> Array:
+    """The data term's Jacobian rows (n, 3 + 3J [+ B] [+ J]): pose, shape (first B betas), clothing layer."""
+    J = model.n_joints
+    P = 3 + 3 * J + B + (J if clothing else 0)
+    if HAVE_NUMBA:
+        rows = np.empty((ids.shape[0], P))
+        point_to_plane_jacobian_sparse(model, posed, ids, normals, out=rows)
+        if B:
+            shape_plane_jacobian_sparse(model, posed, ids, normals, B, out=rows, col0=3 + 3 * J)
+    else:
+        rows = numpy_point_to_plane_jacobian(model, posed, ids, normals)
+        if B:
+            Js = shape_jacobian(model, posed, ids)[:, :, :B]
+            rows = np.concatenate([rows, np.einsum("nab,na->nb", Js, normals)], axis=1)
+        if clothing:
+            rows = np.concatenate([rows, np.empty((ids.shape[0], J))], axis=1)
+    if clothing:
+        rows[:, 3 + 3 * J + B :] = model.weights[ids]  # ∂(nᵀ(v + d n − p))/∂c_k = W_ik
+    return rows
+
+
+# Below this many row entries (rows × columns) one dense ``Aᵀ A`` is cheaper than the grouped products.
+_GROUPED_MIN_ENTRIES = 200_000
+
+
+def _row_groups(model: BodyModel, B: int, clothing: bool) -> tuple[IntArray, list[IntArray]]:
+    """Vertices grouped by the columns their data rows can fill: a vertex moves with the joints of its skinning
+    weights and their ancestors only, so its row is zero at every other joint's rotation (and clothing) column.
+    -> (V,) group of each vertex, and per group its column indices (translation, its joints' rotations, the B
+    shape columns, its joints' clothing columns). Cached on the model."""
+    key = f"fit_row_groups_{B}_{int(clothing)}"
+    cached = model._cache.get(key)
+    if cached is not None:
+        return cached
+    J = model.n_joints
+    W = np.asarray(model.weights) != 0.0
+    sub = np.asarray(model._derived("subtree")) > 0  # (J, J): sub[j, k] when joint j is in k's subtree
+    moves = (W.astype(np.int64) @ sub.astype(np.int64)) > 0  # (V, J): joint k moves vertex v
+    keys, vgroup = np.unique(moves, axis=0, return_inverse=True)
+    cols: list[IntArray] = []
+    for mk in keys:
+        ks = np.flatnonzero(mk)
+        c = [np.arange(3), (3 + 3 * ks[:, None] + np.arange(3)).ravel(), 3 + 3 * J + np.arange(B)]
+        if clothing:
+            c.append(3 + 3 * J + B + ks)
+        cols.append(np.concatenate(c).astype(np.int64))
+    out = (np.asarray(vgroup, dtype=np.int64).ravel(), cols)
+    model._cache[key] = out
+    return out
+
+
+def _data_normal_equations(
+    model: BodyModel,
+    posed: PosedBody,
+    ids: IntArray,
+    normals: Array,
+    r: Array,
+    w: Array,
+    inv_sd2: float,
+    B: int,
+    clothing: bool,
+) -> tuple[Array, Array]:
+    """The data term's ``H = Σ w_i/σ² J_iᵀ J_i`` and ``g = Σ w_i/σ² J_iᵀ r_i``.
+
+    Only the pairs with a non-zero Tukey weight contribute, so only their rows are built, scaled by ``√(w_i)/σ``
+    (``H = Aᵀ A``, a symmetric rank-k product). Many rows (the initialization's shape fits on every sensor and
+    instant): the rows are grouped by the columns they can fill (:func:`_row_groups`) and each group adds its
+    small ``Aᵀ A`` on those columns: the same sums at a tenth of the products."""
+    J = model.n_joints
+    P = 3 + 3 * J + B + (J if clothing else 0)
+    live = np.flatnonzero(w > 0.0)
+    grouped = live.shape[0] * P >= _GROUPED_MIN_ENTRIES
+    if grouped:
+        vgroup, cols = _row_groups(model, B, clothing)
+        gid = vgroup[ids[live]]
+        order = np.argsort(gid, kind="stable")
+        live = live[order]
+        bounds = np.searchsorted(gid[order], np.arange(len(cols) + 1))
+    rows = _data_rows(model, posed, ids[live], normals[live], B, clothing)
+    sw = np.sqrt(w[live] * inv_sd2)
+    rows *= sw[:, None]
+    g = rows.T @ (r[live] * sw)
+    if not grouped:
+        return rows.T @ rows, g
+    H = np.zeros((P, P))
+    for k, c in enumerate(cols):
+        s, e = int(bounds[k]), int(bounds[k + 1])
+        if e > s:
+            A = rows[s:e][:, c]
+            H[np.ix_(c, c)] += A.T @ A
+    return H, g
 
 
 def _inv_right_jacobian(phi: Array) -> Array:
@@ -112,15 +205,7 @@ def normal_equations(
     inv_sd2 = 1.0 / opt.sigma_data**2
     r = np.einsum("ij,ij->i", normals, posed.vertices[ids] - points)
     w = tukey_weights(r, c)
-    Jd = fast_point_to_plane_jacobian(model, posed, ids, normals)
-    if B:
-        Js = shape_jacobian(model, posed, ids)[:, :, :B]
-        Jd = np.concatenate([Jd, np.einsum("nab,na->nb", Js, normals)], axis=1)
-    if clothing is not None:
-        Jd = np.concatenate([Jd, model.weights[ids]], axis=1)  # ∂(nᵀ(v + d n − p))/∂c_k = W_ik
-    Jw = Jd * (w * inv_sd2)[:, None]
-    H = Jw.T @ Jd
-    g = Jw.T @ r
+    H, g = _data_normal_equations(model, posed, ids, normals, r, w, inv_sd2, B, clothing is not None)
     energy = float(inv_sd2 * tukey_rho(r, c).sum())
     # Temporal priors toward the prediction.
     if opt.sigma_translation is not None:

@@ -68,3 +68,64 @@ def test_sparse_jacobian_matches_central_differences() -> None:
             num = (r(pp, tr) - r(pm, tr)) / (2 * eps)
             worst = max(worst, float(np.abs(num - jac[:, 3 + 3 * k + c]).max()))
     assert worst < 1e-6, f"largest difference to central differences {worst:.2e}"
+
+
+@pytest.mark.parametrize("which", ["synthetic", "default"])
+def test_shape_rows_equal_the_projected_shape_jacobian(which: str) -> None:
+    from kinemesh_core.body_model import shape_jacobian
+    from kinemesh_core.fitting._kernels import shape_plane_jacobian_sparse
+
+    m = synthetic_smpl_like() if which == "synthetic" else load_default()
+    posed, ids = _posed(m, 4)
+    nr = posed.normals[ids]  # type: ignore[attr-defined]
+    B = min(10, m.n_betas)
+    ref = np.einsum("nab,na->nb", shape_jacobian(m, posed, ids)[:, :, :B], nr)  # type: ignore[arg-type]
+    buf = np.full((ids.shape[0], B + 5), 7.0)
+    got = shape_plane_jacobian_sparse(m, posed, ids, nr, B, out=buf, col0=3)  # type: ignore[arg-type]
+    err = np.abs(got[:, 3 : 3 + B] - ref).max()
+    assert err < 1e-12, f"{which}: max difference {err:.2e} (entries up to {np.abs(ref).max():.2f})"
+    assert np.all(buf[:, :3] == 7.0) and np.all(buf[:, 3 + B :] == 7.0), "columns outside the block were written"
+
+
+@pytest.mark.parametrize("shape_cols, clothing", [(0, False), (10, False), (10, True)])
+def test_grouped_normal_equations_equal_the_dense_products(shape_cols: int, clothing: bool) -> None:
+    from kinemesh_core.fitting import _solver as S
+
+    m = load_default()
+    rng = np.random.default_rng(5)
+    posed = forward(m, rng.normal(0, 1, m.n_betas), rng.normal(0, 0.3, (m.n_joints, 3)), np.array([0.1, 0.2, 0.9]))
+    for n in (800, 30000):  # below and above the size where the rows are grouped
+        ids = rng.choice(m.n_vertices, n)
+        nr = posed.normals[ids]
+        r = rng.normal(0.0, 0.02, n)
+        w = S.tukey_weights(r, 0.035)
+        rows = S._data_rows(m, posed, ids, nr, shape_cols, clothing)
+        Jw = rows * (w * 1e4)[:, None]
+        H_ref, g_ref = Jw.T @ rows, Jw.T @ r
+        H, g = S._data_normal_equations(m, posed, ids, nr, r, w, 1e4, shape_cols, clothing)
+        eh = np.abs(H - H_ref).max() / np.abs(H_ref).max()
+        eg = np.abs(g - g_ref).max() / np.abs(g_ref).max()
+        assert eh < 1e-12 and eg < 1e-12, f"n={n}: relative differences H {eh:.1e}, g {eg:.1e}"
+        assert np.array_equal(H, H.T), "H is not symmetric"
+
+
+def test_compiled_visibility_equals_the_numpy_reference() -> None:
+    from kinemesh_core.fitting import visible_vertices
+
+    m = load_default()
+    for seed in (0, 1, 2):
+        rng = np.random.default_rng(seed)
+        posed = forward(m, None, rng.normal(0.0, 0.3, (m.n_joints, 3)), np.array([0.0, 0.0, 1.0]))
+        for view, axis in (
+            ((2.5, 0.4, 1.2), None),
+            ((-0.5, -2.0, 3.0), (0.1, 0.6, -0.8)),
+            ((0.0, 0.0, 4.0), (0, 0, -1)),
+        ):
+            vp = np.array(view)
+            ax = None if axis is None else np.array(axis, dtype=float)
+            for cand in (None, np.arange(0, m.n_vertices, 3)):
+                kw = dict(candidates=cand, min_view_cos=0.3)
+                ref = visible_vertices(posed.vertices, posed.normals, vp, ax, compiled=False, **kw)  # type: ignore[arg-type]
+                got = visible_vertices(posed.vertices, posed.normals, vp, ax, **kw)  # type: ignore[arg-type]
+                assert ref.size > 100, f"seed {seed}, view {view}: only {ref.size} visible vertices"
+                assert np.array_equal(got, ref), f"seed {seed}, view {view}: {np.setxor1d(got, ref).size} differ"
