@@ -28,6 +28,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from kinemesh_core._parallel import thread_map
 from kinemesh_core.body_model import Y_UP_TO_Z_UP_MATRIX, BodyModel, KnownShape, ModelId, forward, rest_joints
 from kinemesh_core.camera import CameraIntrinsics
 from kinemesh_core.deformation import (
@@ -63,6 +64,7 @@ from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
 from kinemesh_core.typed import Array
 
 log = logging.getLogger(__name__)
+
 
 __all__ = [
     "InitOptions",
@@ -137,8 +139,13 @@ class InitOptions:
     limb_max_unexplained: float = 0.12
     limb_max_unseen: float = 0.2
     limb_max_keypoint_m: float = 0.08
+    # Threads fitting independent hypotheses at once (headings, arms, the shape + pose hypotheses): the result is
+    # the serial one, 1 fits them one after the other.
+    workers: int = 2
 
     def __post_init__(self) -> None:
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
         if self.known_shape_root_shape_rounds < 0:
             raise ValueError(f"known_shape_root_shape_rounds must be >= 0, got {self.known_shape_root_shape_rounds}")
         if self.n_headings < 1 or self.shape_rounds < 0:
@@ -302,6 +309,7 @@ def locate_body(
     prefer_heading: float | None = None,
     prefer_factor: float = 0.75,
     offsets: Array | None = None,
+    workers: int = 1,
 ) -> tuple[FitResult | None, tuple[tuple[float, float], ...]]:
     """Rough pose by heading hypotheses: fit each to all observations together, keep the lowest energy.
 
@@ -310,8 +318,9 @@ def locate_body(
     better facing another way before the protocol is overruled.
 
     ``base_pose`` (J, 3) gives the non-root joints (default: the prescribed pose); ``offsets`` (V,) dress the body
-    (the clothing layer, :func:`kinemesh_core.fitting.clothing_offsets`). Returns the best fit (None when
-    no hypothesis converged) and the (heading, energy) of each hypothesis.
+    (the clothing layer, :func:`kinemesh_core.fitting.clothing_offsets`). ``workers``: threads fitting the
+    hypotheses (the result does not depend on it). Returns the best fit (None when no hypothesis converged) and
+    the (heading, energy) of each hypothesis.
     """
     opt = options or FitOptions.init_rough()
     lim = limits if limits is not None else default_joint_limits(model)
@@ -329,14 +338,18 @@ def locate_body(
     best: FitResult | None = None
     best_e = np.inf
     scores: list[tuple[float, float]] = []
-    for h in hs:
+    target = np.array([centre_xy[0], centre_xy[1], h_pelvis])
+
+    def one(h: float) -> tuple[FitResult, float]:
         pose = prescribed_pose(model, h)
         if base_pose is not None:
             pose[1:] = base_pose[1:]
-        target = np.array([centre_xy[0], centre_xy[1], h_pelvis])
         start = BodyState(pose, transl_for_pelvis(model, betas, pose, target), betas)
         res = fit(model, prepared, start, limits=lim, options=opt, candidates=candidates, offsets=offsets)
         e, _ = data_energy(model, prepared, res.state, options=opt, candidates=candidates, offsets=offsets)
+        return res, e
+
+    for h, (res, e) in zip(hs, thread_map(one, hs, workers), strict=True):
         scores.append((float(h), float(e)))
         if prefer_heading is not None and abs(np.angle(np.exp(1j * (h - prefer_heading)))) < 0.4:
             e *= prefer_factor
@@ -460,11 +473,13 @@ def arm_hypotheses(
         if any(d.endswith("arm") for d in done):
             names.append("keypoints")
             starts.append(p)
-    states = [rough]
-    for sp in starts[1:]:
+
+    def one(sp: Array | None) -> BodyState:
         assert sp is not None
         r = fit(model, prepared, state.with_(pose=sp), limits=lim, options=opt.arm_fit, candidates=candidates)
-        states.append(r.state if r.n_correspondences > 0 else state.with_(pose=sp))
+        return r.state if r.n_correspondences > 0 else state.with_(pose=sp)
+
+    states = [rough, *thread_map(one, starts[1:], opt.workers)]
     costs = _arm_costs(model, prepared, states)
     best_total = int(np.argmin([lc + rc for lc, rc in costs]))
     pick = {"left": int(np.argmin([c[0] for c in costs])), "right": int(np.argmin([c[1] for c in costs]))}
@@ -548,6 +563,7 @@ def initialize(
         options=opt.rough_fit,
         limits=lim,
         candidates=candidates,
+        workers=opt.workers,
     )
     if best is None:
         return InitResult(
@@ -611,24 +627,39 @@ def initialize(
             model, first, best.state, options=opt, limits=lim, candidates=candidates, keypoints_3d=keypoints_3d
         )
     # Hypotheses scored by the data→model side (mean point→model distance): the model→data energy cannot
-    # tell a body that explains all the points from one that folded its arms onto the torso.
-    state, res, cov = shape_and_pose(start, opt.shape_fit, True)
-    attempts = [("two-sided, coarse to fine", cov.mean_distance_m)]
+    # tell a body that explains all the points from one that folded its arms onto the torso. They are
+    # independent fits (on ``opt.workers`` threads); each later one replaces the kept one only when better by
+    # the margin. Two-sided coarse to fine first; one-sided bare (a one-sided fit under a free clothing layer may
+    # shrink the body inside it); from the prescribed (A-pose) limbs, keeping the root: the rough fit's wide
+    # correspondences can leave a forearm on the hip, 8-11 cm off, which no later fit undoes.
+    alt_pose = prescribed_pose(model)
+    alt_pose[0] = best.state.pose[0]
+    jobs: list[tuple[str, BodyState, FitOptions, bool, bool]] = [
+        ("two-sided, coarse to fine", start, opt.shape_fit, True, True)
+    ]
     if opt.one_sided_shape_fit is not None:
-        # Bare: a one-sided fit under a free clothing layer may shrink the body inside it.
-        s1, r1, c1 = shape_and_pose(start, opt.one_sided_shape_fit, False, dressed=False)
-        attempts.append(("one-sided", c1.mean_distance_m))
-        if c1.mean_distance_m < cov.mean_distance_m - opt.hypothesis_margin_m:
-            state, res, cov = s1, r1, c1
-    if opt.always_prescribed_limbs or cov.unexplained_fraction > opt.max_unexplained_fraction:
-        # From the prescribed (A-pose) limbs, keeping the root; keep the better. The rough fit's wide
-        # correspondences can leave a forearm on the hip, 8-11 cm off, which no later fit undoes.
-        alt_pose = prescribed_pose(model)
-        alt_pose[0] = best.state.pose[0]
-        s2, r2, c2 = shape_and_pose(best.state.with_(pose=alt_pose), opt.shape_fit, True)
-        attempts.append(("prescribed limbs", c2.mean_distance_m))
-        if c2.mean_distance_m < cov.mean_distance_m - opt.hypothesis_margin_m:
-            state, res, cov = s2, r2, c2
+        jobs.append(("one-sided", start, opt.one_sided_shape_fit, False, False))
+    prescribed_job = ("prescribed limbs", best.state.with_(pose=alt_pose), opt.shape_fit, True, True)
+    if opt.always_prescribed_limbs:
+        jobs.append(prescribed_job)
+
+    def run(job: tuple[str, BodyState, FitOptions, bool, bool]) -> tuple[BodyState, FitResult, Coverage]:
+        return shape_and_pose(job[1], job[2], job[3], dressed=job[4])
+
+    outcomes = list(zip([j[0] for j in jobs], thread_map(run, jobs, opt.workers), strict=True))
+    if not opt.always_prescribed_limbs:
+        kept = outcomes[0][1]
+        for _, alt in outcomes[1:]:
+            if alt[2].mean_distance_m < kept[2].mean_distance_m - opt.hypothesis_margin_m:
+                kept = alt
+        if kept[2].unexplained_fraction > opt.max_unexplained_fraction:
+            outcomes.append((prescribed_job[0], run(prescribed_job)))
+    state, res, cov = outcomes[0][1]
+    attempts = [(outcomes[0][0], cov.mean_distance_m)]
+    for name, (sk, rk, ck) in outcomes[1:]:
+        attempts.append((name, ck.mean_distance_m))
+        if ck.mean_distance_m < cov.mean_distance_m - opt.hypothesis_margin_m:
+            state, res, cov = sk, rk, ck
     heading = float(np.arctan2(*_facing(model, best.state)[::-1]))  # the rough fit's heading (start-of-take hypotheses)
     final = forward(model, state.betas, state.pose, state.transl)
     cloth_v = None if res.clothing is None else clothing_offsets(model, res.clothing)

@@ -27,8 +27,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from kinemesh_core._parallel import thread_map
 from kinemesh_core.body_model import BodyModel
-from kinemesh_core.fitting import BodyState, FitOptions, data_energy, fit, prepare_observations
+from kinemesh_core.fitting import BodyState, FitOptions, FitResult, data_energy, fit, prepare_observations
 from kinemesh_core.initialization import facing_heading, locate_body, prescribed_pose
 from kinemesh_core.observations import Observation
 from kinemesh_core.processing._body import AthleteBody
@@ -53,10 +54,15 @@ class TakeStartOptions:
     catch_up_passes: int = 8
     relocate_s: float = 0.4
     min_inlier_fraction: float = 0.3  # a catch-up pass below this is a failed pass
+    # Threads placing the hypotheses at once (the headings of a posture, or the postures when there is one
+    # heading): the placed body does not depend on it.
+    workers: int = 2
 
     def __post_init__(self) -> None:
         if not self.heading_offsets:
             raise ValueError("heading_offsets must name at least one heading")
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
         if self.catch_up_s <= 0 or self.relocate_s <= 0 or self.catch_up_passes < 0:
             raise ValueError(
                 f"catch_up_s and relocate_s must be > 0 and catch_up_passes >= 0, got {self.catch_up_s}, "
@@ -122,9 +128,14 @@ class TakeStart:
         prepared = prepare_observations(obs)
         dress = self.body.dress
         best, best_e = None, np.inf
-        for base in self._postures:
-            res, _ = locate_body(self.model, obs, self.body.betas, base_pose=base, headings=heads,
-                                 options=self.options.fit, offsets=dress)  # fmt: skip
+        w = self.options.workers
+        inner = w if len(heads) > 1 else 1  # several headings: on the threads; else the postures are
+
+        def one(base: Array) -> FitResult | None:
+            return locate_body(self.model, obs, self.body.betas, base_pose=base, headings=heads,
+                               options=self.options.fit, offsets=dress, workers=inner)[0]  # fmt: skip
+
+        for res in thread_map(one, self._postures, 1 if inner > 1 else w):
             if res is None:
                 continue
             e, _ = data_energy(self.model, prepared, res.state, offsets=dress)

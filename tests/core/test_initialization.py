@@ -338,3 +338,24 @@ def test_result_files_carry_the_model_version_and_old_ones_still_load(tmp_path) 
     (d / "result.json").write_text(json.dumps(header))
     old = read_result(tmp_path, "t")
     assert old.model_id == ModelId(m.name, "") and not old.model_id.same_model(m.identity)
+
+
+def test_threaded_hypotheses_give_the_serial_result() -> None:
+    # The headings, arm and shape + pose hypotheses fitted on two threads: the same body, bit for bit.
+    m = synthetic_smpl_like()
+    betas = np.zeros(m.n_betas)
+    betas[0] = 0.5
+    pose = prescribed_pose(m, 0.2)
+    truth = forward(m, betas, pose, transl_for_pelvis(m, betas, pose, np.array([0.1, 0.2, 0.9])))
+    K = kinect()
+    frames = [[DepthProjector(K, T)(render_depth_mm(truth.vertices, m.faces, K, T)) for T in camera_ring(3)]]
+    runs = []
+    for workers in (1, 2):
+        opt = InitOptions(n_headings=4, shape_rounds=1, root_shape_rounds=1, workers=workers)
+        runs.append(initialize(m, frames, options=opt, candidates=exterior_vertices(m)[::3]))
+    serial, threaded = runs
+    assert serial.ok and threaded.ok, (serial.reason, threaded.reason)
+    assert serial.hypotheses == threaded.hypotheses and serial.attempts == threaded.attempts
+    assert serial.arms == threaded.arms
+    for a, b in ((serial.state.pose, threaded.state.pose), (serial.state.betas, threaded.state.betas)):
+        assert np.array_equal(a, b), f"threaded differs by up to {np.abs(a - b).max():.2e}"

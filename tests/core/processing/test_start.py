@@ -79,3 +79,25 @@ def test_catch_up_stops_at_once_on_a_fresh_body_and_waits_for_frames() -> None:
     assert stale.age_s == pytest.approx(2.0) and stale.report()["age_ms"] == 2000.0
     stopped = starter.catch_up(start, first, lambda: {}, lambda: 3_000_000_000, should_stop=lambda: True)
     assert stopped.state is start and not waits[4:]
+
+
+@pytest.mark.parametrize("live", [False, True])
+def test_placing_on_threads_gives_the_serial_body(live: bool) -> None:
+    from kinemesh_core.body_model import forward
+    from kinemesh_core.initialization import transl_for_pelvis
+    from kinemesh_core.observations import DepthProjector
+    from tests._fitting_fixtures import camera_ring, kinect, render_depth_mm
+
+    m = synthetic_smpl_like()
+    pose = prescribed_pose(m, 0.4)
+    truth = forward(m, None, pose, transl_for_pelvis(m, np.zeros(m.n_betas), pose, np.array([0.2, 0.0, 0.9])))
+    K = kinect()
+    obs = [DepthProjector(K, T)(render_depth_mm(truth.vertices, m.faces, K, T)) for T in camera_ring(3)]
+    placed = []
+    for workers in (1, 2):
+        opt = TakeStartOptions.live(workers=workers) if live else TakeStartOptions(workers=workers)
+        placed.append(TakeStart(m, _body(m), opt).place(obs))
+    assert placed[0] is not None and placed[1] is not None
+    assert np.array_equal(placed[0].pose, placed[1].pose) and np.array_equal(placed[0].transl, placed[1].transl)
+    with pytest.raises(ValueError, match="workers"):
+        TakeStartOptions(workers=0)
