@@ -2,7 +2,8 @@
 
 :func:`matrix_to_rotvec` is :func:`kinemesh_core.transforms.matrix_to_rotvec` (Shepperd's quaternion, then its
 logarithm; the same operations in the same order, so the same values) for a batch of matrices: the fit converts its 24 joints' rotations several times an iteration, where
-NumPy's per-call overhead, not the arithmetic, is the cost.
+NumPy's per-call overhead, not the arithmetic, is the cost. :func:`rotvec_to_matrix` is the inverse,
+:func:`kinemesh_core.transforms.rotvec_to_matrix` (Rodrigues with its small-angle series), for the same reason.
 
 :func:`depth_to_points` is :class:`~kinemesh_core.observations.DepthProjector`'s per-pixel work — range gate,
 flying-pixel test against the four neighbours, world points, floor and volume crop, normals from the grid
@@ -18,7 +19,7 @@ import numpy as np
 
 from kinemesh_core.typed import Array
 
-__all__ = ["HAVE_NUMBA", "depth_to_points", "matrix_to_rotvec"]
+__all__ = ["HAVE_NUMBA", "depth_to_points", "matrix_to_rotvec", "rotvec_to_matrix"]
 
 numba: Any
 try:
@@ -201,3 +202,52 @@ def matrix_to_rotvec(R: Array) -> Array:
     out = np.empty((flat.shape[0], 3))
     _rotvec_kernel(flat, out)
     return out.reshape(*Ra.shape[:-2], 3)
+
+
+def _rodrigues(rv: Array, out: Array) -> None:  # pragma: no cover - compiled; tested against transforms
+    small = 1e-6
+    for i in range(rv.shape[0]):
+        x, y, z = rv[i, 0], rv[i, 1], rv[i, 2]
+        t2 = x * x + y * y + z * z
+        t = np.sqrt(t2)
+        if t < small:
+            a = 1.0 - t2 / 6.0
+            b = 0.5 - t2 / 24.0
+        else:
+            a = np.sin(t) / t
+            b = (1.0 - np.cos(t)) / (t * t)
+        # R = I + a K + b K², K = [rv]×: rows (0, −z, y), (z, 0, −x), (−y, x, 0).
+        k00, k01, k02 = 0.0, -z, y
+        k10, k11, k12 = z, 0.0, -x
+        k20, k21, k22 = -y, x, 0.0
+        out[i, 0, 0] = (1.0 + a * k00) + b * (k00 * k00 + k01 * k10 + k02 * k20)
+        out[i, 0, 1] = (0.0 + a * k01) + b * (k00 * k01 + k01 * k11 + k02 * k21)
+        out[i, 0, 2] = (0.0 + a * k02) + b * (k00 * k02 + k01 * k12 + k02 * k22)
+        out[i, 1, 0] = (0.0 + a * k10) + b * (k10 * k00 + k11 * k10 + k12 * k20)
+        out[i, 1, 1] = (1.0 + a * k11) + b * (k10 * k01 + k11 * k11 + k12 * k21)
+        out[i, 1, 2] = (0.0 + a * k12) + b * (k10 * k02 + k11 * k12 + k12 * k22)
+        out[i, 2, 0] = (0.0 + a * k20) + b * (k20 * k00 + k21 * k10 + k22 * k20)
+        out[i, 2, 1] = (0.0 + a * k21) + b * (k20 * k01 + k21 * k11 + k22 * k21)
+        out[i, 2, 2] = (1.0 + a * k22) + b * (k20 * k02 + k21 * k12 + k22 * k22)
+
+
+_rodrigues_kernel: Any = None
+
+
+def rotvec_to_matrix(rotvec: Array) -> Array:
+    """Rotation matrices (..., 3, 3) of rotation vectors (..., 3), as :func:`kinemesh_core.transforms.rotvec_to_matrix`
+    (which runs where numba is missing)."""
+    global _rodrigues_kernel
+    if not HAVE_NUMBA:
+        from kinemesh_core.transforms import rotvec_to_matrix as reference
+
+        return reference(rotvec)
+    if _rodrigues_kernel is None:
+        _rodrigues_kernel = numba.njit(cache=True, nogil=True)(_rodrigues)
+    rv = np.asarray(rotvec, dtype=np.float64)
+    if rv.ndim < 1 or rv.shape[-1] != 3:
+        raise ValueError(f"rotvec must be (..., 3), got {rv.shape}")
+    flat = np.ascontiguousarray(rv.reshape(-1, 3))
+    out = np.empty((flat.shape[0], 3, 3))
+    _rodrigues_kernel(flat, out)
+    return out.reshape(*rv.shape[:-1], 3, 3)

@@ -18,7 +18,7 @@ from kinemesh_core.typed import Array
 
 from ._model import BodyModel
 
-__all__ = ["HAVE_NUMBA", "normals_kernel", "skin_kernel", "weights_csr"]
+__all__ = ["HAVE_NUMBA", "kinematics_kernel", "normals_kernel", "skin_kernel", "weights_csr"]
 
 numba: Any
 try:
@@ -86,6 +86,36 @@ def _normals(verts: Array, faces: NDArray[np.int64], out: Array) -> None:  # pra
         out[i, 2] *= inv
 
 
+def _kinematics(
+    parents: NDArray[np.int64], R: Array, j_rest: Array, t: Array, G: Array, A: Array
+) -> None:  # pragma: no cover - compiled; tested against the NumPy path
+    J = R.shape[0]
+    G[:] = 0.0
+    for k in range(J):
+        G[k, 3, 3] = 1.0
+    for a in range(3):
+        for b in range(3):
+            G[0, a, b] = R[0, a, b]
+        G[0, a, 3] = j_rest[0, a]
+    for k in range(1, J):
+        p = parents[k]
+        d0 = j_rest[k, 0] - j_rest[p, 0]
+        d1 = j_rest[k, 1] - j_rest[p, 1]
+        d2 = j_rest[k, 2] - j_rest[p, 2]
+        for a in range(3):
+            for b in range(3):
+                G[k, a, b] = G[p, a, 0] * R[k, 0, b] + G[p, a, 1] * R[k, 1, b] + G[p, a, 2] * R[k, 2, b]
+            G[k, a, 3] = G[p, a, 3] + (G[p, a, 0] * d0 + G[p, a, 1] * d1 + G[p, a, 2] * d2)
+    for k in range(J):
+        for a in range(3):
+            G[k, a, 3] += t[a]
+        for a in range(4):
+            for b in range(4):
+                A[k, a, b] = G[k, a, b]
+        for a in range(3):
+            A[k, a, 3] -= G[k, a, 0] * j_rest[k, 0] + G[k, a, 1] * j_rest[k, 1] + G[k, a, 2] * j_rest[k, 2]
+
+
 _compiled: dict[str, Any] = {}
 
 
@@ -113,3 +143,20 @@ def normals_kernel(model: BodyModel, verts: Array) -> Array:
     out = np.empty((verts.shape[0], 3))
     _jit("normals", _normals)(np.ascontiguousarray(verts, dtype=np.float64), faces, out)
     return out
+
+
+def kinematics_kernel(model: BodyModel, R: Array, j_rest: Array, t: Array) -> tuple[Array, Array]:
+    """Forward kinematics of one pose: the global transforms ``G`` (J, 4, 4) (joint positions with the root
+    translation ``t``) and the LBS matrices ``A_k = G_k · [I | −J_k]`` from the local rotations ``R`` (J, 3, 3)
+    and the rest joints (J, 3): :func:`~kinemesh_core.body_model.global_transforms` and the skinning matrices of
+    :func:`~kinemesh_core.body_model.forward`, without a NumPy call per joint."""
+    parents = model._cache.get("kernel_parents")
+    if parents is None:
+        parents = model._cache["kernel_parents"] = np.ascontiguousarray(model.parents, dtype=np.int64)
+    J = R.shape[0]
+    G = np.empty((J, 4, 4))
+    A = np.empty((J, 4, 4))
+    _jit("kinematics", _kinematics)(parents, np.ascontiguousarray(R, dtype=np.float64),
+                                    np.ascontiguousarray(j_rest, dtype=np.float64),
+                                    np.ascontiguousarray(t, dtype=np.float64), G, A)  # fmt: skip
+    return G, A

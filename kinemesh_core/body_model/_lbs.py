@@ -7,10 +7,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from kinemesh_core._numba import rotvec_to_matrix as fast_rotvec_to_matrix
 from kinemesh_core.transforms import rotvec_to_matrix
 from kinemesh_core.typed import Array
 
-from ._kernels import HAVE_NUMBA, normals_kernel, skin_kernel
+from ._kernels import HAVE_NUMBA, kinematics_kernel, normals_kernel, skin_kernel
 from ._model import BodyModel
 
 __all__ = [
@@ -225,16 +226,19 @@ def forward(
     b = _betas(model, betas)
     p = _pose(model, pose)
     t = _transl(transl, (3,))
-    R = rotvec_to_matrix(p)
+    R = fast_rotvec_to_matrix(p)
     v_rest = shaped_vertices(model, b)
     pdf = model._derived("posedirs_flat")
     if pdf is not None:
         v_rest = v_rest + (pdf @ _pose_feature(R)).reshape(-1, 3)
     j_rest = rest_joints(model, b)
-    G = global_transforms(model.parents, R, j_rest)
-    G[:, :3, 3] += t
-    A = G.copy()
-    A[:, :3, 3] -= np.einsum("kab,kb->ka", G[:, :3, :3], j_rest)
+    if HAVE_NUMBA:
+        G, A = kinematics_kernel(model, R, j_rest, t)
+    else:
+        G = global_transforms(model.parents, R, j_rest)
+        G[:, :3, 3] += t
+        A = G.copy()
+        A[:, :3, 3] -= np.einsum("kab,kb->ka", G[:, :3, :3], j_rest)
     if HAVE_NUMBA:  # the compiled sparse kernels (._kernels): the same values to rounding
         verts = skin_kernel(model, A, v_rest)
     else:

@@ -17,9 +17,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from kinemesh_core._numba import matrix_to_rotvec as fast_matrix_to_rotvec
+from kinemesh_core._numba import rotvec_to_matrix
 from kinemesh_core.body_model import BodyModel, forward
 from kinemesh_core.observations import Observation
-from kinemesh_core.transforms import rotvec_to_matrix
 from kinemesh_core.typed import Array, IntArray
 
 from ._correspondences import PreparedObservation, associate, build_kdtree, prepare_observations
@@ -241,7 +241,7 @@ def fit(
             converged = False
             break
         c = opt.tukey_c(it - 1)
-        R_cur = rotvec_to_matrix(pose)
+        R_cur = posed.rotations_local  # rotvec_to_matrix(pose), made by the forward pass
         H, g, energy, r, w = normal_equations(
             model, posed, asc.ids, asc.points, asc.normals, c, R_cur, betas, prior_state, R_prior, lim, opt, B, cloth
         )

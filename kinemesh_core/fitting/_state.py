@@ -19,8 +19,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
+from kinemesh_core._numba import rotvec_to_matrix
 from kinemesh_core.body_model import BodyModel, PosedBody, forward, rest_joints
-from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
+from kinemesh_core.transforms import matrix_to_rotvec
 from kinemesh_core.typed import Array
 
 

@@ -39,3 +39,24 @@ def test_a_vertex_in_no_face_keeps_a_zero_normal() -> None:
     assert np.all(np.isfinite(n))
     assert np.allclose(np.linalg.norm(n[used], axis=1), 1.0)
     assert np.all(n[~used] == 0.0)
+
+
+@pytest.mark.parametrize("which", ["synthetic", "default"])
+def test_kinematics_kernel_equals_global_transforms(which: str) -> None:
+    from kinemesh_core.body_model import global_transforms, rest_joints
+    from kinemesh_core.body_model._kernels import kinematics_kernel
+    from kinemesh_core.transforms import rotvec_to_matrix
+
+    m = synthetic_smpl_like() if which == "synthetic" else load_default()
+    rng = np.random.default_rng(8)
+    for _ in range(3):
+        R = rotvec_to_matrix(rng.normal(0, 0.6, (m.n_joints, 3)))
+        jr = rest_joints(m, rng.normal(0, 1, m.n_betas))
+        t = rng.normal(0, 1, 3)
+        G_ref = global_transforms(m.parents, R, jr)
+        G_ref[:, :3, 3] += t
+        A_ref = G_ref.copy()
+        A_ref[:, :3, 3] -= np.einsum("kab,kb->ka", G_ref[:, :3, :3], jr)
+        G, A = kinematics_kernel(m, R, jr, t)
+        dg, da = np.abs(G - G_ref).max(), np.abs(A - A_ref).max()
+        assert dg < 1e-13 and da < 1e-13, f"{which}: G differs by {dg:.1e}, A by {da:.1e}"
