@@ -8,6 +8,8 @@ right Jacobian of SO(3)), the joint limits (soft, stiff ``σ_lim``), the posture
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -158,6 +160,13 @@ def _data_normal_equations(
     return H, g
 
 
+@lru_cache(maxsize=8)
+def _rotation_blocks(J: int) -> tuple[IntArray, IntArray]:
+    """Row and column indices (J, 3, 3) of the J joints' diagonal 3×3 rotation blocks of H."""
+    idx = 3 + 3 * np.arange(J)[:, None] + np.arange(3)  # (J, 3)
+    return idx[:, :, None] + 0 * idx[:, None, :], idx[:, None, :] + 0 * idx[:, :, None]
+
+
 def _inv_right_jacobian(phi: Array) -> Array:
     """Inverse right Jacobian of SO(3) at rotation vectors phi (..., 3): d log(R exp(δ)) = Jr⁻¹ δ."""
     th = np.linalg.norm(phi, axis=-1)[..., None, None]
@@ -222,10 +231,9 @@ def normal_equations(
         wk[0] = 0.25 * wq  # whole-body turns are well observed: a weaker pull on the root
         JtJ = np.einsum("kab,kac->kbc", Jr, Jr) * wk[:, None, None]
         Jte = np.einsum("kab,ka->kb", Jr, e_rot) * wk[:, None]
-        for k in range(J):
-            sl = slice(3 + 3 * k, 6 + 3 * k)
-            H[sl, sl] += JtJ[k]
-            g[sl] += Jte[k]
+        rows, cols = _rotation_blocks(J)
+        H[rows, cols] += JtJ  # the J diagonal 3×3 blocks at once (they do not overlap)
+        g[3 : 3 + 3 * J] += Jte.ravel()
         energy += float(np.sum(wk * np.sum(e_rot**2, axis=1)))
     # Joint limits (soft, in the normal equations), with the Jacobian of the rotation vector itself.
     wl = 1.0 / opt.sigma_limits**2

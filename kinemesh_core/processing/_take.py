@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import queue
+import threading
 import time
 from collections.abc import Callable, Iterator
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -19,8 +22,9 @@ from kinemesh_core.processing._start import TakeStartOptions, start_take
 from kinemesh_core.recording import Session, TimedFrame
 from kinemesh_core.resampling import resample_poses, smooth_sequence
 from kinemesh_core.results import TakeResult
-from kinemesh_core.timing import stage, timed_iter
+from kinemesh_core.timing import StageTimes, collect_stages, current_stages, stage, timed_iter
 from kinemesh_core.tracking import TrackedFrame, Tracker, TrackingOptions
+from kinemesh_core.typed import Array
 
 __all__ = ["SMOOTH_HZ", "ProcessOptions", "TakeProgress", "TakeSummary", "process_take"]
 
@@ -37,6 +41,11 @@ class ProcessOptions:
     stay raw), below half the rate; ``max_frames``: stop after this many depth frames (debugging);
     ``drop_sensor``: (sensor, seconds into the take) after which that sensor's frames are ignored (a simulated
     dropout, for testing); ``take_start``/``tracking``: the take-start and tracker options.
+
+    ``prefetch``: a thread decodes frame k+1 and makes its points while frame k is fitted, cropped in image
+    space to the tracker's latest crop box widened by ``prefetch_margin_m`` (the box the tracker will ask for
+    is not known yet); a frame whose prefetched box does not hold the tracker's box is made again with it, so
+    the tracker crops the same points either way. False: every frame is read and made in turn.
     """
 
     rate_hz: float = 60.0
@@ -45,8 +54,12 @@ class ProcessOptions:
     drop_sensor: tuple[str, float] | None = None
     take_start: TakeStartOptions = field(default_factory=TakeStartOptions)
     tracking: TrackingOptions | None = None
+    prefetch: bool = True
+    prefetch_margin_m: float = 0.1
 
     def __post_init__(self) -> None:
+        if not self.prefetch_margin_m >= 0:
+            raise ValueError(f"prefetch_margin_m must be >= 0, got {self.prefetch_margin_m}")
         if not 0 < self.rate_hz <= 120:
             raise ValueError(f"the output rate must be in (0, 120] Hz, got {self.rate_hz}")
         if self.smooth_hz != 0 and not 0 < self.smooth_hz < self.rate_hz / 2:
@@ -126,6 +139,84 @@ def expected_frames(session: Session, rig: CalibratedRig, take: str) -> int | No
     return int((cap.duration_s or 0) * sum(rates.get(sid, 30.0) for sid in rig.sensor_ids)) or None
 
 
+Box = tuple[Array, Array]
+_END = object()
+
+
+def _holds(outer: Box | None, inner: Box | None) -> bool:
+    """True when the points made for box ``outer`` include those of box ``inner`` (None: the whole frame)."""
+    if outer is None:
+        return True
+    if inner is None:
+        return False
+    return bool(np.all(outer[0] <= inner[0]) and np.all(outer[1] >= inner[1]))
+
+
+class _Prefetcher:
+    """Frames read and made into points on a thread, a few ahead of the tracker (:class:`ProcessOptions`).
+
+    Iterating yields ``(frame, box, observation)``: the observation made for ``box``, the latest :meth:`hint`
+    widened by the margin. Decompression and the compiled depth→points kernel release the GIL, so this runs
+    beside the fit on the second core."""
+
+    def __init__(
+        self,
+        rig: CalibratedRig,
+        frames: Iterator[TimedFrame],
+        margin_m: float,
+        skip: Callable[[TimedFrame], bool],
+        depth: int = 3,
+    ) -> None:
+        self._rig, self._frames, self._margin, self._skip = rig, frames, margin_m, skip
+        self._q: queue.Queue[object] = queue.Queue(maxsize=depth)
+        self._stop = threading.Event()
+        self._hint: Box | None = None
+        self.times: StageTimes | None = StageTimes.for_thread() if current_stages() is not None else None
+        self._thread = threading.Thread(target=self._run, name="kinemesh-prefetch", daemon=True)
+        self._thread.start()
+
+    def hint(self, box: Box | None) -> None:
+        """The box the tracker crops to now (read by the thread for the frames it makes next)."""
+        self._hint = box
+
+    def _put(self, item: object) -> None:
+        while not self._stop.is_set():
+            try:
+                self._q.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    def _run(self) -> None:
+        try:
+            with collect_stages(self.times) if self.times is not None else nullcontext():
+                for fr in self._frames:
+                    if self._stop.is_set():
+                        return
+                    if self._skip(fr):
+                        continue
+                    h = self._hint
+                    box = None if h is None else (h[0] - self._margin, h[1] + self._margin)
+                    self._put((fr, box, self._rig.observe_frame(fr, box)))
+        except BaseException as exc:  # raised again in the consumer's thread
+            self._put(exc)
+        finally:
+            self._put(_END)
+
+    def __iter__(self) -> Iterator[tuple[TimedFrame, Box | None, Observation | None]]:
+        while True:
+            item = self._q.get()
+            if item is _END:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item  # type: ignore[misc]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
 def process_take(
     model: BodyModel,
     session: Session,
@@ -167,21 +258,40 @@ def process_take(
     fit_time = 0.0
     t_take0 = int(first_obs[0].t_master_ns) if first_obs else 0
     drop = opt.drop_sensor
-    for fr in all_frames():
-        if drop is not None and fr.sensor_id == drop[0] and (int(fr.t_master_ns) - t_take0) * 1e-9 > drop[1]:
-            continue
-        # Only the pixels that can hold the body's points (the tracker crops to this box anyway).
-        o: Observation | None = rig.observe_frame(fr, tracker.crop_box())
-        if o is None:
-            continue
-        t1 = time.perf_counter()
-        with stage("fit"):
-            fitted.append(tracker.integrate(o))
-        fit_time += time.perf_counter() - t1
-        if progress is not None:
-            progress(TakeProgress("tracking", len(fitted), total))
-        if opt.max_frames is not None and len(fitted) >= opt.max_frames:
-            break
+
+    def dropped(fr: TimedFrame) -> bool:
+        return drop is not None and fr.sensor_id == drop[0] and (int(fr.t_master_ns) - t_take0) * 1e-9 > drop[1]
+
+    def made_in_turn() -> Iterator[tuple[TimedFrame, Box | None, Observation | None]]:
+        for fr in all_frames():
+            if not dropped(fr):
+                box = tracker.crop_box()
+                yield fr, box, rig.observe_frame(fr, box)
+
+    prefetcher = _Prefetcher(rig, all_frames(), opt.prefetch_margin_m, dropped) if opt.prefetch else None
+    try:
+        for fr, made_for, made in prefetcher if prefetcher is not None else made_in_turn():
+            # Only the pixels that can hold the body's points (the tracker crops to this box anyway).
+            box = tracker.crop_box()
+            o = made if _holds(made_for, box) else rig.observe_frame(fr, box)
+            if o is None:
+                continue
+            t1 = time.perf_counter()
+            with stage("fit"):
+                fitted.append(tracker.integrate(o))
+            fit_time += time.perf_counter() - t1
+            if prefetcher is not None:
+                prefetcher.hint(tracker.crop_box())
+            if progress is not None:
+                progress(TakeProgress("tracking", len(fitted), total))
+            if opt.max_frames is not None and len(fitted) >= opt.max_frames:
+                break
+    finally:
+        if prefetcher is not None:
+            prefetcher.close()
+            st = current_stages()
+            if st is not None and prefetcher.times is not None:
+                st.merge_background(prefetcher.times)
     if not fitted:
         raise ProcessingError(f"take {take!r} has no depth frame from a calibrated sensor")
     keep = [f for f in fitted if f.status != "lost"]
