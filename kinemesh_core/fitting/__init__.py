@@ -28,7 +28,8 @@ The energy, for parameters θ = (t, δ_0..δ_{J-1}[, β]):
   ``R_k ← R_k · exp([δ_k]×)``; betas additively. The analytic Jacobian is the body model's
   (:func:`kinemesh_core.body_model.point_to_plane_jacobian`).
 
-All of it is NumPy on float64. The modules: :mod:`._state` (the parameters, joint limits, offsets),
+All of it is float64: NumPy, with compiled kernels (numba, :mod:`._kernels`: the data rows of the normal
+equations and the visibility test; each tested against its NumPy reference). The modules: :mod:`._state` (the parameters, joint limits, offsets),
 :mod:`._options` (:class:`FitOptions`), :mod:`._correspondences` (k-d trees, visibility, association),
 :mod:`._solver` (the normal equations, priors, one Gauss-Newton step), :mod:`._fit` (the ICP loop, the scores).
 """
