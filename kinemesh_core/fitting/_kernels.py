@@ -12,6 +12,9 @@ for the first B betas, what ``einsum("nab,na->nb", shape_jacobian(...)[:, :, :B]
 (n, 3, all betas) intermediate: ``n_iᵀ ∂v_i/∂β = Σ_j w_ij n_iᵀ D_j + (Σ_j w_ij G_jᵀ n_i)ᵀ S_i`` (``D`` the
 per-joint term of :func:`kinemesh_core.body_model.shape_jacobian`, ``S_i`` the vertex's shape directions).
 
+:func:`rotation_prior_compiled` adds the temporal rotation prior's J diagonal blocks to the normal equations
+(the inverse right Jacobian of SO(3) at each joint's rotation error, as ``_solver._inv_right_jacobian``).
+
 :func:`visible_vertices_compiled` is :func:`kinemesh_core.fitting.visible_vertices` (facing test and z-buffer)
 in one pass over the vertices, without the NumPy version's dozen (V,)-sized temporaries.
 
@@ -31,6 +34,7 @@ from kinemesh_core.typed import Array, IntArray
 __all__ = [
     "HAVE_NUMBA",
     "point_to_plane_jacobian_sparse",
+    "rotation_prior_compiled",
     "shape_plane_jacobian_sparse",
     "skinning_structure",
     "visible_vertices_compiled",
@@ -353,3 +357,47 @@ def visible_vertices_compiled(
         out,
     )
     return out[:n]
+
+
+def _rotation_prior(e_rot: Array, wk: Array, H: Array, g: Array) -> float:  # pragma: no cover - compiled
+    energy = 0.0
+    Jr = np.empty((3, 3))
+    for k in range(e_rot.shape[0]):
+        x, y, z = e_rot[k, 0], e_rot[k, 1], e_rot[k, 2]
+        t2 = x * x + y * y + z * z
+        th = np.sqrt(t2)
+        if th < 1e-6:
+            coef = 1.0 / 12.0
+        else:
+            coef = 1.0 / th**2 - (1.0 + np.cos(th)) / (2.0 * th * np.sin(th))
+        # Jr⁻¹ = I + K/2 + coef K², K = [e]×
+        K = ((0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0))
+        for a in range(3):
+            for b in range(3):
+                kk = K[a][0] * K[0][b] + K[a][1] * K[1][b] + K[a][2] * K[2][b]
+                Jr[a, b] = ((1.0 if a == b else 0.0) + 0.5 * K[a][b]) + coef * kk
+        w = wk[k]
+        o = 3 + 3 * k
+        for b in range(3):
+            for c in range(3):
+                H[o + b, o + c] += (Jr[0, b] * Jr[0, c] + Jr[1, b] * Jr[1, c] + Jr[2, b] * Jr[2, c]) * w
+            g[o + b] += (Jr[0, b] * x + Jr[1, b] * y + Jr[2, b] * z) * w
+        energy += w * t2
+    return energy
+
+
+def rotation_prior_compiled(e_rot: Array, wk: Array, H: Array, g: Array) -> float:
+    """Add ``Σ_k wk_k ‖e_k‖²`` linearised (``Jr⁻¹(e_k)ᵀ Jr⁻¹(e_k)`` to joint k's rotation block of ``H``,
+    ``Jr⁻¹(e_k)ᵀ e_k`` to ``g``, both weighted by ``wk_k``) in place; returns the energy. ``e_rot`` (J, 3) the
+    rotation errors, ``H`` (P, P) and ``g`` (P,) C-contiguous float64 with the rotations at columns 3 … 3 + 3J.
+    Requires :data:`HAVE_NUMBA`."""
+    if not (H.flags.c_contiguous and g.flags.c_contiguous and H.dtype == np.float64 and g.dtype == np.float64):
+        raise ValueError("H and g must be C-contiguous float64")
+    J = e_rot.shape[0]
+    if H.shape[0] < 3 + 3 * J or H.shape[1] < 3 + 3 * J or g.shape[0] < 3 + 3 * J:
+        raise ValueError(f"H {H.shape} and g {g.shape} have no room for {J} joints' rotations")
+    return float(
+        _jit("rotation_prior", _rotation_prior)(
+            np.ascontiguousarray(e_rot, dtype=np.float64), np.ascontiguousarray(wk, dtype=np.float64), H, g
+        )
+    )

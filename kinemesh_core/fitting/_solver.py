@@ -18,7 +18,12 @@ from kinemesh_core.body_model import BodyModel, PosedBody, shape_jacobian
 from kinemesh_core.transforms import rotvec_to_matrix, skew
 from kinemesh_core.typed import Array, IntArray
 
-from ._kernels import HAVE_NUMBA, point_to_plane_jacobian_sparse, shape_plane_jacobian_sparse
+from ._kernels import (
+    HAVE_NUMBA,
+    point_to_plane_jacobian_sparse,
+    rotation_prior_compiled,
+    shape_plane_jacobian_sparse,
+)
 from ._options import FitOptions
 from ._state import BodyState, JointLimits, carrying_sin, clothing_offsets, posed_with_offsets
 
@@ -226,15 +231,18 @@ def normal_equations(
     if opt.sigma_rotation is not None:
         wq = 1.0 / opt.sigma_rotation**2
         e_rot = fast_matrix_to_rotvec(np.swapaxes(R_prior, -1, -2) @ R_cur)  # (J, 3)
-        Jr = _inv_right_jacobian(e_rot)  # (J, 3, 3)
         wk = np.full(J, wq)
         wk[0] = 0.25 * wq  # whole-body turns are well observed: a weaker pull on the root
-        JtJ = np.einsum("kab,kac->kbc", Jr, Jr) * wk[:, None, None]
-        Jte = np.einsum("kab,ka->kb", Jr, e_rot) * wk[:, None]
-        rows, cols = _rotation_blocks(J)
-        H[rows, cols] += JtJ  # the J diagonal 3×3 blocks at once (they do not overlap)
-        g[3 : 3 + 3 * J] += Jte.ravel()
-        energy += float(np.sum(wk * np.sum(e_rot**2, axis=1)))
+        if HAVE_NUMBA and H.flags.c_contiguous and g.flags.c_contiguous:
+            energy += rotation_prior_compiled(e_rot, wk, H, g)  # the same blocks, in one compiled pass
+        else:
+            Jr = _inv_right_jacobian(e_rot)  # (J, 3, 3)
+            JtJ = np.einsum("kab,kac->kbc", Jr, Jr) * wk[:, None, None]
+            Jte = np.einsum("kab,ka->kb", Jr, e_rot) * wk[:, None]
+            rows, cols = _rotation_blocks(J)
+            H[rows, cols] += JtJ  # the J diagonal 3×3 blocks at once (they do not overlap)
+            g[3 : 3 + 3 * J] += Jte.ravel()
+            energy += float(np.sum(wk * np.sum(e_rot**2, axis=1)))
     # Joint limits (soft, in the normal equations), with the Jacobian of the rotation vector itself.
     wl = 1.0 / opt.sigma_limits**2
     viol_lo = pose < lim.lo

@@ -129,3 +129,26 @@ def test_compiled_visibility_equals_the_numpy_reference() -> None:
                 got = visible_vertices(posed.vertices, posed.normals, vp, ax, **kw)  # type: ignore[arg-type]
                 assert ref.size > 100, f"seed {seed}, view {view}: only {ref.size} visible vertices"
                 assert np.array_equal(got, ref), f"seed {seed}, view {view}: {np.setxor1d(got, ref).size} differ"
+
+
+def test_compiled_rotation_prior_adds_the_numpy_blocks() -> None:
+    from kinemesh_core.fitting import _solver as S
+    from kinemesh_core.fitting._kernels import rotation_prior_compiled
+
+    rng = np.random.default_rng(9)
+    J = 24
+    e = rng.normal(0.0, 0.4, (J, 3))
+    e[3] = 1e-8  # the small-angle branch
+    wk = rng.uniform(1.0, 100.0, J)
+    H0, g0 = rng.normal(0, 1, (90, 90)), rng.normal(0, 1, 90)
+    Jr = S._inv_right_jacobian(e)
+    H_ref, g_ref = H0.copy(), g0.copy()
+    rows, cols = S._rotation_blocks(J)
+    H_ref[rows, cols] += np.einsum("kab,kac->kbc", Jr, Jr) * wk[:, None, None]
+    g_ref[3 : 3 + 3 * J] += (np.einsum("kab,ka->kb", Jr, e) * wk[:, None]).ravel()
+    E_ref = float(np.sum(wk * np.sum(e**2, axis=1)))
+    H, g = H0.copy(), g0.copy()
+    E = rotation_prior_compiled(e, wk, H, g)
+    dh, dg = np.abs(H - H_ref).max(), np.abs(g - g_ref).max()
+    assert dh < 1e-12 and dg < 1e-12 and abs(E - E_ref) < 1e-9 * E_ref, f"H {dh:.1e}, g {dg:.1e}, E {E - E_ref:.1e}"
+    assert np.array_equal(H[75:, :], H0[75:, :]), "rows past the rotations changed"
