@@ -12,7 +12,8 @@ for the first B betas, what ``einsum("nab,na->nb", shape_jacobian(...)[:, :, :B]
 (n, 3, all betas) intermediate: ``n_iᵀ ∂v_i/∂β = Σ_j w_ij n_iᵀ D_j + (Σ_j w_ij G_jᵀ n_i)ᵀ S_i`` (``D`` the
 per-joint term of :func:`kinemesh_core.body_model.shape_jacobian`, ``S_i`` the vertex's shape directions).
 
-:func:`rotation_prior_compiled` adds the temporal rotation prior's J diagonal blocks to the normal equations
+:func:`residuals_compiled` gives the point-to-plane residuals, their Tukey weights and the summed Tukey loss
+in one pass (``_solver.tukey_weights`` / ``tukey_rho``). :func:`rotation_prior_compiled` adds the temporal rotation prior's J diagonal blocks to the normal equations
 (the inverse right Jacobian of SO(3) at each joint's rotation error, as ``_solver._inv_right_jacobian``).
 
 :func:`visible_vertices_compiled` is :func:`kinemesh_core.fitting.visible_vertices` (facing test and z-buffer)
@@ -34,6 +35,7 @@ from kinemesh_core.typed import Array, IntArray
 __all__ = [
     "HAVE_NUMBA",
     "point_to_plane_jacobian_sparse",
+    "residuals_compiled",
     "rotation_prior_compiled",
     "shape_plane_jacobian_sparse",
     "skinning_structure",
@@ -401,3 +403,49 @@ def rotation_prior_compiled(e_rot: Array, wk: Array, H: Array, g: Array) -> floa
             np.ascontiguousarray(e_rot, dtype=np.float64), np.ascontiguousarray(wk, dtype=np.float64), H, g
         )
     )
+
+
+def _residuals(
+    vertices: Array, ids: IntArray, points: Array, normals: Array, c: float, r: Array, w: Array
+) -> float:  # pragma: no cover - compiled; the NumPy reference is tested against it
+    rho = 0.0
+    cap = c * c / 6.0
+    for q in range(ids.shape[0]):
+        i = ids[q]
+        ri = (
+            normals[q, 0] * (vertices[i, 0] - points[q, 0])
+            + normals[q, 1] * (vertices[i, 1] - points[q, 1])
+            + normals[q, 2] * (vertices[i, 2] - points[q, 2])
+        )
+        r[q] = ri
+        x = ri / c
+        if abs(x) < 1.0:
+            u = 1.0 - x * x
+            w[q] = u * u
+        else:
+            w[q] = 0.0
+        x2 = min(x * x, 1.0)
+        v = 1.0 - x2
+        rho += cap * (1.0 - v * v * v)
+    return rho
+
+
+def residuals_compiled(
+    vertices: Array, ids: IntArray, points: Array, normals: Array, c: float
+) -> tuple[Array, Array, float]:
+    """Point-to-plane residuals ``r_i = n_iᵀ (v_ids[i] − p_i)`` (n,), their Tukey weights ``(1 − (r/c)²)²``
+    inside ``c`` (n,) and the summed Tukey loss ``Σ c²/6 (1 − (1 − min((r/c)², 1))³)``. Requires
+    :data:`HAVE_NUMBA`."""
+    n = ids.shape[0]
+    r = np.empty(n)
+    w = np.empty(n)
+    rho = _jit("residuals", _residuals)(
+        np.ascontiguousarray(vertices, dtype=np.float64),
+        np.ascontiguousarray(ids, dtype=np.int64),
+        np.ascontiguousarray(points, dtype=np.float64),
+        np.ascontiguousarray(normals, dtype=np.float64),
+        float(c),
+        r,
+        w,
+    )
+    return r, w, float(rho)

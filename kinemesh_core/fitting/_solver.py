@@ -21,6 +21,7 @@ from kinemesh_core.typed import Array, IntArray
 from ._kernels import (
     HAVE_NUMBA,
     point_to_plane_jacobian_sparse,
+    residuals_compiled,
     rotation_prior_compiled,
     shape_plane_jacobian_sparse,
 )
@@ -217,10 +218,14 @@ def normal_equations(
     pose = posed.pose
     transl = posed.transl
     inv_sd2 = 1.0 / opt.sigma_data**2
-    r = np.einsum("ij,ij->i", normals, posed.vertices[ids] - points)
-    w = tukey_weights(r, c)
+    if HAVE_NUMBA:
+        r, w, rho = residuals_compiled(posed.vertices, ids, points, normals, c)
+    else:
+        r = np.einsum("ij,ij->i", normals, posed.vertices[ids] - points)
+        w = tukey_weights(r, c)
+        rho = float(tukey_rho(r, c).sum())
     H, g = _data_normal_equations(model, posed, ids, normals, r, w, inv_sd2, B, clothing is not None)
-    energy = float(inv_sd2 * tukey_rho(r, c).sum())
+    energy = float(inv_sd2 * rho)
     # Temporal priors toward the prediction.
     if opt.sigma_translation is not None:
         wt = 1.0 / opt.sigma_translation**2

@@ -152,3 +152,21 @@ def test_compiled_rotation_prior_adds_the_numpy_blocks() -> None:
     dh, dg = np.abs(H - H_ref).max(), np.abs(g - g_ref).max()
     assert dh < 1e-12 and dg < 1e-12 and abs(E - E_ref) < 1e-9 * E_ref, f"H {dh:.1e}, g {dg:.1e}, E {E - E_ref:.1e}"
     assert np.array_equal(H[75:, :], H0[75:, :]), "rows past the rotations changed"
+
+
+def test_compiled_residuals_weights_and_loss_equal_the_numpy_ones() -> None:
+    from kinemesh_core.fitting import _solver as S
+    from kinemesh_core.fitting._kernels import residuals_compiled
+
+    rng = np.random.default_rng(10)
+    V = rng.normal(0.0, 1.0, (500, 3))
+    ids = rng.choice(500, 900)
+    P = V[ids] + rng.normal(0.0, 0.03, (900, 3))
+    N = rng.normal(0.0, 1.0, (900, 3))
+    N /= np.linalg.norm(N, axis=1)[:, None]
+    c = 0.035
+    r_ref = np.einsum("ij,ij->i", N, V[ids] - P)
+    r, w, rho = residuals_compiled(V, ids, P, N, c)
+    assert np.abs(r - r_ref).max() < 1e-15
+    assert np.abs(w - S.tukey_weights(r_ref, c)).max() < 1e-13 and 0 < np.mean(w == 0) < 1
+    assert rho == pytest.approx(float(S.tukey_rho(r_ref, c).sum()), rel=1e-12)
