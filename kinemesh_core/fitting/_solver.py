@@ -8,6 +8,8 @@ right Jacobian of SO(3)), the joint limits (soft, stiff ``σ_lim``), the posture
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -16,7 +18,13 @@ from kinemesh_core.body_model import BodyModel, PosedBody, shape_jacobian
 from kinemesh_core.transforms import rotvec_to_matrix, skew
 from kinemesh_core.typed import Array, IntArray
 
-from ._kernels import HAVE_NUMBA, point_to_plane_jacobian_sparse
+from ._kernels import (
+    HAVE_NUMBA,
+    point_to_plane_jacobian_sparse,
+    residuals_compiled,
+    rotation_prior_compiled,
+    shape_plane_jacobian_sparse,
+)
 from ._options import FitOptions
 from ._state import BodyState, JointLimits, carrying_sin, clothing_offsets, posed_with_offsets
 
@@ -65,6 +73,106 @@ def numpy_point_to_plane_jacobian(model: BodyModel, posed: PosedBody, vertex_ids
     return out
 
 
+def _data_rows(model: BodyModel, posed: PosedBody, ids: IntArray, normals: Array, B: int, clothing: bool) -> Array:
+    """The data term's Jacobian rows (n, 3 + 3J [+ B] [+ J]): pose, shape (first B betas), clothing layer."""
+    J = model.n_joints
+    P = 3 + 3 * J + B + (J if clothing else 0)
+    if HAVE_NUMBA:
+        rows = np.empty((ids.shape[0], P))
+        point_to_plane_jacobian_sparse(model, posed, ids, normals, out=rows)
+        if B:
+            shape_plane_jacobian_sparse(model, posed, ids, normals, B, out=rows, col0=3 + 3 * J)
+    else:
+        rows = numpy_point_to_plane_jacobian(model, posed, ids, normals)
+        if B:
+            Js = shape_jacobian(model, posed, ids)[:, :, :B]
+            rows = np.concatenate([rows, np.einsum("nab,na->nb", Js, normals)], axis=1)
+        if clothing:
+            rows = np.concatenate([rows, np.empty((ids.shape[0], J))], axis=1)
+    if clothing:
+        rows[:, 3 + 3 * J + B :] = model.weights[ids]  # ∂(nᵀ(v + d n − p))/∂c_k = W_ik
+    return rows
+
+
+# Below this many row entries (rows × columns) one dense ``Aᵀ A`` is cheaper than the grouped products.
+_GROUPED_MIN_ENTRIES = 200_000
+
+
+def _row_groups(model: BodyModel, B: int, clothing: bool) -> tuple[IntArray, list[IntArray]]:
+    """Vertices grouped by the columns their data rows can fill: a vertex moves with the joints of its skinning
+    weights and their ancestors only, so its row is zero at every other joint's rotation (and clothing) column.
+    -> (V,) group of each vertex, and per group its column indices (translation, its joints' rotations, the B
+    shape columns, its joints' clothing columns). Cached on the model."""
+    key = f"fit_row_groups_{B}_{int(clothing)}"
+    cached = model._cache.get(key)
+    if cached is not None:
+        return cached
+    J = model.n_joints
+    W = np.asarray(model.weights) != 0.0
+    sub = np.asarray(model._derived("subtree")) > 0  # (J, J): sub[j, k] when joint j is in k's subtree
+    moves = (W.astype(np.int64) @ sub.astype(np.int64)) > 0  # (V, J): joint k moves vertex v
+    keys, vgroup = np.unique(moves, axis=0, return_inverse=True)
+    cols: list[IntArray] = []
+    for mk in keys:
+        ks = np.flatnonzero(mk)
+        c = [np.arange(3), (3 + 3 * ks[:, None] + np.arange(3)).ravel(), 3 + 3 * J + np.arange(B)]
+        if clothing:
+            c.append(3 + 3 * J + B + ks)
+        cols.append(np.concatenate(c).astype(np.int64))
+    out = (np.asarray(vgroup, dtype=np.int64).ravel(), cols)
+    model._cache[key] = out
+    return out
+
+
+def _data_normal_equations(
+    model: BodyModel,
+    posed: PosedBody,
+    ids: IntArray,
+    normals: Array,
+    r: Array,
+    w: Array,
+    inv_sd2: float,
+    B: int,
+    clothing: bool,
+) -> tuple[Array, Array]:
+    """The data term's ``H = Σ w_i/σ² J_iᵀ J_i`` and ``g = Σ w_i/σ² J_iᵀ r_i``.
+
+    Only the pairs with a non-zero Tukey weight contribute, so only their rows are built, scaled by ``√(w_i)/σ``
+    (``H = Aᵀ A``, a symmetric rank-k product). Many rows (the initialization's shape fits on every sensor and
+    instant): the rows are grouped by the columns they can fill (:func:`_row_groups`) and each group adds its
+    small ``Aᵀ A`` on those columns: the same sums at a tenth of the products."""
+    J = model.n_joints
+    P = 3 + 3 * J + B + (J if clothing else 0)
+    live = np.flatnonzero(w > 0.0)
+    grouped = live.shape[0] * P >= _GROUPED_MIN_ENTRIES
+    if grouped:
+        vgroup, cols = _row_groups(model, B, clothing)
+        gid = vgroup[ids[live]]
+        order = np.argsort(gid, kind="stable")
+        live = live[order]
+        bounds = np.searchsorted(gid[order], np.arange(len(cols) + 1))
+    rows = _data_rows(model, posed, ids[live], normals[live], B, clothing)
+    sw = np.sqrt(w[live] * inv_sd2)
+    rows *= sw[:, None]
+    g = rows.T @ (r[live] * sw)
+    if not grouped:
+        return rows.T @ rows, g
+    H = np.zeros((P, P))
+    for k, c in enumerate(cols):
+        s, e = int(bounds[k]), int(bounds[k + 1])
+        if e > s:
+            A = rows[s:e][:, c]
+            H[np.ix_(c, c)] += A.T @ A
+    return H, g
+
+
+@lru_cache(maxsize=8)
+def _rotation_blocks(J: int) -> tuple[IntArray, IntArray]:
+    """Row and column indices (J, 3, 3) of the J joints' diagonal 3×3 rotation blocks of H."""
+    idx = 3 + 3 * np.arange(J)[:, None] + np.arange(3)  # (J, 3)
+    return idx[:, :, None] + 0 * idx[:, None, :], idx[:, None, :] + 0 * idx[:, :, None]
+
+
 def _inv_right_jacobian(phi: Array) -> Array:
     """Inverse right Jacobian of SO(3) at rotation vectors phi (..., 3): d log(R exp(δ)) = Jr⁻¹ δ."""
     th = np.linalg.norm(phi, axis=-1)[..., None, None]
@@ -110,18 +218,14 @@ def normal_equations(
     pose = posed.pose
     transl = posed.transl
     inv_sd2 = 1.0 / opt.sigma_data**2
-    r = np.einsum("ij,ij->i", normals, posed.vertices[ids] - points)
-    w = tukey_weights(r, c)
-    Jd = fast_point_to_plane_jacobian(model, posed, ids, normals)
-    if B:
-        Js = shape_jacobian(model, posed, ids)[:, :, :B]
-        Jd = np.concatenate([Jd, np.einsum("nab,na->nb", Js, normals)], axis=1)
-    if clothing is not None:
-        Jd = np.concatenate([Jd, model.weights[ids]], axis=1)  # ∂(nᵀ(v + d n − p))/∂c_k = W_ik
-    Jw = Jd * (w * inv_sd2)[:, None]
-    H = Jw.T @ Jd
-    g = Jw.T @ r
-    energy = float(inv_sd2 * tukey_rho(r, c).sum())
+    if HAVE_NUMBA:
+        r, w, rho = residuals_compiled(posed.vertices, ids, points, normals, c)
+    else:
+        r = np.einsum("ij,ij->i", normals, posed.vertices[ids] - points)
+        w = tukey_weights(r, c)
+        rho = float(tukey_rho(r, c).sum())
+    H, g = _data_normal_equations(model, posed, ids, normals, r, w, inv_sd2, B, clothing is not None)
+    energy = float(inv_sd2 * rho)
     # Temporal priors toward the prediction.
     if opt.sigma_translation is not None:
         wt = 1.0 / opt.sigma_translation**2
@@ -132,16 +236,18 @@ def normal_equations(
     if opt.sigma_rotation is not None:
         wq = 1.0 / opt.sigma_rotation**2
         e_rot = fast_matrix_to_rotvec(np.swapaxes(R_prior, -1, -2) @ R_cur)  # (J, 3)
-        Jr = _inv_right_jacobian(e_rot)  # (J, 3, 3)
         wk = np.full(J, wq)
         wk[0] = 0.25 * wq  # whole-body turns are well observed: a weaker pull on the root
-        JtJ = np.einsum("kab,kac->kbc", Jr, Jr) * wk[:, None, None]
-        Jte = np.einsum("kab,ka->kb", Jr, e_rot) * wk[:, None]
-        for k in range(J):
-            sl = slice(3 + 3 * k, 6 + 3 * k)
-            H[sl, sl] += JtJ[k]
-            g[sl] += Jte[k]
-        energy += float(np.sum(wk * np.sum(e_rot**2, axis=1)))
+        if HAVE_NUMBA and H.flags.c_contiguous and g.flags.c_contiguous:
+            energy += rotation_prior_compiled(e_rot, wk, H, g)  # the same blocks, in one compiled pass
+        else:
+            Jr = _inv_right_jacobian(e_rot)  # (J, 3, 3)
+            JtJ = np.einsum("kab,kac->kbc", Jr, Jr) * wk[:, None, None]
+            Jte = np.einsum("kab,ka->kb", Jr, e_rot) * wk[:, None]
+            rows, cols = _rotation_blocks(J)
+            H[rows, cols] += JtJ  # the J diagonal 3×3 blocks at once (they do not overlap)
+            g[3 : 3 + 3 * J] += Jte.ravel()
+            energy += float(np.sum(wk * np.sum(e_rot**2, axis=1)))
     # Joint limits (soft, in the normal equations), with the Jacobian of the rotation vector itself.
     wl = 1.0 / opt.sigma_limits**2
     viol_lo = pose < lim.lo
