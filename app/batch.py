@@ -6,7 +6,8 @@ with its reason and never stops the others. A take whose inputs (its recordings,
 calibration) and settings have the same content hash as at its last successful run is skipped.
 
 The scheduler is a ``distributed.LocalCluster`` by default (processes, one thread each: open3d and the fitter
-hold the GIL), or any scheduler address for a lab cluster (``docs/deploy.md`` shows ``dask-jobqueue`` for
+hold the GIL; each take on one thread, ``kinemesh process --threads 1``, as the workers already fill the cores),
+or any scheduler address for a lab cluster (``docs/deploy.md`` shows ``dask-jobqueue`` for
 SLURM/PBS). Workers only need Kinemesh installed and the session folders on a shared filesystem.
 """
 
@@ -138,7 +139,9 @@ def process_task(job: TakeJob, force: bool = False) -> TaskOutcome:
                     seconds=time.perf_counter() - t0,
                 )
             digest = input_hash(job)
-        argv = ["process", str(d), "--take", job.take, "--json"]
+        # One thread per take: the workers are the parallelism (one per core), a take's own threads would only
+        # contend with the other workers for the same cores.
+        argv = ["process", str(d), "--take", job.take, "--json", "--threads", "1"]
         if job.init:
             argv += ["--init", job.init]
         for k, v in sorted(job.settings.items()):

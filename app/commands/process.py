@@ -34,6 +34,9 @@ def register(sub: Any) -> None:
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many depth frames (debugging)")
     p.add_argument("--drop-sensor", default=None, help="(testing) ignore this sensor's frames after --drop-after-s")
     p.add_argument("--drop-after-s", type=float, default=0.0, help="(testing) seconds into the take of the dropout")
+    p.add_argument("--threads", type=int, default=2,
+                   help="the most threads the take uses (2 default: the init's hypotheses, the frame prefetch; "
+                   "the same result with any count; 1 where other takes share the cores)")  # fmt: skip
     p.add_argument("--json", action="store_true", help="print one JSON summary on stdout")
     p.set_defaults(func=run)
 
@@ -50,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     drop = (args.drop_sensor, args.drop_after_s) if args.drop_sensor else None
     try:
         options = ProcessOptions(rate_hz=args.rate, smooth_hz=args.smooth_hz, max_frames=args.max_frames,
-                                 drop_sensor=drop)  # fmt: skip
+                                 drop_sensor=drop, threads=args.threads)  # fmt: skip
     except ValueError as exc:
         raise CommandError(str(exc)) from None
     model, model_name = command_body_model(args.model, args.session)

@@ -216,7 +216,9 @@ def initialize_capture(
     return initialize(model, steps, keypoints_3d=kp, options=options, known_shape=known_shape)
 
 
-def initialize_athlete(model: BodyModel, session: Session, rig: CalibratedRig, capture: str) -> InitResult:
+def initialize_athlete(
+    model: BodyModel, session: Session, rig: CalibratedRig, capture: str, *, options: InitOptions | None = None
+) -> InitResult:
     """:func:`initialize_capture` seeded by the athlete's stored shape (``SESSION/athlete_shape.json``, ignored
     with a logged reason when it cannot be read). Raises :class:`ProcessingError` when the body is not found."""
     try:
@@ -224,7 +226,7 @@ def initialize_athlete(model: BodyModel, session: Session, rig: CalibratedRig, c
     except ValueError as exc:
         log.warning("the athlete's stored shape is not used: %s", exc)
         known = None
-    init = initialize_capture(model, session, rig, capture, known_shape=known)
+    init = initialize_capture(model, session, rig, capture, options=options, known_shape=known)
     if not init.ok:
         raise ProcessingError(f"the initialization of {capture} failed: {init.reason}")
     return init

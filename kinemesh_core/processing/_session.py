@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from kinemesh_core.body_model import BodyModel, forward
-from kinemesh_core.initialization import InitResult
+from kinemesh_core.initialization import InitOptions, InitResult
 from kinemesh_core.processing._body import AthleteBody, initialize_athlete
 from kinemesh_core.processing._errors import ProcessingError
 from kinemesh_core.processing._rig import CalibratedRig
@@ -183,7 +183,8 @@ def process_session(
     if progress is not None:
         progress(TakeProgress("initializing"))
     with stage("init"):
-        init = initialize_athlete(model, session, rig, init_name)
+        threads = (options or ProcessOptions()).threads
+        init = initialize_athlete(model, session, rig, init_name, options=InitOptions(workers=threads))
     if init.poor:
         log.warning("%s; tracking anyway (the tracker re-initializes lost frames), re-record the init capture "
                     "with the athlete in the A-pose if the result is wrong", init.reason)  # fmt: skip

@@ -7,7 +7,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import nullcontext
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -46,6 +46,9 @@ class ProcessOptions:
     space to the tracker's latest crop box widened by ``prefetch_margin_m`` (the box the tracker will ask for
     is not known yet); a frame whose prefetched box does not hold the tracker's box is made again with it, so
     the tracker crops the same points either way. False: every frame is read and made in turn.
+
+    ``threads``: the most threads the take uses at once (the init's and the take start's hypotheses, the
+    prefetch thread; every count gives the same result); 1 for a batch worker that shares the cores with others.
     """
 
     rate_hz: float = 60.0
@@ -56,8 +59,11 @@ class ProcessOptions:
     tracking: TrackingOptions | None = None
     prefetch: bool = True
     prefetch_margin_m: float = 0.1
+    threads: int = 2
 
     def __post_init__(self) -> None:
+        if self.threads < 1:
+            raise ValueError(f"threads must be >= 1, got {self.threads}")
         if not self.prefetch_margin_m >= 0:
             raise ValueError(f"prefetch_margin_m must be >= 0, got {self.prefetch_margin_m}")
         if not 0 < self.rate_hz <= 120:
@@ -247,7 +253,8 @@ def process_take(
             break
     first_obs = [o for o in (rig.observe_frame(f) for f in first.values()) if o is not None]
     with stage("take_start"):
-        start = start_take(model, athlete, first_obs, opt.take_start)
+        start = start_take(model, athlete, first_obs,
+                           replace(opt.take_start, workers=min(opt.take_start.workers, opt.threads)))  # fmt: skip
     tracker = Tracker(model, start, options=opt.tracking, deformation=athlete.deformation, dress=athlete.dress)
 
     def all_frames() -> Iterator[TimedFrame]:
@@ -268,7 +275,8 @@ def process_take(
                 box = tracker.crop_box()
                 yield fr, box, rig.observe_frame(fr, box)
 
-    prefetcher = _Prefetcher(rig, all_frames(), opt.prefetch_margin_m, dropped) if opt.prefetch else None
+    prefetch = opt.prefetch and opt.threads > 1
+    prefetcher = _Prefetcher(rig, all_frames(), opt.prefetch_margin_m, dropped) if prefetch else None
     try:
         for fr, made_for, made in prefetcher if prefetcher is not None else made_in_turn():
             # Only the pixels that can hold the body's points (the tracker crops to this box anyway).

@@ -27,6 +27,11 @@ def test_process_rejects_a_bad_smoothing_cutoff(tmp_path: Path, capsys: pytest.C
     assert rc == 2 and "--smooth-hz must be 0 (off) or in (0, 30)" in err, err
 
 
+def test_process_rejects_zero_threads(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(["process", str(tmp_path), "--take", "t", "--threads", "0"])
+    assert rc == 2 and "threads must be >= 1" in capsys.readouterr().err
+
+
 def test_evaluate_without_a_result_says_what_to_do(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     rc = main(["evaluate", str(tmp_path), "--take", "t", "--model", "synthetic", "--json"])
     err = capsys.readouterr().err
