@@ -55,7 +55,7 @@ from kinemesh_core.fitting import (
 )
 from kinemesh_core.observations import Observation, crop_to_box
 from kinemesh_core.timing import stage
-from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
+from kinemesh_core.transforms import matrix_to_rotvec, rotation_angle, rotvec_to_matrix
 from kinemesh_core.typed import Array
 
 __all__ = ["TrackedFrame", "Tracker", "TrackingOptions", "track"]
@@ -77,7 +77,9 @@ LIMBS: dict[str, tuple[str, ...]] = {
 #: that limb's joints in the frame's fit: ``seeds`` its postures ``limb_seed_s`` ago; ``anchor`` the anchor's;
 #: ``straight`` / ``bent`` the elbow (knee) at 0° / 45° and 90° of anatomical flexion; ``twist`` the upper arm (thigh)
 #: turned about its own long axis by ±90° and 180° — the twist the upper arm's round surface barely shows, which
-#: only the forearm's and hand's points tell; ``mirror`` the other side's limb mirrored.
+#: only the forearm's and hand's points tell; ``mirror`` the other side's limb mirrored; ``reach`` the limb turned
+#: at its proximal joint so that its distal segments point at its unexplained points — where a limb that outran
+#: its fit is (its proximal joint moved too: a hinge hypothesis alone leaves it off).
 LIMB_HYPOTHESES: dict[str, str] = {
     "seeds": "the limb's recent good postures",
     "anchor": "the anchor's limb",
@@ -85,6 +87,7 @@ LIMB_HYPOTHESES: dict[str, str] = {
     "bent": "elbow / knee at 45 and 90 degrees",
     "twist": "upper arm / thigh twisted about its long axis by +-90 and 180 degrees",
     "mirror": "the other side's limb, mirrored",
+    "reach": "the limb turned at its shoulder / hip toward its unexplained points (elbow / knee as fitted, straight, 45 deg)",
 }
 
 
@@ -139,13 +142,20 @@ class TrackingOptions:
     limb_flag_points: int | None = 15
     limb_flag_unmatched: float = 0.35
     limb_flag_frames: int = 2
-    limb_hypotheses: tuple[str, ...] = ("seeds", "anchor", "straight", "bent", "twist", "mirror")
+    limb_hypotheses: tuple[str, ...] = ("seeds", "anchor", "straight", "bent", "twist", "mirror", "reach")
     limb_fits: int = 3
     # A refit is taken when it brings the limb's energy to at most this share of the frame's (a partial gain
     # is taken: the next flagged frames go on from it); a limb whose hypotheses all failed waits
     # ``limb_retry_after`` frames before it is tried again (each try is ``limb_fits`` more fits).
     limb_energy_accept_ratio: float = 0.8
     limb_retry_after: int = 8
+    # A refit that turns the limb's hinge (elbow, knee) by more than ``limb_fold_deg`` must also bring its points
+    # closer to the body (their mean capped distance to at most ``limb_fold_points_ratio`` of the frame's): a fast
+    # limb smears out of a time-of-flight frame (its sub-exposures disagree), so the true posture leaves its
+    # vertices unmatched too, and a fold that hides them from the sensor or lays them on the points that remain
+    # scores better by its vertices alone (serve: a straight arm folded to 45-90° after contact). None: no test.
+    limb_fold_deg: float | None = 20.0
+    limb_fold_points_ratio: float = 0.9
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.velocity_damping <= 1.0:
@@ -168,6 +178,11 @@ class TrackingOptions:
             raise ValueError(f"limb_accept_inlier_drop must be in [0, 1], got {self.limb_accept_inlier_drop}")
         if self.limb_flag_points is not None and self.limb_flag_points < 1:
             raise ValueError(f"limb_flag_points must be >= 1 or None, got {self.limb_flag_points}")
+        if (self.limb_fold_deg is not None and not self.limb_fold_deg > 0) or not 0 < self.limb_fold_points_ratio <= 1:
+            raise ValueError(
+                f"limb_fold_deg must be positive or None and limb_fold_points_ratio in (0, 1], got "
+                f"{self.limb_fold_deg}, {self.limb_fold_points_ratio}"
+            )
         if not 0 < self.limb_energy_accept_ratio < 1 or self.limb_retry_after < 0:
             raise ValueError(
                 f"limb_energy_accept_ratio must be in (0, 1) and limb_retry_after >= 0, got "
@@ -430,7 +445,10 @@ class Tracker:
             flagged = tuple(self._limbs[int(i)][0] for i in np.flatnonzero(health.flagged))
             self.n_limb_flags += bool(flagged)
             self._limb_cooldown = np.maximum(self._limb_cooldown - 1, 0)
-            due = np.flatnonzero((self._limb_flags >= o.limb_flag_frames) & (self._limb_cooldown == 0))
+            # A failed try waits, unless the frame leaves more of its points unexplained than the frame-level
+            # check allows: new evidence (a fast limb back in the data after a smear) is not to wait 8 frames.
+            ready = (self._limb_cooldown == 0) | (check is not None and unexpl > check)
+            due = np.flatnonzero((self._limb_flags >= o.limb_flag_frames) & ready)
             if whole_ok and due.size:
                 checked = self._limb_hypotheses_fit(cropped, prepared, res, unexpl, health, [int(i) for i in due])
                 if checked is not None:
@@ -589,8 +607,11 @@ class Tracker:
         on = self._limbs[li][2][vis]
         return e + (float(np.mean(dv[on])) if np.count_nonzero(on) >= 10 else 0.1)
 
-    def _limb_postures(self, li: int, state: BodyState, seeds: list[BodyState]) -> list[tuple[str, BodyState]]:
-        """``state`` with limb ``li``'s joints replaced by each of ``limb_hypotheses`` (see :data:`LIMB_HYPOTHESES`)."""
+    def _limb_postures(
+        self, li: int, state: BodyState, seeds: list[BodyState], points: Array | None = None
+    ) -> list[tuple[str, BodyState]]:
+        """``state`` with limb ``li``'s joints replaced by each of ``limb_hypotheses`` (see :data:`LIMB_HYPOTHESES`);
+        ``points`` (the frame's points of the limb) aim the ``reach`` hypotheses."""
         ids = self._limbs[li][1]
         geo = self._limb_geometry[li]
         out: list[tuple[str, Array]] = []
@@ -616,12 +637,42 @@ class Tracker:
                     pose = state.pose.copy()
                     pose[ids] = state.pose[other] * np.array([1.0, -1.0, -1.0])  # reflection x -> -x of the model
                     out.append(("mirror", pose))
+            elif h == "reach" and points is not None and geo.hinge is not None:
+                out.extend(self._reach_postures(li, state, points))
         states = []
         for label, src in out:
             pose = state.pose.copy()
             pose[ids] = src[ids]
             states.append((label, state.with_(pose=clamp_to_limits(pose, self.limits))))
         return states
+
+    def _reach_postures(self, li: int, state: BodyState, points: Array) -> list[tuple[str, Array]]:
+        """The ``reach`` hypotheses of limb ``li``: with its hinge as fitted, straight and at 45°, its proximal
+        joint turned (the smallest rotation) so that the centroid of its distal segments' vertices lies on the
+        line from the joint to the centroid of the limb's unexplained ``points`` (none when fewer than 10)."""
+        ids = self._limbs[li][1]
+        geo = self._limb_geometry[li]
+        assert geo.hinge is not None
+        posed = forward(self.model, state.betas, state.pose, state.transl, compute_normals=False)
+        d, _ = build_kdtree(posed.vertices).query(points, k=1)  # type: ignore[attr-defined]
+        far = points[np.asarray(d) > self.options.coverage_threshold_m]
+        if far.shape[0] < 10:
+            return []
+        distal = np.isin(self._part, ids[1:])
+        k, parent = geo.proximal, int(self.model.parents[geo.proximal])
+        out = []
+        for label, hinge in (("reach", None), ("reach straight", 0.0), ("reach 45 deg", 45.0)):
+            pose = state.pose.copy()
+            if hinge is not None:
+                pose[geo.hinge] = geo.hinge_at(np.radians(hinge))
+            p = forward(self.model, state.betas, pose, state.transl, compute_normals=False)
+            u = p.vertices[distal].mean(axis=0) - p.joints[k]
+            w = far.mean(axis=0) - p.joints[k]
+            Rw = _rotation_between(u, w)
+            G_parent = p.T_world_joint[parent][:3, :3]
+            pose[k] = matrix_to_rotvec(G_parent.T @ Rw @ p.T_world_joint[k][:3, :3])
+            out.append((label, pose))
+        return out
 
     def _limb_hypotheses_fit(
         self,
@@ -641,7 +692,7 @@ class Tracker:
         for li in limbs:
             pts = health.points[li]
             current = self._limb_energy(li, res.state, obs, prepared, pts)
-            hyps = self._limb_postures(li, res.state, seeds)
+            hyps = self._limb_postures(li, res.state, seeds, pts)
             scored = sorted(((self._limb_energy(li, s, obs, prepared, pts), k) for k, (_, s) in enumerate(hyps)))
             best_e = current * o.limb_energy_accept_ratio
             for _, k in scored[: o.limb_fits]:
@@ -649,6 +700,8 @@ class Tracker:
                 r = fit(self.model, prepared, start, prior=start, limits=self.limits, options=o.fit,
                         candidates=self.candidates, offsets=self._fit_offsets)  # fmt: skip
                 if not r.converged:
+                    continue
+                if self._unsupported_fold(li, res.state, r.state, pts):
                     continue
                 e = self._limb_energy(li, r.state, obs, prepared, pts)
                 u = self._unexplained(obs, r.state)
@@ -661,6 +714,24 @@ class Tracker:
             if best is None or not best[2].startswith(self._limbs[li][0]):
                 self._limb_cooldown[li] = o.limb_retry_after  # no hypothesis did better: not again at once
         return best
+
+    def _unsupported_fold(self, li: int, current: BodyState, state: BodyState, points: Array) -> bool:
+        """Whether ``state`` turns limb ``li``'s hinge by more than ``limb_fold_deg`` from ``current`` without
+        bringing the limb's ``points`` closer to the body (see ``TrackingOptions.limb_fold_deg``)."""
+        o = self.options
+        hinge = self._limb_geometry[li].hinge
+        if o.limb_fold_deg is None or hinge is None or points.shape[0] < 10:
+            return False
+        R = rotvec_to_matrix(np.stack([current.pose[hinge], state.pose[hinge]]))
+        if float(rotation_angle(R[0].T @ R[1])) <= np.radians(o.limb_fold_deg):
+            return False
+        return self._points_energy(state, points) > o.limb_fold_points_ratio * self._points_energy(current, points)
+
+    def _points_energy(self, state: BodyState, points: Array) -> float:
+        """The mean distance (capped at 0.1 m) of ``points`` to the body posed at ``state``."""
+        v = forward(self.model, state.betas, state.pose, state.transl, compute_normals=False).vertices
+        d, _ = build_kdtree(v).query(points, k=1)  # type: ignore[attr-defined]
+        return float(np.mean(np.minimum(np.asarray(d, dtype=np.float64), 0.1)))
 
     def _update_deformation(self, state: BodyState, obs: Observation, tree: object) -> None:
         posed = forward(self.model, state.betas, state.pose, state.transl)
@@ -823,6 +894,23 @@ def _limb_geometry(model: BodyModel, limbs: list[str]) -> list[_LimbGeometry]:
             mirror=limbs.index(other) if other in limbs else None,
         ))  # fmt: skip
     return out
+
+
+def _rotation_between(u: Array, w: Array) -> Array:
+    """The smallest rotation (3, 3) turning direction ``u`` onto direction ``w`` (identity when either is ~0)."""
+    nu, nw = float(np.linalg.norm(u)), float(np.linalg.norm(w))
+    if nu < 1e-9 or nw < 1e-9:
+        return np.eye(3)
+    a, b = u / nu, w / nw
+    axis = np.cross(a, b)
+    s = float(np.linalg.norm(axis))
+    angle = float(np.arctan2(s, float(a @ b)))
+    if s < 1e-9:
+        if angle < 1.0:
+            return np.eye(3)
+        perp = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        return rotvec_to_matrix(np.pi * perp / np.linalg.norm(perp))
+    return rotvec_to_matrix(axis / s * angle)
 
 
 def _moved_pelvis(vertices: Array, pelvis: Array, points: Array, iterations: int = 12) -> Array:
