@@ -39,9 +39,9 @@ def _motion(m, t: float) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-un
     return pose, standing_transl(m, 0.2 * t, 0.0)
 
 
-def _frames(m, duration: float, drop_after: float | None):  # type: ignore[no-untyped-def]
+def _frames(m, duration: float, drop_after: float | None, radius: float = 2.6):  # type: ignore[no-untyped-def]
     K = kinect()
-    cams = camera_ring(4)
+    cams = camera_ring(4, radius=radius)
     rng = np.random.default_rng(0)
     phases = rng.uniform(0, 1 / 30, 4)
     out: list[Observation] = []
@@ -79,6 +79,22 @@ def test_tracks_a_motion_and_survives_a_sensor_dropping_out(model) -> None:  # t
     late = errs_a[len(errs_a) // 2 :]
     assert errs_a.mean() < 12.0 and late.max() < 25.0, (
         f"MPJPE mean {errs_a.mean():.1f} mm, max after drop {late.max():.1f}"
+    )
+    assert not tr.lost
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("radius", [2.4, 3.2])
+def test_tracks_at_both_ends_of_the_rig_range(model, radius: float) -> None:  # type: ignore[no-untyped-def]
+    # The rigs a user brings stand 2.4-3.2 m from the athlete (the variations scenario draws that range): the
+    # near rig sees the body large and partly out of the frame's top, the far one sparse.
+    m = model
+    frames = _frames(m, 0.3, drop_after=None, radius=radius)
+    p0, t0 = _motion(m, 0.0)
+    tr = Tracker(m, BodyState(p0, t0, np.zeros(m.n_betas)), candidates=exterior_vertices(m)[::3])
+    errs = np.array([_error_mm(m, tr.integrate(o)) for o in frames])
+    assert errs.mean() < 12.0 and errs.max() < 25.0, (
+        f"{radius} m: MPJPE mean {errs.mean():.1f} mm, max {errs.max():.1f}"
     )
     assert not tr.lost
 

@@ -14,8 +14,8 @@ from kinemesh_core.body_model import forward, global_transforms, rest_joints, sy
 from kinemesh_core.evaluation import point_to_mesh_distance
 from kinemesh_core.resources import scenario_path
 from kinemesh_core.simulation.motion import ArmPosture, make_motion
-from kinemesh_core.simulation.scenario import ScenarioError, load_scenario, parse_scenario
-from kinemesh_core.simulation.session import SimBody, simulate_session
+from kinemesh_core.simulation.scenario import RingLayout, ScenarioError, load_scenario, parse_scenario
+from kinemesh_core.simulation.session import SimBody, ring_poses, simulate_session
 from kinemesh_core.simulation.subject import draw_arm_posture, loop_subdivision, subdivide_model
 from kinemesh_core.simulation.truth import read_truth
 from kinemesh_core.transforms import rotvec_to_matrix
@@ -86,8 +86,24 @@ def test_variations_scenario_parses_with_all_of_it() -> None:
     assert all(2.0 <= t.duration_s <= 3.0 for t in sc.takes)
     layout = sc.sensors.layout
     assert abs(layout.radius_m - 2.8) < 1e-9  # type: ignore[union-attr]
+    assert abs(layout.jitter.radius_m - 0.4) < 1e-9  # type: ignore[union-attr]
     assert parse_scenario(BASE).subject.mesh == "model"
     assert parse_scenario(BASE).subject.posture.elbow_flexion_deg == (0.0, 20.0)  # type: ignore[union-attr]
+
+
+def test_variations_rigs_cover_2_4_to_3_2_m() -> None:
+    # The rigs of real studios stand 2.4-3.2 m from the athlete: the drawn layouts stay inside and reach both ends.
+    sc = load_scenario("variations")
+    layout = sc.sensors.layout
+    assert isinstance(layout, RingLayout)
+    centre = np.asarray(layout.centre_m or sc.marker_grid.centre_world[:2], dtype=np.float64)
+    radii = np.array([
+        float(np.linalg.norm(T[:2, 3] - centre))
+        for seed in range(40)
+        for T in ring_poses(layout, sc.sensors.count, sc.marker_grid.centre_world, np.random.default_rng(seed))
+    ])  # fmt: skip
+    assert radii.min() >= 2.4 - 1e-9 and radii.max() <= 3.2 + 1e-9, (radii.min(), radii.max())
+    assert radii.min() < 2.45 and radii.max() > 3.15, f"drawn radii {radii.min():.2f}-{radii.max():.2f} m"
 
 
 # --------------------------------------------------------------------------------------------- posture
