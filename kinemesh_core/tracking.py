@@ -87,7 +87,7 @@ LIMB_HYPOTHESES: dict[str, str] = {
     "bent": "elbow / knee at 45 and 90 degrees",
     "twist": "upper arm / thigh twisted about its long axis by +-90 and 180 degrees",
     "mirror": "the other side's limb, mirrored",
-    "reach": "the limb turned at its shoulder / hip toward its unexplained points (elbow / knee as fitted, straight, 45 deg)",
+    "reach": "the limb turned at its shoulder / hip toward its unexplained points (elbow / knee as fitted, 45 deg)",
 }
 
 
@@ -647,7 +647,7 @@ class Tracker:
         return states
 
     def _reach_postures(self, li: int, state: BodyState, points: Array) -> list[tuple[str, Array]]:
-        """The ``reach`` hypotheses of limb ``li``: with its hinge as fitted, straight and at 45°, its proximal
+        """The ``reach`` hypotheses of limb ``li`` (:data:`REACH_VARIANTS`): with its hinge as fitted and at 45°, its proximal
         joint turned (the smallest rotation) so that the centroid of its distal segments' vertices lies on the
         line from the joint to the centroid of the limb's unexplained ``points`` (none when fewer than 10)."""
         ids = self._limbs[li][1]
@@ -661,7 +661,7 @@ class Tracker:
         distal = np.isin(self._part, ids[1:])
         k, parent = geo.proximal, int(self.model.parents[geo.proximal])
         out = []
-        for label, hinge in (("reach", None), ("reach straight", 0.0), ("reach 45 deg", 45.0)):
+        for label, hinge in REACH_VARIANTS:
             pose = state.pose.copy()
             if hinge is not None:
                 pose[geo.hinge] = geo.hinge_at(np.radians(hinge))
@@ -894,6 +894,11 @@ def _limb_geometry(model: BodyModel, limbs: list[str]) -> list[_LimbGeometry]:
             mirror=limbs.index(other) if other in limbs else None,
         ))  # fmt: skip
     return out
+
+
+#: The ``reach`` hypotheses' hinges (label, anatomical flexion in degrees; None: as fitted). Not straight: a limb
+#: whose shoulder is off while its elbow is right was straightened by it (a 56° elbow read as 0° for 0.05 s).
+REACH_VARIANTS: tuple[tuple[str, float | None], ...] = (("reach", None), ("reach 45 deg", 45.0))
 
 
 def _rotation_between(u: Array, w: Array) -> Array:

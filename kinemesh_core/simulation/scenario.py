@@ -102,10 +102,12 @@ class RingLayout:
     """Sensors evenly spaced on a horizontal circle, all looking at ``look_at_m``.
 
     ``centre_m`` is the ring centre on the floor (x, y); ``None`` = the marker grid's centre. ``look_at_m``
-    (x, y, z) defaults to (centre, 0.9 m).
+    (x, y, z) defaults to (centre, 0.9 m). ``radii_m``: one radius per sensor instead of ``radius_m`` (a rig
+    whose cameras stand at different distances, e.g. both ends of a studio range), jittered alike.
     """
 
     radius_m: float = 2.8
+    radii_m: tuple[float, ...] | None = None
     height_m: float = 1.8
     start_angle_deg: float = 45.0
     centre_m: tuple[float, float] | None = None
@@ -489,8 +491,12 @@ def _parse_layout(n: _Node, count: int) -> RingLayout | ExplicitLayout:
     j.finish()
     centre = n.vector("centre_m", 2)
     look_at = n.vector("look_at_m", 3)
+    radii = n.vector("radii_m", count)
+    if radii is not None and min(radii) <= 0:
+        raise ScenarioError(n.sub("radii_m"), f"expected positive radii, got {list(radii)}")
     out = RingLayout(
         radius_m=n.number("radius_m", d.radius_m, positive=True),
+        radii_m=radii,
         height_m=n.number("height_m", d.height_m, positive=True),
         start_angle_deg=n.number("start_angle_deg", d.start_angle_deg),
         centre_m=None if centre is None else (centre[0], centre[1]),
@@ -498,8 +504,9 @@ def _parse_layout(n: _Node, count: int) -> RingLayout | ExplicitLayout:
         look_at_height_m=n.number("look_at_height_m", d.look_at_height_m, nonneg=True),
         jitter=jitter,
     )
-    if out.jitter.radius_m >= out.radius_m:
-        raise ScenarioError(j.sub("radius_m"), f"expected less than the ring radius {out.radius_m}")
+    smallest = min(out.radii_m) if out.radii_m is not None else out.radius_m
+    if out.jitter.radius_m >= smallest:
+        raise ScenarioError(j.sub("radius_m"), f"expected less than the ring radius {smallest}")
     n.finish()
     return out
 

@@ -128,7 +128,8 @@ def ring_poses(layout: RingLayout, count: int, grid_centre: F64, rng: np.random.
     out = []
     for i in range(count):
         a = np.radians(layout.start_angle_deg + 360.0 * i / count + rng.uniform(-j.angle_deg, j.angle_deg))
-        r = layout.radius_m + rng.uniform(-j.radius_m, j.radius_m)
+        r0 = layout.radii_m[i] if layout.radii_m is not None else layout.radius_m
+        r = r0 + rng.uniform(-j.radius_m, j.radius_m)
         h = layout.height_m + rng.uniform(-j.height_m, j.height_m)
         eye = centre + np.array([r * np.cos(a), r * np.sin(a), h])
         tgt = target0 + rng.uniform(-j.look_at_m, j.look_at_m, size=3)

@@ -49,7 +49,7 @@ def test_the_reach_hypothesis_turns_a_lagging_arm_toward_its_points(arm) -> None
     mask = tr._limbs[li][2]
     points = forward(m, None, truth.pose, truth.transl).vertices[mask]
     hyps = dict(tr._limb_postures(li, fitted, [fitted], points))
-    assert {"reach", "reach straight", "reach 45 deg"} <= set(hyps), sorted(hyps)
+    assert {"reach", "reach 45 deg"} <= set(hyps), sorted(hyps)
     c_true = _distal_centroid(m, tr, li, truth)
     before = float(np.linalg.norm(_distal_centroid(m, tr, li, fitted) - c_true))
     after = float(np.linalg.norm(_distal_centroid(m, tr, li, hyps["reach 45 deg"]) - c_true))

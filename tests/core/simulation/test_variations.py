@@ -15,7 +15,7 @@ from kinemesh_core.evaluation import point_to_mesh_distance
 from kinemesh_core.resources import scenario_path
 from kinemesh_core.simulation.motion import ArmPosture, make_motion
 from kinemesh_core.simulation.scenario import RingLayout, ScenarioError, load_scenario, parse_scenario
-from kinemesh_core.simulation.session import SimBody, ring_poses, simulate_session
+from kinemesh_core.simulation.session import SimBody, build_rig, simulate_session
 from kinemesh_core.simulation.subject import draw_arm_posture, loop_subdivision, subdivide_model
 from kinemesh_core.simulation.truth import read_truth
 from kinemesh_core.transforms import rotvec_to_matrix
@@ -85,25 +85,34 @@ def test_variations_scenario_parses_with_all_of_it() -> None:
     assert {m.name for t in sc.takes for m in t.motions} == {"lunge", "tennis_serve", "jumping_jacks", "squat"}
     assert all(2.0 <= t.duration_s <= 3.0 for t in sc.takes)
     layout = sc.sensors.layout
-    assert abs(layout.radius_m - 2.8) < 1e-9  # type: ignore[union-attr]
-    assert abs(layout.jitter.radius_m - 0.4) < 1e-9  # type: ignore[union-attr]
+    assert layout.radii_m == (2.67, 3.2, 2.4, 2.93)  # type: ignore[union-attr]
     assert parse_scenario(BASE).subject.mesh == "model"
     assert parse_scenario(BASE).subject.posture.elbow_flexion_deg == (0.0, 20.0)  # type: ignore[union-attr]
 
 
-def test_variations_rigs_cover_2_4_to_3_2_m() -> None:
-    # The rigs of real studios stand 2.4-3.2 m from the athlete: the drawn layouts stay inside and reach both ends.
+def test_variations_rig_stands_at_both_ends_of_2_4_to_3_2_m() -> None:
+    # The rigs of real studios stand 2.4-3.2 m from the athlete: the variations rig has a camera at each end.
     sc = load_scenario("variations")
+    rig = build_rig(sc)
     layout = sc.sensors.layout
     assert isinstance(layout, RingLayout)
     centre = np.asarray(layout.centre_m or sc.marker_grid.centre_world[:2], dtype=np.float64)
-    radii = np.array([
-        float(np.linalg.norm(T[:2, 3] - centre))
-        for seed in range(40)
-        for T in ring_poses(layout, sc.sensors.count, sc.marker_grid.centre_world, np.random.default_rng(seed))
-    ])  # fmt: skip
-    assert radii.min() >= 2.4 - 1e-9 and radii.max() <= 3.2 + 1e-9, (radii.min(), radii.max())
-    assert radii.min() < 2.45 and radii.max() > 3.15, f"drawn radii {radii.min():.2f}-{radii.max():.2f} m"
+    radii = sorted(float(np.linalg.norm(s.T_world_camera[:2, 3] - centre)) for s in rig.sensors)
+    np.testing.assert_allclose(radii, [2.4, 2.67, 2.93, 3.2], atol=1e-9)
+    heights = [float(s.T_world_camera[2, 3]) for s in rig.sensors]
+    assert all(1.9 - 1e-9 <= h <= 2.5 + 1e-9 for h in heights), heights
+
+
+def test_ring_radii_are_one_per_sensor() -> None:
+    d = copy.deepcopy(BASE)
+    d.setdefault("sensors", {})["layout"] = {"kind": "ring", "radii_m": [2.4, 3.2]}
+    with pytest.raises(ScenarioError) as ei:
+        parse_scenario(d)
+    assert ei.value.path == "sensors.layout.radii_m", str(ei.value)
+    d["sensors"]["layout"] = {"kind": "ring", "radii_m": [2.4, 3.2, 2.6, 2.8], "jitter": {"radius_m": 2.5}}
+    d["sensors"]["count"] = 4
+    with pytest.raises(ScenarioError, match="less than the ring radius 2.4"):
+        parse_scenario(d)
 
 
 # --------------------------------------------------------------------------------------------- posture
@@ -264,6 +273,7 @@ def test_tiny_variations_session_runs_and_truth_is_consistent(tmp_path: Path) ->
 
     d = yaml.safe_load(scenario_path("variations").read_text(encoding="utf-8"))
     d["sensors"]["count"] = 1
+    d["sensors"]["layout"]["radii_m"] = d["sensors"]["layout"]["radii_m"][1:2]  # the far end: 3.2 m
     d["sensors"]["color"] = {"scale": 0.1}
     d["subject"]["body_model"] = "synthetic"
     d["subject"].pop("phenotype")
