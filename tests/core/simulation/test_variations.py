@@ -111,7 +111,7 @@ def test_ring_radii_are_one_per_sensor() -> None:
     assert ei.value.path == "sensors.layout.radii_m", str(ei.value)
     d["sensors"]["layout"] = {"kind": "ring", "radii_m": [2.4, 3.2, 2.6, 2.8], "jitter": {"radius_m": 2.5}}
     d["sensors"]["count"] = 4
-    with pytest.raises(ScenarioError, match="less than the ring radius 2.4"):
+    with pytest.raises(ScenarioError, match=r"less than the ring radius 2\.4"):
         parse_scenario(d)
 
 
