@@ -4,6 +4,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+#: The initialization's prior on the betas (their standard deviation, ``‖β‖² / σ²``): wide enough for bodies far
+#: from the mean (a short, light athlete's first betas are 2–3), narrow enough that what the depth cannot tell
+#: (the betas the clothes and the noise would move) stays near the mean.
+SHAPE_PRIOR_SIGMA = 1.0
+
 
 @dataclass(frozen=True)
 class FitOptions:
@@ -118,8 +123,8 @@ class FitOptions:
         """The static initialization's shape + pose fit to every sensor and instant: two-sided (data→model
         too), the first ten betas, small shapes preferred."""
         return cls(max_iterations=10, tukey_schedule=(0.05, 0.035, 0.025), prune_schedule=(0.10, 0.07, 0.05),
-                   fit_shape=True, n_shape=10, sigma_shape=0.5, sigma_rotation=None, sigma_translation=None,
-                   two_sided=True)  # fmt: skip
+                   fit_shape=True, n_shape=10, sigma_shape=SHAPE_PRIOR_SIGMA, sigma_rotation=None,
+                   sigma_translation=None, two_sided=True)  # fmt: skip
 
     @classmethod
     def init_shape_one_sided(cls) -> FitOptions:
@@ -133,8 +138,9 @@ class FitOptions:
         """The static initialization's coarse stage: root + shape only (the limbs held in the prescribed pose),
         wider correspondences."""
         return cls(max_iterations=10, tukey_schedule=(0.10, 0.07, 0.05, 0.035),
-                   prune_schedule=(0.20, 0.15, 0.10, 0.07), fit_shape=True, n_shape=10, sigma_shape=0.5,
-                   sigma_rotation=None, sigma_translation=None, two_sided=True)  # fmt: skip
+                   prune_schedule=(0.20, 0.15, 0.10, 0.07), fit_shape=True, n_shape=10,
+                   sigma_shape=SHAPE_PRIOR_SIGMA, sigma_rotation=None, sigma_translation=None,
+                   two_sided=True)  # fmt: skip
 
     @classmethod
     def init_arms(cls) -> FitOptions:

@@ -147,3 +147,18 @@ def test_the_rest_pose_is_no_worse(model) -> None:  # type: ignore[no-untyped-de
     assert res.ok and not res.poor, res.reason
     assert err <= REST_MPJPE_MM, f"initial MPJPE {err:.1f} mm (arms {res.arm_choice})"
     assert isinstance(res.state, BodyState)
+
+
+# A body far from the model's mean (betas of the simulator's phenotype for a short, light athlete: several
+# beyond 1): the shape prior (``SHAPE_PRIOR_SIGMA``) must let the depth carry the betas there. Measured: 5.2 mm
+# with the prior at 1.0, 6.9 mm with the earlier 0.5 (its betas held near the mean).
+FAR_BETAS = np.array([-0.54, 1.86, 1.01, 0.26, 0.28, -1.29, -0.35, -0.37, 0.11, 0.03])
+
+
+@pytest.mark.slow
+def test_a_body_far_from_the_mean_gets_its_own_skeleton(model) -> None:  # type: ignore[no-untyped-def]
+    cap = render_capture(model, a_pose(model, (40.0, 45.0), (5.0, 5.0), betas=FAR_BETAS), betas=FAR_BETAS, n_steps=2)
+    res = initialize(model, cap.frames)
+    err = mpjpe_mm(model, res.state, cap.joints)
+    assert res.ok and not res.poor, res.reason
+    assert err <= 6.0, f"initial MPJPE {err:.1f} mm, betas {np.round(res.state.betas[:6], 2)}"
