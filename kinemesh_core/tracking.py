@@ -134,7 +134,10 @@ class TrackingOptions:
     # Limb health, every frame: a limb is *flagged* on a frame when at least ``limb_flag_points`` of the frame's
     # (subsampled, ≤ 1500) points near it are unexplained, or when at least ``limb_flag_unmatched`` of its
     # visible model vertices (≥ 20) find no point within ``coverage_threshold_m``. A limb flagged on
-    # ``limb_flag_frames`` frames in a row is fitted again from the hypotheses ``limb_hypotheses`` (see
+    # ``limb_flag_frames`` of the last ``limb_flag_window`` frames (one per sensor of a four-sensor rig: a limb
+    # that one view shows off and another cannot tell is off all the same; serve: a forearm carried 70° past its
+    # stop, seen by one sensor of four, stayed 0.1 s when the flags had to come in a row) is fitted again from
+    # the hypotheses ``limb_hypotheses`` (see
     # :data:`LIMB_HYPOTHESES`), each scored first by the limb's chamfer energy as it stands; the
     # ``limb_fits`` best are fitted and the fit with the lowest limb energy replaces the frame's when that is at
     # most ``limb_accept_ratio`` of the frame's (and the frame's inliers hold, ``limb_accept_inlier_drop``).
@@ -142,6 +145,7 @@ class TrackingOptions:
     limb_flag_points: int | None = 15
     limb_flag_unmatched: float = 0.35
     limb_flag_frames: int = 2
+    limb_flag_window: int = 4
     limb_hypotheses: tuple[str, ...] = ("seeds", "anchor", "straight", "bent", "twist", "mirror", "reach")
     limb_fits: int = 3
     # A refit is taken when it brings the limb's energy to at most this share of the frame's (a partial gain
@@ -192,6 +196,10 @@ class TrackingOptions:
             raise ValueError(
                 f"limb_flag_unmatched must be in (0, 1], limb_flag_frames and limb_fits >= 1, got "
                 f"{self.limb_flag_unmatched}, {self.limb_flag_frames}, {self.limb_fits}"
+            )
+        if self.limb_flag_window < self.limb_flag_frames:
+            raise ValueError(
+                f"limb_flag_window must be >= limb_flag_frames, got {self.limb_flag_window} < {self.limb_flag_frames}"
             )
         bad_h = [h for h in self.limb_hypotheses if h not in LIMB_HYPOTHESES]
         if bad_h or not self.limb_hypotheses:
@@ -321,7 +329,8 @@ class Tracker:
         self._limb_of_part = np.full(model.n_joints, -1, dtype=np.int64)
         for li, (_, ids, _) in enumerate(self._limbs):
             self._limb_of_part[ids] = li
-        self._limb_flags = np.zeros(len(self._limbs), dtype=np.int64)  # consecutive flagged frames per limb
+        # Per limb, whether it was flagged on each of the last ``limb_flag_window`` frames (newest last).
+        self._limb_flags = np.zeros((self.options.limb_flag_window, len(self._limbs)), dtype=bool)
         self._limb_cooldown = np.zeros(len(self._limbs), dtype=np.int64)  # frames before a limb is tried again
         self.n_limb_flags = 0  # frames on which some limb was flagged
         self._limb_geometry = _limb_geometry(model, [name for name, _, _ in self._limbs])
@@ -441,14 +450,14 @@ class Tracker:
         # A frame off as a whole (more than lost_unexplained_fraction) is the lost-track logic's, not a limb's.
         whole_ok = res.converged and unexpl <= o.lost_unexplained_fraction
         if not late and health is not None:
-            self._limb_flags = np.where(health.flagged, self._limb_flags + 1, 0)
+            self._limb_flags = np.vstack([self._limb_flags[1:], health.flagged[None]])
             flagged = tuple(self._limbs[int(i)][0] for i in np.flatnonzero(health.flagged))
             self.n_limb_flags += bool(flagged)
             self._limb_cooldown = np.maximum(self._limb_cooldown - 1, 0)
             # A failed try waits, unless the frame leaves more of its points unexplained than the frame-level
             # check allows: new evidence (a fast limb back in the data after a smear) is not to wait 8 frames.
             ready = (self._limb_cooldown == 0) | (check is not None and unexpl > check)
-            due = np.flatnonzero((self._limb_flags >= o.limb_flag_frames) & ready)
+            due = np.flatnonzero((self._limb_flags.sum(axis=0) >= o.limb_flag_frames) & ready)
             if whole_ok and due.size:
                 checked = self._limb_hypotheses_fit(cropped, prepared, res, unexpl, health, [int(i) for i in due])
                 if checked is not None:

@@ -7,6 +7,8 @@ check finds the limb's points unexplained and fits it again from its hypotheses.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -116,6 +118,33 @@ def test_a_wrong_arm_start_is_flagged_and_fitted_again(take, kind: str) -> None:
 
 
 @pytest.mark.slow
+def test_a_limb_off_in_every_other_view_is_fitted_again(take, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    # The sensors take turns: a limb that one view shows off and the next cannot tell (its health unflagged
+    # there) must still be fitted again. Flags that had to come in a row never did (serve: a forearm 70° past
+    # its stop for 0.1 s, flagged by one sensor of four).
+    m, good, frames, truth = take
+    wrong = _wrong_start(m, good, "fold")
+    health = Tracker._health
+
+    def every_other(self, obs, prepared, state):  # type: ignore[no-untyped-def]
+        h = health(self, obs, prepared, state)
+        if obs.sensor_id in ("cam1", "cam3"):  # these views cannot tell
+            h = dataclasses.replace(h, flagged=np.zeros_like(h.flagged))
+        return h
+
+    monkeypatch.setattr(Tracker, "_health", every_other)
+    n = 3 * RECOVER_WITHIN
+    out, _ = _run(m, wrong, frames, truth, GENERIC, n=n)
+    refit = next((i for i, (f, _, _) in enumerate(out) if f.limb_refit == "right arm"), None)
+    assert refit is not None and refit < 2 * RECOVER_WITHIN, f"refit at frame {refit}"
+    assert max(e for _, e, _ in out[refit:]) <= 5.0
+    # Counted in a row (a window of 2), the alternating flags never call the hypotheses.
+    in_a_row = dataclasses.replace(GENERIC, limb_flag_window=2, limb_check_unexplained=None)
+    off, _ = _run(m, wrong, frames, truth, in_a_row, n=n)
+    assert all(f.limb_refit is None for f, _, _ in off), [f.limb_refit for f, _, _ in off]
+
+
+@pytest.mark.slow
 def test_the_check_does_not_fire_on_a_normal_take(take) -> None:  # type: ignore[no-untyped-def]
     m, good, frames, truth = take
     out, tr = _run(m, good, frames, truth, TrackingOptions())
@@ -169,5 +198,7 @@ def test_the_limb_options_are_checked() -> None:
         TrackingOptions(limb_hypotheses=("elbow sideways",))
     with pytest.raises(ValueError, match="limb_flag_points"):
         TrackingOptions(limb_flag_points=0)
+    with pytest.raises(ValueError, match="limb_flag_window"):
+        TrackingOptions(limb_flag_frames=3, limb_flag_window=2)
     with pytest.raises(ValueError, match="limb_energy_accept_ratio"):
         TrackingOptions(limb_energy_accept_ratio=1.5)
