@@ -76,7 +76,7 @@ LIMBS: dict[str, tuple[str, ...]] = {
 #: The postures a flagged limb is fitted again from (``TrackingOptions.limb_hypotheses``), each replacing only
 #: that limb's joints in the frame's fit: ``seeds`` its postures ``limb_seed_s`` ago; ``anchor`` the anchor's;
 #: ``straight`` / ``bent`` the elbow (knee) at 0° / 45° and 90° of anatomical flexion; ``twist`` the upper arm (thigh)
-#: turned about its own long axis by ±90° and 180° — the twist the upper arm's round surface barely shows, which
+#: turned about its own long axis by ±90° — the twist the upper arm's round surface barely shows, which
 #: only the forearm's and hand's points tell; ``mirror`` the other side's limb mirrored; ``reach`` the limb turned
 #: at its proximal joint so that its distal segments point at its unexplained points — where a limb that outran
 #: its fit is (its proximal joint moved too: a hinge hypothesis alone leaves it off).
@@ -85,7 +85,7 @@ LIMB_HYPOTHESES: dict[str, str] = {
     "anchor": "the anchor's limb",
     "straight": "elbow / knee straight",
     "bent": "elbow / knee at 45 and 90 degrees",
-    "twist": "upper arm / thigh twisted about its long axis by +-90 and 180 degrees",
+    "twist": "upper arm / thigh twisted about its long axis by +-90 degrees",
     "mirror": "the other side's limb, mirrored",
     "reach": "the limb turned at its shoulder / hip toward its unexplained points (elbow / knee as fitted, 45 deg)",
 }
@@ -636,7 +636,10 @@ class Tracker:
                     out.append((f"{deg:.0f} deg flexion" if deg else "straight", pose))
             elif h == "twist" and geo.twist_axis is not None:
                 R = rotvec_to_matrix(state.pose[geo.proximal])
-                for a in (np.pi / 2, -np.pi / 2, np.pi):
+                # Not 180°: half a turn about the long axis is the end of the shoulder's range, and taken on one
+                # view where the forearm smeared it threw a good arm's wrist 0.5-0.7 m off (default and
+                # sports-mix takes: the only refits that made a limb worse); ±90° and the fit reach 120° off.
+                for a in (np.pi / 2, -np.pi / 2):
                     pose = state.pose.copy()
                     pose[geo.proximal] = matrix_to_rotvec(R @ rotvec_to_matrix(a * geo.twist_axis))
                     out.append((f"twist {np.degrees(a):+.0f}", pose))
