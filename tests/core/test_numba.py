@@ -20,8 +20,10 @@ def test_matrix_to_rotvec_gives_the_same_values_as_transforms() -> None:
     R[100:110] = np.eye(3)
     ref = matrix_to_rotvec(R)
     got = _numba.matrix_to_rotvec(R)
-    # The same operations in the same order: the same values, not merely close ones.
-    assert np.array_equal(got, ref), f"max difference {np.abs(got - ref).max():.1e}"
+    # The same operations in the same order: equal to the last bit or two (NumPy's own arctan2 and sqrt loops
+    # differ by an ulp from the compiled ones on some CPUs: 8.9e-16 on an AMD EPYC, 0 elsewhere).
+    err = np.abs(got - ref).max()
+    assert err < 4e-15, f"max difference {err:.1e}"
     assert _numba.matrix_to_rotvec(R.reshape(40, 100, 3, 3)).shape == (40, 100, 3)
     with pytest.raises(ValueError, match="must be"):
         _numba.matrix_to_rotvec(np.zeros((4, 3)))

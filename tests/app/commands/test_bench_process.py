@@ -42,8 +42,10 @@ def test_bench_process_times_every_stage_and_evaluates_the_same_run(
     # Fitting runs once per fitted frame.
     assert stages["fit"]["count"] == n
     assert n < stages["crop"]["count"] <= 2 * n  # the window in the image, then the box on the points
-    # The stages are exclusive: together they are the command's wall time, less what ran outside any of them.
-    assert sum(s["wall_s"] for s in stages.values()) <= res["wall_s"] + 1e-6
+    # The main thread's stages are exclusive: together they are the command's wall time, less what ran outside
+    # any of them. The prefetch thread's ("... (background)") overlap them and are left out of that sum.
+    main_thread = {k: v for k, v in stages.items() if not k.endswith(" (background)")}
+    assert sum(s["wall_s"] for s in main_thread.values()) <= res["wall_s"] + 1e-6
     assert 0 <= res["other_wall_s"] < 0.25 * res["wall_s"], res["other_wall_s"]
     assert res["fits_per_second_whole"] == pytest.approx(n / res["wall_s"])
     assert res["cpu_ms_per_fit"] > 0 and len(res["load_average_before"]) == 3
