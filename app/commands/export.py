@@ -68,6 +68,8 @@ def export_take(
         )
     except (ExportError, AthleteFileError) as exc:
         raise CommandError(str(exc)) from None
+    except ValueError as exc:  # a result the format cannot be made from (e.g. no skin to put a marker on)
+        raise CommandError(f"cannot export {take} as {fmt}: {exc}") from None
     info = outcome.as_dict()
     if fmt in MASS_FORMATS:
         info |= {"mass_kg": mass, "mass_source": source}

@@ -153,7 +153,9 @@ def mhad_marker_set(
     max_reach_m: float = 0.3,
 ) -> MarkerSet:
     """Place the 43 MHAD-like markers on ``model``'s shaped rest surface (use the clothed model for
-    markers on clothes). Raises ``ValueError`` when a marker's ray hits no face of its body part."""
+    markers on clothes). Each marker goes where a ray from its anchor meets the skin; a marker whose ray meets no
+    face within ``max_reach_m`` (a shape whose anchor lies outside its part) goes on the part's vertex nearest the
+    anchor. Raises ``ValueError`` when not even that is within ``max_reach_m`` (not a human-like mesh)."""
     if not 0.0 <= marker_radius_m <= 0.05:
         raise ValueError(f"marker_radius_m must be in [0, 0.05] m, got {marker_radius_m}")
     rig = rig_for(model, betas)
@@ -232,15 +234,25 @@ def mhad_marker_set(
             dist = np.where(dist <= max_reach_m, dist, np.inf)
             if np.any(np.isfinite(dist)):
                 break
-        if not np.any(np.isfinite(dist)):
-            raise ValueError(
-                f"marker {name}: no surface within {max_reach_m} m of its anchor along "
-                f"{np.round(d, 3).tolist()}; is {model.name!r} a closed human-like mesh?"
-            )
-        k = int(np.argmax(np.where(np.isfinite(dist), dist, -1.0)))  # the outermost hit: the skin
+        if np.any(np.isfinite(dist)):
+            k = int(np.argmax(np.where(np.isfinite(dist), dist, -1.0)))  # the outermost hit: the skin
+            fid, bc_k = int(sel[k]), np.clip(bc[k], 0.0, 1.0)
+        else:
+            # The ray missed (a shape whose anchor lies outside the part, e.g. behind a short heel): the part's
+            # vertex nearest the anchor, on one of its faces.
+            part = np.flatnonzero(face_w[:, joints].sum(axis=1) >= 0.25) if joints else np.arange(faces.shape[0])
+            part = part if part.size else np.arange(faces.shape[0])
+            vid = np.unique(faces[part])
+            near = vid[int(np.argmin(np.linalg.norm(verts[vid] - a, axis=1)))]
+            if float(np.linalg.norm(verts[near] - a)) > max_reach_m:
+                raise ValueError(
+                    f"marker {name}: no surface within {max_reach_m} m of its anchor along "
+                    f"{np.round(d, 3).tolist()} or around it; is {model.name!r} a closed human-like mesh?"
+                )
+            fid = int(part[np.flatnonzero((faces[part] == near).any(axis=1))[0]])
+            bc_k = (faces[fid] == near).astype(np.float64)
         names.append(name)
-        fids.append(int(sel[k]))
-        bc_k = np.clip(bc[k], 0.0, 1.0)
+        fids.append(fid)
         bary.append(bc_k / bc_k.sum())
         ext.append(extremity)
     order = [names.index(n) for n in MHAD_MARKER_NAMES]

@@ -25,9 +25,11 @@ def test_flexion_angles_match_the_true_pose_within_3_degrees(
     assert processed["frames_lost"] == 0 and processed["frames_fitted"] > 100 * e2e_session.take_s, processed
     # The dress every fit wore: the 12 mm shirt, 15 mm shorts and 10 mm hair (0 on bare skin, at most 5 cm), part
     # of which the shape takes. With each camera's depth bias removed (the simulated units are biased by -5 to
-    # +4 mm, most of them towards the camera, which made the body look ~2 mm thicker) its 95th percentile is ~7 mm.
+    # +4 mm, most of them towards the camera, which made the body look ~2 mm thicker) its 95th percentile was
+    # ~7 mm under the init's beta prior of sigma 0.5; at sigma 1 (SHAPE_PRIOR_SIGMA) the betas take more of the
+    # shirt and it is ~5.5 mm (benchmarks/README.md: the beta prior's marker cost on a body near the mean).
     dress = processed["dress_mm"]
-    assert dress["p50"] < 5.0 and 6.0 < dress["p95"] <= dress["max"] <= 50.0, dress
+    assert dress["p50"] < 5.0 and 4.0 < dress["p95"] <= dress["max"] <= 50.0, dress
     assert main(["evaluate", str(out), "--take", take, "--json"]) == 0
     tracking = json.loads(capsys.readouterr().out)["tracking"]
     angles = tracking["joint_angles_rms_deg"]

@@ -154,6 +154,24 @@ def test_mhad_markers_lie_on_the_surface_at_their_offset(model):
         assert np.allclose(L * [-1, 1, 1], R, atol=2e-3), f"{n}: {L} vs {R}"
 
 
+def test_a_marker_whose_ray_misses_goes_on_the_nearest_skin(model):
+    # A fitted shape of the synthetic model (beta_1 = -1) leaves the left heel's anchor outside the foot: its ray
+    # meets no face. The marker goes on the foot's vertex nearest the anchor, so exports of such a take work.
+    betas = np.zeros(model.n_betas)
+    betas[1] = -1.0
+    ms = mhad_marker_set(model, betas)
+    i = ms.index("LHEE")
+    assert np.count_nonzero(ms.barycentric[i]) == 1, "this test can fail: the heel's ray hit a face"
+    from kinemesh_core.body_model import shaped_vertices
+
+    v = shaped_vertices(model, betas)[model.faces[ms.face_ids[i]][np.argmax(ms.barycentric[i])]]
+    left_foot = [model.joint_names.index(n) for n in ("left_ankle", "left_foot")]
+    assert model.weights[model.faces[ms.face_ids[i]]][:, left_foot].sum(axis=1).mean() >= 0.25
+    ankle = forward(model, betas).joints[model.joint_names.index("left_ankle")]
+    assert np.linalg.norm(v - ankle) < 0.15, f"the heel marker {np.linalg.norm(v - ankle):.3f} m from the ankle"
+    assert len(ms) == 43 and np.all(np.isfinite(ms.barycentric))
+
+
 def test_marker_trajectories_at_480_hz(model):
     ms = mhad_marker_set(model, None)
     t, pos = marker_trajectories(model, None, ms, make_motion("kick"), rate_hz=480.0)
