@@ -21,7 +21,7 @@ def test_matrix_to_rotvec_gives_the_same_values_as_transforms() -> None:
     ref = matrix_to_rotvec(R)
     got = _numba.matrix_to_rotvec(R)
     # The same operations in the same order: equal to the last bit or two (NumPy's own arctan2 and sqrt loops
-    # differ by an ulp from the compiled ones on some CPUs: 8.9e-16 on an AMD EPYC, 0 elsewhere).
+    # differ by an ulp from the compiled ones on some CPUs: 8.9e-16 on an AMD EPYC, 0 on the earlier machines).
     err = np.abs(got - ref).max()
     assert err < 4e-15, f"max difference {err:.1e}"
     assert _numba.matrix_to_rotvec(R.reshape(40, 100, 3, 3)).shape == (40, 100, 3)
