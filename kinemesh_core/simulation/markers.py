@@ -229,7 +229,8 @@ def mhad_marker_set(
         dist = np.full(1, np.inf)
         bc = np.zeros((1, 3))
         sel = np.zeros(0, dtype=np.int64)
-        for sel in (np.flatnonzero(face_w[:, joints].sum(axis=1) >= 0.25), np.arange(faces.shape[0])):
+        own = np.flatnonzero(face_w[:, joints].sum(axis=1) >= 0.25)
+        for sel in (own, np.arange(faces.shape[0])):
             dist, bc = _ray_hits(a, d, tri[sel])
             dist = np.where(dist <= max_reach_m, dist, np.inf)
             if np.any(np.isfinite(dist)):
@@ -240,8 +241,7 @@ def mhad_marker_set(
         else:
             # The ray missed (a shape whose anchor lies outside the part, e.g. behind a short heel): the part's
             # vertex nearest the anchor, on one of its faces.
-            part = np.flatnonzero(face_w[:, joints].sum(axis=1) >= 0.25) if joints else np.arange(faces.shape[0])
-            part = part if part.size else np.arange(faces.shape[0])
+            part = own if own.size else np.arange(faces.shape[0])
             vid = np.unique(faces[part])
             near = vid[int(np.argmin(np.linalg.norm(verts[vid] - a, axis=1)))]
             if float(np.linalg.norm(verts[near] - a)) > max_reach_m:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kinemesh_core.body_model import forward, load_default, synthetic_smpl_like
+from kinemesh_core.body_model import forward, load_default, shaped_vertices, synthetic_smpl_like
 from kinemesh_core.simulation.markers import (
     MHAD_MARKER_NAMES,
     MarkerSet,
@@ -162,8 +162,6 @@ def test_a_marker_whose_ray_misses_goes_on_the_nearest_skin(model):
     ms = mhad_marker_set(model, betas)
     i = ms.index("LHEE")
     assert np.count_nonzero(ms.barycentric[i]) == 1, "this test can fail: the heel's ray hit a face"
-    from kinemesh_core.body_model import shaped_vertices
-
     v = shaped_vertices(model, betas)[model.faces[ms.face_ids[i]][np.argmax(ms.barycentric[i])]]
     left_foot = [model.joint_names.index(n) for n in ("left_ankle", "left_foot")]
     assert model.weights[model.faces[ms.face_ids[i]]][:, left_foot].sum(axis=1).mean() >= 0.25
