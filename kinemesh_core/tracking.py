@@ -23,6 +23,7 @@ out of the resampled output instead of drifting silently.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
 
@@ -160,6 +161,10 @@ class TrackingOptions:
     # scores better by its vertices alone (serve: a straight arm folded to 45-90° after contact). None: no test.
     limb_fold_deg: float | None = 20.0
     limb_fold_points_ratio: float = 0.9
+    # The limb hypotheses run on a frame that leaves up to this share of its points unexplained (beyond it the
+    # frame is off as a whole: the lost-track logic's). Both arms behind in a jump's swing at 10 frames/s per
+    # sensor leave 10-18 % of a frame unexplained; held to ``lost_unexplained_fraction`` the frame stayed poor.
+    limb_refit_max_unexplained: float = 0.3
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.velocity_damping <= 1.0:
@@ -187,6 +192,8 @@ class TrackingOptions:
                 f"limb_fold_deg must be positive or None and limb_fold_points_ratio in (0, 1], got "
                 f"{self.limb_fold_deg}, {self.limb_fold_points_ratio}"
             )
+        if not 0 < self.limb_refit_max_unexplained <= 1:
+            raise ValueError(f"limb_refit_max_unexplained must be in (0, 1], got {self.limb_refit_max_unexplained}")
         if not 0 < self.limb_energy_accept_ratio < 1 or self.limb_retry_after < 0:
             raise ValueError(
                 f"limb_energy_accept_ratio must be in (0, 1) and limb_retry_after >= 0, got "
@@ -256,7 +263,7 @@ class TrackedFrame:
     reason: str
     unexplained_fraction: float = float("nan")  # share of this frame's points > coverage_threshold_m from the body
     limbs_flagged: tuple[str, ...] = ()  # limbs the health check found off their points on this frame
-    limb_refit: str | None = None  # the limb fitted again on this frame (from which hypothesis: ``reason``)
+    limb_refit: str | None = None  # the limbs fitted again on this frame, ", "-separated (the hypotheses: ``reason``)
 
 
 class Tracker:
@@ -447,8 +454,8 @@ class Tracker:
         limb = None
         check = o.limb_check_unexplained
         flagged: tuple[str, ...] = ()
-        # A frame off as a whole (more than lost_unexplained_fraction) is the lost-track logic's, not a limb's.
-        whole_ok = res.converged and unexpl <= o.lost_unexplained_fraction
+        # A frame off as a whole (more than limb_refit_max_unexplained) is the lost-track logic's, not a limb's.
+        whole_ok = res.converged and unexpl <= o.limb_refit_max_unexplained
         if not late and health is not None:
             self._limb_flags = np.vstack([self._limb_flags[1:], health.flagged[None]])
             flagged = tuple(self._limbs[int(i)][0] for i in np.flatnonzero(health.flagged))
@@ -500,7 +507,7 @@ class Tracker:
         return TrackedFrame(
             t, obs.sensor_id, new, "poor" if poor else "ok", res.rms_residual_m, res.inlier_fraction,
             res.n_correspondences, res.iterations, _reason(res.reason, limb, flagged), unexpl,
-            flagged, None if limb is None else limb.split(" (")[0],
+            flagged, None if limb is None else _limb_names(limb),
         )  # fmt: skip
 
     def _limb_check(
@@ -700,32 +707,39 @@ class Tracker:
         frame's inliers or explaining fewer of its points. Returns (fit, unexplained, label) or None."""
         o = self.options
         seeds = self._seeds(int(obs.t_master_ns))
-        best: tuple[FitResult, float, str] | None = None
+        cur, cur_u = res, unexpl
+        labels: list[str] = []
         for li in limbs:
+            # Each limb from the frame as the limbs before it left it: two arms off on one frame (a jump's arm
+            # swing) are both brought back.
             pts = health.points[li]
-            current = self._limb_energy(li, res.state, obs, prepared, pts)
-            hyps = self._limb_postures(li, res.state, seeds, pts)
+            current = self._limb_energy(li, cur.state, obs, prepared, pts)
+            hyps = self._limb_postures(li, cur.state, seeds, pts)
             scored = sorted(((self._limb_energy(li, s, obs, prepared, pts), k) for k, (_, s) in enumerate(hyps)))
             best_e = current * o.limb_energy_accept_ratio
+            best: tuple[FitResult, float, str] | None = None
             for _, k in scored[: o.limb_fits]:
                 label, start = hyps[k]
                 r = fit(self.model, prepared, start, prior=start, limits=self.limits, options=o.fit,
                         candidates=self.candidates, offsets=self._fit_offsets)  # fmt: skip
                 if not r.converged:
                     continue
-                if self._unsupported_fold(li, res.state, r.state, pts):
+                if self._unsupported_fold(li, cur.state, r.state, pts):
                     continue
                 e = self._limb_energy(li, r.state, obs, prepared, pts)
                 u = self._unexplained(obs, r.state)
                 if (
                     e < best_e
-                    and u <= unexpl + 0.002
+                    and u <= cur_u + 0.002
                     and r.inlier_fraction >= res.inlier_fraction - o.limb_accept_inlier_drop
                 ):
                     best, best_e = (r, u, f"{self._limbs[li][0]} ({label})"), e
-            if best is None or not best[2].startswith(self._limbs[li][0]):
+            if best is None:
                 self._limb_cooldown[li] = o.limb_retry_after  # no hypothesis did better: not again at once
-        return best
+            else:
+                cur, cur_u = best[0], best[1]
+                labels.append(best[2])
+        return (cur, cur_u, ", ".join(labels)) if labels else None
 
     def _unsupported_fold(self, li: int, current: BodyState, state: BodyState, points: Array) -> bool:
         """Whether ``state`` turns limb ``li``'s hinge by more than ``limb_fold_deg`` from ``current`` without
@@ -841,6 +855,12 @@ class Tracker:
     def _transl_for_pelvis(self, s: BodyState, target: Array) -> Array:
         j0 = forward(self.model, s.betas, s.pose, s.transl, compute_normals=False).joints[0]
         return np.asarray(s.transl + (target - j0))
+
+
+def _limb_names(label: str) -> str:
+    """The limbs a refit label names, without their hypotheses: ``"left arm (reach), right arm (mirror)"`` ->
+    ``"left arm, right arm"``."""
+    return re.sub(r" \([^)]*\)", "", label)
 
 
 def _reason(fit_reason: str, limb: str | None, flagged: tuple[str, ...]) -> str:

@@ -202,3 +202,39 @@ def test_the_limb_options_are_checked() -> None:
         TrackingOptions(limb_flag_frames=3, limb_flag_window=2)
     with pytest.raises(ValueError, match="limb_energy_accept_ratio"):
         TrackingOptions(limb_energy_accept_ratio=1.5)
+
+
+def _both_folded(m: BodyModel, good: BodyState) -> BodyState:
+    """``good`` with both forearms folded 85° past the truth's flexion."""
+    tr = Tracker(m, good)
+    pose = good.pose.copy()
+    for side, column in (("right arm", "elbow_r_flexion"), ("left arm", "elbow_l_flexion")):
+        geo = tr._limb_geometry[[name for name, _, _ in tr._limbs].index(side)]
+        assert geo.hinge is not None
+        flexion = float(np.degrees(joint_angles(m, None, good.pose).column(column)[0]))
+        pose[geo.hinge] = geo.hinge_at(np.radians(flexion + 85.0))
+    return good.with_(pose=pose)
+
+
+def _elbow_errors(m: BodyModel, pose: np.ndarray, truth: np.ndarray) -> list[float]:
+    a, b = joint_angles(m, None, pose), joint_angles(m, None, truth)
+    return [abs(float(np.degrees(a.column(c)[0] - b.column(c)[0]))) for c in ("elbow_l_flexion", "elbow_r_flexion")]
+
+
+@pytest.mark.slow
+def test_both_arms_off_on_one_frame_are_both_fitted_again_on_it(take) -> None:  # type: ignore[no-untyped-def]
+    # A jump's arm swing at a low frame rate leaves both arms off their points on one frame, and more than
+    # ``lost_unexplained_fraction`` of the frame unexplained (both forearms here: 11 %). Both are fitted again
+    # on that frame, one after the other; a frame that had to be below the lost fraction waited a frame,
+    # "poor", and a limb chosen alone left the other for the next frames.
+    m, good, frames, truth = take
+    wrong = _both_folded(m, good)
+    at_once = dataclasses.replace(GENERIC, limb_flag_frames=1)
+    tr = Tracker(m, wrong, options=at_once)
+    f = tr.integrate(frames[0])
+    assert f.status == "ok" and f.limb_refit == "left arm, right arm", (f.status, f.reason)
+    assert max(_elbow_errors(m, f.state.pose, truth[frames[0].t_master_ns][0])) <= 5.0
+    old = Tracker(m, wrong, options=dataclasses.replace(at_once, limb_refit_max_unexplained=0.08))
+    f = old.integrate(frames[0])
+    assert f.status == "poor" and f.unexplained_fraction > 0.08 and f.limb_refit is None, (f.status, f.reason)
+    assert min(_elbow_errors(m, f.state.pose, truth[frames[0].t_master_ns][0])) > 50.0
