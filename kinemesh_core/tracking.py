@@ -106,6 +106,9 @@ class TrackingOptions:
     lost_inlier_fraction: float = 0.3
     lost_rms_m: float = 0.03
     lost_after: int = 5
+    # Lost also when ``lost_after`` of the last ``lost_window`` fits were poor (None: only in a row). A limb stuck
+    # off its points after a jump leaves one sensor's fit poor in four (the one that sees it), never five in a row.
+    lost_window: int | None = None
     coverage_threshold_m: float = 0.05
     lost_unexplained_fraction: float = 0.08
     reinit_headings: tuple[float, ...] = (0.0, np.pi / 2, np.pi, -np.pi / 2)
@@ -192,6 +195,8 @@ class TrackingOptions:
                 f"limb_fold_deg must be positive or None and limb_fold_points_ratio in (0, 1], got "
                 f"{self.limb_fold_deg}, {self.limb_fold_points_ratio}"
             )
+        if self.lost_window is not None and self.lost_window < self.lost_after:
+            raise ValueError(f"lost_window must be >= lost_after or None, got {self.lost_window} < {self.lost_after}")
         if not 0 < self.limb_refit_max_unexplained <= 1:
             raise ValueError(f"limb_refit_max_unexplained must be in (0, 1], got {self.limb_refit_max_unexplained}")
         if not 0 < self.limb_energy_accept_ratio < 1 or self.limb_retry_after < 0:
@@ -231,15 +236,20 @@ class TrackingOptions:
         (``reinit_headings`` (0,)): the athlete does not turn 90° within the few tenths of a second a live
         track is lost for, and eight multi-sensor fits would stall the track for seconds. Its postures are the
         last good one and the *anchor* (the body as placed at the take's start, with its own heading and
-        height): a track that began wrong has no right heading to keep. The limb check is off: each check is
-        2-4 more fits on a loop that has none to spare.
+        height): a track that began wrong has no right heading to keep. The frame-level limb check is off (each
+        check is 2-4 more fits on a loop that has none to spare); the limb health runs, with the 2 best
+        hypotheses fitted instead of 3: without it an arm a jump left off its points stayed off for the rest of
+        the take, one sensor's fit in four poor. Such a pattern also counts as lost (``lost_after`` 4 of the last
+        ``lost_window`` 8 fits poor), so the body is placed again instead of refitted frame after frame.
         """
         defaults: dict[str, object] = {
             "velocity_damping": 0.5,
             "reinit_headings": (0.0,),
             "reinit_postures": ("last", "anchor"),
             "limb_check_unexplained": None,
-            "limb_flag_points": None,
+            "limb_fits": 2,
+            "lost_after": 4,
+            "lost_window": 8,
         }
         return replace(cls(), **{**defaults, **changes})  # type: ignore[arg-type]
 
@@ -300,6 +310,7 @@ class Tracker:
         self._omega = np.zeros((model.n_joints, 3))
         self._vel = np.zeros(3)
         self._poor = 0
+        self._poor_window: list[bool] = []  # poor or not, the last ``lost_window`` fits (newest last)
         self.lost = False
         self._lost_frames = 0
         self._last_by_sensor: dict[str, Observation] = {}
@@ -476,7 +487,9 @@ class Tracker:
                 res, unexpl, limb = checked
         poor = self._is_poor(res, unexpl)
         self._poor = self._poor + 1 if poor else 0
-        if self._poor >= self.options.lost_after:
+        self._poor_window = [*self._poor_window, poor][-(o.lost_window or 1) :]
+        if self._poor >= o.lost_after or (o.lost_window is not None and sum(self._poor_window) >= o.lost_after):
+            self._poor_window = []
             self.lost = True
             self._lost_frames = 0
             return self._try_reinit(obs)
@@ -828,6 +841,7 @@ class Tracker:
         no velocity, no history."""
         self.lost = False
         self._poor = 0
+        self._poor_window = []
         self.state = self._good = state
         self._t = int(t_ns)
         self._omega[:] = 0.0

@@ -14,7 +14,7 @@ import pytest
 
 from kinemesh_core.angles import joint_angles
 from kinemesh_core.body_model import BodyModel, forward, load_default, synthetic_smpl_like
-from kinemesh_core.fitting import BodyState, fast_point_to_plane_jacobian
+from kinemesh_core.fitting import BodyState, FitResult, fast_point_to_plane_jacobian
 from kinemesh_core.observations import DepthProjector, Observation
 from kinemesh_core.tracking import LIMB_HYPOTHESES, LIMBS, TrackedFrame, Tracker, TrackingOptions
 from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
@@ -193,7 +193,12 @@ def test_forearm_and_hand_residuals_drive_the_upper_arm_twist() -> None:
 
 def test_the_limb_options_are_checked() -> None:
     assert set(TrackingOptions().limb_hypotheses) <= set(LIMB_HYPOTHESES)
-    assert TrackingOptions.live().limb_flag_points is None, "the live track has no time for the limb check"
+    live = TrackingOptions.live()
+    assert live.limb_flag_points is not None and live.limb_fits == 2 and live.limb_check_unexplained is None
+    with pytest.raises(ValueError, match="lost_window"):
+        TrackingOptions(lost_after=5, lost_window=4)
+    with pytest.raises(ValueError, match="limb_refit_max_unexplained"):
+        TrackingOptions(limb_refit_max_unexplained=0.0)
     with pytest.raises(ValueError, match="limb_hypotheses"):
         TrackingOptions(limb_hypotheses=("elbow sideways",))
     with pytest.raises(ValueError, match="limb_flag_points"):
@@ -238,3 +243,44 @@ def test_both_arms_off_on_one_frame_are_both_fitted_again_on_it(take) -> None:  
     f = old.integrate(frames[0])
     assert f.status == "poor" and f.unexplained_fraction > 0.08 and f.limb_refit is None, (f.status, f.reason)
     assert min(_elbow_errors(m, f.state.pose, truth[frames[0].t_master_ns][0])) > 50.0
+
+
+class _Scripted(Tracker):
+    """A tracker whose fits are poor or not as scripted, and whose re-initialization only records the loss."""
+
+    script: list[bool]
+    n_lost_declared: int
+    lost_at: list[int]
+
+    def _is_poor(self, res: FitResult, unexplained: float) -> bool:
+        return self.script[self._n_integrated + self.n_lost_declared]
+
+    def _try_reinit(self, obs: Observation) -> TrackedFrame:
+        self.lost_at.append(self._n_integrated + self.n_lost_declared)
+        self.n_lost_declared += 1
+        self.lost = False
+        return TrackedFrame(int(obs.t_master_ns), obs.sensor_id, self.state, "lost", 0.0, 0.0, 0, 0, "")
+
+
+def test_a_track_poor_on_every_other_frame_is_lost_with_a_window() -> None:
+    # One sensor of four sees a limb stuck off its points after a jump: its fit is poor, the others' are not,
+    # and "5 poor in a row" never comes. With ``lost_window`` the track is declared lost (and re-initialized)
+    # when ``lost_after`` of the last ``lost_window`` fits were poor.
+    m = load_default()
+    start = BodyState(np.zeros((m.n_joints, 3)), np.array([0.0, 0.0, 0.95]), np.zeros(m.n_betas))
+    K, T = kinect(), camera_ring(1)[0]
+    depth = render_depth_mm(forward(m, start.betas, start.pose, start.transl).vertices, m.faces, K, T)
+    obs = DepthProjector(K, T, sensor_id="cam0")(depth, 0)
+
+    def lost_at(options: TrackingOptions, script: list[bool]) -> list[int]:
+        tr = _Scripted(m, start, options=options)
+        tr.script, tr.n_lost_declared, tr.lost_at = script, 0, []
+        for k in range(len(script)):
+            tr.integrate(dataclasses.replace(obs, t_master_ns=(k + 1) * 8_000_000))
+        return tr.lost_at
+
+    alternating = [k % 2 == 1 for k in range(12)]
+    assert lost_at(TrackingOptions(lost_after=4, limb_flag_points=None), alternating) == []
+    windowed = TrackingOptions(lost_after=4, lost_window=8, limb_flag_points=None)
+    assert lost_at(windowed, alternating) == [7]  # the 4th poor fit of the last 8; the window starts again after
+    assert lost_at(windowed, [False, True, True, True, True, False]) == [4]  # in a row counts as before
