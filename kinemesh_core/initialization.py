@@ -133,6 +133,12 @@ class InitOptions:
     arm_straight_elbow_deg: float = 5.0
     arm_fit: FitOptions = field(default_factory=FitOptions.init_arms)
     arm_upright_torso: bool = True  # the hypotheses start with the spine, neck and collars in the rest pose
+    # An arm the per-limb check finds off after the shape + pose fits is fitted again (``arm_fit``, every instant)
+    # as it stands and with its wrist and hand neutral, and takes the best of those by :func:`_arm_costs` when it
+    # beats the arm as it stands by ``arm_repair_margin`` of its cost (a loose sleeve hides the forearm's twist,
+    # and the fits turn the wrist to lay the hand on the sleeve: the hand 86 mm off). False: no repair.
+    arm_repair: bool = True
+    arm_repair_margin: float = 0.1
     # The per-limb check (kinemesh_core.limbs.limb_verdicts): of the points nearest a limb, at most this share
     # farther than ``coverage_threshold_m`` from the body; of its surface a sensor should see, at most this share
     # without a point of that sensor; its joints within this of the 3D keypoints.
@@ -188,6 +194,9 @@ class InitResult:
     arms: tuple[tuple[str, float, float], ...] = ()  # (arm hypothesis, left cost m, right cost m)
     arm_choice: tuple[str, str] = ("", "")  # the (left, right) arm hypothesis the shape + pose fits started from
     keypoints_3d: dict[str, Array] | None = None  # the 3D keypoints the init used (None: depth only)
+    # (side, hypothesis taken or "as it stood", arm cost before, after; metres) per arm fitted again because the
+    # per-limb check found it off (InitOptions.arm_repair)
+    arm_repairs: tuple[tuple[str, str, float, float], ...] = ()
 
     def __bool__(self) -> bool:
         return self.ok
@@ -491,6 +500,60 @@ def arm_hypotheses(
     return states[best_total].with_(pose=pose), scores, (names[pick["left"]], names[pick["right"]])
 
 
+def repair_arms(
+    model: BodyModel,
+    prepared: Sequence[PreparedObservation],
+    state: BodyState,
+    sides: Sequence[str],
+    *,
+    options: InitOptions | None = None,
+    limits: JointLimits | None = None,
+    candidates: NDArray[np.int64] | None = None,
+) -> tuple[BodyState, tuple[tuple[str, str, float, float], ...]]:
+    """Fit the arms of ``sides`` ("left", "right") again from ``state`` (see ``InitOptions.arm_repair``).
+
+    Per side the hypotheses are the arm as it stands and with the wrist and hand (then the wrist alone) in their
+    rest rotation, each fitted (that arm's joints only, ``arm_fit``, on ``prepared``); the fit of the lowest arm cost gives
+    that side's arm joints when it beats ``state``'s cost by ``arm_repair_margin``. Returns the state and, per
+    side, (side, hypothesis taken or "as it stood", cost before, cost after)."""
+    opt = options or InitOptions()
+    lim = limits if limits is not None else default_joint_limits(model)
+    ix = model.joint_names.index
+    starts: list[tuple[str, str, Array]] = []
+    for side in sides:
+        starts.append((side, "refitted", state.pose))
+        for label, joints in (("wrist and hand neutral", ("wrist", "hand")), ("wrist neutral", ("wrist",))):
+            pose = state.pose.copy()
+            for j in joints:
+                pose[ix(f"{side}_{j}")] = 0.0
+            starts.append((side, label, pose))
+
+    def one(start: tuple[str, str, Array]) -> BodyState:
+        # Only that arm's joints move: the body as fitted holds it (a free fit turns the torso to reach it).
+        free = np.isin(np.arange(model.n_joints), [ix(n) for n in _ARM_JOINTS[start[0]]])
+        r = fit(model, prepared, state.with_(pose=start[2]), limits=lim, options=opt.arm_fit, candidates=candidates,
+                free_joints=free)  # fmt: skip
+        return r.state if r.converged else state
+
+    fitted = thread_map(one, starts, opt.workers)
+    costs = _arm_costs(model, prepared, [state, *fitted])
+    pose = state.pose.copy()
+    notes = []
+    for side in sides:
+        col = 0 if side == "left" else 1
+        before = costs[0][col]
+        mine = [k for k, st in enumerate(starts) if st[0] == side]
+        k = min(mine, key=lambda i: costs[i + 1][col])
+        after = costs[k + 1][col]
+        if after < (1.0 - opt.arm_repair_margin) * before:
+            for n in _ARM_JOINTS[side]:
+                pose[ix(n)] = fitted[k].pose[ix(n)]
+            notes.append((side, starts[k][1], before, after))
+        else:
+            notes.append((side, "as it stood", before, before))
+    return state.with_(pose=pose), tuple(notes)
+
+
 def initialize(
     model: BodyModel,
     frames: Sequence[Sequence[Observation]],
@@ -661,14 +724,28 @@ def initialize(
         if ck.mean_distance_m < cov.mean_distance_m - opt.hypothesis_margin_m:
             state, res, cov = sk, rk, ck
     heading = float(np.arctan2(*_facing(model, best.state)[::-1]))  # the rough fit's heading (start-of-take hypotheses)
-    final = forward(model, state.betas, state.pose, state.transl)
     cloth_v = None if res.clothing is None else clothing_offsets(model, res.clothing)
-    verts = final.vertices if cloth_v is None else final.vertices + cloth_v[:, None] * final.normals
-    limbs = limb_verdicts(
-        model, all_obs, verts, final.normals, final.joints, threshold_m=opt.coverage_threshold_m,
-        max_unexplained=opt.limb_max_unexplained, max_unseen=opt.limb_max_unseen,
-        max_keypoint_m=opt.limb_max_keypoint_m, keypoints=keypoints_3d,
-    )  # fmt: skip
+
+    def verdicts(st: BodyState) -> tuple[LimbVerdict, ...]:
+        posed = forward(model, st.betas, st.pose, st.transl)
+        verts = posed.vertices if cloth_v is None else posed.vertices + cloth_v[:, None] * posed.normals
+        return limb_verdicts(
+            model, all_obs, verts, posed.normals, posed.joints, threshold_m=opt.coverage_threshold_m,
+            max_unexplained=opt.limb_max_unexplained, max_unseen=opt.limb_max_unseen,
+            max_keypoint_m=opt.limb_max_keypoint_m, keypoints=keypoints_3d,
+        )  # fmt: skip
+
+    limbs = verdicts(state)
+    off_arms = [side for side in _ARM_JOINTS if any(v.limb == f"{side} arm" and not v.ok for v in limbs)]
+    repairs: tuple[tuple[str, str, float, float], ...] = ()
+    if opt.arm_repair and off_arms:
+        state, repairs = repair_arms(model, prepared, state, off_arms, options=opt, limits=lim, candidates=candidates)
+        for side, label, before, after in repairs:
+            log.info("initialization: the %s arm was off; %s (arm cost %.1f -> %.1f mm)", side, label,
+                     1000 * before, 1000 * after)  # fmt: skip
+        if any(label != "as it stood" for _, label, _, _ in repairs):
+            limbs = verdicts(state)
+            cov = dressed_coverage(state, res.clothing)
     problems = []
     if cov.unexplained_fraction > opt.max_unexplained_fraction:
         problems.append(
@@ -714,5 +791,5 @@ def initialize(
         dress = np.clip(smooth_offsets(dstate, mesh_neighbours(model.faces, model.n_vertices)), 0.0, cap)
     return InitResult(
         True, reason, state, dstate, res, heading, scores, cov, tuple(attempts), res.clothing, dress, mid, seed_note,
-        limbs, arms, arm_choice, dict(keypoints_3d) if keypoints_3d else None,
+        limbs, arms, arm_choice, dict(keypoints_3d) if keypoints_3d else None, repairs,
     )  # fmt: skip

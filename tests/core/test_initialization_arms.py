@@ -162,3 +162,32 @@ def test_a_body_far_from_the_mean_gets_its_own_skeleton(model) -> None:  # type:
     err = mpjpe_mm(model, res.state, cap.joints)
     assert res.ok and not res.poor, res.reason
     assert err <= 6.0, f"initial MPJPE {err:.1f} mm, betas {np.round(res.state.betas[:6], 2)}"
+
+
+def test_an_arm_the_check_finds_off_is_fitted_again_and_a_good_one_is_left(straight, model) -> None:  # type: ignore[no-untyped-def]
+    # Under a loose sleeve the fits turned the wrist to lay the hand on the sleeve (held-out seed 71: the hand
+    # 86 mm off, the arm flagged). The repair fits the flagged arm again, as it stands and with the wrist and
+    # hand neutral, and keeps what explains the arm's points best.
+    from kinemesh_core.fitting import prepare_observations
+    from kinemesh_core.initialization import repair_arms
+
+    prepared = prepare_observations([o for f in straight.frames for o in f])
+    truth = BodyState(straight.pose, straight.transl, straight.betas)
+    hand = model.joint_names.index("left_hand")
+
+    def hand_mm(state: BodyState) -> float:
+        j = forward(model, state.betas, state.pose, state.transl, compute_normals=False).joints
+        return 1000 * float(np.linalg.norm(j[hand] - straight.joints[hand]))
+
+    off = truth.pose.copy()
+    off[model.joint_names.index("left_wrist")] = [0.0, 0.0, 0.9]  # the hand turned 52° at the wrist
+    wrong = truth.with_(pose=off)
+    assert hand_mm(wrong) > 50.0, f"this test can fail: the turned hand is {hand_mm(wrong):.0f} mm off"
+    fixed, notes = repair_arms(model, prepared, wrong, ["left"])
+    assert notes[0][0] == "left" and notes[0][1] != "as it stood" and notes[0][3] < 0.9 * notes[0][2], notes
+    assert hand_mm(fixed) < 15.0, f"hand {hand_mm(fixed):.1f} mm off after the repair ({notes})"
+    right = [model.joint_names.index(n) for n in ("right_shoulder", "right_elbow", "right_wrist", "right_hand")]
+    assert np.array_equal(fixed.pose[right], wrong.pose[right]), "only the repaired arm's joints move"
+    # An arm as the truth has it is left as it stood: no hypothesis beats it by the margin.
+    kept, notes = repair_arms(model, prepared, truth, ["right"])
+    assert notes[0][1] == "as it stood" and np.array_equal(kept.pose, truth.pose), notes
