@@ -30,6 +30,7 @@ from ._lbs import PosedBody as PosedBody
 from ._lbs import forward as forward
 from ._lbs import forward_batch as forward_batch
 from ._lbs import global_transforms as global_transforms
+from ._lbs import joints_batch as joints_batch
 from ._lbs import rest_joints as rest_joints
 from ._lbs import shaped_vertices as shaped_vertices
 from ._lbs import vertex_normals as vertex_normals
@@ -62,6 +63,7 @@ __all__ = [
     "forward",
     "forward_batch",
     "global_transforms",
+    "joints_batch",
     "load_default",
     "load_model",
     "model_from_arrays",

@@ -267,6 +267,24 @@ def forward(
     )
 
 
+def joints_batch(
+    model: BodyModel,
+    betas: ArrayLike | None,
+    poses: ArrayLike,
+    transl: ArrayLike | None = None,
+) -> Array:
+    """The joints (T, J, 3) of :func:`forward_batch` without skinning the vertices: the kinematic chain only (a
+    60 Hz take's joints in milliseconds instead of a second). betas : (B,) one shape for all frames."""
+    P = _pose(model, poses, batch=True)
+    t = _transl(transl, (P.shape[0], 3))
+    b_arr = None if betas is None else np.asarray(betas, dtype=np.float64)
+    if b_arr is not None and b_arr.ndim != 1:
+        raise ValueError(f"betas must be (B,), got {b_arr.shape}")
+    G = global_transforms(model.parents, rotvec_to_matrix(P), rest_joints(model, _betas(model, b_arr)))
+    G[..., :3, 3] += t[:, None, :]
+    return G[..., :3, 3].copy()
+
+
 def forward_batch(
     model: BodyModel,
     betas: ArrayLike | None,

@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from kinemesh_core.body_model import BodyModel, forward_batch
+from kinemesh_core.body_model import BodyModel, joints_batch
 from kinemesh_core.deformation import mesh_neighbours, smooth_offsets
 from kinemesh_core.initialization import InitResult
 from kinemesh_core.observations import Observation
@@ -321,7 +321,7 @@ def process_take(
         # nearest_fit indexes ``keep``: map it to the index among all fitted frames.
         keep_idx = np.array([i for i, f in enumerate(fitted) if f.status != "lost"], dtype=np.int64)
         betas = athlete.betas
-        _, joints = forward_batch(model, betas, seq.poses, seq.transl)
+        joints = joints_batch(model, betas, seq.poses, seq.transl)
         offsets = smooth_offsets(tracker.deformation, mesh_neighbours(model.faces, model.n_vertices))
     statuses = np.array([f.status for f in fitted])
     unexplained = [f.unexplained_fraction for f in fitted]

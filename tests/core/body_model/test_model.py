@@ -92,6 +92,10 @@ def test_forward_batch_matches_forward(model: bm.BodyModel) -> None:
         assert np.abs(V[i] - p.vertices).max() < 1e-12
         assert np.abs(Jt[i] - p.joints).max() < 1e-12
         assert np.abs(V2[i] - p.vertices).max() < 1e-12
+    # The joints alone (no skinning): the very numbers forward_batch gives.
+    assert np.array_equal(bm.joints_batch(model, betas, poses, transl), Jt)
+    with pytest.raises(ValueError, match="betas"):
+        bm.joints_batch(model, np.tile(betas, (T, 1)), poses, transl)
 
 
 def test_normals_unit_and_outward_on_closed_parts() -> None:
