@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Callable, Iterable
+from concurrent.futures import Future
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -277,7 +278,12 @@ class TrackedFrame:
 
 
 class Tracker:
-    """Stateful frame-by-frame tracker. Call :meth:`integrate` with observations in master-time order."""
+    """Stateful frame-by-frame tracker. Call :meth:`integrate` with observations in master-time order.
+
+    ``deformation_submit`` (``fn -> Future``, e.g. a one-thread executor's ``submit``): where the fits do not wear
+    the running deformations (``fit_offsets_max_m`` None), each deformation update runs through it, beside the
+    next fits; :attr:`deformation` waits for them. The updates and their order are the same as without it.
+    """
 
     def __init__(
         self,
@@ -292,6 +298,7 @@ class Tracker:
         anchor: BodyState | None = None,
         clothing: Array | None = None,
         dress: Array | None = None,
+        deformation_submit: Callable[[Callable[[], None]], Future[None]] | None = None,
     ) -> None:
         if clothing is not None and dress is not None:
             raise ValueError("give the clothing layer (J,) or the dress (V,), not both")
@@ -314,7 +321,9 @@ class Tracker:
         self.lost = False
         self._lost_frames = 0
         self._last_by_sensor: dict[str, Observation] = {}
-        self.deformation = deformation if deformation is not None else DeformationState.zeros(model.n_vertices)
+        self._deformation_submit = deformation_submit
+        self._deformation_pending: Future[None] | None = None
+        self._deformation = deformation if deformation is not None else DeformationState.zeros(model.n_vertices)
         self._sigma_def = self.options.deformation.sigma_m or mean_edge_length(model.v_template, model.faces)
         dressed = self.options.fit_offsets_max_m is not None
         self._neighbours = mesh_neighbours(model.faces, model.n_vertices) if dressed else None
@@ -772,6 +781,22 @@ class Tracker:
         d, _ = build_kdtree(v).query(points, k=1)  # type: ignore[attr-defined]
         return float(np.mean(np.minimum(np.asarray(d, dtype=np.float64), 0.1)))
 
+    @property
+    def deformation(self) -> DeformationState:
+        """The running deformation estimate, every update so far applied (waits for a background one)."""
+        self._drain_deformation()
+        return self._deformation
+
+    @deformation.setter
+    def deformation(self, value: DeformationState) -> None:
+        self._drain_deformation()
+        self._deformation = value
+
+    def _drain_deformation(self) -> None:
+        pending, self._deformation_pending = self._deformation_pending, None
+        if pending is not None:
+            pending.result()  # an update's error is raised here, in the caller's thread
+
     def _update_deformation(self, state: BodyState, obs: Observation, tree: object) -> None:
         posed = forward(self.model, state.betas, state.pose, state.transl)
         # The body box for the next frame's crop (widened by the crop margin there; the motion between two
@@ -779,16 +804,29 @@ class Tracker:
         self._box = (posed.vertices.min(axis=0), posed.vertices.max(axis=0))
         vis = visible_vertices(posed.vertices, posed.normals, obs.viewpoint_world, obs.T_world_camera[:3, 2],
                                min_view_cos=self.options.fit.min_view_cos)  # fmt: skip
-        self.deformation = update_deformation(
-            self.deformation,
-            posed.vertices,
-            posed.normals,
-            vis,
-            obs.points_world,
-            tree=tree,
-            sigma_m=self._sigma_def,
-            options=self.options.deformation,
-        )
+        before = self._deformation_pending
+
+        def apply() -> None:
+            if before is not None:
+                before.result()  # the updates chain: each starts from the one before
+            self._deformation = update_deformation(
+                self._deformation,
+                posed.vertices,
+                posed.normals,
+                vis,
+                obs.points_world,
+                tree=tree,
+                sigma_m=self._sigma_def,
+                options=self.options.deformation,
+            )
+
+        if self._deformation_submit is not None and self.options.fit_offsets_max_m is None:
+            # Nothing the next fit uses waits for it: the update runs beside the tracking (its k-d tree query
+            # releases the GIL).
+            self._deformation_pending = self._deformation_submit(apply)
+            return
+        self._drain_deformation()
+        apply()
         self._refresh_fit_offsets()
 
     def _try_reinit(self, obs: Observation) -> TrackedFrame:

@@ -6,6 +6,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field, replace
 
@@ -158,6 +159,29 @@ def _holds(outer: Box | None, inner: Box | None) -> bool:
     return bool(np.all(outer[0] <= inner[0]) and np.all(outer[1] >= inner[1]))
 
 
+class _Background:
+    """One thread that runs the submitted calls in order (the tracker's deformation updates), its stages timed as
+    background stages."""
+
+    def __init__(self, name: str) -> None:
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=name)
+        self.times: StageTimes | None = StageTimes.for_thread() if current_stages() is not None else None
+
+    def submit(self, fn: Callable[[], None]) -> Future[None]:
+        def run() -> None:
+            if self.times is None:
+                fn()
+                return
+            with collect_stages(self.times), stage("deformation"):
+                fn()
+
+        return self._pool.submit(run)
+
+    def close(self) -> None:
+        """Wait for the calls submitted so far and end the thread."""
+        self._pool.shutdown(wait=True)
+
+
 class _Prefetcher:
     """Frames read and made into points on a thread, a few ahead of the tracker (:class:`ProcessOptions`).
 
@@ -255,7 +279,9 @@ def process_take(
     with stage("take_start"):
         start = start_take(model, athlete, first_obs,
                            replace(opt.take_start, workers=min(opt.take_start.workers, opt.threads)))  # fmt: skip
-    tracker = Tracker(model, start, options=opt.tracking, deformation=athlete.deformation, dress=athlete.dress)
+    background = _Background("kinemesh-deformation") if opt.threads > 1 else None
+    tracker = Tracker(model, start, options=opt.tracking, deformation=athlete.deformation, dress=athlete.dress,
+                      deformation_submit=None if background is None else background.submit)  # fmt: skip
 
     def all_frames() -> Iterator[TimedFrame]:
         yield from pending
@@ -295,11 +321,15 @@ def process_take(
             if opt.max_frames is not None and len(fitted) >= opt.max_frames:
                 break
     finally:
+        st = current_stages()
         if prefetcher is not None:
             prefetcher.close()
-            st = current_stages()
             if st is not None and prefetcher.times is not None:
                 st.merge_background(prefetcher.times)
+        if background is not None:
+            background.close()
+            if st is not None and background.times is not None:
+                st.merge_background(background.times)
     if not fitted:
         raise ProcessingError(f"take {take!r} has no depth frame from a calibrated sensor")
     keep = [f for f in fitted if f.status != "lost"]

@@ -259,3 +259,43 @@ def test_the_limb_check_unfolds_a_forearm_folded_onto_the_upper_arm(model) -> No
         TrackingOptions(limb_seed_s=())
     with pytest.raises(ValueError, match="limb_accept_inlier_drop"):
         TrackingOptions(limb_accept_inlier_drop=-0.1)
+
+
+def test_deformation_updates_beside_the_tracking_are_the_same_updates(model) -> None:  # type: ignore[no-untyped-def]
+    # ``deformation_submit``: the updates run on another thread, in order, and the fits do not wait for them; the
+    # states and the deformation are the serial ones bit for bit. A tracker that fits the running deformations
+    # (``fit_offsets_max_m``) cannot defer them and applies each at once.
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    frames = _frames(model, 0.2, None)
+    start = BodyState(*_motion(model, 0.0), np.zeros(model.n_betas))
+    serial = Tracker(model, start)
+    calls = {"beside": 0, "dressed": 0}
+    threads: set[str] = set()
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="deformation-test") as pool:
+
+        def submitter(key: str):  # type: ignore[no-untyped-def]
+            def submit(fn):  # type: ignore[no-untyped-def]
+                calls[key] += 1
+
+                def run() -> None:
+                    threads.add(threading.current_thread().name)
+                    fn()
+
+                return pool.submit(run)
+
+            return submit
+
+        beside = Tracker(model, start, deformation_submit=submitter("beside"))
+        dressed = Tracker(model, start, options=TrackingOptions(fit_offsets_max_m=0.03),
+                          deformation_submit=submitter("dressed"))  # fmt: skip
+        for o in frames:
+            a, b = serial.integrate(o), beside.integrate(o)
+            assert np.array_equal(a.state.pose, b.state.pose) and np.array_equal(a.state.transl, b.state.transl)
+            dressed.integrate(o)
+        for name in ("S", "W", "Q"):
+            assert np.array_equal(getattr(serial.deformation, name), getattr(beside.deformation, name))
+    assert np.any(serial.deformation.W > 0)
+    assert calls["beside"] >= len(frames) // 2 - 1 and calls["dressed"] == 0, calls
+    assert threads and all(n.startswith("deformation-test") for n in threads), threads
