@@ -250,8 +250,10 @@ class TrackingOptions:
             "limb_check_unexplained": None,
             "limb_fits": 2,
             "lost_after": 4,
-            "lost_window": 8,
         }
+        # Twice as many fits as the poor ones that declare the track lost (4 of 8), whatever ``lost_after`` is.
+        lost_after = changes.get("lost_after", defaults["lost_after"])
+        defaults["lost_window"] = 2 * lost_after if isinstance(lost_after, int) else None
         return replace(cls(), **{**defaults, **changes})  # type: ignore[arg-type]
 
 
