@@ -169,9 +169,12 @@ def test_whole_session_flow_in_the_browser(studio: Studio, browser: Any) -> None
     # 3 · a 3 s take, then its transfer.
     page.click("#btn-record")
     page.wait_for_selector("#btn-stop:not([disabled])")
-    page.wait_for_function(  # the live depth of all four sensors on the session page during the take
+    # The live depth of all four sensors on the session page during the take. Within 10 s: in CI the core tests
+    # run beside this studio, whose live track (placing the body, then fitting with the limb health check) shares
+    # the process with the preview relay; 3 s timed out once (a clean-clone run, 2026-12-25) and passed alone.
+    page.wait_for_function(
         "[...document.querySelectorAll('#take-previews img')].filter(i => i.naturalWidth > 0).length === 4",
-        timeout=3000,
+        timeout=10_000,
     )
     # The live 3D view of the take (the viewer through the studio's proxy) with the live status beside it.
     page.wait_for_selector("#live-box:not([hidden]) #live-frame[src='/viewer/']", timeout=5000)
