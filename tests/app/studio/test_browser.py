@@ -176,9 +176,10 @@ def test_whole_session_flow_in_the_browser(studio: Studio, browser: Any) -> None
         "[...document.querySelectorAll('#take-previews img')].filter(i => i.naturalWidth > 0).length === 4",
         timeout=10_000,
     )
-    # The live 3D view of the take (the viewer through the studio's proxy) with the live status beside it.
-    page.wait_for_selector("#live-box:not([hidden]) #live-frame[src='/viewer/']", timeout=5000)
-    _wait_text(page, "#live-status", r"live track", 5)
+    # The live 3D view of the take (the viewer through the studio's proxy) with the live status beside it (as
+    # generous: 5 s timed out once beside the core tests, the iframe visible a moment too late).
+    page.wait_for_selector("#live-box:not([hidden]) #live-frame[src='/viewer/']", timeout=15_000)
+    _wait_text(page, "#live-status", r"live track", 15)
     page.wait_for_timeout(2500)
     page.click("#btn-stop")
     row = "#take-table tr[data-take$=take-001]"
