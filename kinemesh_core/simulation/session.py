@@ -429,12 +429,11 @@ class SimBody:
 
     def joints(self, poses: F64, transl: F64) -> F64:
         """Joints (T, J, 3) of the bare model: the kinematic chain only (no skinning of vertices)."""
-        from kinemesh_core.body_model import global_transforms, rest_joints
+        from kinemesh_core.body_model import joints_batch
 
         if len(poses) == 0:
             return np.zeros((0, self.model.n_joints, 3))
-        G = global_transforms(self.model.parents, rotvec_to_matrix(poses), rest_joints(self.model, self.betas))
-        return np.asarray(G[..., :3, 3] + np.asarray(transl)[:, None, :])
+        return joints_batch(self.model, self.betas, poses, transl)
 
 
 def clothing_offsets_for(model: Any, betas: F64, clothing: dict[str, float]) -> F64:
