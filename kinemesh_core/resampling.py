@@ -118,9 +118,7 @@ def smooth_sequence(seq: ResampledSequence, cutoff_hz: float, *, max_gap_s: floa
     nyquist = seq.rate_hz / 2.0
     if not 0 < cutoff_hz < nyquist:
         raise ValueError(f"cutoff_hz must be in (0, {nyquist:g}) at {seq.rate_hz:g} Hz, got {cutoff_hz}")
-    from scipy.signal import butter, filtfilt  # scipy.signal costs ~0.7 s to import: only when smoothing
-
-    b, a = butter(2, cutoff_hz / nyquist)
+    b, a = butter2_lowpass(cutoff_hz / nyquist)
     pad = 3 * max(len(a), len(b))
     poses = seq.poses.copy()
     transl = seq.transl.copy()
@@ -134,8 +132,57 @@ def smooth_sequence(seq: ResampledSequence, cutoff_hz: float, *, max_gap_s: floa
         dots = np.einsum("tjk,tjk->tj", q[1:], q[:-1])
         sign = np.cumprod(np.where(dots < 0, -1.0, 1.0), axis=0)
         q[1:] *= sign[..., None]
-        qf = filtfilt(b, a, q, axis=0)
+        qf = filtfilt(b, a, q)
         qf /= np.linalg.norm(qf, axis=-1, keepdims=True)
         poses[lo:hi] = quat_wxyz_to_rotvec(qf)
-        transl[lo:hi] = filtfilt(b, a, transl[lo:hi], axis=0)
+        transl[lo:hi] = filtfilt(b, a, transl[lo:hi])
     return replace(seq, poses=poses, transl=transl)
+
+
+def butter2_lowpass(wn: float) -> tuple[Array, Array]:
+    """The 2nd-order digital Butterworth low-pass at ``wn`` (cut-off over Nyquist, in (0, 1)): ``(b, a)`` as
+    ``scipy.signal.butter(2, wn)`` gives them (pre-warped bilinear transform), without importing scipy.signal
+    (~0.7 s, a twentieth of a whole ``kinemesh process``)."""
+    if not 0 < wn < 1:
+        raise ValueError(f"wn must be in (0, 1), got {wn}")
+    k = np.tan(np.pi * wn / 2.0)
+    norm = 1.0 / (1.0 + np.sqrt(2.0) * k + k * k)
+    b = np.array([1.0, 2.0, 1.0]) * k * k * norm
+    a = np.array([1.0, 2.0 * (k * k - 1.0) * norm, (1.0 - np.sqrt(2.0) * k + k * k) * norm])
+    return b, a
+
+
+def _lfilter(b: Array, a: Array, x: Array, z: Array) -> Array:
+    """Direct form II transposed IIR filter of ``x`` along axis 0 from state ``z`` (order, ...) (order 2 here:
+    the loop over samples runs on whole frames at once)."""
+    y = np.empty_like(x)
+    z = z.copy()
+    n = b.shape[0] - 1
+    for t in range(x.shape[0]):
+        xt = x[t]
+        yt = b[0] * xt + z[0]
+        for i in range(n - 1):
+            z[i] = b[i + 1] * xt - a[i + 1] * yt + z[i + 1]
+        z[n - 1] = b[n] * xt - a[n] * yt
+        y[t] = yt
+    return y
+
+
+def filtfilt(b: Array, a: Array, x: Array) -> Array:
+    """Zero-phase filtering of ``x`` along axis 0, as ``scipy.signal.filtfilt(b, a, x, axis=0)`` with its defaults
+    (odd extension by ``3·max(len(a), len(b))`` samples, steady-state initial conditions scaled by the first
+    sample of each pass). ``a[0]`` must be 1; ``x`` needs more samples than the extension."""
+    pad = 3 * max(a.shape[0], b.shape[0])
+    if x.shape[0] <= pad:
+        raise ValueError(f"filtfilt needs more than {pad} samples, got {x.shape[0]}")
+    ext = np.concatenate([2.0 * x[0] - x[pad:0:-1], x, 2.0 * x[-1] - x[-2 : -pad - 2 : -1]])
+    n = max(a.shape[0], b.shape[0]) - 1
+    # Steady-state state for a unit step (scipy.signal.lfilter_zi): (I - companion(a)^T) zi = b[1:] - a[1:] b[0].
+    comp = np.zeros((n, n))
+    comp[0] = -a[1:]
+    comp[1:, :-1] += np.eye(n - 1)
+    zi = np.linalg.solve(np.eye(n) - comp.T, b[1:] - a[1:] * b[0])
+    shape = (n,) + (1,) * (x.ndim - 1)
+    y = _lfilter(b, a, ext, zi.reshape(shape) * ext[0])
+    y = _lfilter(b, a, y[::-1], zi.reshape(shape) * y[-1])[::-1]
+    return np.ascontiguousarray(y[pad:-pad])

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import logging
+import threading
 from collections.abc import Callable, Mapping
+from contextlib import nullcontext
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -17,7 +19,7 @@ from kinemesh_core.processing._rig import CalibratedRig
 from kinemesh_core.processing._take import ProcessOptions, TakeProgress, process_take
 from kinemesh_core.recording import RecordingError, Session, check_recording, open_session
 from kinemesh_core.results import TakeResult, write_init_record, write_result
-from kinemesh_core.timing import stage
+from kinemesh_core.timing import StageTimes, collect_stages, current_stages, stage
 
 log = logging.getLogger(__name__)
 
@@ -91,10 +93,13 @@ def open_for_processing(session_dir: str | Path, take: str, init_capture: str | 
     return session, name
 
 
-def check_recordings(session: Session, captures: tuple[str, ...], sensors: tuple[str, ...]) -> dict[str, str]:
+def check_recordings(
+    session: Session, captures: tuple[str, ...], sensors: tuple[str, ...], *, verify: bool = True
+) -> dict[str, str]:
     """The ``sensors`` whose recording of any of ``captures`` cannot be used, with the reason: missing, empty,
-    not an MCAP file, no readable frame, or no clock model. Reads every chunk (CRCs) of every recording once;
-    a truncated file or one with corrupt chunks keeps its readable frames and is not listed here."""
+    not an MCAP file, no readable frame, or no clock model. ``verify`` reads every chunk (CRCs) of every recording
+    once; without it a complete file's summary is trusted (its frame index, instant) and only files without one
+    are read through. A truncated file or one with corrupt chunks keeps its readable frames and is not listed."""
     bad: dict[str, str] = {}
     for cap in captures:
         recorded = set(session.sensors(cap))
@@ -108,7 +113,7 @@ def check_recordings(session: Session, captures: tuple[str, ...], sensors: tuple
             if not path.is_file():
                 bad[sid] = f"its recording of {cap} is missing ({path.name})"
                 continue
-            rep = check_recording(path, verify=True)
+            rep = check_recording(path, verify=verify)
             if rep.error is not None:
                 bad[sid] = f"its recording of {cap} is unreadable: {rep.error}"
             elif rep.n_frames == 0:
@@ -124,6 +129,64 @@ def check_recordings(session: Session, captures: tuple[str, ...], sensors: tuple
                         "sensor's clock model in its recording (docs/recording_format.md, 'Clocks without exchanges')"
                     )
     return bad
+
+
+def _enough_sensors(sensors: tuple[str, ...], bad: Mapping[str, str], min_sensors: int) -> None:
+    """Raise :class:`ProcessingError` naming every bad recording when fewer than ``min_sensors`` good ones remain."""
+    need = min(min_sensors, len(sensors))
+    if len(sensors) - len(bad) < need:
+        why = "; ".join(f"{sid}: {r}" for sid, r in bad.items())
+        raise ProcessingError(
+            f"only {len(sensors) - len(bad)} of {len(sensors)} sensors have usable recordings ({need} needed): {why}"
+        )
+
+
+def _left_out(rig: CalibratedRig, bad: Mapping[str, str]) -> CalibratedRig:
+    """The rig without the ``bad`` sensors' cameras, each listed as skipped with its reason."""
+    if not bad:
+        return rig
+    cams = {sid: cam for sid, cam in rig.cameras.items() if sid not in bad}
+    return replace(rig, cameras=cams, skipped={**rig.skipped, **bad})
+
+
+class _Verifier:
+    """:func:`check_recordings` with ``verify`` of one capture, on its own thread when ``background`` (else at
+    once); :meth:`result` waits for it."""
+
+    def __init__(self, session: Session, capture: str, sensors: tuple[str, ...], *, background: bool) -> None:
+        st = current_stages()
+        self._times = StageTimes.for_thread() if st is not None and background else None
+        self._parent = st
+        self._out: dict[str, str] = {}
+        self._error: BaseException | None = None
+
+        def run() -> None:
+            try:
+                with collect_stages(self._times) if self._times is not None else nullcontext(), stage("check"):
+                    self._out = check_recordings(session, (capture,), sensors)
+            except BaseException as exc:  # raised again in the caller's thread
+                self._error = exc
+
+        self._thread = threading.Thread(target=run, name="kinemesh-check", daemon=True)
+        if background:
+            self._thread.start()
+        else:
+            run()
+
+    def wait(self) -> None:
+        """Wait for the check to end (its stages merged into the caller's as background stages)."""
+        if self._thread.ident is not None:  # started
+            self._thread.join()
+        if self._parent is not None and self._times is not None:
+            self._parent.merge_background(self._times)
+            self._times = None
+
+    def result(self) -> dict[str, str]:
+        """The sensors whose recording turned out unusable, with the reason."""
+        self.wait()
+        if self._error is not None:
+            raise self._error
+        return self._out
 
 
 def _without(session: Session, bad: Mapping[str, str], captures: tuple[str, ...]) -> Session:
@@ -154,37 +217,44 @@ def process_session(
     Raises :class:`ProcessingError` with what to do when the session cannot be processed (missing take or init
     capture, no calibrated sensor, a failed initialization, no usable frame).
 
-    Every recording of the init capture and the take is checked first (:func:`check_recordings`): a damaged
-    sensor is left out with a warning while ``min_sensors`` good ones remain, else :class:`ProcessingError`
-    before any work starts."""
+    Every recording is checked before any work starts (:func:`check_recordings`): the init capture's read
+    through, the take's by their summaries; the take's are read through on a thread while the initialization
+    runs. A damaged sensor is left out with a warning while ``min_sensors`` good ones remain, else
+    :class:`ProcessingError` (for a take's chunks found unreadable meanwhile: before the tracking starts)."""
     session, init_name = open_for_processing(session_dir, take, init_capture)
     captures = (init_name, take)
     sensors = tuple(dict.fromkeys(sid for cap in captures for sid in session.sensors(cap)))
     with stage("check"):
-        bad = check_recordings(session, captures, sensors)
-    need = min(min_sensors, len(sensors))
-    if len(sensors) - len(bad) < need:
-        why = "; ".join(f"{sid}: {r}" for sid, r in bad.items())
-        raise ProcessingError(
-            f"only {len(sensors) - len(bad)} of {len(sensors)} sensors have usable recordings ({need} needed): {why}"
-        )
+        bad = check_recordings(session, (init_name,), sensors)
+        bad.update(check_recordings(session, (take,), tuple(s for s in sensors if s not in bad), verify=False))
+    _enough_sensors(sensors, bad, min_sensors)
     for sid, why in bad.items():
         log.warning("sensor %s: %s; it is left out of %s", sid, why, take)
     if bad:
         session = _without(session, bad, captures)
-    rig = CalibratedRig.from_session(session, calibration)
-    if bad:
-        cams = {sid: cam for sid, cam in rig.cameras.items() if sid not in bad}
-        rig = replace(rig, cameras=cams, skipped={**rig.skipped, **bad})
+    rig = _left_out(CalibratedRig.from_session(session, calibration), bad)
     for sid, why in rig.skipped.items():
         if sid not in bad:
             log.warning("sensor %s: %s; its frames are ignored", sid, why)
+    threads = (options or ProcessOptions()).threads
+    # The take's chunks are read through (decompression, CRCs: mostly outside the GIL) beside the init.
+    verifier = _Verifier(session, take, tuple(s for s in sensors if s not in bad), background=threads > 1)
     log.info("initializing on %s with %d sensors (model %s)", init_name, len(rig.cameras), model.name)
     if progress is not None:
         progress(TakeProgress("initializing"))
-    with stage("init"):
-        threads = (options or ProcessOptions()).threads
-        init = initialize_athlete(model, session, rig, init_name, options=InitOptions(workers=threads))
+    try:
+        with stage("init"):
+            init = initialize_athlete(model, session, rig, init_name, options=InitOptions(workers=threads))
+    finally:
+        verifier.wait()
+    late = verifier.result()
+    if late:
+        _enough_sensors(sensors, {**bad, **late}, min_sensors)
+        for sid, why in late.items():
+            log.warning("sensor %s: %s; it is left out of %s", sid, why, take)
+        session = _without(session, late, (take,))
+        rig = _left_out(rig, late)
+        bad.update(late)
     if init.poor:
         log.warning("%s; tracking anyway (the tracker re-initializes lost frames), re-record the init capture "
                     "with the athlete in the A-pose if the result is wrong", init.reason)  # fmt: skip

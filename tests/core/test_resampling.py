@@ -114,3 +114,25 @@ def test_smoothing_leaves_unsupported_stretches_alone() -> None:
         smooth_sequence(seq, 30.0)
     with pytest.raises(ValueError, match="cutoff_hz"):
         smooth_sequence(seq, 0.0)
+
+
+@pytest.mark.parametrize("wn", [0.05, 1 / 3, 0.9])
+def test_the_low_pass_is_scipys_butterworth_and_filtfilt(wn: float) -> None:
+    """The smoothing's own 2nd-order Butterworth and zero-phase pass give scipy.signal's numbers (to rounding),
+    on multi-channel frames and on the shortest stretch the pass accepts."""
+    from scipy.signal import butter, filtfilt as scipy_filtfilt
+
+    from kinemesh_core.resampling import butter2_lowpass, filtfilt
+
+    b, a = butter2_lowpass(wn)
+    sb, sa = butter(2, wn)
+    np.testing.assert_allclose(b, sb, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(a, sa, rtol=0, atol=1e-15)
+    rng = np.random.default_rng(3)
+    for shape in ((300, 24, 4), (10, 3)):
+        x = np.cumsum(rng.standard_normal(shape), axis=0)
+        np.testing.assert_allclose(filtfilt(b, a, x), scipy_filtfilt(sb, sa, x, axis=0), rtol=0, atol=1e-11)
+    with pytest.raises(ValueError, match="more than 9 samples"):
+        filtfilt(b, a, np.zeros((9, 3)))
+    with pytest.raises(ValueError, match="wn"):
+        butter2_lowpass(1.0)

@@ -111,3 +111,58 @@ def test_process_leaves_out_a_damaged_sensor_when_enough_remain(
     msgs = [r.getMessage() for r in caplog.records]
     assert any(m.startswith("sensor k3: its recording of take-001 is unreadable") and "left out" in m for m in msgs)
     assert not any(m.startswith("sensor k2:") for m in msgs), msgs
+
+
+def _chunks_garbled(path: Path) -> None:
+    """Overwrite the compressed records of every chunk of an MCAP file with random bytes, keeping the rest (the
+    summary and the frame index attachment) intact: a file that looks complete but holds no readable frame."""
+    import os
+
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    spans = []
+    with path.open("rb") as f:
+        for rec in StreamReader(f, skip_magic=False, emit_chunks=True).records:
+            if isinstance(rec, Chunk):
+                spans.append((f.tell() - len(rec.data), f.tell()))
+    assert spans
+    data = bytearray(path.read_bytes())
+    for lo, hi in spans:
+        data[lo:hi] = os.urandom(hi - lo)
+    path.write_bytes(bytes(data))
+
+
+def test_the_take_is_read_through_beside_the_init_and_a_bad_one_is_found(tmp_path: Path) -> None:
+    """A take recording whose summary is intact but whose chunks are garbage passes the summary check before the
+    init and is found by the full read, on its thread as at once; the thread's errors reach the caller."""
+    from kinemesh_core.processing import _session
+    from kinemesh_core.processing._session import _Verifier, check_recordings
+    from kinemesh_core.recording import open_session, recording_path
+    from kinemesh_core.timing import collect_stages
+
+    s = _session_with_init(tmp_path / "s", ("k1", "k2", "k3"))
+    _chunks_garbled(recording_path(s, "take-001", "k3"))
+    session = open_session(s)
+    sensors = ("k1", "k2", "k3")
+    assert check_recordings(session, ("take-001",), sensors, verify=False) == {}
+    full = check_recordings(session, ("take-001",), sensors)
+    assert list(full) == ["k3"] and "no readable frame" in full["k3"], full
+    with collect_stages() as st:
+        v = _Verifier(session, "take-001", sensors, background=True)
+        assert v.result() == full
+    assert "check (background)" in st.wall_s and "check" not in st.wall_s
+    with collect_stages() as st:
+        assert _Verifier(session, "take-001", sensors, background=False).result() == full
+    assert "check" in st.wall_s
+
+    def broken(*args: object, **kwargs: object) -> dict[str, str]:
+        raise OSError("disk gone")
+
+    old = _session.check_recordings
+    _session.check_recordings = broken  # type: ignore[assignment]
+    try:
+        with pytest.raises(OSError, match="disk gone"):
+            _Verifier(session, "take-001", sensors, background=True).result()
+    finally:
+        _session.check_recordings = old
