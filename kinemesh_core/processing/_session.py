@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import logging
-import threading
 from collections.abc import Callable, Mapping
-from contextlib import nullcontext
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -19,7 +17,7 @@ from kinemesh_core.processing._rig import CalibratedRig
 from kinemesh_core.processing._take import ProcessOptions, TakeProgress, process_take
 from kinemesh_core.recording import RecordingError, Session, check_recording, open_session
 from kinemesh_core.results import TakeResult, write_init_record, write_result
-from kinemesh_core.timing import StageTimes, collect_stages, current_stages, stage
+from kinemesh_core.timing import stage
 
 log = logging.getLogger(__name__)
 
@@ -149,46 +147,6 @@ def _left_out(rig: CalibratedRig, bad: Mapping[str, str]) -> CalibratedRig:
     return replace(rig, cameras=cams, skipped={**rig.skipped, **bad})
 
 
-class _Verifier:
-    """:func:`check_recordings` with ``verify`` of one capture, on its own thread when ``background`` (else at
-    once); :meth:`result` waits for it."""
-
-    def __init__(self, session: Session, capture: str, sensors: tuple[str, ...], *, background: bool) -> None:
-        st = current_stages()
-        self._times = StageTimes.for_thread() if st is not None and background else None
-        self._parent = st
-        self._out: dict[str, str] = {}
-        self._error: BaseException | None = None
-
-        def run() -> None:
-            try:
-                with collect_stages(self._times) if self._times is not None else nullcontext(), stage("check"):
-                    self._out = check_recordings(session, (capture,), sensors)
-            except BaseException as exc:  # raised again in the caller's thread
-                self._error = exc
-
-        self._thread = threading.Thread(target=run, name="kinemesh-check", daemon=True)
-        if background:
-            self._thread.start()
-        else:
-            run()
-
-    def wait(self) -> None:
-        """Wait for the check to end (its stages merged into the caller's as background stages)."""
-        if self._thread.ident is not None:  # started
-            self._thread.join()
-        if self._parent is not None and self._times is not None:
-            self._parent.merge_background(self._times)
-            self._times = None
-
-    def result(self) -> dict[str, str]:
-        """The sensors whose recording turned out unusable, with the reason."""
-        self.wait()
-        if self._error is not None:
-            raise self._error
-        return self._out
-
-
 def _without(session: Session, bad: Mapping[str, str], captures: tuple[str, ...]) -> Session:
     """The session with the ``bad`` sensors taken out of ``captures``."""
     manifest = session.manifest
@@ -218,9 +176,9 @@ def process_session(
     capture, no calibrated sensor, a failed initialization, no usable frame).
 
     Every recording is checked before any work starts (:func:`check_recordings`): the init capture's read
-    through, the take's by their summaries; the take's are read through on a thread while the initialization
-    runs. A damaged sensor is left out with a warning while ``min_sensors`` good ones remain, else
-    :class:`ProcessingError` (for a take's chunks found unreadable meanwhile: before the tracking starts)."""
+    through, the take's by their summaries (the tracking reads every chunk of the take anyway, and a damaged one is
+    skipped there with a warning). A damaged sensor is left out with a warning while ``min_sensors`` good ones
+    remain, else :class:`ProcessingError`."""
     session, init_name = open_for_processing(session_dir, take, init_capture)
     captures = (init_name, take)
     sensors = tuple(dict.fromkeys(sid for cap in captures for sid in session.sensors(cap)))
@@ -236,25 +194,12 @@ def process_session(
     for sid, why in rig.skipped.items():
         if sid not in bad:
             log.warning("sensor %s: %s; its frames are ignored", sid, why)
-    threads = (options or ProcessOptions()).threads
-    # The take's chunks are read through (decompression, CRCs: mostly outside the GIL) beside the init.
-    verifier = _Verifier(session, take, tuple(s for s in sensors if s not in bad), background=threads > 1)
     log.info("initializing on %s with %d sensors (model %s)", init_name, len(rig.cameras), model.name)
     if progress is not None:
         progress(TakeProgress("initializing"))
-    try:
-        with stage("init"):
-            init = initialize_athlete(model, session, rig, init_name, options=InitOptions(workers=threads))
-    finally:
-        verifier.wait()
-    late = verifier.result()
-    if late:
-        _enough_sensors(sensors, {**bad, **late}, min_sensors)
-        for sid, why in late.items():
-            log.warning("sensor %s: %s; it is left out of %s", sid, why, take)
-        session = _without(session, late, (take,))
-        rig = _left_out(rig, late)
-        bad.update(late)
+    with stage("init"):
+        threads = (options or ProcessOptions()).threads
+        init = initialize_athlete(model, session, rig, init_name, options=InitOptions(workers=threads))
     if init.poor:
         log.warning("%s; tracking anyway (the tracker re-initializes lost frames), re-record the init capture "
                     "with the athlete in the A-pose if the result is wrong", init.reason)  # fmt: skip

@@ -120,7 +120,8 @@ def test_smoothing_leaves_unsupported_stretches_alone() -> None:
 def test_the_low_pass_is_scipys_butterworth_and_filtfilt(wn: float) -> None:
     """The smoothing's own 2nd-order Butterworth and zero-phase pass give scipy.signal's numbers (to rounding),
     on multi-channel frames and on the shortest stretch the pass accepts."""
-    from scipy.signal import butter, filtfilt as scipy_filtfilt
+    from scipy.signal import butter
+    from scipy.signal import filtfilt as scipy_filtfilt
 
     from kinemesh_core.resampling import butter2_lowpass, filtfilt
 

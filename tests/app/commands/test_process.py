@@ -133,36 +133,22 @@ def _chunks_garbled(path: Path) -> None:
     path.write_bytes(bytes(data))
 
 
-def test_the_take_is_read_through_beside_the_init_and_a_bad_one_is_found(tmp_path: Path) -> None:
-    """A take recording whose summary is intact but whose chunks are garbage passes the summary check before the
-    init and is found by the full read, on its thread as at once; the thread's errors reach the caller."""
-    from kinemesh_core.processing import _session
-    from kinemesh_core.processing._session import _Verifier, check_recordings
-    from kinemesh_core.recording import open_session, recording_path
-    from kinemesh_core.timing import collect_stages
+def test_a_take_whose_chunks_are_garbage_behind_an_intact_summary_is_found_by_the_reading(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The take's summary check before the init trusts a complete file's frame index; reading it through (the
+    full check, and the tracking's decode) finds a file whose chunks are garbage: no frame, and a warning."""
+    from kinemesh_core.processing import check_recordings
+    from kinemesh_core.recording import iter_frames, open_session, recording_path
 
     s = _session_with_init(tmp_path / "s", ("k1", "k2", "k3"))
-    _chunks_garbled(recording_path(s, "take-001", "k3"))
+    p = recording_path(s, "take-001", "k3")
+    _chunks_garbled(p)
     session = open_session(s)
     sensors = ("k1", "k2", "k3")
     assert check_recordings(session, ("take-001",), sensors, verify=False) == {}
     full = check_recordings(session, ("take-001",), sensors)
     assert list(full) == ["k3"] and "no readable frame" in full["k3"], full
-    with collect_stages() as st:
-        v = _Verifier(session, "take-001", sensors, background=True)
-        assert v.result() == full
-    assert "check (background)" in st.wall_s and "check" not in st.wall_s
-    with collect_stages() as st:
-        assert _Verifier(session, "take-001", sensors, background=False).result() == full
-    assert "check" in st.wall_s
-
-    def broken(*args: object, **kwargs: object) -> dict[str, str]:
-        raise OSError("disk gone")
-
-    old = _session.check_recordings
-    _session.check_recordings = broken  # type: ignore[assignment]
-    try:
-        with pytest.raises(OSError, match="disk gone"):
-            _Verifier(session, "take-001", sensors, background=True).result()
-    finally:
-        _session.check_recordings = old
+    caplog.clear()
+    assert list(iter_frames(p)) == []
+    assert any("k3" in r.getMessage() and r.levelname == "WARNING" for r in caplog.records), caplog.records
