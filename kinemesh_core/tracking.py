@@ -147,7 +147,14 @@ class TrackingOptions:
     # ``limb_fits`` best are fitted and the fit with the lowest limb energy replaces the frame's when that is at
     # most ``limb_accept_ratio`` of the frame's (and the frame's inliers hold, ``limb_accept_inlier_drop``).
     # None (``limb_flag_points``): the health check is off (the frame-level check above still runs).
+    # ``limb_reach_points``: an unexplained point 0.2 m from every limb and 0.1 m from the whole body (an arm a
+    # fast swing left behind, its real points above the head) belongs to the arm whose shoulder can reach it
+    # (the chain's segments end to end + 0.1 m), the nearer one; off, it belongs to no limb. On in the live
+    # preset: at 10 previews a second per sensor it brought back the arms a jump's swing left 1.3 m off (the default
+    # take's joint-error p90 102 -> 38 mm, no loss); off in ``kinemesh process`` (30 fps takes unchanged, 10-15
+    # fps and one held-out kick mixed: benchmarks/README.md).
     limb_flag_points: int | None = 15
+    limb_reach_points: bool = False
     limb_flag_unmatched: float = 0.35
     limb_flag_frames: int = 2
     limb_flag_window: int = 4
@@ -241,7 +248,9 @@ class TrackingOptions:
         check is 2-4 more fits on a loop that has none to spare); the limb health runs, with the 2 best
         hypotheses fitted instead of 3: without it an arm a jump left off its points stayed off for the rest of
         the take, one sensor's fit in four poor. Such a pattern also counts as lost (``lost_after`` 4 of the last
-        ``lost_window`` 8 fits poor), so the body is placed again instead of refitted frame after frame.
+        ``lost_window`` 8 fits poor), so the body is placed again instead of refitted frame after frame. The
+        health gives a limb the points within its reach (``limb_reach_points``): an arm a swing left far behind
+        finds its points again.
         """
         defaults: dict[str, object] = {
             "velocity_damping": 0.5,
@@ -249,6 +258,7 @@ class TrackingOptions:
             "reinit_postures": ("last", "anchor"),
             "limb_check_unexplained": None,
             "limb_fits": 2,
+            "limb_reach_points": True,
             "lost_after": 4,
         }
         # Twice as many fits as the poor ones that declare the track lost (4 of 8), whatever ``lost_after`` is.
@@ -605,7 +615,14 @@ class Tracker:
         if far.any():
             dl = np.stack([np.asarray(build_kdtree(posed.vertices[mask]).query(sub[far], k=1)[0])  # type: ignore[attr-defined]
                            for _, _, mask in self._limbs])  # fmt: skip
-            owner[far] = np.where(dl.min(axis=0) < 0.2, np.argmin(dl, axis=0), -1)
+            near = dl.min(axis=0) < 0.2
+            # The others: no limb's, or (``limb_reach_points``) the limb's that can reach them.
+            prox = np.stack([posed.joints[g.proximal] for g in self._limb_geometry])
+            dp = np.linalg.norm(sub[far][:, None] - prox[None], axis=2)
+            reach_m = np.array([np.inf if g.reach_m is None else g.reach_m for g in self._limb_geometry])
+            dp[(dp > reach_m[None]) | ~np.isfinite(reach_m)[None] | (d[far] < 0.1)[:, None]] = np.inf
+            reach = np.where(np.isfinite(dp.min(axis=1)) & o.limb_reach_points, np.argmin(dp, axis=1), -1)
+            owner[far] = np.where(near, np.argmin(dl, axis=0), reach)
         L = len(self._limbs)
         n_far = np.bincount(owner[far & (owner >= 0)], minlength=L)
         flag_pts = o.limb_flag_points if o.limb_flag_points is not None else np.iinfo(np.int64).max
@@ -941,6 +958,7 @@ class _LimbGeometry:
     corrections and flexion sign of :mod:`kinemesh_core.angles`, and the other side's limb index."""
 
     proximal: int
+    reach_m: float | None
     twist_axis: Array | None
     hinge: int | None
     C_parent: Array
@@ -973,8 +991,12 @@ def _limb_geometry(model: BodyModel, limbs: list[str]) -> list[_LimbGeometry]:
             axis = u / max(float(np.linalg.norm(u)), 1e-12)
         side, kind = limb.split(" ")
         other = ("right" if side == "left" else "left") + " " + kind
+        # How far an arm's points can be from its shoulder: the chain's segments end to end, plus a hand's
+        # half-width. Legs have none: within a leg's reach of the hip lie the hanging hand's points too.
+        arm = limb.endswith("arm") and len(ids) > 1
+        reach = float(np.linalg.norm(np.diff(rest[ids], axis=0), axis=1).sum()) + 0.1 if arm else None
         out.append(_LimbGeometry(
-            proximal=prox, twist_axis=axis, hinge=hinge, C_parent=C[prox],
+            proximal=prox, reach_m=reach, twist_axis=axis, hinge=hinge, C_parent=C[prox],
             C_hinge=C[hinge] if hinge is not None else np.eye(3),
             flex_sign=float(signs.get(names[hinge], 1.0)) if hinge is not None else 1.0,
             mirror=limbs.index(other) if other in limbs else None,

@@ -284,3 +284,32 @@ def test_a_track_poor_on_every_other_frame_is_lost_with_a_window() -> None:
     windowed = TrackingOptions(lost_after=4, lost_window=8, limb_flag_points=None)
     assert lost_at(windowed, alternating) == [7]  # the 4th poor fit of the last 8; the window starts again after
     assert lost_at(windowed, [False, True, True, True, True, False]) == [4]  # in a row counts as before
+
+
+def test_the_points_of_an_arm_left_far_behind_are_given_to_it_within_its_reach(take) -> None:  # type: ignore[no-untyped-def]
+    """An arm swung 150° away from its points (farther than 0.2 m from every limb): with ``limb_reach_points`` its
+    points are the right arm's (flagged, and the ``reach`` hypotheses aim at them); without, they are no limb's."""
+    from kinemesh_core.fitting import prepare_observations
+
+    m, _, frames, truth = take
+    obs = frames[5]  # a view of the right arm
+    pose, transl = truth[int(obs.t_master_ns)]
+    wrong = pose.copy()
+    sh = m.joint_names.index("right_shoulder")
+    wrong[sh] = matrix_to_rotvec(rotvec_to_matrix(pose[sh]) @ rotvec_to_matrix(np.array([0.0, 0.0, np.radians(150)])))
+    state = BodyState(wrong, transl, np.zeros(m.n_betas))
+    prepared = prepare_observations([obs])
+    arm = list(LIMBS).index("right arm")
+    counts, legs = {}, {}
+    for on in (False, True):
+        tr = Tracker(m, state, options=dataclasses.replace(GENERIC, limb_reach_points=on))
+        h = tr._health(obs, prepared, state)
+        counts[on] = h.points[arm].shape[0]
+        legs[on] = [h.points[list(LIMBS).index(leg)].shape[0] for leg in ("left leg", "right leg")]
+        if on:
+            assert h.flagged[arm], h.flagged
+            true_arm = forward(m, np.zeros(m.n_betas), pose, transl).joints[m.joint_names.index("right_wrist")]
+            # The points given to the arm lie around the true forearm, not the swung one.
+            assert float(np.linalg.norm(h.points[arm].mean(axis=0) - true_arm)) < 0.35
+    assert counts[True] >= counts[False] + 15, counts
+    assert legs[True] == legs[False], legs  # only the arms reach
