@@ -249,7 +249,7 @@ class TrackingOptions:
         hypotheses fitted instead of 3: without it an arm a jump left off its points stayed off for the rest of
         the take, one sensor's fit in four poor. Such a pattern also counts as lost (``lost_after`` 4 of the last
         ``lost_window`` 8 fits poor), so the body is placed again instead of refitted frame after frame. The
-        health gives a limb the points within its reach (``limb_reach_points``): an arm a swing left far behind
+        health gives an arm the points within its reach (``limb_reach_points``): an arm a swing left far behind
         finds its points again.
         """
         defaults: dict[str, object] = {
@@ -615,14 +615,9 @@ class Tracker:
         if far.any():
             dl = np.stack([np.asarray(build_kdtree(posed.vertices[mask]).query(sub[far], k=1)[0])  # type: ignore[attr-defined]
                            for _, _, mask in self._limbs])  # fmt: skip
-            near = dl.min(axis=0) < 0.2
-            # The others: no limb's, or (``limb_reach_points``) the limb's that can reach them.
-            prox = np.stack([posed.joints[g.proximal] for g in self._limb_geometry])
-            dp = np.linalg.norm(sub[far][:, None] - prox[None], axis=2)
-            reach_m = np.array([np.inf if g.reach_m is None else g.reach_m for g in self._limb_geometry])
-            dp[(dp > reach_m[None]) | ~np.isfinite(reach_m)[None] | (d[far] < 0.1)[:, None]] = np.inf
-            reach = np.where(np.isfinite(dp.min(axis=1)) & o.limb_reach_points, np.argmin(dp, axis=1), -1)
-            owner[far] = np.where(near, np.argmin(dl, axis=0), reach)
+            # The others: no limb's, or (``limb_reach_points``) the arm's whose shoulder can reach them.
+            reach = self._arm_within_reach(sub[far], d[far], posed.joints) if o.limb_reach_points else -1
+            owner[far] = np.where(dl.min(axis=0) < 0.2, np.argmin(dl, axis=0), reach)
         L = len(self._limbs)
         n_far = np.bincount(owner[far & (owner >= 0)], minlength=L)
         flag_pts = o.limb_flag_points if o.limb_flag_points is not None else np.iinfo(np.int64).max
@@ -637,6 +632,15 @@ class Tracker:
                 flagged[li] = True
         points = [sub[owner == li] for li in range(L)]
         return _Health(float(np.mean(far)) if sub.shape[0] else float("nan"), flagged, points)
+
+    def _arm_within_reach(self, points: Array, body_dist: Array, joints: Array) -> NDArray[np.int64]:
+        """Per point, the limb whose proximal joint (``joints``) is nearest among those within their
+        ``reach_m`` (-1: none, or the point within 0.1 m of the body: ``body_dist``, capped)."""
+        prox = np.stack([joints[g.proximal] for g in self._limb_geometry])
+        dp = np.linalg.norm(points[:, None] - prox[None], axis=2)
+        reach_m = np.array([np.inf if g.reach_m is None else g.reach_m for g in self._limb_geometry])
+        dp[(dp > reach_m[None]) | ~np.isfinite(reach_m)[None] | (body_dist < 0.1)[:, None]] = np.inf
+        return np.where(np.isfinite(dp.min(axis=1)), np.argmin(dp, axis=1), -1)
 
     def _visible_limb_distances(
         self, obs: Observation, prepared: list[PreparedObservation], vertices: Array, normals: Array
