@@ -23,7 +23,11 @@ from kinemesh_core.recording import Session, TimedFrame
 from kinemesh_core.timing import stage
 from kinemesh_core.typed import Array
 
-__all__ = ["CalibratedRig", "RigCamera", "preview_step"]
+__all__ = ["FLOOR_TOLERANCE_M", "CalibratedRig", "RigCamera", "find_floor_z", "preview_step"]
+
+#: A floor found farther than this from z = 0 of the calibration's world is a calibration off in height: the
+#: processing lowers the world onto it (:meth:`CalibratedRig.lowered`).
+FLOOR_TOLERANCE_M = 0.01
 
 
 def preview_step(full_width: int, width: int) -> int:
@@ -146,6 +150,16 @@ class CalibratedRig:
             self._projectors[key] = proj
         return proj
 
+    def lowered(self, floor_z_m: float) -> CalibratedRig:
+        """The rig in a world ``floor_z_m`` lower (every camera's height minus it): a floor found at that height
+        of the calibration's world is at z = 0 in the new one, where the floor cut and the body's standing height
+        expect it."""
+        cams = {
+            sid: replace(c, T_world_camera=c.T_world_camera - np.pad(np.array([[float(floor_z_m)]]), ((2, 1), (3, 0))))
+            for sid, c in self.cameras.items()
+        }
+        return replace(self, cameras=cams)
+
     def observe(
         self,
         sensor_id: str,
@@ -178,3 +192,35 @@ class CalibratedRig:
     def observe_frame(self, frame: TimedFrame, box: tuple[Array, Array] | None = None) -> Observation | None:
         """:meth:`observe` of a recorded frame at its master time (``box``: as there)."""
         return self.observe(frame.sensor_id, frame.depth_mm, int(frame.t_master_ns), box)
+
+
+def find_floor_z(rig: CalibratedRig, frames: list[TimedFrame], *, min_points: int = 1500) -> float | None:
+    """The floor's height in the rig's world (z up), from one frame or a few of its sensors: the densest 1 cm
+    band of heights among the points whose surface faces up (normal within 18° of +z) and that lie below the
+    median height of all points, refined to the median within ±2 cm of it. None when fewer than ``min_points``
+    points are in that band (the floor not in view, or a world that is not z up).
+
+    The points are made without the floor cut, the capture volume and the depth bias' correction left as they
+    are otherwise; every fourth pixel of every fourth row."""
+    opts = replace(rig.options, floor_margin_m=-1e9, volume_min=(-np.inf,) * 3, volume_max=(np.inf,) * 3, stride=4)
+    pts, up = [], []
+    for fr in frames:
+        cam = rig.cameras.get(fr.sensor_id)
+        if cam is None:
+            continue
+        o = DepthProjector(cam.intrinsics, cam.T_world_camera, opts, fr.sensor_id)(
+            fr.depth_mm, int(fr.t_master_ns), depth_bias_mm=cam.depth_bias_mm
+        )
+        pts.append(o.points_world[:, 2])
+        up.append(o.normals_world[:, 2] > np.cos(np.radians(18.0)))
+    if not pts:
+        return None
+    z, facing = np.concatenate(pts), np.concatenate(up)
+    zu = z[facing & (z < np.median(z))] if z.size else z
+    if zu.size < min_points:
+        return None
+    edges = np.arange(zu.min(), zu.max() + 0.02, 0.01)
+    counts, edges = np.histogram(zu, bins=edges)
+    mode = 0.5 * (edges[np.argmax(counts)] + edges[np.argmax(counts) + 1])
+    band = zu[np.abs(zu - mode) <= 0.02]
+    return float(np.median(band)) if band.size >= min_points else None

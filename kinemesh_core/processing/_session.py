@@ -13,9 +13,9 @@ from kinemesh_core.body_model import BodyModel, forward
 from kinemesh_core.initialization import InitOptions, InitResult
 from kinemesh_core.processing._body import AthleteBody, initialize_athlete
 from kinemesh_core.processing._errors import ProcessingError
-from kinemesh_core.processing._rig import CalibratedRig
+from kinemesh_core.processing._rig import FLOOR_TOLERANCE_M, CalibratedRig, find_floor_z
 from kinemesh_core.processing._take import ProcessOptions, TakeProgress, process_take
-from kinemesh_core.recording import RecordingError, Session, check_recording, open_session
+from kinemesh_core.recording import RecordingError, Session, TimedFrame, check_recording, open_session
 from kinemesh_core.results import TakeResult, write_init_record, write_result
 from kinemesh_core.timing import stage
 
@@ -147,6 +147,25 @@ def _left_out(rig: CalibratedRig, bad: Mapping[str, str]) -> CalibratedRig:
     return replace(rig, cameras=cams, skipped={**rig.skipped, **bad})
 
 
+def _floor_height(session: Session, rig: CalibratedRig, capture: str) -> float:
+    """The floor's height in the calibration's world where it is more than :data:`FLOOR_TOLERANCE_M` from
+    z = 0 (:func:`find_floor_z` on the first frame of each sensor of ``capture``), else 0."""
+    first: dict[str, TimedFrame] = {}
+    for fr in session.frames(capture):
+        if fr.sensor_id in rig.cameras:
+            first.setdefault(fr.sensor_id, fr)
+        if len(first) == len(rig.cameras):
+            break
+    z = find_floor_z(rig, list(first.values()))
+    return z if z is not None and abs(z) > FLOOR_TOLERANCE_M else 0.0
+
+
+def _raised(result: TakeResult, dz: float) -> TakeResult:
+    """``result`` (tracked in a world ``dz`` lower) in the calibration's world: its translations and joints up."""
+    up = np.array([0.0, 0.0, dz])
+    return replace(result, transl=result.transl + up, joints=result.joints + up, fit_transl=result.fit_transl + up)
+
+
 def _without(session: Session, bad: Mapping[str, str], captures: tuple[str, ...]) -> Session:
     """The session with the ``bad`` sensors taken out of ``captures``."""
     manifest = session.manifest
@@ -178,7 +197,11 @@ def process_session(
     Every recording is checked before any work starts (:func:`check_recordings`): the init capture's read
     through, the take's by their summaries (the tracking reads every chunk of the take anyway, and a damaged one is
     skipped there with a warning). A damaged sensor is left out with a warning while ``min_sensors`` good ones
-    remain, else :class:`ProcessingError`."""
+    remain, else :class:`ProcessingError`.
+
+    A floor more than :data:`~kinemesh_core.processing.FLOOR_TOLERANCE_M` from z = 0 of the calibration's world
+    (:func:`~kinemesh_core.processing.find_floor_z` on the init capture) is warned of; the take is processed in a
+    world lowered onto it and the results are written in the calibration's world."""
     session, init_name = open_for_processing(session_dir, take, init_capture)
     captures = (init_name, take)
     sensors = tuple(dict.fromkeys(sid for cap in captures for sid in session.sensors(cap)))
@@ -194,6 +217,15 @@ def process_session(
     for sid, why in rig.skipped.items():
         if sid not in bad:
             log.warning("sensor %s: %s; its frames are ignored", sid, why)
+    with stage("floor"):
+        floor = _floor_height(session, rig, init_name)
+    if floor:
+        log.warning(
+            "the floor is %.0f mm %s z = 0 of the calibration (check its floor): %s is processed in a world "
+            "lowered onto the floor, and its results are given in the calibration's world",
+            abs(1000 * floor), "above" if floor > 0 else "below", take,
+        )  # fmt: skip
+        rig = rig.lowered(floor)
     log.info("initializing on %s with %d sensors (model %s)", init_name, len(rig.cameras), model.name)
     if progress is not None:
         progress(TakeProgress("initializing"))
@@ -205,6 +237,9 @@ def process_session(
                     "with the athlete in the A-pose if the result is wrong", init.reason)  # fmt: skip
     log.info("initialized: heading %.0f deg, betas %s", np.degrees(init.heading_rad), np.round(init.state.betas[:4], 2))
     result = process_take(model, session, rig, take, AthleteBody.from_init(init), options=options, progress=progress)
+    if floor:
+        up = np.array([0.0, 0.0, floor])
+        result, init = _raised(result, floor), replace(init, state=init.state.with_(transl=init.state.transl + up))
     if progress is not None:
         progress(TakeProgress("writing", result.fit_status.shape[0], result.fit_status.shape[0]))
     with stage("writing"):

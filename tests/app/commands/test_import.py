@@ -121,11 +121,16 @@ def test_process_without_any_clock_is_one_line_exit_2(tmp_path: Path, capsys: py
     assert "k1/init-001: cannot map its frames to master time" in line and "clock" in line, line
 
 
+FLOOR_AT_M = 0.06  # the imported rig's floor height in its own world
+
+
 @pytest.mark.slow
 def test_process_an_imported_session_end_to_end(e2e_session: E2ESession, tmp_path: Path) -> None:
     """The shared simulated session written out as a generic folder (PNG depth named by master time, a shared
     clock, the calibration's poses and depth biases in rig.yaml, the init and the first 0.8 s of the take), imported,
-    then `kinemesh process`: the imported session is an ordinary one."""
+    then `kinemesh process`: the imported session is an ordinary one. The rig's world has its origin 6 cm under the
+    floor (a calibration from another tool): the processing finds the floor, says so, and gives the joints in
+    that world, on the truth raised by 6 cm."""
     import cv2
 
     from kinemesh_core.recording import open_session
@@ -151,8 +156,9 @@ def test_process_an_imported_session_end_to_end(e2e_session: E2ESession, tmp_pat
         d = info.depth.to_dict()
         (src / info.sensor_id / "intrinsics.json").write_text(json.dumps({**d, "depth_unit_m": 0.001}))
         c = cal.camera(info.sensor_id)
-        rig["cameras"][info.sensor_id] = {"T_world_camera": np.asarray(c.T_world_camera).tolist(),
-                                          "depth_bias_mm": float(c.depth_bias_mm)}  # fmt: skip
+        T = np.asarray(c.T_world_camera, dtype=np.float64).copy()
+        T[2, 3] += FLOOR_AT_M
+        rig["cameras"][info.sensor_id] = {"T_world_camera": T.tolist(), "depth_bias_mm": float(c.depth_bias_mm)}
     (src / "rig.yaml").write_text(yaml.safe_dump(rig))
     out = tmp_path / "imported"
     r = kinemesh("import", str(src), "--out", str(out), "--json")
@@ -161,4 +167,20 @@ def test_process_an_imported_session_end_to_end(e2e_session: E2ESession, tmp_pat
     assert p.returncode == 0, p.stderr[-3000:]
     summary = json.loads(p.stdout)
     assert summary["frames_fitted"] >= 60 and summary["frames_lost"] == 0, summary
-    assert (out / "results" / e2e_session.take).is_dir()
+    import re
+
+    said = re.search(r"the floor is (\d+) mm above z = 0 of the calibration", p.stderr)
+    assert said is not None and abs(int(said.group(1)) - 1000 * FLOOR_AT_M) <= 5, p.stderr[-3000:]
+    from kinemesh_core.results import read_result
+    from kinemesh_core.simulation.truth import read_truth
+
+    res = read_result(out, e2e_session.take)
+    truth = read_truth(e2e_session.path)
+    ct = truth.capture(e2e_session.take)
+    tp = truth.master_ns_to_s(res.t_master_ns)
+    inside = (tp >= ct.t_s[0]) & (tp <= ct.t_s[-1])
+    true = np.stack([np.stack([np.interp(tp, ct.t_s, ct.joints[:, j, k]) for k in range(3)], -1)
+                     for j in range(ct.joints.shape[1])], 1)  # fmt: skip
+    true[..., 2] += FLOOR_AT_M
+    err_mm = 1000 * np.linalg.norm(res.joints - true, axis=2)[inside]
+    assert float(err_mm.mean()) < 15.0, float(err_mm.mean())

@@ -97,3 +97,46 @@ def test_calibrated_depth_bias_is_removed_before_points_are_made() -> None:
         assert obs is not None and obs.n_points > 1000
         err = float(np.max(np.abs(obs.points_world[:, 2] - want_z)))
         assert err < 1e-6, f"bias {bias} mm: plane at z off by {err * 1000:.3f} mm from {want_z} m"
+
+
+def _floor_and_box(floor_z: float) -> tuple[np.ndarray, np.ndarray]:
+    """A 6 m floor at ``floor_z`` and a 0.5 × 0.4 × 1.7 m box standing on it (an athlete's bulk), as a mesh."""
+    f = [(-3, -3), (3, -3), (3, 3), (-3, 3)]
+    verts = [(x, y, floor_z) for x, y in f]
+    faces = [(0, 1, 2), (0, 2, 3)]
+    lo, hi = np.array([-0.25, -0.2, floor_z]), np.array([0.25, 0.2, floor_z + 1.7])
+    corners = [(x, y, z) for z in (lo[2], hi[2]) for y in (lo[1], hi[1]) for x in (lo[0], hi[0])]
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    for q in quads:
+        a, b, c, d = (4 + i for i in q)
+        faces += [(a, b, c), (a, c, d)]
+    return np.array(verts + corners, dtype=np.float64), np.array(faces, dtype=np.int64)
+
+
+@pytest.mark.parametrize("floor_z", [0.0, 0.07, -0.12])
+def test_the_floor_is_found_at_its_height_and_lowered_onto(floor_z: float) -> None:
+    """find_floor_z reads the floor's height off the upward-facing points of one frame per sensor (a box standing
+    on it, its top facing up too, does not fool it); the rig lowered by it finds the floor at 0; a view with no
+    floor finds none."""
+    from kinemesh_core.processing import RigCamera, find_floor_z
+    from kinemesh_core.recording import TimedFrame
+    from tests._fitting_fixtures import camera_ring, render_depth_mm
+
+    K = kinect_v2_depth()
+    verts, faces = _floor_and_box(floor_z)
+    cams = camera_ring(3, centre=np.array([0.0, 0.0, floor_z]))
+    rig = CalibratedRig({f"k{i}": RigCamera(f"k{i}", K, T) for i, T in enumerate(cams)})
+    frames = [
+        TimedFrame(f"k{i}", "init", 0, 0, render_depth_mm(verts, faces, K, T), None, None, t_master_ns=0)
+        for i, T in enumerate(cams)
+    ]
+    z = find_floor_z(rig, frames)
+    assert z is not None and abs(z - floor_z) < 0.004, z
+    z0 = find_floor_z(rig.lowered(z), frames)
+    assert z0 is not None and abs(z0) < 1e-9, z0
+    # Only the box's side (no floor, no top in view): no floor.
+    side = [
+        TimedFrame("k0", "init", 0, 0, render_depth_mm(verts[4:] - (0, 0, 0), faces[2:] - 4, K, cams[0]), None, None,
+                   t_master_ns=0)
+    ]  # fmt: skip
+    assert find_floor_z(rig, side) is None
