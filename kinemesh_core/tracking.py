@@ -855,10 +855,15 @@ class Tracker:
     def _try_reinit(self, obs: Observation) -> TrackedFrame:
         """Re-initialize from the latest frame of every sensor around the last good pose and heading hypotheses."""
         t = int(obs.t_master_ns)
-        recent = [o for o in self._last_by_sensor.values() if abs(o.t_master_ns - t) < 200_000_000]
         # The last good state, not the current one: the poor fits before the loss may have dragged it anywhere
         # (a twisted heading, the pelvis in the floor), and every hypothesis takes its heading and height.
         base = self._good
+        # Only the points within a metre (horizontally) of where the body last was: not a wall, a bench or a coach.
+        v0 = forward(self.model, base.betas, base.pose, base.transl, compute_normals=False).vertices
+        reach = np.array([1.0, 1.0, np.inf])
+        lo, hi = v0.min(axis=0) - reach, v0.max(axis=0) + reach
+        recent = [crop_to_box(o, lo, hi) for o in self._last_by_sensor.values() if abs(o.t_master_ns - t) < 200_000_000]
+        recent = [o for o in recent if o.n_points > 0]
         pts = np.concatenate([o.points_world for o in recent]) if recent else np.zeros((0, 3))
         best: FitResult | None = None
         best_u = np.inf
