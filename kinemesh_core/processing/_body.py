@@ -16,7 +16,7 @@ from kinemesh_core.fitting import BodyState
 from kinemesh_core.initialization import InitOptions, InitResult, initialize, lift_keypoints
 from kinemesh_core.observations import Observation
 from kinemesh_core.processing._errors import ProcessingError
-from kinemesh_core.processing._region import around, athlete_centre, rig_centre
+from kinemesh_core.processing._region import athlete_points, rig_centre
 from kinemesh_core.processing._rig import CalibratedRig
 from kinemesh_core.recording import RecordingError, Session, TimedFrame
 from kinemesh_core.timing import timed_iter
@@ -213,9 +213,8 @@ def initialize_capture(
             f"({', '.join(rig.sensor_ids)}); record the athlete standing still again"
         )
     # Only the athlete's points: what else the sensors see (a wall, a bench, the other stands) is not the body.
-    centre = athlete_centre(steps[0], rig_centre([c.T_world_camera for c in rig.cameras.values()]))
-    if centre is not None:
-        steps = [around(obs, centre) for obs in steps]
+    look = rig_centre([c.T_world_camera for c in rig.cameras.values()])
+    steps = [athlete_points(obs, look) for obs in steps]
     det = detector if detector is not None else default_detector(session)
     kp = init_keypoints(session, rig, capture, steps, det)
     return initialize(model, steps, keypoints_3d=kp, options=options, known_shape=known_shape)

@@ -17,10 +17,14 @@ import numpy as np
 from kinemesh_core.observations import Observation, crop_to_box
 from kinemesh_core.typed import Array
 
-__all__ = ["ATHLETE_HALF_WIDTH_M", "around", "athlete_centre", "rig_centre"]
+__all__ = ["ATHLETE_HALF_WIDTH_M", "CLUTTER_MIN_FRACTION", "around", "athlete_centre", "athlete_points", "rig_centre"]
 
 #: Half the side of the square kept around the athlete's centre: arms held out reach ~0.9 m from the body's axis.
 ATHLETE_HALF_WIDTH_M = 1.0
+
+#: The share of the points outside that square below which the observations are left as they are: a few stray
+#: flying pixels are not a scene to take apart (and the fits from whole clouds change with every point).
+CLUTTER_MIN_FRACTION = 0.01
 
 
 def rig_centre(T_world_cameras: Sequence[Array]) -> Array | None:
@@ -72,3 +76,17 @@ def around(
     lo = (centre_xy[0] - half_width_m, centre_xy[1] - half_width_m, -np.inf)
     hi = (centre_xy[0] + half_width_m, centre_xy[1] + half_width_m, np.inf)
     return [crop_to_box(o, lo, hi) for o in observations]
+
+
+def athlete_points(observations: Sequence[Observation], start_xy: Array | None) -> list[Observation]:
+    """The observations cropped :func:`around` the :func:`athlete_centre` found from ``start_xy``, when at least
+    :data:`CLUTTER_MIN_FRACTION` of their points lie outside that square; else (or with no centre) as they are."""
+    obs = list(observations)
+    centre = athlete_centre(obs, start_xy)
+    if centre is None:
+        return obs
+    kept = around(obs, centre)
+    total = sum(o.n_points for o in obs)
+    if total == 0 or total - sum(o.n_points for o in kept) < CLUTTER_MIN_FRACTION * total:
+        return obs
+    return kept

@@ -18,7 +18,7 @@ from kinemesh_core.initialization import InitResult
 from kinemesh_core.observations import Observation
 from kinemesh_core.processing._body import AthleteBody
 from kinemesh_core.processing._errors import ProcessingError
-from kinemesh_core.processing._region import around, athlete_centre
+from kinemesh_core.processing._region import athlete_points
 from kinemesh_core.processing._rig import CalibratedRig
 from kinemesh_core.processing._start import TakeStartOptions, start_take
 from kinemesh_core.recording import Session, TimedFrame
@@ -279,9 +279,7 @@ def process_take(
     first_obs = [o for o in (rig.observe_frame(f) for f in first.values()) if o is not None]
     # The athlete's points near where the init left the body (not the wall or bench the sensors also see).
     pelvis = joints_batch(model, athlete.betas, athlete.pose[None], athlete.transl[None])[0, 0, :2]
-    centre = athlete_centre(first_obs, pelvis)
-    if centre is not None:
-        first_obs = around(first_obs, centre)
+    first_obs = athlete_points(first_obs, pelvis)
     with stage("take_start"):
         start = start_take(model, athlete, first_obs,
                            replace(opt.take_start, workers=min(opt.take_start.workers, opt.threads)))  # fmt: skip

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from kinemesh_core.observations import Observation
-from kinemesh_core.processing._region import around, athlete_centre, rig_centre
+from kinemesh_core.processing._region import around, athlete_centre, athlete_points, rig_centre
 from tests._fitting_fixtures import camera_ring
 
 
@@ -50,3 +50,15 @@ def test_the_athlete_is_found_among_a_wall_a_bench_and_a_coach_and_kept_alone() 
         assert near_body.mean() > 0.9, near_body.mean()  # the wall, the coach and most of the bench are gone
         assert sum(o.n_points for o in kept) >= 2900  # and the body's points are all there
     assert athlete_centre([_obs(np.zeros((0, 3)))], None) is None
+
+
+def test_a_scene_of_the_body_alone_is_left_as_it_is() -> None:
+    """A few stray points (flying pixels) outside the square are not clutter: the observations stay whole; with
+    the wall and the rest they are cropped."""
+    rng = np.random.default_rng(5)
+    body = _scene(rng, (0.0, 0.0))[:3000]
+    stray = np.array([[2.5, 0.0, 1.0], [0.0, -2.2, 0.3]])
+    alone = [_obs(np.concatenate([body, stray]))]
+    assert athlete_points(alone, np.zeros(2))[0] is alone[0]
+    busy = [_obs(_scene(rng, (0.0, 0.0)))]
+    assert athlete_points(busy, np.zeros(2))[0].n_points < 0.5 * busy[0].n_points
