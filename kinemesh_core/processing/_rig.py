@@ -154,10 +154,9 @@ class CalibratedRig:
         """The rig in a world ``floor_z_m`` lower (every camera's height minus it): a floor found at that height
         of the calibration's world is at z = 0 in the new one, where the floor cut and the body's standing height
         expect it."""
-        cams = {
-            sid: replace(c, T_world_camera=c.T_world_camera - np.pad(np.array([[float(floor_z_m)]]), ((2, 1), (3, 0))))
-            for sid, c in self.cameras.items()
-        }
+        down = np.zeros((4, 4))
+        down[2, 3] = float(floor_z_m)  # T_world'_camera = T_world_camera with its z translation lowered
+        cams = {sid: replace(c, T_world_camera=c.T_world_camera - down) for sid, c in self.cameras.items()}
         return replace(self, cameras=cams)
 
     def observe(
@@ -200,8 +199,8 @@ def find_floor_z(rig: CalibratedRig, frames: list[TimedFrame], *, min_points: in
     median height of all points, refined to the median within ±2 cm of it. None when fewer than ``min_points``
     points are in that band (the floor not in view, or a world that is not z up).
 
-    The points are made without the floor cut, the capture volume and the depth bias' correction left as they
-    are otherwise; every fourth pixel of every fourth row."""
+    The points are made without the floor cut or the capture volume (the depth bias removed as everywhere), from
+    every fourth pixel of every fourth row."""
     opts = replace(rig.options, floor_margin_m=-1e9, volume_min=(-np.inf,) * 3, volume_max=(np.inf,) * 3, stride=4)
     pts, up = [], []
     for fr in frames:
