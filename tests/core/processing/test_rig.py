@@ -136,7 +136,7 @@ def test_the_floor_is_found_at_its_height_and_lowered_onto(floor_z: float) -> No
     assert z0 is not None and abs(z0) < 1e-9, z0
     # Only the box's side (no floor, no top in view): no floor.
     side = [
-        TimedFrame("k0", "init", 0, 0, render_depth_mm(verts[4:] - (0, 0, 0), faces[2:] - 4, K, cams[0]), None, None,
+        TimedFrame("k0", "init", 0, 0, render_depth_mm(verts[4:], faces[2:] - 4, K, cams[0]), None, None,
                    t_master_ns=0)
     ]  # fmt: skip
     assert find_floor_z(rig, side) is None
