@@ -23,11 +23,22 @@ from kinemesh_core.recording import Session, TimedFrame
 from kinemesh_core.timing import stage
 from kinemesh_core.typed import Array
 
-__all__ = ["FLOOR_TOLERANCE_M", "CalibratedRig", "RigCamera", "find_floor_z", "preview_step"]
+__all__ = [
+    "FLOOR_TILT_TOLERANCE_RAD",
+    "FLOOR_TOLERANCE_M",
+    "CalibratedRig",
+    "FloorPlane",
+    "RigCamera",
+    "find_floor",
+    "preview_step",
+]
 
-#: A floor found farther than this from z = 0 of the calibration's world is a calibration off in height: the
-#: processing lowers the world onto it (:meth:`CalibratedRig.lowered`).
+#: A floor found farther than this from z = 0 of the calibration's world, or tilted by more than
+#: :data:`FLOOR_TILT_TOLERANCE_RAD` from level, is a calibration whose world is not the floor's (off in height,
+#: tilted, or another "up"): the processing moves the world onto the floor (:meth:`CalibratedRig.moved`,
+#: :meth:`FloorPlane.T_level_world`).
 FLOOR_TOLERANCE_M = 0.01
+FLOOR_TILT_TOLERANCE_RAD = float(np.radians(0.3))
 
 
 def preview_step(full_width: int, width: int) -> int:
@@ -150,13 +161,13 @@ class CalibratedRig:
             self._projectors[key] = proj
         return proj
 
-    def lowered(self, floor_z_m: float) -> CalibratedRig:
-        """The rig in a world ``floor_z_m`` lower (every camera's height minus it): a floor found at that height
-        of the calibration's world is at z = 0 in the new one, where the floor cut and the body's standing height
-        expect it."""
-        down = np.zeros((4, 4))
-        down[2, 3] = float(floor_z_m)  # T_world'_camera = T_world_camera with its z translation lowered
-        cams = {sid: replace(c, T_world_camera=c.T_world_camera - down) for sid, c in self.cameras.items()}
+    def moved(self, T_new_world: Array) -> CalibratedRig:
+        """The rig in another world, ``T_new_world`` (4, 4, rigid) from this one: every camera's pose becomes
+        ``T_new_world @ T_world_camera``. A floor found off z = 0 or tilted (:func:`find_floor`) is at z = 0,
+        level, in the world :meth:`FloorPlane.T_level_world` gives, where the floor cut, the capture volume and
+        the body's standing direction expect it."""
+        T = np.asarray(T_new_world, dtype=np.float64)
+        cams = {sid: replace(c, T_world_camera=T @ c.T_world_camera) for sid, c in self.cameras.items()}
         return replace(self, cameras=cams)
 
     def observe(
@@ -193,16 +204,87 @@ class CalibratedRig:
         return self.observe(frame.sensor_id, frame.depth_mm, int(frame.t_master_ns), box)
 
 
-def find_floor_z(rig: CalibratedRig, frames: list[TimedFrame], *, min_points: int = 1500) -> float | None:
-    """The floor's height in the rig's world (z up), from one frame or a few of its sensors: the densest 1 cm
-    band of heights among the points whose surface faces up (normal within 18° of +z) and that lie below the
-    median height of all points, refined to the median within ±2 cm of it. None when fewer than ``min_points``
-    points are in that band (the floor not in view, or a world that is not z up).
+@dataclass(frozen=True)
+class FloorPlane:
+    """The floor in a rig's world: its upward unit ``normal`` (3,), its ``height_m`` along it (``normal · p`` of
+    its points) and how many points it was fitted to."""
+
+    normal: Array
+    height_m: float
+    n_points: int
+
+    @property
+    def tilt_rad(self) -> float:
+        """The angle between the floor's normal and the world's +z."""
+        return float(np.arccos(np.clip(self.normal[2], -1.0, 1.0)))
+
+    def T_level_world(self) -> Array:
+        """The rigid (4, 4) from the rig's world into a level one: the smallest rotation that takes ``normal`` to
+        +z, then the floor lowered to z = 0 (for a z-up world the rotation is the identity: it is only lowered)."""
+        n = np.asarray(self.normal, dtype=np.float64)
+        axis = np.cross(n, [0.0, 0.0, 1.0])
+        s, c = float(np.linalg.norm(axis)), float(n[2])
+        if s < 1e-12:
+            R = np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+        else:
+            k = axis / s
+            Kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+            R = np.eye(3) + s * Kx + (1.0 - c) * (Kx @ Kx)
+        T = np.eye(4)
+        T[:3, :3] = R
+        T[2, 3] = -float(self.height_m)
+        return T
+
+
+def _unit(v: Array) -> Array:
+    return np.asarray(v, dtype=np.float64) / max(float(np.linalg.norm(v)), 1e-12)
+
+
+def _floor_along(pts: Array, nrm: Array, up: Array, min_points: int) -> tuple[Array, float, int] | None:
+    """The floor seen from ``up``'s side: the mode of the normals within 35° of ``up`` (a mean shift in 10°
+    windows), the densest 1 cm band of heights along it among the points facing it (within 18°) below the median
+    height, then a plane fitted to the band (±2 cm) twice, its normal and height refined each time. None when the
+    band has fewer than ``min_points`` points."""
+    u = _unit(up)
+    cand = nrm[nrm @ u > np.cos(np.radians(35.0))]
+    for _ in range(6):  # the floor's normal is the dominant upward one
+        w = cand[cand @ u > np.cos(np.radians(10.0))]
+        if w.shape[0] < min_points:
+            return None
+        u = _unit(w.sum(axis=0))
+    facing = nrm @ u > np.cos(np.radians(18.0))
+    h_all = pts @ u
+    h = h_all[facing & (h_all < np.median(h_all))]
+    if h.size < min_points:
+        return None
+    counts, edges = np.histogram(h, bins=np.arange(h.min(), h.max() + 0.02, 0.01))
+    height = float(0.5 * (edges[np.argmax(counts)] + edges[np.argmax(counts) + 1]))
+    n_band = 0
+    for _ in range(2):
+        band = pts[facing & (np.abs(pts @ u - height) <= 0.02)]
+        n_band = int(band.shape[0])
+        if n_band < min_points:
+            return None
+        normal = np.linalg.eigh(np.cov((band - band.mean(axis=0)).T))[1][:, 0]
+        u = normal if normal @ u > 0 else -normal
+        height = float(np.median(band @ u))
+        facing = nrm @ u > np.cos(np.radians(18.0))
+    return u, height, n_band
+
+
+def find_floor(rig: CalibratedRig, frames: list[TimedFrame], *, min_points: int = 1500) -> FloorPlane | None:
+    """The floor plane in the rig's world, of any orientation, from one frame or a few of its sensors.
+
+    Two guesses of "up" are tried: the world's +z, and the mean of the cameras' own up (their −y axes; Kinect-class
+    sensors stand upright, so a y-up world, or one camera's own frame with y down, is found too). From each, the
+    floor is the dominant upward surface below the scene's median height (:func:`_floor_along`), and it must lie
+    at least 0.2 m below every camera. Of the guesses that find one, the plane with the most points is the floor.
+    None when neither does (the floor not in view).
 
     The points are made without the floor cut or the capture volume (the depth bias removed as everywhere), from
     every fourth pixel of every fourth row."""
     opts = replace(rig.options, floor_margin_m=-1e9, volume_min=(-np.inf,) * 3, volume_max=(np.inf,) * 3, stride=4)
-    pts, up = [], []
+    pts, nrm, cam_up, centres = [], [], [], []
     for fr in frames:
         cam = rig.cameras.get(fr.sensor_id)
         if cam is None:
@@ -210,16 +292,25 @@ def find_floor_z(rig: CalibratedRig, frames: list[TimedFrame], *, min_points: in
         o = DepthProjector(cam.intrinsics, cam.T_world_camera, opts, fr.sensor_id)(
             fr.depth_mm, int(fr.t_master_ns), depth_bias_mm=cam.depth_bias_mm
         )
-        pts.append(o.points_world[:, 2])
-        up.append(o.normals_world[:, 2] > np.cos(np.radians(18.0)))
+        pts.append(o.points_world)
+        nrm.append(o.normals_world)
+        cam_up.append(-np.asarray(cam.T_world_camera)[:3, 1])
+        centres.append(np.asarray(cam.T_world_camera)[:3, 3])
     if not pts:
         return None
-    z, facing = np.concatenate(pts), np.concatenate(up)
-    zu = z[facing & (z < np.median(z))] if z.size else z
-    if zu.size < min_points:
-        return None
-    edges = np.arange(zu.min(), zu.max() + 0.02, 0.01)
-    counts, edges = np.histogram(zu, bins=edges)
-    mode = 0.5 * (edges[np.argmax(counts)] + edges[np.argmax(counts) + 1])
-    band = zu[np.abs(zu - mode) <= 0.02]
-    return float(np.median(band)) if band.size >= min_points else None
+    P, N = np.concatenate(pts), np.concatenate(nrm)
+    guesses = [np.array([0.0, 0.0, 1.0])]
+    mean_up = np.sum(cam_up, axis=0)
+    if np.linalg.norm(mean_up) > 1e-6 and _unit(mean_up)[2] < np.cos(np.radians(10.0)):
+        guesses.append(_unit(mean_up))
+    best: FloorPlane | None = None
+    for g in guesses:
+        found = _floor_along(P, N, g, min_points)
+        if found is None:
+            continue
+        u, height, n = found
+        if min(float(c @ u) for c in centres) - height < 0.2:  # a camera at or under it: not the floor
+            continue
+        if best is None or n > best.n_points:
+            best = FloorPlane(u, height, n)
+    return best

@@ -9,15 +9,23 @@ from pathlib import Path
 
 import numpy as np
 
-from kinemesh_core.body_model import BodyModel, forward
+from kinemesh_core.body_model import BodyModel, forward, rest_joints
 from kinemesh_core.initialization import InitOptions, InitResult
 from kinemesh_core.processing._body import AthleteBody, initialize_athlete
 from kinemesh_core.processing._errors import ProcessingError
-from kinemesh_core.processing._rig import FLOOR_TOLERANCE_M, CalibratedRig, find_floor_z
+from kinemesh_core.processing._rig import (
+    FLOOR_TILT_TOLERANCE_RAD,
+    FLOOR_TOLERANCE_M,
+    CalibratedRig,
+    FloorPlane,
+    find_floor,
+)
 from kinemesh_core.processing._take import ProcessOptions, TakeProgress, process_take
 from kinemesh_core.recording import RecordingError, Session, TimedFrame, check_recording, open_session
 from kinemesh_core.results import TakeResult, write_init_record, write_result
 from kinemesh_core.timing import stage
+from kinemesh_core.transforms import invert_transform, matrix_to_rotvec, rotvec_to_matrix
+from kinemesh_core.typed import Array
 
 log = logging.getLogger(__name__)
 
@@ -147,23 +155,46 @@ def _left_out(rig: CalibratedRig, bad: Mapping[str, str]) -> CalibratedRig:
     return replace(rig, cameras=cams, skipped={**rig.skipped, **bad})
 
 
-def _floor_height(session: Session, rig: CalibratedRig, capture: str) -> float:
-    """The floor's height in the calibration's world where it is more than :data:`FLOOR_TOLERANCE_M` from
-    z = 0 (:func:`find_floor_z` on the first frame of each sensor of ``capture``), else 0."""
+def _floor_to_level(session: Session, rig: CalibratedRig, capture: str) -> FloorPlane | None:
+    """The floor of the calibration's world (:func:`find_floor` on the first frame of each sensor of ``capture``)
+    where the world must move onto it: more than :data:`FLOOR_TOLERANCE_M` from z = 0 or tilted by more than
+    :data:`FLOOR_TILT_TOLERANCE_RAD`; else None (the world is the floor's, or no floor was found)."""
     first: dict[str, TimedFrame] = {}
     for fr in session.frames(capture):
         if fr.sensor_id in rig.cameras:
             first.setdefault(fr.sensor_id, fr)
         if len(first) == len(rig.cameras):
             break
-    z = find_floor_z(rig, list(first.values()))
-    return z if z is not None and abs(z) > FLOOR_TOLERANCE_M else 0.0
+    floor = find_floor(rig, list(first.values()))
+    if floor is None or (abs(floor.height_m) <= FLOOR_TOLERANCE_M and floor.tilt_rad <= FLOOR_TILT_TOLERANCE_RAD):
+        return None
+    return floor
 
 
-def _raised(result: TakeResult, dz: float) -> TakeResult:
-    """``result`` (tracked in a world ``dz`` lower) in the calibration's world: its translations and joints up."""
-    up = np.array([0.0, 0.0, dz])
-    return replace(result, transl=result.transl + up, joints=result.joints + up, fit_transl=result.fit_transl + up)
+def _body_moved(pose: Array, transl: Array, j0: Array, T: Array) -> tuple[Array, Array]:
+    """Poses (..., J, 3) and root translations (..., 3) of a body moved rigidly by ``T`` (4, 4): the root turns
+    by ``T``'s rotation about the rest root joint ``j0`` (the kinematics put it at ``R0 (x − j0) + j0 + transl``)."""
+    R, t = T[:3, :3], T[:3, 3]
+    pose = np.array(pose, dtype=np.float64, copy=True)
+    pose[..., 0, :] = matrix_to_rotvec(R @ rotvec_to_matrix(pose[..., 0, :]))
+    return pose, (transl + j0) @ R.T + t - j0
+
+
+def _in_calibration_world(
+    model: BodyModel, result: TakeResult, init: InitResult, T_world_level: Array
+) -> tuple[TakeResult, InitResult]:
+    """``result`` and ``init`` (tracked in the level world) in the calibration's world, ``T_world_level`` from
+    the level world: the root's rotation and translation of every pose, and the joints, moved by it."""
+    j0 = rest_joints(model, result.betas)[0]
+    poses, transl = _body_moved(result.poses, result.transl, j0, T_world_level)
+    fit_poses, fit_transl = _body_moved(result.fit_poses, result.fit_transl, j0, T_world_level)
+    R, t = T_world_level[:3, :3], T_world_level[:3, 3]
+    result = replace(
+        result, poses=poses, transl=transl, joints=result.joints @ R.T + t, fit_poses=fit_poses, fit_transl=fit_transl
+    )
+    st = init.state
+    pose, tr = _body_moved(st.pose[None], st.transl[None], rest_joints(model, st.betas)[0], T_world_level)
+    return result, replace(init, state=st.with_(pose=pose[0], transl=tr[0]))
 
 
 def _without(session: Session, bad: Mapping[str, str], captures: tuple[str, ...]) -> Session:
@@ -199,9 +230,11 @@ def process_session(
     skipped there with a warning). A damaged sensor is left out with a warning while ``min_sensors`` good ones
     remain, else :class:`ProcessingError`.
 
-    A floor more than :data:`~kinemesh_core.processing.FLOOR_TOLERANCE_M` from z = 0 of the calibration's world
-    (:func:`~kinemesh_core.processing.find_floor_z` on the init capture) is warned of; the take is processed in a
-    world lowered onto it and the results are written in the calibration's world."""
+    A floor more than :data:`~kinemesh_core.processing.FLOOR_TOLERANCE_M` from z = 0 of the calibration's world,
+    or tilted by more than :data:`~kinemesh_core.processing.FLOOR_TILT_TOLERANCE_RAD` (a world that is not z up,
+    one camera's own frame; :func:`~kinemesh_core.processing.find_floor` on the init capture) is warned of; the
+    take is processed in a world moved onto the floor, level, and the results are written in the calibration's
+    world."""
     session, init_name = open_for_processing(session_dir, take, init_capture)
     captures = (init_name, take)
     sensors = tuple(dict.fromkeys(sid for cap in captures for sid in session.sensors(cap)))
@@ -218,14 +251,15 @@ def process_session(
         if sid not in bad:
             log.warning("sensor %s: %s; its frames are ignored", sid, why)
     with stage("floor"):
-        floor = _floor_height(session, rig, init_name)
-    if floor:
+        floor = _floor_to_level(session, rig, init_name)
+    if floor is not None:
         log.warning(
-            "the floor is %.0f mm %s z = 0 of the calibration (check its floor): %s is processed in a world "
-            "lowered onto the floor, and its results are given in the calibration's world",
-            abs(1000 * floor), "above" if floor > 0 else "below", take,
+            "the floor is %.0f mm %s z = 0 of the calibration and tilted %.1f deg from its +z (check its floor and "
+            "up): %s is processed in a world moved onto the floor, level, and its results are given in the "
+            "calibration's world",
+            abs(1000 * floor.height_m), "above" if floor.height_m > 0 else "below", np.degrees(floor.tilt_rad), take,
         )  # fmt: skip
-        rig = rig.lowered(floor)
+        rig = rig.moved(floor.T_level_world())
     log.info("initializing on %s with %d sensors (model %s)", init_name, len(rig.cameras), model.name)
     if progress is not None:
         progress(TakeProgress("initializing"))
@@ -237,9 +271,8 @@ def process_session(
                     "with the athlete in the A-pose if the result is wrong", init.reason)  # fmt: skip
     log.info("initialized: heading %.0f deg, betas %s", np.degrees(init.heading_rad), np.round(init.state.betas[:4], 2))
     result = process_take(model, session, rig, take, AthleteBody.from_init(init), options=options, progress=progress)
-    if floor:
-        up = np.array([0.0, 0.0, floor])
-        result, init = _raised(result, floor), replace(init, state=init.state.with_(transl=init.state.transl + up))
+    if floor is not None:
+        result, init = _in_calibration_world(model, result, init, invert_transform(floor.T_level_world()))
     if progress is not None:
         progress(TakeProgress("writing", result.fit_status.shape[0], result.fit_status.shape[0]))
     with stage("writing"):

@@ -169,7 +169,7 @@ def test_process_an_imported_session_end_to_end(e2e_session: E2ESession, tmp_pat
     assert summary["frames_fitted"] >= 60 and summary["frames_lost"] == 0, summary
     import re
 
-    said = re.search(r"the floor is (\d+) mm above z = 0 of the calibration", p.stderr)
+    said = re.search(r"the floor is (\d+) mm above z = 0 of the calibration and tilted 0.0 deg", p.stderr)
     assert said is not None and abs(int(said.group(1)) - 1000 * FLOOR_AT_M) <= 5, p.stderr[-3000:]
     from kinemesh_core.results import read_result
     from kinemesh_core.simulation.truth import read_truth

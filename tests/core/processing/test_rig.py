@@ -113,30 +113,79 @@ def _floor_and_box(floor_z: float) -> tuple[np.ndarray, np.ndarray]:
     return np.array(verts + corners, dtype=np.float64), np.array(faces, dtype=np.int64)
 
 
-@pytest.mark.parametrize("floor_z", [0.0, 0.07, -0.12])
-def test_the_floor_is_found_at_its_height_and_lowered_onto(floor_z: float) -> None:
-    """find_floor_z reads the floor's height off the upward-facing points of one frame per sensor (a box standing
-    on it, its top facing up too, does not fool it); the rig lowered by it finds the floor at 0; a view with no
-    floor finds none."""
-    from kinemesh_core.processing import RigCamera, find_floor_z
+def _world(kind: str, T_cam0: np.ndarray) -> np.ndarray:
+    """A rigid world change (4, 4) from the z-up world: none, a y-up world, the first camera's own frame, 3° tilt."""
+    from kinemesh_core.transforms import invert_transform, rotvec_to_matrix
+
+    W = np.eye(4)
+    if kind == "y up":
+        W[:3, :3] = rotvec_to_matrix(np.array([-np.pi / 2, 0.0, 0.0]))
+        W[:3, 3] = [0.3, 0.9, -0.2]
+    elif kind == "camera 0":
+        W = invert_transform(T_cam0)
+    elif kind == "tilted 3 deg":
+        W[:3, :3] = rotvec_to_matrix(np.radians(3.0) * np.array([0.6, 0.8, 0.0]))
+    return W
+
+
+@pytest.mark.parametrize(
+    ("floor_z", "world"),
+    [(0.0, "z up"), (0.07, "z up"), (-0.12, "z up"), (0.0, "y up"), (0.05, "camera 0"), (0.0, "tilted 3 deg")],
+)
+def test_the_floor_is_found_in_any_world_and_levelled(floor_z: float, world: str) -> None:
+    """find_floor finds the floor plane off the upward-facing points of one frame per sensor (a box standing on
+    it, its top facing up too, does not fool it) whatever the calibration's world: z up at another height, y up,
+    the first camera's own frame (y down, looking down at the floor), tilted 3°. The rig moved by its
+    T_level_world finds it level at z = 0; a view with no floor finds none."""
+    from kinemesh_core.processing import FloorPlane, RigCamera, find_floor
     from kinemesh_core.recording import TimedFrame
     from tests._fitting_fixtures import camera_ring, render_depth_mm
 
     K = kinect_v2_depth()
     verts, faces = _floor_and_box(floor_z)
     cams = camera_ring(3, centre=np.array([0.0, 0.0, floor_z]))
-    rig = CalibratedRig({f"k{i}": RigCamera(f"k{i}", K, T) for i, T in enumerate(cams)})
+    W = _world(world, cams[0])
+    rig = CalibratedRig({f"k{i}": RigCamera(f"k{i}", K, W @ T) for i, T in enumerate(cams)})
     frames = [
         TimedFrame(f"k{i}", "init", 0, 0, render_depth_mm(verts, faces, K, T), None, None, t_master_ns=0)
         for i, T in enumerate(cams)
     ]
-    z = find_floor_z(rig, frames)
-    assert z is not None and abs(z - floor_z) < 0.004, z
-    z0 = find_floor_z(rig.lowered(z), frames)
-    assert z0 is not None and abs(z0) < 1e-9, z0
+    floor = find_floor(rig, frames)
+    assert floor is not None
+    want_n = W[:3, :3] @ np.array([0.0, 0.0, 1.0])
+    want_h = float(want_n @ (W[:3, :3] @ np.array([0.0, 0.0, floor_z]) + W[:3, 3]))
+    angle = np.degrees(np.arccos(np.clip(floor.normal @ want_n, -1.0, 1.0)))
+    assert angle < 0.1 and abs(floor.height_m - want_h) < 0.004, (angle, floor.height_m, want_h)
+    level = find_floor(rig.moved(floor.T_level_world()), frames)
+    assert level is not None and level.tilt_rad < np.radians(0.05) and abs(level.height_m) < 1e-3, level
+    assert FloorPlane(np.array([0.0, 0.0, 1.0]), 0.0, 1).tilt_rad == 0.0
     # Only the box's side (no floor, no top in view): no floor.
     side = [
         TimedFrame("k0", "init", 0, 0, render_depth_mm(verts[4:], faces[2:] - 4, K, cams[0]), None, None,
                    t_master_ns=0)
     ]  # fmt: skip
-    assert find_floor_z(rig, side) is None
+    assert find_floor(rig, side) is None
+
+
+def test_a_body_moved_with_its_world_keeps_its_shape() -> None:
+    """The results of a take tracked in the level world are moved into the calibration's: the root turns about
+    the rest root joint, so the posed joints of the moved pose and translation are the moved joints."""
+    from kinemesh_core.body_model import forward, load_default, rest_joints
+    from kinemesh_core.processing._session import _body_moved
+    from kinemesh_core.transforms import rotvec_to_matrix
+
+    model = load_default()
+    rng = np.random.default_rng(3)
+    betas = rng.normal(0.0, 0.8, model.n_betas)
+    pose = rng.normal(0.0, 0.3, (model.n_joints, 3))
+    transl = np.array([0.4, -0.2, 0.9])
+    T = np.eye(4)
+    T[:3, :3] = rotvec_to_matrix(np.array([1.1, -0.4, 0.7]))
+    T[:3, 3] = [0.5, 1.5, -0.3]
+    p2, t2 = _body_moved(pose[None], transl[None], rest_joints(model, betas)[0], T)
+    before = forward(model, betas, pose, transl, compute_normals=False)
+    after = forward(model, betas, p2[0], t2[0], compute_normals=False)
+    want = before.joints @ T[:3, :3].T + T[:3, 3]
+    assert np.max(np.abs(after.joints - want)) < 1e-12
+    assert np.max(np.abs(after.vertices - (before.vertices @ T[:3, :3].T + T[:3, 3]))) < 1e-6  # float32 skinning
+    assert np.array_equal(p2[0, 1:], pose[1:]), "only the root turns"
