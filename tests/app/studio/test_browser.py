@@ -101,6 +101,31 @@ def _wait_text(page: Any, selector: str, pattern: str, timeout_s: float) -> str:
     raise AssertionError(f"{selector} never matched {pattern!r} within {timeout_s:.0f} s; it said {text!r}")
 
 
+def _wait_transferred(page: Any, selector: str, idle_s: float, limit_s: float = 600.0) -> str:
+    """Wait until ``selector`` says the capture is captured and transferred, while the console's transfer
+    progress (``#transfer-status progress``) keeps moving: fail after ``idle_s`` seconds without a byte more,
+    or after ``limit_s`` in all. A take's size follows how long it recorded, which a loaded machine stretches
+    (the waits for its previews and live view before the stop), so a fixed timeout does not fit every take."""
+    rx = re.compile(r"captured and transferred")
+    start = time.monotonic()
+    moved, last, text = start, -1.0, ""
+    while time.monotonic() - start < limit_s and time.monotonic() - moved < idle_s:
+        loc = page.locator(selector)
+        text = loc.first.inner_text() if loc.count() else ""
+        if rx.search(text):
+            return text
+        done = float(page.evaluate(
+            "[...document.querySelectorAll('#transfer-status progress')].reduce((a, p) => a + Number(p.value), 0)"
+        ))  # fmt: skip
+        if done != last:
+            moved, last = time.monotonic(), done
+        page.wait_for_timeout(300)
+    raise AssertionError(
+        f"{selector} not transferred after {time.monotonic() - start:.0f} s ({time.monotonic() - moved:.0f} s "
+        f"without progress); it said {text!r}, the transfers {page.inner_text('#transfer-status')!r}"
+    )
+
+
 def _settled(api: httpx.Client, sid: int, name: str) -> dict[str, Any] | None:
     """The capture ``name`` once it is neither recording nor transferring."""
     caps = api.get(f"/api/v1/sessions/{sid}").json()["captures"]
@@ -183,7 +208,9 @@ def test_whole_session_flow_in_the_browser(studio: Studio, browser: Any) -> None
     page.wait_for_timeout(2500)
     page.click("#btn-stop")
     row = "#take-table tr[data-take$=take-001]"
-    _wait_text(page, row, r"captured and transferred", 60)
+    # 60 s without progress: in CI a take once recorded 22 s instead of ~5 (slow previews beside the core
+    # tests), and its ~880 MB took longer than a fixed 60 s to come in (2026-12-25).
+    _wait_transferred(page, row, idle_s=60)
     frames = int(page.locator(f"{row} td").nth(2).inner_text())
     # 10 fps nominal; on a heavily loaded 2-core machine the sims achieve ~5 fps (drops are counted, not faked).
     assert frames >= 4 * 8, f"{frames} frames from 4 sensors in a 3 s take, expected >= 32 (>= 2.7 fps each)"
