@@ -4,7 +4,9 @@ Files:
 
 * ``result.json`` — format name and version, take, body model id and version (``body_model_version``, the
   :class:`~kinemesh_core.body_model.ModelId` content hash; absent in older files, read as unknown), joint names, output rate, counts, timing
-  and quality summary (what a person or a dashboard reads first).
+  and quality summary (what a person or a dashboard reads first). The summary's ``T_level_world`` (4 × 4, only
+  where the calibration's world is not level with the floor at z = 0) takes the results' world into a level one
+  (:func:`moved_result`; the exports apply it).
 * ``motion.npz`` — the resampled sequence and everything needed to rebuild the meshes:
 
   =====================  ==================  ==========================================================
@@ -36,7 +38,7 @@ Deformed mesh at output frame k: ``v = forward(model, betas, poses[k], transl[k]
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -44,12 +46,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinemesh_core.body_model import ModelId
+from kinemesh_core.transforms import matrix_to_rotvec, rotvec_to_matrix
 from kinemesh_core.typed import Array
 
 __all__ = [
     "RESULT_FORMAT",
     "RESULT_VERSION",
     "TakeResult",
+    "moved_body",
+    "moved_result",
     "read_init_record",
     "read_result",
     "result_dir",
@@ -95,6 +100,27 @@ class TakeResult:
     @property
     def n_frames(self) -> int:
         return int(self.t_master_ns.shape[0])
+
+
+def moved_body(poses: Array, transl: Array, j0: Array, T: Array) -> tuple[Array, Array]:
+    """Poses (..., J, 3) and root translations (..., 3) of a body moved rigidly by ``T`` (4, 4): the root turns
+    by ``T``'s rotation about the rest root joint ``j0`` (the kinematics put a point at ``R0 (x − j0) + j0 +
+    transl``), every other joint's local rotation stays."""
+    R, t = np.asarray(T)[:3, :3], np.asarray(T)[:3, 3]
+    out = np.array(poses, dtype=np.float64, copy=True)
+    out[..., 0, :] = matrix_to_rotvec(R @ rotvec_to_matrix(out[..., 0, :]))
+    return out, (np.asarray(transl) + j0) @ R.T + t - j0
+
+
+def moved_result(result: TakeResult, T: Array, j0: Array) -> TakeResult:
+    """``result`` in another world, ``T`` (4, 4, rigid) from its own: the resampled and the fitted poses' roots
+    and translations (:func:`moved_body`, ``j0`` the rest root joint of ``result.betas``) and the joints."""
+    poses, transl = moved_body(result.poses, result.transl, j0, T)
+    fit_poses, fit_transl = moved_body(result.fit_poses, result.fit_transl, j0, T)
+    R, t = np.asarray(T)[:3, :3], np.asarray(T)[:3, 3]
+    return replace(
+        result, poses=poses, transl=transl, joints=result.joints @ R.T + t, fit_poses=fit_poses, fit_transl=fit_transl
+    )
 
 
 def result_dir(session_dir: str | Path, take: str) -> Path:

@@ -20,6 +20,7 @@ from ._take import ExportOutcome as ExportOutcome
 from ._take import default_target as default_target
 from ._take import export_result as export_result
 from ._take import export_take as export_take
+from ._take import level_result as level_result
 from ._take import read_for_export as read_for_export
 
 __all__ = [
@@ -30,6 +31,7 @@ __all__ = [
     "default_target",
     "export_result",
     "export_take",
+    "level_result",
     "read_for_export",
     "write_bvh",
     "write_c3d",

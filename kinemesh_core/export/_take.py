@@ -11,8 +11,8 @@ from typing import Any
 import numpy as np
 
 from kinemesh_core.biomechanics import TakeBiomechanics
-from kinemesh_core.body_model import BodyModel, forward_batch, vertex_normals
-from kinemesh_core.results import TakeResult
+from kinemesh_core.body_model import BodyModel, forward_batch, rest_joints, vertex_normals
+from kinemesh_core.results import TakeResult, moved_result
 from kinemesh_core.typed import Array
 
 from ._osim import OpenSimError
@@ -201,6 +201,16 @@ def _report(
     return [png, png.with_suffix(".pdf")]
 
 
+def level_result(result: TakeResult, model: BodyModel) -> TakeResult:
+    """``result`` in a world z up with the floor at 0, as every format's axes expect: a take processed from a
+    calibration whose world is not (``summary["T_level_world"]``, written by ``kinemesh process`` where the floor
+    was found off level or off z = 0) is moved by that transform; any other result is returned as it is."""
+    T = result.summary.get("T_level_world")
+    if T is None:
+        return result
+    return moved_result(result, np.asarray(T, dtype=np.float64), rest_joints(model, result.betas)[0])
+
+
 def export_result(
     result: TakeResult,
     model: BodyModel,
@@ -210,7 +220,8 @@ def export_result(
     take: str | None = None,
     mass_kg: float | None = None,
 ) -> ExportOutcome:
-    """Write ``result`` (fitted with ``model``) as ``fmt`` to ``target`` (a folder for ``ply``/``obj``/``osim``).
+    """Write ``result`` (fitted with ``model``) as ``fmt`` to ``target`` (a folder for ``ply``/``obj``/``osim``),
+    in its level world (:func:`level_result`).
     ``mass_kg``: the subject's known mass for the segment masses (default: the mesh's volume × densities).
     Raises :class:`ExportError` for an unknown format, a target that cannot be written, or ``osim`` without
     OpenSim installed."""
@@ -218,6 +229,7 @@ def export_result(
 
     if fmt not in FORMATS:
         raise ExportError(f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    result = level_result(result, model)
     name = take or result.take
     target = Path(target)
     times = (result.t_master_ns - result.t_master_ns[0]) / 1e9

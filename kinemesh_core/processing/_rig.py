@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from kinemesh_core.calibration import CalibrationResult, load_calibration
 from kinemesh_core.camera import CameraIntrinsics
 from kinemesh_core.observations import DepthProjector, Observation, ObservationOptions
+from kinemesh_core.processing._background import SceneBackground
 from kinemesh_core.processing._errors import ProcessingError
 from kinemesh_core.recording import Session, TimedFrame
 from kinemesh_core.timing import stage
@@ -75,6 +76,7 @@ class CalibratedRig:
     cameras: Mapping[str, RigCamera]
     skipped: Mapping[str, str] = field(default_factory=dict)
     options: ObservationOptions = field(default_factory=ObservationOptions)
+    background: SceneBackground | None = None  # the static scene blanked in every full frame (observe)
     _projectors: dict[tuple[str, int, int], DepthProjector] = field(
         default_factory=dict, init=False, repr=False, compare=False
     )
@@ -181,7 +183,8 @@ class CalibratedRig:
         preview; None for a sensor not in the rig.
 
         The camera's calibrated depth bias is subtracted from every valid pixel first (0 stays "no data"), so the
-        points agree with the poses the calibration fitted with that bias removed.
+        points agree with the poses the calibration fitted with that bias removed. With a ``background``, the
+        pixels that still see the static scene of the init are blanked first (:meth:`SceneBackground.cut`).
 
         ``box`` (lo, hi), a world box (the predicted body widened by a margin): only the pixels whose rays pass
         through it become points (:meth:`~kinemesh_core.observations.DepthProjector.window_for_box`), the same
@@ -192,6 +195,8 @@ class CalibratedRig:
         proj = self.projector(sensor_id, d.shape[1], d.shape[0])
         if proj is None:
             return None
+        if self.background is not None:
+            d = self.background.cut(sensor_id, d)
         window = None
         if box is not None:
             with stage("crop"):

@@ -11,6 +11,7 @@ import numpy as np
 
 from kinemesh_core.body_model import BodyModel, forward, rest_joints
 from kinemesh_core.initialization import InitOptions, InitResult
+from kinemesh_core.processing._background import SceneBackground, static_background
 from kinemesh_core.processing._body import AthleteBody, initialize_athlete
 from kinemesh_core.processing._errors import ProcessingError
 from kinemesh_core.processing._rig import (
@@ -22,9 +23,9 @@ from kinemesh_core.processing._rig import (
 )
 from kinemesh_core.processing._take import ProcessOptions, TakeProgress, process_take
 from kinemesh_core.recording import RecordingError, Session, TimedFrame, check_recording, open_session
-from kinemesh_core.results import TakeResult, write_init_record, write_result
+from kinemesh_core.results import TakeResult, moved_body, moved_result, write_init_record, write_result
 from kinemesh_core.timing import stage
-from kinemesh_core.transforms import invert_transform, matrix_to_rotvec, rotvec_to_matrix
+from kinemesh_core.transforms import invert_transform
 from kinemesh_core.typed import Array
 
 log = logging.getLogger(__name__)
@@ -171,29 +172,39 @@ def _floor_to_level(session: Session, rig: CalibratedRig, capture: str) -> Floor
     return floor
 
 
-def _body_moved(pose: Array, transl: Array, j0: Array, T: Array) -> tuple[Array, Array]:
-    """Poses (..., J, 3) and root translations (..., 3) of a body moved rigidly by ``T`` (4, 4): the root turns
-    by ``T``'s rotation about the rest root joint ``j0`` (the kinematics put it at ``R0 (x − j0) + j0 + transl``)."""
-    R, t = T[:3, :3], T[:3, 3]
-    pose = np.array(pose, dtype=np.float64, copy=True)
-    pose[..., 0, :] = matrix_to_rotvec(R @ rotvec_to_matrix(pose[..., 0, :]))
-    return pose, (transl + j0) @ R.T + t - j0
+def _init_background(
+    model: BodyModel, session: Session, rig: CalibratedRig, capture: str, init: InitResult
+) -> SceneBackground | None:
+    """The static scene of the init ``capture`` around the initialized body (:func:`static_background` on frames
+    5, 15 and 25 of each sensor, the instants the init fitted, or as many of them as it has), in ``rig``'s world;
+    None when there is little."""
+    first: dict[str, list[TimedFrame]] = {}
+    for fr in session.frames(capture):
+        if fr.sensor_id not in rig.cameras:
+            continue
+        lst = first.setdefault(fr.sensor_id, [])
+        if len(lst) < 26:
+            lst.append(fr)
+        if len(first) == len(rig.cameras) and all(len(v) >= 26 for v in first.values()):
+            break
+    picked = [v[k] for v in first.values() for k in sorted({min(len(v) - 1, i) for i in (5, 15, 25)})]
+    st = init.state
+    body = forward(model, st.betas, st.pose, st.transl, compute_normals=False)
+    cams = {sid: (c.intrinsics.pixel_grid_rays(), c.T_world_camera, c.depth_bias_mm) for sid, c in rig.cameras.items()}
+    return static_background(cams, picked, body.vertices, body.joints[0, :2])
 
 
 def _in_calibration_world(
-    model: BodyModel, result: TakeResult, init: InitResult, T_world_level: Array
+    model: BodyModel, result: TakeResult, init: InitResult, T_level_world: Array
 ) -> tuple[TakeResult, InitResult]:
-    """``result`` and ``init`` (tracked in the level world) in the calibration's world, ``T_world_level`` from
-    the level world: the root's rotation and translation of every pose, and the joints, moved by it."""
-    j0 = rest_joints(model, result.betas)[0]
-    poses, transl = _body_moved(result.poses, result.transl, j0, T_world_level)
-    fit_poses, fit_transl = _body_moved(result.fit_poses, result.fit_transl, j0, T_world_level)
-    R, t = T_world_level[:3, :3], T_world_level[:3, 3]
-    result = replace(
-        result, poses=poses, transl=transl, joints=result.joints @ R.T + t, fit_poses=fit_poses, fit_transl=fit_transl
-    )
+    """``result`` and ``init`` (tracked in the level world) moved back into the calibration's world
+    (:func:`~kinemesh_core.results.moved_result` by the inverse of ``T_level_world``, the transform from the
+    calibration's world into the level one); the result's summary keeps ``T_level_world`` for the exports."""
+    back = invert_transform(T_level_world)
+    result = moved_result(result, back, rest_joints(model, result.betas)[0])
+    result = replace(result, summary={**result.summary, "T_level_world": np.asarray(T_level_world).tolist()})
     st = init.state
-    pose, tr = _body_moved(st.pose[None], st.transl[None], rest_joints(model, st.betas)[0], T_world_level)
+    pose, tr = moved_body(st.pose[None], st.transl[None], rest_joints(model, st.betas)[0], back)
     return result, replace(init, state=st.with_(pose=pose[0], transl=tr[0]))
 
 
@@ -266,13 +277,24 @@ def process_session(
     with stage("init"):
         threads = (options or ProcessOptions()).threads
         init = initialize_athlete(model, session, rig, init_name, options=InitOptions(workers=threads))
+    with stage("background"):
+        background = _init_background(model, session, rig, init_name, init)
+    if background is not None:
+        log.info(
+            "the init capture shows %d pixels of static scene off the athlete (a bench, a wall, a person standing "
+            "by): they are left out of the init, fitted again, and of %s where they still see it",
+            background.n_pixels, take,
+        )  # fmt: skip
+        rig = replace(rig, background=background)
+        with stage("init"):  # its verdict then judges the athlete, not the bench beside them
+            init = initialize_athlete(model, session, rig, init_name, options=InitOptions(workers=threads))
     if init.poor:
         log.warning("%s; tracking anyway (the tracker re-initializes lost frames), re-record the init capture "
                     "with the athlete in the A-pose if the result is wrong", init.reason)  # fmt: skip
     log.info("initialized: heading %.0f deg, betas %s", np.degrees(init.heading_rad), np.round(init.state.betas[:4], 2))
     result = process_take(model, session, rig, take, AthleteBody.from_init(init), options=options, progress=progress)
     if floor is not None:
-        result, init = _in_calibration_world(model, result, init, invert_transform(floor.T_level_world()))
+        result, init = _in_calibration_world(model, result, init, floor.T_level_world())
     if progress is not None:
         progress(TakeProgress("writing", result.fit_status.shape[0], result.fit_status.shape[0]))
     with stage("writing"):

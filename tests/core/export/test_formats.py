@@ -228,3 +228,34 @@ def test_csv_table_and_bad_inputs(tmp_path: Path, take) -> None:  # type: ignore
     with pytest.raises(OSError, match="cannot create the folder"):
         write_c3d(blocker / "sub" / "x.c3d", list(model.joint_names), joints, RATE)
     assert forward(model).vertices.shape == (model.n_vertices, 3)
+
+
+def test_a_take_from_a_calibration_off_level_is_exported_level(tmp_path: Path) -> None:
+    """A take processed from a calibration whose world is y up (its ``summary["T_level_world"]``) is exported in
+    the level world every format expects: its joint table equals the one of the same motion tracked z up."""
+    import csv
+    from dataclasses import replace
+
+    from kinemesh_core.body_model import rest_joints
+    from kinemesh_core.export import export_result
+    from kinemesh_core.results import TakeResult, moved_result
+    from kinemesh_core.transforms import invert_transform
+    from tests._viewer_fixtures import write_take
+
+    model = synthetic_smpl_like()
+    level = write_take(tmp_path, "take-001", 12, rate_hz=60.0, seed=4)
+    T = np.eye(4)  # from a y-up world with its origin elsewhere into the level one
+    T[:3, :3] = rotvec_to_matrix(np.array([np.pi / 2, 0.0, 0.0]))
+    T[:3, 3] = [0.2, -0.4, 0.9]
+    j0 = rest_joints(model, level.betas)[0]
+    tilted = moved_result(level, invert_transform(T), j0)
+    tilted = replace(tilted, summary={**tilted.summary, "T_level_world": T.tolist()})
+    assert np.abs(tilted.joints - level.joints).max() > 0.5, "the y-up result differs from the level one"
+
+    def table(result: TakeResult, name: str) -> np.ndarray:
+        out = export_result(result, model, "csv", tmp_path / name)
+        with open(out.files[0], newline="") as fh:
+            rows = list(csv.reader(fh))
+        return np.array(rows[1:], dtype=np.float64)
+
+    assert np.abs(table(tilted, "tilted.csv") - table(level, "level.csv")).max() < 1e-9

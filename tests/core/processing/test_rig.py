@@ -171,7 +171,7 @@ def test_a_body_moved_with_its_world_keeps_its_shape() -> None:
     """The results of a take tracked in the level world are moved into the calibration's: the root turns about
     the rest root joint, so the posed joints of the moved pose and translation are the moved joints."""
     from kinemesh_core.body_model import forward, load_default, rest_joints
-    from kinemesh_core.processing._session import _body_moved
+    from kinemesh_core.results import moved_body
     from kinemesh_core.transforms import rotvec_to_matrix
 
     model = load_default()
@@ -182,7 +182,7 @@ def test_a_body_moved_with_its_world_keeps_its_shape() -> None:
     T = np.eye(4)
     T[:3, :3] = rotvec_to_matrix(np.array([1.1, -0.4, 0.7]))
     T[:3, 3] = [0.5, 1.5, -0.3]
-    p2, t2 = _body_moved(pose[None], transl[None], rest_joints(model, betas)[0], T)
+    p2, t2 = moved_body(pose[None], transl[None], rest_joints(model, betas)[0], T)
     before = forward(model, betas, pose, transl, compute_normals=False)
     after = forward(model, betas, p2[0], t2[0], compute_normals=False)
     want = before.joints @ T[:3, :3].T + T[:3, 3]
