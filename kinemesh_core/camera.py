@@ -6,6 +6,7 @@ z forward (see ``docs/conventions.md``). Depth maps store z (not range) in uint1
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -136,9 +137,9 @@ class CameraIntrinsics:
         return np.stack([xn, yn, np.ones_like(xn)], axis=-1)
 
     def pixel_grid_rays(self) -> Array:
-        """Rays (H, W, 3) through every pixel centre, z = 1."""
-        u, v = np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
-        return self.pixel_rays(np.stack([u, v], axis=-1))
+        """Rays (H, W, 3) through every pixel centre, z = 1: one read-only array per camera model, computed once
+        (undistorting a 512 × 424 grid costs ~50 ms, and every projector, floor search and background needs it)."""
+        return _grid_rays(self)
 
     def depth_to_points(self, depth_m: ArrayLike, rays: ArrayLike | None = None) -> Array:
         """Back-project a z-depth image (H, W) in metres to camera-frame points (H, W, 3).
@@ -165,6 +166,14 @@ class DepthColorPair:
     depth: CameraIntrinsics
     color: CameraIntrinsics
     T_depth_color: Array = field(default_factory=lambda: np.eye(4))
+
+
+@functools.lru_cache(maxsize=32)
+def _grid_rays(K: CameraIntrinsics) -> Array:
+    u, v = np.meshgrid(np.arange(K.width, dtype=np.float64), np.arange(K.height, dtype=np.float64))
+    rays = K.pixel_rays(np.stack([u, v], axis=-1))
+    rays.setflags(write=False)
+    return rays
 
 
 def kinect_v2_depth(fx: float = 365.0, fy: float = 365.0, cx: float = 255.5, cy: float = 211.5) -> CameraIntrinsics:
