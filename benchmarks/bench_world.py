@@ -45,6 +45,17 @@ def world_change(kind: str, T_cam0: np.ndarray) -> np.ndarray:
     return W
 
 
+def session_copy(session: Path, out: Path) -> None:
+    """``out`` (emptied first) with ``session``'s captures and truth symlinked and its ``session.json`` copied: a
+    session to calibrate or process again without copying its recordings."""
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    for name in ("captures", "truth"):
+        (out / name).symlink_to(session.resolve() / name)
+    shutil.copy(session / "session.json", out / "session.json")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("session", type=Path)
@@ -56,12 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     W = world_change(a.world, np.array(cal["cameras"][0]["T_world_camera"]))
     for c in cal["cameras"]:
         c["T_world_camera"] = (W @ np.array(c["T_world_camera"])).tolist()
-    if a.out.exists():
-        shutil.rmtree(a.out)
-    a.out.mkdir(parents=True)
-    for name in ("captures", "truth"):
-        (a.out / name).symlink_to(a.session.resolve() / name)
-    shutil.copy(a.session / "session.json", a.out / "session.json")
+    session_copy(a.session, a.out)
     (a.out / "calibration.json").write_text(json.dumps(cal))
     t0 = time.monotonic()
     kinemesh = str(Path(sys.executable).with_name("kinemesh"))

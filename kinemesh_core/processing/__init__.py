@@ -18,12 +18,14 @@ from kinemesh_core.processing._body import init_observations as init_observation
 from kinemesh_core.processing._body import initialize_athlete as initialize_athlete
 from kinemesh_core.processing._body import initialize_capture as initialize_capture
 from kinemesh_core.processing._errors import ProcessingError as ProcessingError
+from kinemesh_core.processing._rig import FLOOR_NOISE_MARGIN as FLOOR_NOISE_MARGIN
 from kinemesh_core.processing._rig import FLOOR_TILT_TOLERANCE_RAD as FLOOR_TILT_TOLERANCE_RAD
 from kinemesh_core.processing._rig import FLOOR_TOLERANCE_M as FLOOR_TOLERANCE_M
 from kinemesh_core.processing._rig import CalibratedRig as CalibratedRig
 from kinemesh_core.processing._rig import FloorPlane as FloorPlane
 from kinemesh_core.processing._rig import RigCamera as RigCamera
 from kinemesh_core.processing._rig import find_floor as find_floor
+from kinemesh_core.processing._rig import floor_noise_m as floor_noise_m
 from kinemesh_core.processing._rig import preview_step as preview_step
 from kinemesh_core.processing._session import MIN_SENSORS as MIN_SENSORS
 from kinemesh_core.processing._session import ProcessOutcome as ProcessOutcome
@@ -44,6 +46,7 @@ from kinemesh_core.processing._take import expected_frames as expected_frames
 from kinemesh_core.processing._take import process_take as process_take
 
 __all__ = [
+    "FLOOR_NOISE_MARGIN",
     "FLOOR_TILT_TOLERANCE_RAD",
     "FLOOR_TOLERANCE_M",
     "MIN_SENSORS",
@@ -65,6 +68,7 @@ __all__ = [
     "default_detector",
     "expected_frames",
     "find_floor",
+    "floor_noise_m",
     "init_color_images",
     "init_keypoints",
     "init_observations",

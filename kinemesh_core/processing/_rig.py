@@ -25,12 +25,14 @@ from kinemesh_core.timing import stage
 from kinemesh_core.typed import Array
 
 __all__ = [
+    "FLOOR_NOISE_MARGIN",
     "FLOOR_TILT_TOLERANCE_RAD",
     "FLOOR_TOLERANCE_M",
     "CalibratedRig",
     "FloorPlane",
     "RigCamera",
     "find_floor",
+    "floor_noise_m",
     "preview_step",
 ]
 
@@ -40,6 +42,11 @@ __all__ = [
 #: :meth:`FloorPlane.T_level_world`).
 FLOOR_TOLERANCE_M = 0.01
 FLOOR_TILT_TOLERANCE_RAD = float(np.radians(0.3))
+
+#: The floor cut is at least this many standard deviations of the floor's depth noise where the athlete stands
+#: (:func:`floor_noise_m`) above the floor, and never below ``ObservationOptions.floor_margin_m`` (2 cm): a noisy
+#: sensor's floor points must not stand for feet.
+FLOOR_NOISE_MARGIN = 2.3
 
 
 def preview_step(full_width: int, width: int) -> int:
@@ -277,17 +284,10 @@ def _floor_along(pts: Array, nrm: Array, up: Array, min_points: int) -> tuple[Ar
     return u, height, n_band
 
 
-def find_floor(rig: CalibratedRig, frames: list[TimedFrame], *, min_points: int = 1500) -> FloorPlane | None:
-    """The floor plane in the rig's world, of any orientation, from one frame or a few of its sensors.
-
-    Two guesses of "up" are tried: the world's +z, and the mean of the cameras' own up (their −y axes; Kinect-class
-    sensors stand upright, so a y-up world, or one camera's own frame with y down, is found too). From each, the
-    floor is the dominant upward surface below the scene's median height (:func:`_floor_along`), and it must lie
-    at least 0.2 m below every camera. Of the guesses that find one, the plane with the most points is the floor.
-    None when neither does (the floor not in view).
-
-    The points are made without the floor cut or the capture volume (the depth bias removed as everywhere), from
-    every fourth pixel of every fourth row."""
+def _raw_points(rig: CalibratedRig, frames: list[TimedFrame]) -> tuple[Array, Array, list[Array], list[Array]] | None:
+    """World points and normals of ``frames`` without the floor cut or the capture volume (the depth bias removed
+    as everywhere; every fourth pixel of every fourth row), and each frame's camera up (−y) and centre; None when
+    no frame is of a calibrated sensor."""
     opts = replace(rig.options, floor_margin_m=-1e9, volume_min=(-np.inf,) * 3, volume_max=(np.inf,) * 3, stride=4)
     pts, nrm, cam_up, centres = [], [], [], []
     for fr in frames:
@@ -303,7 +303,24 @@ def find_floor(rig: CalibratedRig, frames: list[TimedFrame], *, min_points: int 
         centres.append(np.asarray(cam.T_world_camera)[:3, 3])
     if not pts:
         return None
-    P, N = np.concatenate(pts), np.concatenate(nrm)
+    return np.concatenate(pts), np.concatenate(nrm), cam_up, centres
+
+
+def find_floor(rig: CalibratedRig, frames: list[TimedFrame], *, min_points: int = 1500) -> FloorPlane | None:
+    """The floor plane in the rig's world, of any orientation, from one frame or a few of its sensors.
+
+    Two guesses of "up" are tried: the world's +z, and the mean of the cameras' own up (their −y axes; Kinect-class
+    sensors stand upright, so a y-up world, or one camera's own frame with y down, is found too). From each, the
+    floor is the dominant upward surface below the scene's median height (:func:`_floor_along`), and it must lie
+    at least 0.2 m below every camera. Of the guesses that find one, the plane with the most points is the floor.
+    None when neither does (the floor not in view).
+
+    The points are made without the floor cut or the capture volume (the depth bias removed as everywhere), from
+    every fourth pixel of every fourth row."""
+    raw = _raw_points(rig, frames)
+    if raw is None:
+        return None
+    P, N, cam_up, centres = raw
     guesses = [np.array([0.0, 0.0, 1.0])]
     mean_up = np.sum(cam_up, axis=0)
     if np.linalg.norm(mean_up) > 1e-6 and _unit(mean_up)[2] < np.cos(np.radians(10.0)):
@@ -319,3 +336,28 @@ def find_floor(rig: CalibratedRig, frames: list[TimedFrame], *, min_points: int 
         if best is None or n > best.n_points:
             best = FloorPlane(u, height, n)
     return best
+
+
+def floor_noise_m(rig: CalibratedRig, frames: list[TimedFrame], *, min_points: int = 500) -> float | None:
+    """The depth noise of the floor where the athlete stands, in a level world (z up, floor at 0): the robust
+    standard deviation (1.4826 × the median absolute deviation) of the heights of the points within 8 cm of the
+    floor and 0.4–1.5 m (on the floor) from where the cameras look (:func:`~kinemesh_core.processing._region.rig_centre`;
+    the athlete's feet inside 0.4 m are left out). A Kinect v2 at 2.5–3 m reads 2–3 mm there, a structured-light
+    Kinect v1 12–16 mm: enough of its floor points rise above a fixed 2 cm floor cut to stand for feet. None with
+    fewer than ``min_points`` such points."""
+    from kinemesh_core.processing._region import rig_centre
+
+    raw = _raw_points(rig, frames)
+    if raw is None:
+        return None
+    P = raw[0]
+    centre = rig_centre([c.T_world_camera for c in rig.cameras.values()])
+    if centre is None:
+        centre = np.median(P[np.abs(P[:, 2]) < 0.08, :2], axis=0) if np.any(np.abs(P[:, 2]) < 0.08) else None
+    if centre is None:
+        return None
+    r = np.linalg.norm(P[:, :2] - np.asarray(centre)[None, :2], axis=1)
+    z = P[(r > 0.4) & (r < 1.5) & (np.abs(P[:, 2]) < 0.08), 2]
+    if z.size < min_points:
+        return None
+    return float(1.4826 * np.median(np.abs(z - np.median(z))))

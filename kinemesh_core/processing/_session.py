@@ -15,11 +15,13 @@ from kinemesh_core.processing._background import SceneBackground, static_backgro
 from kinemesh_core.processing._body import AthleteBody, initialize_athlete
 from kinemesh_core.processing._errors import ProcessingError
 from kinemesh_core.processing._rig import (
+    FLOOR_NOISE_MARGIN,
     FLOOR_TILT_TOLERANCE_RAD,
     FLOOR_TOLERANCE_M,
     CalibratedRig,
     FloorPlane,
     find_floor,
+    floor_noise_m,
 )
 from kinemesh_core.processing._take import ProcessOptions, TakeProgress, process_take
 from kinemesh_core.recording import RecordingError, Session, TimedFrame, check_recording, open_session
@@ -156,20 +158,21 @@ def _left_out(rig: CalibratedRig, bad: Mapping[str, str]) -> CalibratedRig:
     return replace(rig, cameras=cams, skipped={**rig.skipped, **bad})
 
 
-def _floor_to_level(session: Session, rig: CalibratedRig, capture: str) -> FloorPlane | None:
-    """The floor of the calibration's world (:func:`find_floor` on the first frame of each sensor of ``capture``)
-    where the world must move onto it: more than :data:`FLOOR_TOLERANCE_M` from z = 0 or tilted by more than
-    :data:`FLOOR_TILT_TOLERANCE_RAD`; else None (the world is the floor's, or no floor was found)."""
+def _first_frames(session: Session, rig: CalibratedRig, capture: str) -> list[TimedFrame]:
+    """The first frame of each of ``rig``'s sensors in ``capture``."""
     first: dict[str, TimedFrame] = {}
     for fr in session.frames(capture):
         if fr.sensor_id in rig.cameras:
             first.setdefault(fr.sensor_id, fr)
         if len(first) == len(rig.cameras):
             break
-    floor = find_floor(rig, list(first.values()))
-    if floor is None or (abs(floor.height_m) <= FLOOR_TOLERANCE_M and floor.tilt_rad <= FLOOR_TILT_TOLERANCE_RAD):
-        return None
-    return floor
+    return list(first.values())
+
+
+def _off_level(floor: FloorPlane | None) -> bool:
+    """Whether the world must move onto ``floor``: more than :data:`FLOOR_TOLERANCE_M` from z = 0 or tilted by
+    more than :data:`FLOOR_TILT_TOLERANCE_RAD` (a floor not found leaves the world as it is)."""
+    return floor is not None and (abs(floor.height_m) > FLOOR_TOLERANCE_M or floor.tilt_rad > FLOOR_TILT_TOLERANCE_RAD)
 
 
 def _init_background(
@@ -262,7 +265,13 @@ def process_session(
         if sid not in bad:
             log.warning("sensor %s: %s; its frames are ignored", sid, why)
     with stage("floor"):
-        floor = _floor_to_level(session, rig, init_name)
+        first = _first_frames(session, rig, init_name)
+        floor = find_floor(rig, first)
+        if not _off_level(floor):
+            floor = None
+        if floor is not None:
+            rig = rig.moved(floor.T_level_world())
+        noise = floor_noise_m(rig, first)
     if floor is not None:
         log.warning(
             "the floor is %.0f mm %s z = 0 of the calibration and tilted %.1f deg from its +z (check its floor and "
@@ -270,7 +279,13 @@ def process_session(
             "calibration's world",
             abs(1000 * floor.height_m), "above" if floor.height_m > 0 else "below", np.degrees(floor.tilt_rad), take,
         )  # fmt: skip
-        rig = rig.moved(floor.T_level_world())
+    if noise is not None and FLOOR_NOISE_MARGIN * noise > rig.options.floor_margin_m:
+        margin = FLOOR_NOISE_MARGIN * noise
+        log.info(
+            "the floor's depth noise is %.1f mm (1 sigma) where the athlete stands: points up to %.0f mm above it "
+            "are taken for the floor in %s", 1000 * noise, 1000 * margin, take,
+        )  # fmt: skip
+        rig = replace(rig, options=replace(rig.options, floor_margin_m=margin))
     log.info("initializing on %s with %d sensors (model %s)", init_name, len(rig.cameras), model.name)
     if progress is not None:
         progress(TakeProgress("initializing"))

@@ -189,3 +189,32 @@ def test_a_body_moved_with_its_world_keeps_its_shape() -> None:
     assert np.max(np.abs(after.joints - want)) < 1e-12
     assert np.max(np.abs(after.vertices - (before.vertices @ T[:3, :3].T + T[:3, 3]))) < 1e-6  # float32 skinning
     assert np.array_equal(p2[0, 1:], pose[1:]), "only the root turns"
+
+
+def test_the_floor_noise_is_read_where_the_athlete_stands() -> None:
+    """floor_noise_m reads the spread of the floor's heights around where the cameras look: ~0 on a clean render,
+    growing with the depth noise (three times the noise, three times the spread), the box (the athlete) left out."""
+    from kinemesh_core.processing import RigCamera, floor_noise_m
+    from kinemesh_core.recording import TimedFrame
+    from tests._fitting_fixtures import camera_ring, render_depth_mm
+
+    K = kinect_v2_depth()
+    verts, faces = _floor_and_box(0.0)
+    cams = camera_ring(3)
+    rig = CalibratedRig({f"k{i}": RigCamera(f"k{i}", K, T) for i, T in enumerate(cams)})
+    clean = [render_depth_mm(verts, faces, K, T) for T in cams]
+    rng = np.random.default_rng(5)
+
+    def noise(sigma_mm: float) -> float:
+        frames = []
+        for i, d in enumerate(clean):
+            noisy = np.where(d > 0, d + rng.normal(0.0, sigma_mm, d.shape), 0).clip(0, 65535).astype(np.uint16)
+            frames.append(TimedFrame(f"k{i}", "init", 0, 0, noisy, None, None, t_master_ns=0))
+        got = floor_noise_m(rig, frames)
+        assert got is not None
+        return got
+
+    assert noise(0.0) < 0.001
+    low, high = noise(5.0), noise(15.0)
+    assert 0.001 < low < 0.006 and 2.5 < high / low < 3.5, (low, high)
+    assert floor_noise_m(rig, []) is None
