@@ -248,7 +248,10 @@ def process_session(
     or tilted by more than :data:`~kinemesh_core.processing.FLOOR_TILT_TOLERANCE_RAD` (a world that is not z up,
     one camera's own frame; :func:`~kinemesh_core.processing.find_floor` on the init capture) is warned of; the
     take is processed in a world moved onto the floor, level, and the results are written in the calibration's
-    world."""
+    world. The floor cut rises to :data:`~kinemesh_core.processing.FLOOR_NOISE_MARGIN` times the floor's depth
+    noise (:func:`~kinemesh_core.processing.floor_noise_m`) where that is more than 2 cm. The init capture's static
+    scene off the athlete (:mod:`kinemesh_core.processing._background`), where there is some, is blanked in every
+    frame, and the init fitted again without it."""
     session, init_name = open_for_processing(session_dir, take, init_capture)
     captures = (init_name, take)
     sensors = tuple(dict.fromkeys(sid for cap in captures for sid in session.sensors(cap)))
