@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -208,7 +208,8 @@ def level_result(result: TakeResult, model: BodyModel) -> TakeResult:
     T = result.summary.get("T_level_world")
     if T is None:
         return result
-    return moved_result(result, np.asarray(T, dtype=np.float64), rest_joints(model, result.betas)[0])
+    level = moved_result(result, np.asarray(T, dtype=np.float64), rest_joints(model, result.betas)[0])
+    return replace(level, summary={k: v for k, v in level.summary.items() if k != "T_level_world"})  # level now
 
 
 def export_result(

@@ -237,7 +237,7 @@ def test_a_take_from_a_calibration_off_level_is_exported_level(tmp_path: Path) -
     from dataclasses import replace
 
     from kinemesh_core.body_model import rest_joints
-    from kinemesh_core.export import export_result
+    from kinemesh_core.export import export_result, level_result
     from kinemesh_core.results import TakeResult, moved_result
     from kinemesh_core.transforms import invert_transform
     from tests._viewer_fixtures import write_take
@@ -259,3 +259,5 @@ def test_a_take_from_a_calibration_off_level_is_exported_level(tmp_path: Path) -
         return np.array(rows[1:], dtype=np.float64)
 
     assert np.abs(table(tilted, "tilted.csv") - table(level, "level.csv")).max() < 1e-9
+    once = level_result(tilted, model)
+    assert "T_level_world" not in once.summary and level_result(once, model) is once, "levelled once only"
